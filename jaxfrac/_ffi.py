@@ -1,0 +1,130 @@
+"""Build, load and register the C++ CPU kernel (``csrc/kernel.cc``) with XLA's FFI.
+
+The kernel is compiled on first use with the machine's C++ compiler (``$CXX``, else ``c++``),
+``-O3 -march=native``, against the FFI headers that ship with jaxlib, and cached in
+``$JAXFRAC_CACHE`` (default ``~/.cache/jaxfrac``) under a name that hashes the source, the
+jaxlib version, the flags and the CPU's feature flags. Without a compiler, jaxfrac falls back to
+the pure-JAX backend (``backend="xla"``) with a warning.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+import threading
+import warnings
+from pathlib import Path
+
+import jax
+import jaxlib
+
+_SOURCE = Path(__file__).with_name("csrc") / "kernel.cc"
+_FLAGS = ["-O3", "-march=native", "-ffp-contract=off", "-std=c++17", "-shared", "-fPIC"]
+_TARGETS = ("jaxfrac_step_f64", "jaxfrac_step_f32", "jaxfrac_eval_f64", "jaxfrac_eval_f32")
+_lock = threading.Lock()
+_state: dict = {}
+
+
+class KernelUnavailable(RuntimeError):
+    """The C++ kernel could not be built or loaded."""
+
+
+def _cpu_signature() -> str:
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+        flags = next((ln for ln in text.splitlines() if ln.startswith("flags")), "")
+    except OSError:
+        flags = ""
+    return platform.machine() + " " + flags
+
+
+def _cache_dir() -> Path:
+    d = os.environ.get("JAXFRAC_CACHE")
+    return Path(d) if d else Path.home() / ".cache" / "jaxfrac"
+
+
+def library_path() -> Path:
+    """Where the compiled kernel for this machine and jaxlib lives (built or not)."""
+    cxx = os.environ.get("CXX", "c++")
+    h = hashlib.sha256()
+    for part in (_SOURCE.read_bytes(), jaxlib.__version__.encode(), " ".join(_FLAGS).encode(),
+                 cxx.encode(), _cpu_signature().encode()):
+        h.update(part)
+    return _cache_dir() / f"jaxfrac_kernel_{h.hexdigest()[:16]}.so"
+
+
+def build(verbose: bool = False) -> Path:
+    """Compile the kernel if it is not cached yet; return the library's path."""
+    out = library_path()
+    if out.exists():
+        return out
+    cxx = os.environ.get("CXX", "c++")
+    if shutil.which(cxx) is None:
+        raise KernelUnavailable(f"no C++ compiler ({cxx!r}) found to build the jaxfrac kernel")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(suffix=".so", dir=out.parent)
+    os.close(fd)
+    cmd = [cxx, *_FLAGS, "-I", jax.ffi.include_dir(), str(_SOURCE), "-o", tmp]
+    if verbose:
+        print(" ".join(cmd))
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        os.unlink(tmp)
+        raise KernelUnavailable("building the jaxfrac kernel failed:\n" + proc.stderr[-4000:])
+    os.replace(tmp, out)  # atomic: concurrent builders never see a partial library
+    return out
+
+
+def load() -> None:
+    """Build (if needed), load and register the kernel's FFI targets. Idempotent."""
+    with _lock:
+        if _state.get("loaded"):
+            return
+        if "error" in _state:
+            raise _state["error"]
+        try:
+            lib = ctypes.CDLL(str(build()))
+            for name in _TARGETS:
+                jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(getattr(lib, name)), platform="cpu")
+        except (KernelUnavailable, OSError, AttributeError) as e:
+            err = e if isinstance(e, KernelUnavailable) else KernelUnavailable(str(e))
+            _state["error"] = err
+            raise err from None
+        _state["lib"] = lib
+        _state["loaded"] = True
+
+
+def available() -> bool:
+    """Whether the C++ kernel can be used (builds it on the first call)."""
+    try:
+        load()
+        return True
+    except KernelUnavailable:
+        return False
+
+
+def resolve_backend(backend: str) -> str:
+    """'auto' -> 'ffi' on CPU when the kernel builds, else 'xla'; checks explicit choices."""
+    if backend not in ("auto", "ffi", "xla"):
+        raise ValueError(f"unknown backend {backend!r}; choose auto, ffi or xla")
+    if backend == "xla":
+        return "xla"
+    on_cpu = jax.default_backend() == "cpu"
+    if backend == "ffi":
+        if not on_cpu:
+            raise ValueError("backend='ffi' is a CPU kernel; the default JAX device is not a CPU")
+        load()
+        return "ffi"
+    if not on_cpu:
+        return "xla"
+    if available():
+        return "ffi"
+    if not _state.get("warned"):
+        warnings.warn(f"jaxfrac: using the slower pure-JAX backend ({_state['error']})", stacklevel=3)
+        _state["warned"] = True
+    return "xla"

@@ -1,0 +1,154 @@
+"""Spring forces, criterion quantities, wall stress and elastic energy, in pure JAX.
+
+Two independent formulations of the same physics:
+
+* :func:`grid_eval` on the grid layout of :mod:`jaxfrac._lattice` (fixed-offset neighbour
+  arrays; the reference for the C kernel, the fallback backend, and what derivatives use);
+* :func:`edge_forces` on the canonical spring table (gather positions per spring, scatter-add
+  forces): general, slow, and the cross-check for the grid kernel.
+
+State convention: particle *displacements* ``u`` from the reference lattice (shape (2, C, n)),
+so that spring vectors are (reference vector) + (difference of displacements); this keeps small
+numbers small, which matters in float32. Spring constants ``k`` (shape (3, C, n)) are zero for
+cut springs and unused grid entries. Units: l0 = 1, eta = 1, so a velocity equals a force.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from . import _criteria
+from ._lattice import LOWER, UPPER, VERTICAL, Lattice
+
+WALLS = ("free", "clamped", "compressible")
+WALL_CODE = {"free": 0, "clamped": 1, "compressible": 2}
+
+
+def check_walls(walls: str) -> str:
+    if walls not in WALLS:
+        raise ValueError(f"unknown wall model {walls!r}; choose one of {', '.join(WALLS)}")
+    return walls
+
+
+class Eval(NamedTuple):
+    """Everything one evaluation of the lattice at positions u gives.
+
+    velocity: (2, C, n) particle velocities (forces / eta, walls constrained)
+    s: (3, C, n) criterion quantity of every spring (0 for cut springs)
+    sigma: (2,) wall stress (left, right), MODEL.md's definition
+    energy: () elastic energy of the alive springs
+    """
+
+    velocity: Float[Array, "2 C n"]
+    s: Float[Array, "3 C n"]
+    sigma: Float[Array, "2"]
+    energy: Float[Array, ""]
+
+
+def spring_vectors(u: Float[Array, "2 C n"], lattice: Lattice) -> Float[Array, "2 3 C n"]:
+    """Current spring vectors (first -> second endpoint) of every grid entry."""
+    odd, even, sx = lattice.strip_columns
+    ux, uy = u[0], u[1]
+    pad_j = lambda a: jnp.pad(a, ((0, 0), (0, 1)))  # noqa: E731
+    vx = pad_j(ux[:, 1:] - ux[:, :-1])
+    vy = 1.0 + pad_j(uy[:, 1:] - uy[:, :-1])
+    ox, oy = ux[odd], uy[odd]
+    ex, ey = ux[even], uy[even]
+    ex_up, ey_up = pad_j(ex[:, 1:]), pad_j(ey[:, 1:])
+    sx = jnp.asarray(sx, u.dtype)[:, None]
+    lox, loy = sx + ex - ox, -0.5 + ey - oy
+    upx, upy = sx + ex_up - ox, 0.5 + ey_up - oy
+    return jnp.stack([jnp.stack([vx, lox, upx]), jnp.stack([vy, loy, upy])])
+
+
+def _accumulate(f: Float[Array, "2 3 C n"], lattice: Lattice) -> Float[Array, "2 C n"]:
+    """Sum spring forces f (on each spring's first endpoint; minus that on the second)."""
+    odd, even, _ = lattice.strip_columns
+    shift = lambda a: jnp.pad(a[..., :-1], ((0, 0), (0, 0), (1, 0)))  # row j <- row j-1  # noqa: E731
+    fv, flo, fup = f[:, VERTICAL], f[:, LOWER], f[:, UPPER]
+    F = fv - shift(fv)
+    F = F.at[:, odd].add(flo + fup)
+    F = F.at[:, even].add(-(flo + shift(fup)))
+    return F
+
+
+def wall_velocity(F: Float[Array, "2 C n"], vs, walls: str, lattice: Lattice) -> Float[Array, "2 C n"]:
+    """Velocities from forces (eta = 1) with the wall columns constrained.
+
+    Walls move outward at ``vs`` in x. Vertically: ``free`` rigid walls move with the mean
+    vertical force of their particles (drag N_w eta); ``clamped`` do not move; ``compressible``
+    walls let each particle move on its own.
+    """
+    valid = jnp.asarray(lattice.particle_valid, F.dtype)
+    v = F * valid
+    C = lattice.cols
+    for col, sign in ((0, -1.0), (C - 1, 1.0)):
+        m = valid[col]
+        if walls == "free":
+            vy = jnp.sum(F[1, col] * m) / jnp.sum(m) * m
+        elif walls == "clamped":
+            vy = jnp.zeros_like(m)
+        else:
+            vy = F[1, col] * m
+        v = v.at[0, col].set(sign * vs * m).at[1, col].set(vy)
+    return v
+
+
+def grid_eval(
+    u: Float[Array, "2 C n"],
+    k: Float[Array, "3 C n"],
+    vs,
+    *,
+    lattice: Lattice,
+    walls: str = "free",
+    criterion: str = "force",
+) -> Eval:
+    """Evaluate forces, velocities, criterion quantities, wall stress and energy at u."""
+    d = spring_vectors(u, lattice)
+    length = jnp.sqrt(d[0] ** 2 + d[1] ** 2)
+    g = k * (1.0 - 1.0 / length)  # tension / length
+    F = _accumulate(g[None] * d, lattice)
+    C = lattice.cols
+    wall_x = jnp.abs(d[0, LOWER:]) * g[LOWER:]  # diagonals only: wall verticals have dx = 0
+    sigma = jnp.stack([wall_x[:, 0].sum(), wall_x[:, C - 2].sum()]) / lattice.H0
+    s = _criteria.quantity(criterion, k, length)
+    energy = jnp.sum(_criteria.released_energy(k, length))
+    return Eval(wall_velocity(F, vs, walls, lattice), s, sigma, energy)
+
+
+def spring_lengths(u: Float[Array, "2 C n"], lattice: Lattice) -> Float[Array, "3 C n"]:
+    d = spring_vectors(u, lattice)
+    return jnp.sqrt(d[0] ** 2 + d[1] ** 2)
+
+
+# ---------------------------------------------------------------- edge list
+def edge_forces(
+    x: Float[Array, "N 2"], k: Float[Array, " n_springs"], ij: np.ndarray
+) -> tuple[Float[Array, "N 2"], Float[Array, " n_springs"]]:
+    """Forces on particles at absolute positions x, and spring tensions, from a spring list.
+
+    F_i = sum_j k_ij (|x_j - x_i| - 1) (x_j - x_i)/|x_j - x_i|: gather, compute, scatter-add.
+    """
+    i, j = jnp.asarray(ij[:, 0]), jnp.asarray(ij[:, 1])
+    d = x[j] - x[i]
+    length = jnp.linalg.norm(d, axis=1)
+    tension = k * (length - 1.0)
+    f = (tension / length)[:, None] * d
+    N = x.shape[0]
+    F = jax.ops.segment_sum(f, i, N) - jax.ops.segment_sum(f, j, N)
+    return F, tension
+
+
+def edge_wall_stress(x, k, lattice: Lattice) -> Float[Array, "2"]:
+    """MODEL.md's wall stress from the spring list: (1/H0) sum of k(|d|-1)|dx|/|d| per wall."""
+    ij = lattice.spring_ij
+    d = x[ij[:, 1]] - x[ij[:, 0]]
+    length = jnp.linalg.norm(d, axis=1)
+    term = k * (length - 1.0) * jnp.abs(d[:, 0]) / length
+    w = lattice.wall_springs
+    return jnp.stack([jnp.sum(term * (w == -1)), jnp.sum(term * (w == 1))]) / lattice.H0

@@ -1,0 +1,203 @@
+"""The trial time step and the full evaluation, for a batch of samples, on either backend.
+
+Arrays are batch-last ("lanes"): fields (P, C, n, B), per-sample values (B,). Two backends
+compute the same thing:
+
+* ``"xla"``: the pure-JAX reference (:mod:`jaxfrac._kernels` + :mod:`jaxfrac._integrators`),
+  vmapped over the lane axis;
+* ``"ffi"``: the C++ kernel (B a multiple of 8), whose derivatives (``jax.jvp``, and through
+  transposition ``jax.grad``) are those of the reference, via ``jax.custom_jvp``: primal values
+  from the kernel, tangents from differentiating the reference at the same discrete outcome.
+
+A trial step from (u0, v0 = velocity at u0) with step h also reports the first threshold
+crossing of each sample: how many alive springs have s > thr at u1, the fraction
+(thr - s0)/(s1 - s0) of the step at which the first of them crosses (linear interpolation of s,
+the paper's rule), and that spring's grid index (ties go to the lowest index).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import _criteria, _ffi, _kernels
+from ._integrators import Solver
+from ._lattice import Lattice
+
+
+@dataclasses.dataclass(frozen=True)
+class StepSpec:
+    """Static description of the step: lattice, solver, wall model, criterion, backend."""
+
+    lattice: Lattice
+    solver: Solver
+    walls: str = "free"
+    criterion: str = "force"
+    backend: str = "xla"
+
+
+class StepOut(NamedTuple):
+    u: jax.Array  # (2, C, n, B) positions (displacements) at t0 + h
+    v: jax.Array  # (2, C, n, B) velocity there
+    sigma: jax.Array  # (2, B) wall stresses there
+    energy: jax.Array  # (B,) elastic energy there
+    n_cross: jax.Array  # (B,) int32 springs above threshold there
+    frac: jax.Array  # (B,) crossing time of the first one, as a fraction of h (1 if none)
+    arg: jax.Array  # (B,) int32 its grid index (-1 if none)
+    nonfinite: jax.Array  # (B,) int32 1 if u went non-finite
+
+
+class EvalOut(NamedTuple):
+    v: jax.Array  # (2, C, n, B)
+    s: jax.Array  # (3, C, n, B) criterion quantity of every spring
+    sigma: jax.Array  # (2, B)
+    energy: jax.Array  # (B,)
+
+
+# ------------------------------------------------------------------ reference
+def _eval_one(spec: StepSpec, u, k, vs):
+    return _kernels.grid_eval(u, k, vs, lattice=spec.lattice, walls=spec.walls, criterion=spec.criterion)
+
+
+def _crossing(spec: StepSpec, s0, s1, thr):
+    """First crossing of thr between s0 and s1 (flattened grid order = canonical order)."""
+    s0, s1 = s0.ravel(), s1.ravel()
+    cross = s1 > thr
+    frac_all = jnp.where(cross, jnp.clip((thr - s0) / jnp.where(cross, s1 - s0, 1.0), 0.0, 1.0), 2.0)
+    arg = jnp.argmin(frac_all)  # first index among equal minima
+    n = jnp.sum(cross).astype(jnp.int32)
+    return n, jnp.where(n > 0, frac_all[arg], 1.0), jnp.where(n > 0, arg, -1).astype(jnp.int32)
+
+
+def _ref_step_one(spec: StepSpec, u0, v0, k, h, vs, thr):
+    f = lambda u: _eval_one(spec, u, k, vs).velocity  # noqa: E731
+    u1 = spec.solver.step(f, u0, v0, h)
+    ev = _eval_one(spec, u1, k, vs)
+    s0 = _eval_one(spec, u0, k, vs).s
+    n, frac, arg = _crossing(spec, s0, ev.s, thr)
+    nonfinite = (~jnp.all(jnp.isfinite(u1))).astype(jnp.int32)
+    return StepOut(u1, ev.velocity, ev.sigma, ev.energy, n, frac, arg, nonfinite)
+
+
+def _lanes(fn, n_fields):
+    """vmap a per-sample function over the trailing lane axis of every argument and result."""
+    return jax.vmap(fn, in_axes=-1, out_axes=-1)
+
+
+def _ref_step(spec: StepSpec, u0, v0, k, h, vs, thr, active):
+    del active
+    return _lanes(functools.partial(_ref_step_one, spec), 6)(u0, v0, k, h, vs, thr)
+
+
+def _ref_eval(spec: StepSpec, u, k, vs, active):
+    del active
+    ev = _lanes(functools.partial(_eval_one, spec), 3)(u, k, vs)
+    return EvalOut(ev.velocity, ev.s, ev.sigma, ev.energy)
+
+
+# ------------------------------------------------------------------------ ffi
+def _suffix(dtype) -> str:
+    if dtype == jnp.float64:
+        return "f64"
+    if dtype == jnp.float32:
+        return "f32"
+    raise TypeError(f"the ffi kernel supports float32 and float64, not {dtype}")
+
+
+def _ffi_step_primal(spec: StepSpec, u0, v0, k, h, vs, thr, active):
+    _ffi.load()
+    B = u0.shape[-1]
+    dt = u0.dtype
+    f = jax.ShapeDtypeStruct
+    out = (f(u0.shape, dt), f(u0.shape, dt), f((2, B), dt), f((B,), dt), f((B,), jnp.int32),
+           f((B,), dt), f((B,), jnp.int32), f((B,), jnp.int32))
+    call = jax.ffi.ffi_call("jaxfrac_step_" + _suffix(dt), out, vmap_method="sequential")
+    res = call(u0, v0, k, h, vs, thr, active.astype(jnp.int32),
+               solver=np.int64(spec.solver.kernel_code), walls=np.int64(_kernels.WALL_CODE[spec.walls]),
+               criterion=np.int64(_criteria.CRITERION_CODE[spec.criterion]))
+    return StepOut(*res)
+
+
+def _ffi_eval_primal(spec: StepSpec, u, k, vs, active):
+    _ffi.load()
+    B = u.shape[-1]
+    dt = u.dtype
+    f = jax.ShapeDtypeStruct
+    out = (f(u.shape, dt), f(k.shape, dt), f((2, B), dt), f((B,), dt))
+    call = jax.ffi.ffi_call("jaxfrac_eval_" + _suffix(dt), out, vmap_method="sequential")
+    res = call(u, k, vs, active.astype(jnp.int32), walls=np.int64(_kernels.WALL_CODE[spec.walls]),
+               criterion=np.int64(_criteria.CRITERION_CODE[spec.criterion]))
+    return EvalOut(*res)
+
+
+def _zeros_float0(x):
+    return np.zeros(np.shape(x), dtype=jax.dtypes.float0)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _ffi_step(spec, u0, v0, k, h, vs, thr, active):
+    return _ffi_step_primal(spec, u0, v0, k, h, vs, thr, active)
+
+
+@_ffi_step.defjvp
+def _ffi_step_jvp(spec, primals, tangents):
+    u0, v0, k, h, vs, thr, active = primals
+    out = _ffi_step_primal(spec, *primals)
+    arg = out.arg
+
+    def smooth(u0, v0, k, h, vs, thr):
+        # The reference step with the kernel's discrete outcome (which spring crosses) fixed.
+        def one(u0, v0, k, h, vs, thr, arg):
+            f = lambda u: _eval_one(spec, u, k, vs).velocity  # noqa: E731
+            u1 = spec.solver.step(f, u0, v0, h)
+            ev = _eval_one(spec, u1, k, vs)
+            a = jnp.maximum(arg, 0)
+            s0 = _criteria.quantity(spec.criterion, k.ravel()[a],
+                                    _kernels.spring_lengths(u0, spec.lattice).ravel()[a])
+            s1 = ev.s.ravel()[a]
+            frac = jnp.where(arg >= 0, jnp.clip((thr - s0) / (s1 - s0), 0.0, 1.0), 1.0)
+            return u1, ev.velocity, ev.sigma, ev.energy, frac
+
+        return jax.vmap(one, in_axes=-1, out_axes=-1)(u0, v0, k, h, vs, thr, arg)
+
+    _, (du, dv, dsig, den, dfrac) = jax.jvp(smooth, primals[:6], tangents[:6])
+    z = _zeros_float0
+    return out, StepOut(du, dv, dsig, den, z(out.n_cross), dfrac, z(out.arg), z(out.nonfinite))
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _ffi_eval(spec, u, k, vs, active):
+    return _ffi_eval_primal(spec, u, k, vs, active)
+
+
+@_ffi_eval.defjvp
+def _ffi_eval_jvp(spec, primals, tangents):
+    out = _ffi_eval_primal(spec, *primals)
+    _, t = jax.jvp(lambda u, k, vs: _ref_eval(spec, u, k, vs, None), primals[:3], tangents[:3])
+    return out, t
+
+
+# --------------------------------------------------------------------- public
+def trial_step(spec: StepSpec, u0, v0, k, h, vs, thr, active) -> StepOut:
+    """One solver step of every lane from (u0, v0) with step h (lanes where ``active`` is
+    False may be skipped: their outputs are then unspecified)."""
+    if spec.backend == "ffi":
+        return _ffi_step(spec, u0, v0, k, h, vs, thr, active)
+    return _ref_step(spec, u0, v0, k, h, vs, thr, active)
+
+
+def evaluate(spec: StepSpec, u, k, vs, active) -> EvalOut:
+    """Velocity, criterion quantities, wall stress and energy of every lane at u."""
+    if spec.backend == "ffi":
+        return _ffi_eval(spec, u, k, vs, active)
+    return _ref_eval(spec, u, k, vs, active)
+
+
+def ensure_backend(backend: str) -> str:
+    b = _ffi.resolve_backend(backend)
+    return b

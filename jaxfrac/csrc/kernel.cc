@@ -1,0 +1,724 @@
+// jaxfrac CPU kernel: one trial time step of the spring lattice for a batch of samples.
+//
+// Layout (see jaxfrac/_lattice.py): arrays are batch-last, shape (P, C, n, B) with B a multiple
+// of 8. Eight consecutive samples ("lanes") form a group and are computed together in SIMD
+// registers: every vector operation below handles the same spring of eight samples, so there
+// is no masking, no gather and no scatter. Groups are spread over XLA's intra-op thread pool.
+//
+// Physics (eta = 1, l0 = 1): spring vector d = reference vector + (u_second - u_first),
+// g = k (1 - 1/|d|), force g d on the first endpoint and -g d on the second; wall columns move
+// at -/+ vs in x and, in y, with the mean force (free), not at all (clamped), or per particle
+// (compressible). Criterion quantity s: tension k(|d|-1) or signed energy. Wall stress: sum of
+// g |d_x| over the diagonals at a wall, divided by H0 = n - 1.
+//
+// Two handlers, each for float32 and float64:
+//   jaxfrac_step_*: trial step (RK4 or Euler) from (u0, v0 = velocity at u0) with step h per
+//     lane -> u1, v1, sigma, energy at u1, and the first threshold crossing (count, fraction
+//     of the step by linear interpolation of s, spring index; ties to the lowest index).
+//   jaxfrac_eval_*: velocity, s of every spring, sigma and energy at u.
+//
+// Compiled at first use by jaxfrac/_ffi.py with -O3 -march=native -ffp-contract=off (so that
+// the same expression always rounds the same way).
+
+#include <algorithm>
+#include <atomic>
+#include <cmath>
+#include <cstdint>
+#include <cstring>
+#include <memory>
+#include <thread>
+#include <vector>
+
+#ifndef JAXFRAC_NO_FFI
+#include "xla/ffi/api/ffi.h"
+namespace ffi = xla::ffi;
+#endif
+
+#if defined(__AVX512F__)
+#include <immintrin.h>
+#endif
+
+namespace {
+
+constexpr int L = 8;  // lanes per group
+
+template <class T>
+struct VecOf {
+  typedef T type __attribute__((vector_size(L * sizeof(T))));
+};
+template <class T>
+using V = typename VecOf<T>::type;
+
+// Unaligned vector access through a typed (not char) pointer, so that the compiler knows a
+// store of doubles cannot modify the integers and pointers that index the arrays.
+template <class T>
+struct UnalignedOf {
+  typedef T type __attribute__((vector_size(L * sizeof(T)), aligned(sizeof(T))));
+};
+template <class T>
+inline V<T> load(const T* p) {
+  return *reinterpret_cast<const typename UnalignedOf<T>::type*>(p);
+}
+template <class T>
+inline void store(T* p, V<T> v) {
+  *reinterpret_cast<typename UnalignedOf<T>::type*>(p) = v;
+}
+template <class T>
+inline V<T> splat(T x) {
+  V<T> v = {};
+  return v + x;
+}
+template <class W>
+inline W vabs(W x) {
+  return x < 0 ? -x : x;
+}
+template <class M>
+inline bool any_lane(M m) {
+  bool any = false;
+  for (int l = 0; l < L; l++) any |= m[l] != 0;
+  return any;
+}
+
+// Fused multiply-add a*b + c and c - a*b, where the hardware has them. Used explicitly (the
+// kernel is compiled with -ffp-contract=off), so a given expression always rounds the same way.
+inline V<double> fmadd(V<double> a, V<double> b, V<double> c) {
+#if defined(__AVX512F__)
+  return (V<double>)_mm512_fmadd_pd((__m512d)a, (__m512d)b, (__m512d)c);
+#else
+  return a * b + c;
+#endif
+}
+inline V<double> fnmadd(V<double> a, V<double> b, V<double> c) {
+#if defined(__AVX512F__)
+  return (V<double>)_mm512_fnmadd_pd((__m512d)a, (__m512d)b, (__m512d)c);
+#else
+  return c - a * b;
+#endif
+}
+inline V<float> fmadd(V<float> a, V<float> b, V<float> c) {
+#if defined(__AVX512F__) && defined(__AVX512VL__)
+  return (V<float>)_mm256_fmadd_ps((__m256)a, (__m256)b, (__m256)c);
+#else
+  return a * b + c;
+#endif
+}
+inline V<float> fnmadd(V<float> a, V<float> b, V<float> c) {
+#if defined(__AVX512F__) && defined(__AVX512VL__)
+  return (V<float>)_mm256_fnmadd_ps((__m256)a, (__m256)b, (__m256)c);
+#else
+  return c - a * b;
+#endif
+}
+
+// 1/sqrt(q) to full precision.
+inline V<double> inv_sqrt(V<double> q) {
+#if defined(__AVX512F__)
+  V<double> y = (V<double>)_mm512_rsqrt14_pd((__m512d)q);  // relative error < 2^-14
+  V<double> h = q * 0.5, c = {};
+  c += 1.5;
+  y = y * fnmadd(h, y * y, c);  // two Newton steps: error ~ 2^-55
+  y = y * fnmadd(h, y * y, c);
+  return y;
+#else
+  V<double> r;
+  for (int i = 0; i < L; i++) r[i] = 1.0 / std::sqrt(q[i]);
+  return r;
+#endif
+}
+inline V<float> inv_sqrt(V<float> q) {
+#if defined(__AVX512F__) && defined(__AVX512VL__)
+  V<float> y = (V<float>)_mm256_rsqrt14_ps((__m256)q);
+  V<float> h = q * 0.5f, c = {};
+  c += 1.5f;
+  y = y * fnmadd(h, y * y, c);
+  return y;
+#else
+  V<float> r;
+  for (int i = 0; i < L; i++) r[i] = 1.0f / std::sqrt(q[i]);
+  return r;
+#endif
+}
+
+// A (P, C, n, lanes) field seen from one group: element (p, c, j) at p*pstride + (c*n+j)*stride.
+template <class T>
+struct Field {
+  T* base;
+  int64_t stride;   // distance between consecutive (c, j) points
+  int64_t pstride;  // distance between planes
+  int n;
+  int wrap = 0;     // if > 0: a ring buffer of `wrap` columns (column c stored at c mod wrap)
+  T* col(int p, int c) const {
+    return base + p * pstride + int64_t(wrap ? c % wrap : c) * n * stride;
+  }
+  T* at(int p, int c, int j) const { return col(p, c) + j * stride; }
+};
+
+constexpr int RING = 4;
+
+// A compact (stride L) ring buffer of RING columns of a two-plane field.
+template <class T>
+struct Ring {
+  T* base;
+  int64_t pstride;
+  int n;
+  T* col(int p, int c) const { return base + p * pstride + int64_t(c % RING) * n * L; }
+  Field<const T> field() const { return Field<const T>{base, L, pstride, n, RING}; }
+};
+
+struct Geo {
+  int C, n;
+  double sx(int s) const { return ((s & 1) ? 1.0 : -1.0) * 0.86602540378443864676; }
+  int odd(int s) const { return (s & 1) ? s : s + 1; }
+  int even(int s) const { return (s & 1) ? s + 1 : s; }
+};
+
+enum Walls { FREE = 0, CLAMPED = 1, COMPRESSIBLE = 2 };
+enum Criterion { FORCE = 0, ENERGY = 1 };
+enum Solver { EULER = 0, RK4 = 1 };
+
+// Spring vector of grid spring (f, c, j) at displacements u. The main sweep below writes the
+// same expressions inline; both must stay identical so that s0 recomputed here for a crossing
+// spring equals, bit for bit, the s the previous step's sweep saw.
+template <class T>
+inline void spring_vector(const Geo& G, const Field<const T>& u, int f, int c, int j, V<T>& dx,
+                          V<T>& dy) {
+  if (f == 0) {
+    dx = load(u.at(0, c, j + 1)) - load(u.at(0, c, j));
+    dy = T(1) + (load(u.at(1, c, j + 1)) - load(u.at(1, c, j)));
+  } else {
+    int o = G.odd(c), e = G.even(c), je = (f == 1) ? j : j + 1;
+    dx = (T(G.sx(c)) + load(u.at(0, e, je))) - load(u.at(0, o, j));
+    dy = (T(f == 1 ? -0.5 : 0.5) + load(u.at(1, e, je))) - load(u.at(1, o, j));
+  }
+}
+
+template <class W>
+inline W quantity(W len, W k, int criterion) {
+  W stretch = len - 1;
+  W t = k * stretch;
+  return criterion == FORCE ? t : W(t * 0.5) * vabs(stretch);
+}
+
+template <class T>
+inline V<T> spring_quantity(const Geo& G, const Field<const T>& u, const Field<const T>& k, int f,
+                            int c, int j, int criterion) {
+  V<T> dx, dy;
+  spring_vector(G, u, f, c, j, dx, dy);
+  V<T> q = fmadd(dx, dx, dy * dy);
+  V<T> r = inv_sqrt(q);
+  return quantity(q * r, load(k.at(f, c, j)), criterion);
+}
+
+template <class T>
+struct Crossing {
+  int count[L];
+  T frac[L];
+  int64_t arg[L];
+  void reset() {
+    for (int i = 0; i < L; i++) count[i] = 0, frac[i] = T(2), arg[i] = -1;
+  }
+};
+
+template <class T>
+struct Full {  // inputs and results of a full sweep, besides the velocity
+  int criterion = FORCE;
+  const Field<const T>* u0 = nullptr;  // if set: detect crossings of thr relative to u0
+  V<T> thr = {};
+  Crossing<T>* cross = nullptr;
+  const Field<T>* s_out = nullptr;  // if set: store s of every spring
+  V<T> sig_l = {}, sig_r = {}, energy = {};
+};
+
+template <class T>
+std::vector<T>& scratch(size_t size) {
+  thread_local std::vector<T> buf;
+  if (buf.size() < size) buf.resize(size);
+  return buf;
+}
+
+// A sweep over the lattice at positions `pos`, advanced one column at a time so that several
+// sweeps (the stages of a Runge-Kutta step) can run as a wavefront over a few hot columns.
+// Forces accumulate in a two-column rolling buffer (parity-indexed: the strip between columns
+// c-1 and c touches exactly those two). advance(c), c = 0..C-1: prep(c) (before column c is
+// first read), the vertical springs of column c, then the strip left of it; that completes
+// column c-1: the wall constraint is applied and fin(c-1, Fx, Fy) receives its velocities
+// (after which nothing in this sweep reads pos's column c-1 again). advance(C) completes the
+// last column. With FULL: criterion quantities, wall stress, energy, threshold crossings.
+template <class T, bool FULL, class Prep, class Fin>
+struct Sweep {
+  const Geo& G;
+  const Field<const T>& pos;
+  const Field<const T>& k;
+  V<T> vs;
+  int walls;
+  Full<T>* full;
+  V<T>* F;  // 4 n vectors: [parity][component][row]
+  Prep& prep;
+  Fin& fin;
+  V<T> sig_l = {}, sig_r = {}, energy = {};
+
+  V<T>* col(int c, int comp) const { return F + size_t((c & 1) * 2 + comp) * G.n; }
+
+  // Force of a spring with vector (dx, dy) on its first endpoint; with FULL, also its s, and
+  // its energy added to e (a local of the caller: a member would be reloaded after every
+  // store to the force buffer, which has the same type).
+  V<T> spring(int f, int c, int j, V<T> dx, V<T> dy, V<T> kk, V<T>& fx, V<T>& fy, V<T>& e,
+              int criterion, T* s_out) {
+    V<T> q = fmadd(dx, dx, dy * dy);
+    V<T> r = inv_sqrt(q);
+    V<T> g = fnmadd(kk, r, kk);  // tension / length = k (1 - 1/l)
+    fx = g * dx;
+    fy = g * dy;
+    if constexpr (FULL) {
+      V<T> len = q * r;
+      V<T> stretch = len - T(1);
+      e += T(0.5) * (kk * stretch) * stretch;
+      V<T> s = quantity(len, kk, criterion);
+      if (s_out) store(s_out + f * full->s_out->pstride + (int64_t(c) * G.n + j) * full->s_out->stride, s);
+      return s;
+    }
+    return V<T>{};
+  }
+  T* s_base() const { return FULL && full->s_out ? full->s_out->base : nullptr; }
+  int crit() const { return FULL ? full->criterion : FORCE; }
+
+  // A row had a lane above threshold: find its springs and interpolate their crossing times.
+  void check_row(int f, int c, int jmax) {
+    Crossing<T>& X = *full->cross;
+    for (int j = 0; j < jmax; j++) {
+      V<T> s1 = spring_quantity(G, pos, k, f, c, j, full->criterion);
+      V<T> s0 = spring_quantity(G, *full->u0, k, f, c, j, full->criterion);
+      int64_t p = (int64_t(f) * G.C + c) * G.n + j;
+      for (int l = 0; l < L; l++) {
+        if (!(s1[l] > full->thr[l])) continue;
+        T fr = (full->thr[l] - s0[l]) / (s1[l] - s0[l]);
+        fr = std::min(std::max(fr, T(0)), T(1));
+        X.count[l]++;
+        if (fr < X.frac[l] || (fr == X.frac[l] && p < X.arg[l])) X.frac[l] = fr, X.arg[l] = p;
+      }
+    }
+  }
+
+  bool detect() const { return FULL && full->u0 != nullptr; }
+
+  void verticals(int c) {
+    const int n = G.n, nc = n - (c & 1);
+    const int64_t ps = pos.stride, ks = k.stride;
+    const T *px = pos.col(0, c), *py = pos.col(1, c), *kc = k.col(0, c);
+    V<T>*Fx = col(c, 0), *Fy = col(c, 1);
+    const V<T> zero = {}, thr = FULL && full->u0 ? full->thr : zero;
+    V<T> prevx = zero, prevy = zero, e = zero;
+    const int criterion = crit();
+    T* so = s_base();
+    auto over = zero < zero;
+    for (int j = 0; j < nc - 1; j++) {
+      V<T> dx = load(px + (j + 1) * ps) - load(px + j * ps);
+      V<T> dy = T(1) + (load(py + (j + 1) * ps) - load(py + j * ps));
+      V<T> fx, fy;
+      V<T> s = spring(0, c, j, dx, dy, load(kc + j * ks), fx, fy, e, criterion, so);
+      if (detect()) over |= s > thr;
+      Fx[j] = fx - prevx, Fy[j] = fy - prevy;
+      prevx = fx, prevy = fy;
+    }
+    Fx[nc - 1] = zero - prevx, Fy[nc - 1] = zero - prevy;
+    if (nc < n) Fx[n - 1] = zero, Fy[n - 1] = zero;  // ghost row
+    energy += e;
+    if (detect() && any_lane(over)) check_row(0, c, nc - 1);
+  }
+
+  void strip(int s) {
+    const int n = G.n, o = G.odd(s), e = G.even(s);
+    const int64_t ps = pos.stride, ks = k.stride;
+    const T sx = T(G.sx(s));
+    const T *ox = pos.col(0, o), *oy = pos.col(1, o), *ex = pos.col(0, e), *ey = pos.col(1, e);
+    const T *klo = k.col(1, s), *kup = k.col(2, s);
+    V<T>*Fox = col(o, 0), *Foy = col(o, 1), *Fex = col(e, 0), *Fey = col(e, 1);
+    const V<T> zero = {}, thr = FULL && full->u0 ? full->thr : zero;
+    V<T> upx = zero, upy = zero;  // upper-diagonal force of the previous row, due at (e, j)
+    V<T> wall = zero, en = zero;
+    const int criterion = crit();
+    T* so = s_base();
+    auto over_lo = zero < zero, over_up = zero < zero;
+    for (int j = 0; j < n - 1; j++) {
+      V<T> oxj = load(ox + j * ps), oyj = load(oy + j * ps);
+      V<T> dxl = (sx + load(ex + j * ps)) - oxj, dyl = (T(-0.5) + load(ey + j * ps)) - oyj;
+      V<T> dxu = (sx + load(ex + (j + 1) * ps)) - oxj, dyu = (T(0.5) + load(ey + (j + 1) * ps)) - oyj;
+      V<T> flx, fly, fux, fuy;
+      V<T> s_lo = spring(1, s, j, dxl, dyl, load(klo + j * ks), flx, fly, en, criterion, so);
+      V<T> s_up = spring(2, s, j, dxu, dyu, load(kup + j * ks), fux, fuy, en, criterion, so);
+      if (detect()) over_lo |= s_lo > thr, over_up |= s_up > thr;
+      if (FULL && (s == 0 || s == G.C - 2)) {
+        // g |dx| = (g dx) sign(dx): the horizontal component of the tension (signed).
+        wall += (dxl < 0 ? -flx : flx) + (dxu < 0 ? -fux : fux);
+      }
+      Fox[j] += flx + fux, Foy[j] += fly + fuy;
+      Fex[j] -= flx + upx, Fey[j] -= fly + upy;
+      upx = fux, upy = fuy;
+    }
+    Fex[n - 1] -= upx, Fey[n - 1] -= upy;
+    energy += en;
+    if (s == 0) sig_l += wall;
+    if (s == G.C - 2) sig_r += wall;
+    if (detect() && any_lane(over_lo)) check_row(1, s, n - 1);
+    if (detect() && any_lane(over_up)) check_row(2, s, n - 1);
+  }
+
+  void finalize(int c) {
+    V<T>*Fx = col(c, 0), *Fy = col(c, 1);
+    if (c == 0 || c == G.C - 1) {
+      const int nc = G.n - (c & 1);
+      const V<T> zero = {};
+      V<T> vx = (c == 0 ? T(-1) : T(1)) * vs;
+      V<T> mean = zero;
+      if (walls == FREE) {
+        for (int j = 0; j < nc; j++) mean += Fy[j];
+        mean = mean / T(nc);
+      }
+      for (int j = 0; j < nc; j++) {
+        Fx[j] = vx;
+        if (walls == FREE) Fy[j] = mean;
+        if (walls == CLAMPED) Fy[j] = zero;
+      }
+    }
+    fin(c, Fx, Fy);
+  }
+
+  void advance(int c) {
+    if (c < G.C) {
+      prep(c);
+      verticals(c);
+      if (c > 0) strip(c - 1), finalize(c - 1);
+    } else {
+      finalize(G.C - 1);
+      if constexpr (FULL) {
+        full->sig_l = sig_l / T(G.n - 1);
+        full->sig_r = sig_r / T(G.n - 1);
+        full->energy = energy;
+      }
+    }
+  }
+};
+
+template <class T, bool FULL, class Prep, class Fin>
+Sweep<T, FULL, Prep, Fin> make_sweep(const Geo& G, const Field<const T>& pos, const Field<const T>& k,
+                                     V<T> vs, int walls, Full<T>* full, V<T>* F, Prep& prep, Fin& fin) {
+  return Sweep<T, FULL, Prep, Fin>{G, pos, k, vs, walls, full, F, prep, fin};
+}
+
+// Rolling force buffers for `sweeps` concurrent sweeps (C++17 aligned allocation).
+template <class T>
+V<T>* rolling(int sweeps, int n) {
+  thread_local std::vector<V<T>> rb;
+  if (rb.size() < size_t(4) * n * sweeps) rb.resize(size_t(4) * n * sweeps);
+  return rb.data();
+}
+
+template <class T>
+struct GroupOut {  // per-lane results of one group
+  V<T> sig_l = {}, sig_r = {}, energy = {};
+  Crossing<T> cross;
+  bool nonfinite[L] = {};
+};
+
+// One trial step of one group: (u0, v0) -> (u1, v1) and everything measured at u1.
+//   RK4: ys2 = u0 + h/2 k1, ys3 = u0 + h/2 k2, ys4 = u0 + h k3,
+//        inc = h/6 k1 + h/3 k2 + h/3 k3 + h/6 k4 (accumulated in that order), u1 = u0 + inc.
+//   Euler: u1 = u0 + h k1.
+// The stages run as a wavefront: at time tau, stage 2 advances column tau, stage 3 column
+// tau-1, stage 4 tau-2 and the final evaluation at u1 tau-3 (each needs its input one column
+// ahead of what it finalizes), so only a handful of columns are in cache at any time.
+template <class T>
+void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0,
+                const Field<const T>& k, const Field<T>& u1, const Field<T>& v1, V<T> h, V<T> vs,
+                V<T> thr, int solver, int walls, int criterion, GroupOut<T>& out) {
+  const int C = G.C, n = G.n;
+  auto flag = V<T>{} < V<T>{};
+  const V<T> half = h * T(0.5), third = h / T(3), sixth = h / T(6);
+  // Stage positions and the increment live for at most four consecutive columns of the
+  // wavefront: ring buffers of four columns (Ring::col wraps c mod 4) keep them in L1/L2.
+  const int64_t rplane = int64_t(RING) * n * L;
+  std::vector<T>& buf = scratch<T>(8 * rplane);
+  Ring<T> ys2{buf.data(), rplane, n}, ys3{buf.data() + 2 * rplane, rplane, n};
+  Ring<T> ys4{buf.data() + 4 * rplane, rplane, n}, inc{buf.data() + 6 * rplane, rplane, n};
+  Field<const T> c2 = ys2.field(), c3 = ys3.field(), c4 = ys4.field();
+  V<T>* F = rolling<T>(4, n);
+  const int64_t s0 = u0.stride;
+
+  auto none = [](int) {};
+  auto prep2 = [&](int c) {  // ys2 = u0 + h/2 k1, inc = h/6 k1
+    for (int p = 0; p < 2; p++) {
+      const T *a = u0.col(p, c), *b = v0.col(p, c);
+      T *y = ys2.col(p, c), *w = inc.col(p, c);
+      for (int j = 0; j < n; j++) {
+        V<T> kk = load(b + j * v0.stride);
+        store(y + j * L, load(a + j * s0) + half * kk);
+        store(w + j * L, sixth * kk);
+      }
+    }
+  };
+  auto stage_fin = [&](const Ring<T>* next, V<T> step, V<T> weight) {
+    return [&, next, step, weight](int c, V<T>* Fx, V<T>* Fy) {
+      V<T>* Fp[2] = {Fx, Fy};
+      for (int p = 0; p < 2; p++) {
+        const T* a = u0.col(p, c);
+        T* w = inc.col(p, c);
+        T* y = next ? next->col(p, c) : nullptr;
+        for (int j = 0; j < n; j++) {
+          V<T> kk = Fp[p][j];
+          store(w + j * L, load(w + j * L) + weight * kk);
+          if (next) store(y + j * L, load(a + j * s0) + step * kk);
+        }
+      }
+    };
+  };
+  auto fin2 = stage_fin(&ys3, half, third);
+  auto fin3 = stage_fin(&ys4, h, third);
+  auto fin4 = stage_fin(nullptr, h, sixth);
+  auto prep5 = [&](int c) {  // u1 = u0 + inc (RK4) or u0 + h v0 (Euler)
+    for (int p = 0; p < 2; p++) {
+      const T* a = u0.col(p, c);
+      const T* w = solver == RK4 ? inc.col(p, c) : v0.col(p, c);
+      const int64_t ws = solver == RK4 ? L : v0.stride;
+      T* y = u1.col(p, c);
+      for (int j = 0; j < n; j++) {
+        V<T> d = load(w + j * ws);
+        V<T> x = load(a + j * s0) + (solver == RK4 ? d : h * d);
+        flag |= (vabs(x) > T(1e30)) | (x != x);
+        store(y + j * u1.stride, x);
+      }
+    }
+  };
+  auto fin5 = [&](int c, V<T>* Fx, V<T>* Fy) {
+    T *px = v1.col(0, c), *py = v1.col(1, c);
+    for (int j = 0; j < n; j++) store(px + j * v1.stride, Fx[j]), store(py + j * v1.stride, Fy[j]);
+  };
+  out.cross.reset();
+  Full<T> full;
+  full.criterion = criterion, full.u0 = &u0, full.thr = thr, full.cross = &out.cross;
+  Field<const T> u1c{u1.base, u1.stride, u1.pstride, n};
+  auto s5 = make_sweep<T, true>(G, u1c, k, vs, walls, &full, F + 12 * n, prep5, fin5);
+  if (solver == RK4) {
+    auto s2 = make_sweep<T, false>(G, c2, k, vs, walls, nullptr, F, prep2, fin2);
+    auto s3 = make_sweep<T, false>(G, c3, k, vs, walls, nullptr, F + 4 * n, none, fin3);
+    auto s4 = make_sweep<T, false>(G, c4, k, vs, walls, nullptr, F + 8 * n, none, fin4);
+    for (int tau = 0; tau <= C + 3; tau++) {
+      if (tau <= C) s2.advance(tau);
+      if (tau >= 1 && tau - 1 <= C) s3.advance(tau - 1);
+      if (tau >= 2 && tau - 2 <= C) s4.advance(tau - 2);
+      if (tau >= 3) s5.advance(tau - 3);
+    }
+  } else {
+    for (int c = 0; c <= C; c++) s5.advance(c);
+  }
+  out.sig_l = full.sig_l, out.sig_r = full.sig_r, out.energy = full.energy;
+  for (int l = 0; l < L; l++) out.nonfinite[l] = flag[l] != 0;
+}
+
+// Full evaluation of one group: velocity, s of every spring (unused entries 0), stress, energy.
+template <class T>
+void eval_group(const Geo& G, const Field<const T>& u, const Field<const T>& k, const Field<T>& v,
+                const Field<T>& s, V<T> vs, int walls, int criterion, GroupOut<T>& out) {
+  for (int p = 0; p < 3; p++)
+    for (int c = 0; c < G.C; c++)
+      for (int j = 0; j < G.n; j++) store(s.at(p, c, j), V<T>{});
+  Full<T> full;
+  full.criterion = criterion, full.s_out = &s;
+  auto none = [](int) {};
+  auto write_v = [&](int c, V<T>* Fx, V<T>* Fy) {
+    for (int j = 0; j < G.n; j++) store(v.at(0, c, j), Fx[j]), store(v.at(1, c, j), Fy[j]);
+  };
+  auto sw = make_sweep<T, true>(G, u, k, vs, walls, &full, rolling<T>(1, G.n), none, write_v);
+  for (int c = 0; c <= G.C; c++) sw.advance(c);
+  out.sig_l = full.sig_l, out.sig_r = full.sig_r, out.energy = full.energy;
+}
+
+template <class T>
+struct Dims {
+  int C, n;
+  int64_t B;
+  int groups;
+};
+
+template <class P, class T>
+Field<P> batch_field(P* p, const Dims<T>& d, int g) {
+  return Field<P>{p + int64_t(g) * L, d.B, int64_t(d.C) * d.n * d.B, d.n};
+}
+
+template <class T>
+void copy_group(const Field<const T>& src, const Field<T>& dst, int planes, const Geo& G) {
+  for (int p = 0; p < planes; p++)
+    for (int c = 0; c < G.C; c++)
+      for (int j = 0; j < G.n; j++) store(dst.at(p, c, j), load(src.at(p, c, j)));
+}
+
+inline bool group_active(const int32_t* active, int g) {
+  for (int l = 0; l < L; l++)
+    if (active[g * L + l]) return true;
+  return false;
+}
+
+#ifndef JAXFRAC_NO_FFI
+// Run body(g) for g in [0, G) on the intra-op thread pool (and this thread).
+template <class F>
+void parallel_groups(ffi::ThreadPool& pool, int groups, F body) {
+  struct Shared {
+    std::atomic<int> next{0};
+    std::atomic<int> done{0};
+  };
+  auto sh = std::make_shared<Shared>();
+  auto work = [sh, groups, &body]() {
+    for (int g; (g = sh->next.fetch_add(1)) < groups;) {
+      body(g);
+      sh->done.fetch_add(1);
+    }
+  };
+  int helpers = std::min<int64_t>(pool.num_threads(), groups) - 1;
+  for (int t = 0; t < helpers; t++) {
+    // A helper that starts after all groups are taken only touches the shared counters.
+    pool.Schedule([sh, groups, work]() {
+      if (sh->next.load() < groups) work();
+    });
+  }
+  work();
+  while (sh->done.load() < groups) std::this_thread::yield();
+}
+
+#endif
+
+#ifndef JAXFRAC_NO_FFI
+template <ffi::DataType DT>
+ffi::Error Step(ffi::ThreadPool pool, ffi::Buffer<DT> u0b, ffi::Buffer<DT> v0b, ffi::Buffer<DT> kb,
+                ffi::Buffer<DT> hb, ffi::Buffer<DT> vsb, ffi::Buffer<DT> thrb,
+                ffi::Buffer<ffi::S32> activeb, int64_t solver, int64_t walls, int64_t criterion,
+                ffi::ResultBuffer<DT> u1b, ffi::ResultBuffer<DT> v1b, ffi::ResultBuffer<DT> sigb,
+                ffi::ResultBuffer<DT> energyb, ffi::ResultBuffer<ffi::S32> ncrossb,
+                ffi::ResultBuffer<DT> fracb, ffi::ResultBuffer<ffi::S32> argb,
+                ffi::ResultBuffer<ffi::S32> flagsb) {
+  using T = ffi::NativeType<DT>;
+  auto dims = u0b.dimensions();
+  if (dims.size() != 4 || dims[0] != 2 || dims[3] % L != 0)
+    return ffi::Error::InvalidArgument("jaxfrac_step: u0 must have shape (2, C, n, 8*G)");
+  Dims<T> d{int(dims[1]), int(dims[2]), dims[3], int(dims[3] / L)};
+  Geo G{d.C, d.n};
+  const T *u0p = u0b.typed_data(), *v0p = v0b.typed_data(), *kp = kb.typed_data();
+  const T *hp = hb.typed_data(), *vsp = vsb.typed_data(), *thrp = thrb.typed_data();
+  const int32_t* active = activeb.typed_data();
+  T *u1p = u1b->typed_data(), *v1p = v1b->typed_data(), *sigp = sigb->typed_data();
+  T *energyp = energyb->typed_data(), *fracp = fracb->typed_data();
+  int32_t *ncrossp = ncrossb->typed_data(), *argp = argb->typed_data(), *flagsp = flagsb->typed_data();
+  const int64_t kpstride = int64_t(d.C) * d.n * d.B;
+
+  parallel_groups(pool, d.groups, [&](int g) {
+    Field<const T> u0 = batch_field(u0p, d, g), v0 = batch_field(v0p, d, g);
+    Field<const T> k{kp + int64_t(g) * L, d.B, kpstride, d.n};
+    Field<T> u1 = batch_field(u1p, d, g), v1 = batch_field(v1p, d, g);
+    GroupOut<T> out;
+    bool act = group_active(active, g);
+    if (act) {
+      step_group<T>(G, u0, v0, k, u1, v1, load(hp + g * L), load(vsp + g * L), load(thrp + g * L),
+                    int(solver), int(walls), int(criterion), out);
+    } else {  // nobody reads these lanes: pass the state through
+      copy_group<T>(u0, u1, 2, G);
+      copy_group<T>(v0, v1, 2, G);
+    }
+    for (int l = 0; l < L; l++) {
+      int b = g * L + l;
+      sigp[b] = act ? out.sig_l[l] : T(0);
+      sigp[d.B + b] = act ? out.sig_r[l] : T(0);
+      energyp[b] = act ? out.energy[l] : T(0);
+      ncrossp[b] = act ? out.cross.count[l] : 0;
+      fracp[b] = act && out.cross.count[l] ? out.cross.frac[l] : T(1);
+      argp[b] = act ? int32_t(out.cross.arg[l]) : -1;
+      flagsp[b] = act && out.nonfinite[l] ? 1 : 0;
+    }
+  });
+  return ffi::Error::Success();
+}
+
+template <ffi::DataType DT>
+ffi::Error Eval(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> kb, ffi::Buffer<DT> vsb,
+                ffi::Buffer<ffi::S32> activeb, int64_t walls, int64_t criterion,
+                ffi::ResultBuffer<DT> vb, ffi::ResultBuffer<DT> sb, ffi::ResultBuffer<DT> sigb,
+                ffi::ResultBuffer<DT> energyb) {
+  using T = ffi::NativeType<DT>;
+  auto dims = ub.dimensions();
+  if (dims.size() != 4 || dims[0] != 2 || dims[3] % L != 0)
+    return ffi::Error::InvalidArgument("jaxfrac_eval: u must have shape (2, C, n, 8*G)");
+  Dims<T> d{int(dims[1]), int(dims[2]), dims[3], int(dims[3] / L)};
+  Geo G{d.C, d.n};
+  const T *up = ub.typed_data(), *kp = kb.typed_data(), *vsp = vsb.typed_data();
+  const int32_t* active = activeb.typed_data();
+  T *vp = vb->typed_data(), *sp = sb->typed_data(), *sigp = sigb->typed_data();
+  T* energyp = energyb->typed_data();
+  const int64_t spstride = int64_t(d.C) * d.n * d.B;
+  parallel_groups(pool, d.groups, [&](int g) {
+    Field<const T> u = batch_field(up, d, g);
+    Field<const T> k{kp + int64_t(g) * L, d.B, spstride, d.n};
+    Field<T> v = batch_field(vp, d, g);
+    Field<T> s{sp + int64_t(g) * L, d.B, spstride, d.n};
+    GroupOut<T> out{};
+    bool act = group_active(active, g);
+    if (act) {
+      eval_group<T>(G, u, k, v, s, load(vsp + g * L), int(walls), int(criterion), out);
+    } else {
+      copy_group<T>(k, s, 3, G);  // placeholders nobody reads
+      copy_group<T>(u, v, 2, G);
+    }
+    for (int l = 0; l < L; l++) {
+      int b = g * L + l;
+      sigp[b] = act ? out.sig_l[l] : T(0);
+      sigp[d.B + b] = act ? out.sig_r[l] : T(0);
+      energyp[b] = act ? out.energy[l] : T(0);
+    }
+  });
+  return ffi::Error::Success();
+}
+
+#endif
+
+}  // namespace
+
+#ifndef JAXFRAC_NO_FFI
+#define JAXFRAC_STEP(NAME, DT)                                                         \
+  XLA_FFI_DEFINE_HANDLER_SYMBOL(NAME, Step<DT>,                                        \
+                                ffi::Ffi::Bind()                                       \
+                                    .Ctx<ffi::ThreadPool>()                            \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<ffi::S32>>()                      \
+                                    .Attr<int64_t>("solver")                           \
+                                    .Attr<int64_t>("walls")                            \
+                                    .Attr<int64_t>("criterion")                        \
+                                    .Ret<ffi::Buffer<DT>>()                            \
+                                    .Ret<ffi::Buffer<DT>>()                            \
+                                    .Ret<ffi::Buffer<DT>>()                            \
+                                    .Ret<ffi::Buffer<DT>>()                            \
+                                    .Ret<ffi::Buffer<ffi::S32>>()                      \
+                                    .Ret<ffi::Buffer<DT>>()                            \
+                                    .Ret<ffi::Buffer<ffi::S32>>()                      \
+                                    .Ret<ffi::Buffer<ffi::S32>>());
+
+#define JAXFRAC_EVAL(NAME, DT)                                                         \
+  XLA_FFI_DEFINE_HANDLER_SYMBOL(NAME, Eval<DT>,                                        \
+                                ffi::Ffi::Bind()                                       \
+                                    .Ctx<ffi::ThreadPool>()                            \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<ffi::S32>>()                      \
+                                    .Attr<int64_t>("walls")                            \
+                                    .Attr<int64_t>("criterion")                        \
+                                    .Ret<ffi::Buffer<DT>>()                            \
+                                    .Ret<ffi::Buffer<DT>>()                            \
+                                    .Ret<ffi::Buffer<DT>>()                            \
+                                    .Ret<ffi::Buffer<DT>>());
+
+JAXFRAC_STEP(jaxfrac_step_f64, ffi::F64)
+JAXFRAC_STEP(jaxfrac_step_f32, ffi::F32)
+JAXFRAC_EVAL(jaxfrac_eval_f64, ffi::F64)
+JAXFRAC_EVAL(jaxfrac_eval_f32, ffi::F32)
+#endif
