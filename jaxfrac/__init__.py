@@ -1,0 +1,37 @@
+"""jaxfrac: fracture of disordered spring lattices in JAX (Urabe & Takesue's model).
+
+Importing jaxfrac changes no global JAX setting. Results are float64 by default, which needs
+64-bit JAX enabled explicitly::
+
+    import jaxfrac as jf
+    jf.enable_x64()
+"""
+
+from __future__ import annotations
+
+__version__ = "0.1.0"
+
+import jax as _jax
+
+from ._disorder import draw_soft, spring_constants
+from ._emt import emt_k_star, emt_youngs_modulus
+from ._errors import BufferOverflowError, InputError, JaxfracError, StabilityError
+from ._integrators import RK4, Euler, Solver
+from ._lattice import Lattice
+from ._options import Options, stability_bound
+from ._results import Result
+from ._run import simulate, simulate_batch
+from ._simulate import STATUS_NAMES
+
+
+def enable_x64(enable: bool = True) -> None:
+    """Switch JAX to 64-bit floats (needed for jaxfrac's default float64 results)."""
+    _jax.config.update("jax_enable_x64", enable)
+
+
+__all__ = [
+    "Lattice", "draw_soft", "spring_constants", "simulate", "simulate_batch", "Result",
+    "Options", "RK4", "Euler", "Solver", "stability_bound", "emt_k_star", "emt_youngs_modulus",
+    "enable_x64", "STATUS_NAMES", "JaxfracError", "InputError", "StabilityError",
+    "BufferOverflowError", "__version__",
+]

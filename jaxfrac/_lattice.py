@@ -288,12 +288,12 @@ class Lattice:
 
     def grid_to_springs(self, grid):
         """(..., 3, C, n) grid -> (..., N_s) canonical order (works on NumPy and JAX arrays)."""
-        flat = grid.reshape(grid.shape[:-3] + (-1,))
+        flat = grid.reshape(grid.shape[:-3] + (3 * self.cols * self.rows,))
         return flat[..., self.spring_grid_index]
 
     def grid_to_particles(self, grid):
         """(..., 2, C, n) grid positions -> (..., N, 2) canonical particle order."""
-        flat = grid.reshape(grid.shape[:-2] + (-1,))[..., self.particle_grid_index]
+        flat = grid.reshape(grid.shape[:-2] + (self.cols * self.rows,))[..., self.particle_grid_index]
         return np.moveaxis(flat, -2, -1) if isinstance(flat, np.ndarray) else flat.swapaxes(-1, -2)
 
     def particles_to_grid(self, xy):

@@ -1,0 +1,215 @@
+"""Scheduled ensembles: many samples through a fixed set of lanes, refilled as they finish.
+
+The lane state is advanced in chunks by the jitted loop of :mod:`jaxfrac._simulate`. Between
+chunks the host
+
+* collects the results of lanes that finished and refills them with pending samples, so that
+  the batch never waits for its slowest sample while work is left;
+* once nothing is pending, packs the running lanes into as few 8-lane groups as possible (the
+  C kernel skips groups without a running lane), so the tail costs what the running samples
+  cost;
+* reports progress (samples done, strain reached, springs cut, time left).
+
+Samples are independent: every sample's result is the same (to the bit, on a given backend)
+as when it runs alone.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import sys
+import time
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import _options
+from ._lattice import Lattice
+from ._results import Result, lanes_to_result
+from ._run import _grid_lanes, check_result
+from ._simulate import RUNNING, IDLE, LaneParams, LaneState, Recording, RunSpec, init_lanes, run_lanes, strain
+
+
+@functools.partial(jax.jit, static_argnums=(0,))
+def _init(spec: RunSpec, rec: Recording, par: LaneParams, k_grid, active):
+    return init_lanes(spec, rec, par, k_grid, active)
+
+
+@functools.partial(jax.jit, static_argnums=(0,), donate_argnums=(3,))
+def _advance(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState, max_steps, stop_on_finish):
+    return run_lanes(spec, rec, par, st, max_steps, stop_on_finish)
+
+
+@jax.jit
+def _merge(mask, new, old):
+    return jax.tree.map(lambda a, b: jnp.where(mask, a, b), new, old)
+
+
+@jax.jit
+def _permute(tree, perm):
+    return jax.tree.map(lambda x: jnp.take(x, perm, axis=-1), tree)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 4))
+def _gather(spec: RunSpec, st: LaneState, par: LaneParams, k_grid, lanes: tuple):
+    return lanes_to_result(spec, st, par, k_grid, np.asarray(lanes))
+
+
+class Progress:
+    """A one-line progress display on stderr (or any callable taking the info dict)."""
+
+    def __init__(self, total: int, stream=sys.stderr):
+        self.total, self.stream, self.t0 = total, stream, time.perf_counter()
+        self.last = 0.0
+
+    def __call__(self, info: dict) -> None:
+        now = time.perf_counter()
+        if now - self.last < 0.5 and info["done"] < self.total:
+            return
+        self.last = now
+        el = now - self.t0
+        eta = "?"
+        if info["done"] > 0:
+            eta = f"{el / info['done'] * (self.total - info['done']):.0f}s"
+        self.stream.write(
+            f"\r  samples {info['done']}/{self.total} | running {info['running']} | "
+            f"strain {info['eps_min']:.4f}-{info['eps_max']:.4f} | cut {info['n_cut']} | "
+            f"{el:.0f}s elapsed, ~{eta} left   ")
+        if info["done"] == self.total:
+            self.stream.write("\n")
+        self.stream.flush()
+
+
+class EnsembleInterrupted(KeyboardInterrupt):
+    """Raised when an ensemble is interrupted; ``done`` holds the finished samples' Result
+    (or None) and ``indices`` their sample indices."""
+
+    def __init__(self, done, indices):
+        super().__init__(f"interrupted after {len(indices)} finished samples")
+        self.done, self.indices = done, indices
+
+
+def _param_array(x, S, name):
+    a = np.broadcast_to(np.asarray(x, float), (S,)).copy()
+    if np.any(~np.isfinite(a)) or np.any(a <= 0):
+        raise _options.InputError(f"{name} must be positive and finite")
+    return a
+
+
+def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
+                 dt=None, vs=None, threshold=None, progress: bool | Callable = False,
+                 chunk_seconds: float = 1.0, check: bool = True, **options) -> Result:
+    """Run every sample of ``k_springs`` (samples, n_springs) to completion, load-balanced.
+
+    ``dt``, ``vs``, ``threshold`` may be per-sample arrays (else the options' scalars), so one
+    call can mix (r, k) points with different time steps. ``lanes``: batch width (rounded to a
+    multiple of 8 on the C kernel). ``progress``: True for a progress line on stderr, or a
+    callable receiving a dict (done, running, eps_min, eps_max, n_cut, elapsed).
+    Returns a :class:`Result` with one entry per sample, in input order.
+    """
+    lattice = lattice or Lattice()
+    opts = _options.make_options(**options)
+    solver, backend = _options.validate(opts)
+    dtype = _options.resolve_dtype(opts.dtype)
+    k_all = np.asarray(k_springs, float)
+    k_max = _options.check_k(k_all, lattice, batched=True)
+    S = k_all.shape[0]
+    dts = _param_array(opts.dt if dt is None else dt, S, "dt")
+    vss = _param_array(opts.vs if vs is None else vs, S, "vs")
+    thrs = _param_array(opts.threshold_value if threshold is None else threshold, S, "threshold")
+    if opts.check_stability:
+        for i in range(S):
+            _options.check_stability(_options.make_options(**{**options, "dt": float(dts[i])}), solver,
+                                     float(k_all[i].max()))
+    spec, rec = _options.build(opts, lattice, solver, backend)
+    B = _options.lanes_for(min(S, lanes), backend) if backend == "ffi" else max(1, min(S, lanes))
+
+    lane_sample = -np.ones(B, int)
+    queue = list(range(S))
+    results: list[Result | None] = [None] * S
+    k_lanes = np.zeros((B, lattice.n_springs))
+    p_lanes = np.zeros((4, B))
+    p_lanes[:] = [[opts.dt], [opts.vs], [opts.threshold_value], [opts.max_strain]]
+
+    def to_params():
+        return LaneParams(*(jnp.asarray(p_lanes[i], dtype) for i in range(4)))
+
+    def assign(lanes_to_fill):
+        for lane in lanes_to_fill:
+            i = queue.pop(0)
+            lane_sample[lane] = i
+            k_lanes[lane] = k_all[i]
+            p_lanes[:, lane] = [dts[i], vss[i], thrs[i], opts.max_strain]
+
+    first = list(range(min(B, S)))
+    assign(first)
+    kg = _grid_lanes(lattice, k_lanes, B, dtype)
+    par = to_params()
+    st = _init(spec, rec, par, kg, jnp.asarray(lane_sample >= 0))
+    report = Progress(S) if progress is True else (progress or None)
+    t0 = time.perf_counter()
+    steps_per_chunk = 200
+    done = 0
+    try:
+        while True:
+            running = np.asarray(st.status) == RUNNING
+            if not running.any() and not queue:
+                break
+            tc = time.perf_counter()
+            st, iters = _advance(spec, rec, par, st, steps_per_chunk, bool(queue))
+            status = np.asarray(st.status)
+            el = time.perf_counter() - tc
+            it = max(int(iters), 1)
+            steps_per_chunk = int(np.clip(it * chunk_seconds / max(el, 1e-6), 50, 1_000_000))
+            finished = [ln for ln in range(B) if lane_sample[ln] >= 0 and status[ln] != RUNNING]
+            if finished:
+                res = _gather(spec, st, par, kg, tuple(finished))
+                res = jax.tree.map(np.asarray, res)
+                for j, ln in enumerate(finished):
+                    results[lane_sample[ln]] = res.sample(j)
+                    lane_sample[ln] = -1
+                done += len(finished)
+                refill = finished[: len(queue)]
+                if refill:
+                    assign(refill)
+                    mask = np.zeros(B, bool)
+                    mask[refill] = True
+                    kg = _grid_lanes(lattice, k_lanes, B, dtype)
+                    par = to_params()
+                    fresh = _init(spec, rec, par, kg, jnp.asarray(mask))
+                    st = _merge(jnp.asarray(mask), fresh, st)
+            if not queue and backend == "ffi":
+                # pack running lanes into the first groups so that idle groups are skipped
+                run_now = np.flatnonzero(lane_sample >= 0)
+                groups_used = len(np.unique(run_now // 8))
+                if groups_used > math.ceil(len(run_now) / 8):
+                    perm = np.concatenate([run_now, np.flatnonzero(lane_sample < 0)])
+                    st = _permute(st, jnp.asarray(perm))
+                    kg = _permute(kg, jnp.asarray(perm))
+                    lane_sample = lane_sample[perm]
+                    k_lanes = k_lanes[perm]
+                    p_lanes = p_lanes[:, perm]
+                    par = to_params()
+            if report:
+                run_lanes_ = lane_sample >= 0
+                t_now = np.asarray(st.n_full) * p_lanes[0] + np.asarray(st.t_part)
+                eps = np.asarray(strain(t_now, p_lanes[1], lattice))[run_lanes_]
+                report(dict(done=done, running=int(run_lanes_.sum()),
+                            eps_min=float(eps.min()) if eps.size else 0.0,
+                            eps_max=float(eps.max()) if eps.size else 0.0,
+                            n_cut=int(np.asarray(st.n_cut)[run_lanes_].sum()),
+                            elapsed=time.perf_counter() - t0))
+    except KeyboardInterrupt:
+        idx = [i for i, r in enumerate(results) if r is not None]
+        part = jax.tree.map(lambda *xs: np.stack(xs), *[results[i] for i in idx]) if idx else None
+        raise EnsembleInterrupted(part, idx) from None
+    out = jax.tree.map(lambda *xs: np.stack(xs), *results)
+    if check:
+        check_result(out, opts, solver, k_max)
+    return out
+
+
+__all__ = ["run_ensemble", "Progress", "EnsembleInterrupted"]

@@ -1,0 +1,200 @@
+"""Run options: defaults, validation (before anything is compiled), and the static spec."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import _criteria, _ffi, _kernels
+from ._errors import InputError, StabilityError
+from ._integrators import Solver, get_solver
+from ._lattice import Lattice
+from ._simulate import LaneParams, Recording, RunSpec
+from ._step import StepSpec
+
+#: The bound |lambda| <= 6 k_max / eta on the eigenvalues of the linearised dynamics of this
+#: lattice (each particle has at most six springs, whose directions satisfy sum e e^T = 3 I).
+LAMBDA_FACTOR = 6.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Options:
+    """Options of a run (all have defaults; see the README for their meaning and units).
+
+    vs: wall speed (each wall, l0 k2 / eta). dt: time step (eta / k2).
+    threshold: sigma* (force criterion) or e* (energy criterion); default 1 and 5.
+    criterion: "force" | "energy". walls: "free" | "clamped" | "compressible".
+    solver: "rk4" | "euler" (or a Solver). max_strain: stop there if still connected.
+    record_every: strain interval of the stress-strain curve.
+    snapshot_strains / snapshot_stresses: save positions and alive springs at the first step
+    whose strain (mean stress) reaches each value.
+    max_breaks, max_curve, max_cuts_at_once: buffer sizes (max_curve default: enough for
+    max_strain / record_every marks plus two points per break).
+    dtype: "float64" (needs jax_enable_x64) or "float32". backend: "auto" | "ffi" | "xla".
+    check_stability: refuse a dt past the solver's stability bound.
+    """
+
+    vs: float = 1e-3
+    dt: float = 1e-2
+    threshold: float | None = None
+    criterion: str = "force"
+    walls: str = "free"
+    solver: str | Solver = "rk4"
+    max_strain: float = 2.0
+    record_every: float = 1e-4
+    snapshot_strains: tuple = ()
+    snapshot_stresses: tuple = ()
+    max_breaks: int = 2048
+    max_curve: int | None = None
+    max_cuts_at_once: int = 8
+    dtype: str = "float64"
+    backend: str = "auto"
+    check_stability: bool = True
+
+    @property
+    def threshold_value(self):
+        if self.threshold is not None:
+            return self.threshold
+        return 1.0 if self.criterion == "force" else 5.0
+
+    @property
+    def curve_points(self) -> int:
+        if self.max_curve is not None:
+            return int(self.max_curve)
+        marks = int(math.ceil(float(self.max_strain) / float(self.record_every)))
+        return marks + 2 * int(self.max_breaks) + 8
+
+
+def make_options(**kw) -> Options:
+    names = {f.name for f in dataclasses.fields(Options)}
+    unknown = sorted(set(kw) - names)
+    if unknown:
+        raise InputError(f"unknown option(s) {', '.join(unknown)}; valid options: {', '.join(sorted(names))}")
+    return Options(**kw)
+
+
+def _concrete(x):
+    """float(x) if x is concrete, else None (a tracer under jit or differentiation)."""
+    try:
+        return float(np.asarray(x))
+    except (TypeError, jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
+        return None
+
+
+def _positive(name, x):
+    v = _concrete(x)
+    if v is not None and not (v > 0 and math.isfinite(v)):
+        raise InputError(f"{name} must be a positive finite number, got {v}")
+
+
+def resolve_dtype(name: str):
+    if name not in ("float64", "float32"):
+        raise InputError(f"dtype must be 'float64' or 'float32', got {name!r}")
+    if name == "float64" and not jax.config.jax_enable_x64:
+        raise InputError(
+            "float64 (the default) needs 64-bit JAX: call jaxfrac.enable_x64() (or "
+            "jax.config.update('jax_enable_x64', True)) before creating arrays, or pass dtype='float32'"
+        )
+    return jnp.float64 if name == "float64" else jnp.float32
+
+
+def validate(opts: Options) -> tuple[Solver, str]:
+    """Check every option that does not depend on the spring constants; resolve solver/backend."""
+    if opts.criterion not in _criteria.CRITERIA:
+        raise InputError(f"unknown criterion {opts.criterion!r}; choose force or energy")
+    if opts.walls not in _kernels.WALLS:
+        raise InputError(f"unknown wall model {opts.walls!r}; choose one of {', '.join(_kernels.WALLS)}")
+    try:
+        solver = get_solver(opts.solver)
+    except ValueError as e:
+        raise InputError(str(e)) from None
+    for name in ("vs", "dt", "max_strain", "record_every"):
+        _positive(name, getattr(opts, name))
+    _positive("threshold", opts.threshold_value)
+    for name in ("max_breaks", "max_cuts_at_once"):
+        v = getattr(opts, name)
+        if not isinstance(v, (int, np.integer)) or v < 1:
+            raise InputError(f"{name} must be a positive integer, got {v!r}")
+    if opts.max_curve is not None and (not isinstance(opts.max_curve, (int, np.integer)) or opts.max_curve < 2):
+        raise InputError(f"max_curve must be an integer >= 2, got {opts.max_curve!r}")
+    for name in ("snapshot_strains", "snapshot_stresses"):
+        vals = np.asarray(getattr(opts, name), float).ravel()
+        if np.any(~np.isfinite(vals)):
+            raise InputError(f"{name} must be finite numbers")
+    resolve_dtype(opts.dtype)
+    try:
+        backend = _ffi.resolve_backend(opts.backend)
+    except ValueError as e:
+        raise InputError(str(e)) from None
+    except _ffi.KernelUnavailable as e:
+        raise InputError(f"backend='ffi' is unavailable: {e}") from None
+    return solver, backend
+
+
+def stability_bound(k_max: float, solver: Solver, eta: float = 1.0) -> float:
+    """Largest stable dt: stability_limit / lambda_max with lambda_max <= 6 k_max / eta."""
+    return solver.stability_limit / (LAMBDA_FACTOR * k_max / eta)
+
+
+def stability_message(dt: float, k_max: float, solver: Solver) -> str:
+    bound = stability_bound(k_max, solver)
+    return (
+        f"dt = {dt:g} is past the {solver.name} stability bound dt <= {bound:.4g} "
+        f"(= {solver.stability_limit:.4f} / lambda_max, lambda_max <= 6 k_max / eta = "
+        f"{LAMBDA_FACTOR * k_max:g} for k_max = {k_max:g})"
+    )
+
+
+def check_stability(opts: Options, solver: Solver, k_max) -> None:
+    dt, km = _concrete(opts.dt), _concrete(k_max)
+    if not opts.check_stability or dt is None or km is None:
+        return
+    if dt > stability_bound(km, solver):
+        raise StabilityError(stability_message(dt, km, solver) + "; use a smaller dt "
+                             "(or check_stability=False to run past the bound anyway)")
+
+
+def check_k(k, lattice: Lattice, *, batched: bool):
+    """Shape (n_springs,) or (samples, n_springs), finite and > 0 (when concrete)."""
+    shape = np.shape(k)
+    want = "(samples, n_springs)" if batched else "(n_springs,)"
+    ok = (len(shape) == (2 if batched else 1)) and shape[-1] == lattice.n_springs
+    if not ok:
+        raise InputError(f"spring constants need shape {want} with n_springs = {lattice.n_springs} "
+                         f"for a {lattice.cols} x {lattice.rows} lattice; got {shape}")
+    try:
+        arr = np.asarray(k, float)
+    except (TypeError, jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
+        return None
+    if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+        raise InputError("spring constants must be finite and > 0")
+    return float(arr.max())
+
+
+def build(opts: Options, lattice: Lattice, solver: Solver, backend: str) -> tuple[RunSpec, Recording]:
+    step = StepSpec(lattice, solver, opts.walls, opts.criterion, backend)
+    snaps = [(float(x), False) for x in np.ravel(opts.snapshot_strains)]
+    snaps += [(float(x), True) for x in np.ravel(opts.snapshot_stresses)]
+    spec = RunSpec(step, opts.curve_points, int(opts.max_breaks), len(snaps), int(opts.max_cuts_at_once))
+    dtype = resolve_dtype(opts.dtype)
+    rec = Recording(
+        record_every=jnp.asarray(opts.record_every, dtype),
+        snap_target=jnp.asarray([s for s, _ in snaps], dtype).reshape(-1),
+        snap_is_stress=jnp.asarray([b for _, b in snaps], bool).reshape(-1),
+    )
+    return spec, rec
+
+
+def lane_params(opts: Options, B: int, dtype) -> LaneParams:
+    full = lambda x: jnp.broadcast_to(jnp.asarray(x, dtype), (B,))  # noqa: E731
+    return LaneParams(dt=full(opts.dt), vs=full(opts.vs), threshold=full(opts.threshold_value),
+                      max_strain=full(opts.max_strain))
+
+
+def lanes_for(n_samples: int, backend: str) -> int:
+    """Lanes of a batch: the C kernel computes groups of 8."""
+    return max(8, -(-n_samples // 8) * 8) if backend == "ffi" else max(1, n_samples)

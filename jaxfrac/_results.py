@@ -1,0 +1,128 @@
+"""What a run returns: the observables of MODEL.md per sample, as a pytree of arrays.
+
+A :class:`Result` holds one sample (scalars are 0-d) or an ensemble (every field with a
+leading sample axis). Buffers are padded: curves and break events with NaN (and -1 for
+spring indices) beyond ``n_curve`` / ``n_cut``.
+
+Units: lengths in l0, time in eta/k2, stress in k2 (force per unit wall height), energy in
+k2 l0^2.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._lattice import Lattice
+from ._simulate import IDLE, RUNNING, STATUS_NAMES, LaneParams, LaneState, RunSpec, strain
+
+
+class Result(eqx.Module):
+    """Observables of a run (one sample, or an ensemble with a leading sample axis).
+
+    sigma_max: maximum of the mean wall stress; eps_max: strain there.
+    n_cut: springs cut during the run (the initial crack not counted).
+    E_s: injected energy H0 W0 int sigma d eps up to the end; E_r: energy released by cuts.
+    n_steps: accepted steps (full + refined); n_redo: refined (shortened) steps among them.
+    status: why the run ended (see :data:`STATUS_NAMES`; ``disconnected`` is the normal end).
+    curve_*: the stress-strain curve, (P,), recorded every ``record_every`` of strain and just
+    before and after every cut. break_*: one entry per cut spring, in the order cut.
+    alive: (n_springs,) springs present at the end; xy_end: (n_particles, 2) positions then.
+    snap_*: snapshots (S, ...).
+    energy_excess: largest relative energy gain of a step beyond the walls' work (a stable,
+    accurate integration keeps it near rounding level; see docs).
+    """
+
+    sigma_max: jax.Array
+    eps_max: jax.Array
+    n_cut: jax.Array
+    E_s: jax.Array
+    E_r: jax.Array
+    n_steps: jax.Array
+    n_redo: jax.Array
+    status: jax.Array
+    t_end: jax.Array
+    eps_end: jax.Array
+    energy_excess: jax.Array
+    curve_eps: jax.Array
+    curve_sigma_left: jax.Array
+    curve_sigma_right: jax.Array
+    n_curve: jax.Array
+    break_time: jax.Array
+    break_eps: jax.Array
+    break_sigma: jax.Array
+    break_energy: jax.Array
+    break_spring: jax.Array
+    alive: jax.Array
+    xy_end: jax.Array
+    k_springs: jax.Array
+    snap_eps: jax.Array
+    snap_sigma: jax.Array
+    snap_taken: jax.Array
+    snap_xy: jax.Array
+    snap_alive: jax.Array
+    dt: jax.Array
+    vs: jax.Array
+    threshold: jax.Array
+
+    @property
+    def curve_sigma(self):
+        """Mean of the left and right wall stresses."""
+        return 0.5 * (self.curve_sigma_left + self.curve_sigma_right)
+
+    @property
+    def n_samples(self) -> int:
+        return 1 if np.ndim(self.sigma_max) == 0 else int(np.shape(self.sigma_max)[0])
+
+    def sample(self, i: int) -> "Result":
+        """The i-th sample of an ensemble result."""
+        return jax.tree.map(lambda x: x[i], self)
+
+    def curve(self, i: int | None = None):
+        """(eps, sigma) of the stress-strain curve, trimmed, as NumPy arrays."""
+        r = self if i is None else self.sample(i)
+        n = int(r.n_curve)
+        return np.asarray(r.curve_eps)[:n], np.asarray(r.curve_sigma)[:n]
+
+    def status_names(self) -> list[str]:
+        return [STATUS_NAMES[int(s)] for s in np.atleast_1d(np.asarray(self.status))]
+
+
+def lanes_to_result(spec: RunSpec, st: LaneState, par: LaneParams, k_grid, lanes) -> Result:
+    """Gather the lanes ``lanes`` of a lane state into a Result with a leading sample axis.
+
+    ``k_grid`` (3, C, n, B): the lanes' spring constants as given (before any cut).
+    Works on concrete and on traced arrays.
+    """
+    lat: Lattice = spec.lattice
+    lanes = jnp.asarray(lanes)
+    take = lambda x: jnp.moveaxis(jnp.take(x, lanes, axis=-1), -1, 0)  # noqa: E731
+    n_curve = take(st.n_curve)
+    P = spec.max_curve
+    pad = jnp.arange(P)[None, :] < n_curve[:, None]
+    curve = take(st.curve)  # (S, 3, P)
+    curve = jnp.where(pad[:, None, :], curve, jnp.nan)
+    breaks = take(st.breaks)  # (S, 4, M)
+    t_end = take(st.time(par))
+    vs = take(par.vs)
+    grid_xy = jnp.asarray(lat.grid_xy, st.u.dtype)
+    snap_xy = lat.grid_to_particles(grid_xy + take(st.snap_u))
+    return Result(
+        sigma_max=take(st.sigma_max), eps_max=take(st.eps_max), n_cut=take(st.n_cut),
+        E_s=take(st.E_s), E_r=take(st.E_r), n_steps=take(st.n_full + st.n_redo),
+        n_redo=take(st.n_redo), status=take(st.status), t_end=t_end,
+        eps_end=strain(t_end, vs, lat), energy_excess=take(st.energy_excess),
+        curve_eps=curve[:, 0], curve_sigma_left=curve[:, 1], curve_sigma_right=curve[:, 2],
+        n_curve=n_curve, break_time=breaks[:, 0], break_eps=breaks[:, 1],
+        break_sigma=breaks[:, 2], break_energy=breaks[:, 3], break_spring=take(st.break_spring),
+        alive=lat.grid_to_springs(take(st.k) > 0), xy_end=lat.grid_to_particles(grid_xy + take(st.u)),
+        k_springs=lat.grid_to_springs(take(k_grid)),
+        snap_eps=take(st.snap_at[0]), snap_sigma=take(st.snap_at[1]), snap_taken=take(st.snap_taken),
+        snap_xy=snap_xy, snap_alive=lat.grid_to_springs(take(st.snap_alive)),
+        dt=take(par.dt), vs=vs, threshold=take(par.threshold),
+    )
+
+
+__all__ = ["Result", "lanes_to_result", "STATUS_NAMES", "RUNNING", "IDLE"]

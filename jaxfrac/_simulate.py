@@ -1,0 +1,355 @@
+"""The run: lane state, one time step with crossing-time refinement and cutting, the loop.
+
+A *lane* holds one sample; a batch of B lanes (B a multiple of 8 on the C kernel) advances in
+lock step, every array with the lane axis last. One step of every running lane:
+
+1. trial step of the solver from (u, v) with the full dt;
+2. lanes where some alive spring went above threshold redo the step from the same start with
+   h = frac * dt, frac the linear-interpolation crossing time of the first such spring (the
+   paper's refinement; done under one ``lax.cond`` for the whole batch, so steps without a
+   crossing anywhere pay nothing for it);
+3. in those lanes the crossing spring is cut, together with any alive spring already above
+   threshold at the new time (cut at once, MODEL.md), events are recorded and the dual forest
+   is updated; the walls are tested for disconnection;
+4. observables: E_s by the trapezoid rule on (eps, sigma), sigma_max, the curve at every
+   ``record_every`` of strain and at every break (just before and just after the cut),
+   snapshots; stop rules.
+
+Everything here is a pure function of the state; the loop is a ``lax.while_loop``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import _connectivity
+from ._lattice import Lattice
+from ._step import StepSpec, evaluate, trial_step
+
+# Lane status codes.
+RUNNING, DISCONNECTED, MAX_STRAIN, CURVE_FULL, BREAKS_FULL, UNSTABLE, TOO_MANY_CUTS, IDLE = range(8)
+STATUS_NAMES = {
+    RUNNING: "running",
+    DISCONNECTED: "disconnected",
+    MAX_STRAIN: "max_strain",
+    CURVE_FULL: "curve_buffer_full",
+    BREAKS_FULL: "break_buffer_full",
+    UNSTABLE: "unstable",
+    TOO_MANY_CUTS: "too_many_cuts_at_once",
+    IDLE: "idle",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSpec:
+    """Static configuration of a run (hashable: part of the compiled program).
+
+    max_curve: points in the stress-strain buffer; max_breaks: break events;
+    n_snapshots: snapshot slots; max_cuts_at_once: springs cut at one instant (more stops the
+    run with TOO_MANY_CUTS).
+    """
+
+    step: StepSpec
+    max_curve: int
+    max_breaks: int
+    n_snapshots: int = 0
+    max_cuts_at_once: int = 8
+
+    @property
+    def lattice(self) -> Lattice:
+        return self.step.lattice
+
+    @functools.cached_property
+    def _tables(self):
+        lat = self.lattice
+        g2c = -np.ones(3 * lat.cols * lat.rows, np.int32)
+        g2c[lat.spring_grid_index] = np.arange(lat.n_springs, dtype=np.int32)
+        faces = np.zeros((3 * lat.cols * lat.rows, 2), np.int32)
+        faces[lat.spring_grid_index] = lat.spring_faces
+        alive = lat.springs_to_grid(lat.initial_alive.astype(float))
+        parent, rank = _connectivity.initial_forest(lat)
+        return dict(grid_to_canon=g2c, grid_faces=faces, initial_alive_grid=alive, parent=parent,
+                    rank=rank, depth=_connectivity.forest_depth(lat))
+
+
+class LaneParams(eqx.Module):
+    """Per-lane physical and numerical parameters, each of shape (B,)."""
+
+    dt: jax.Array
+    vs: jax.Array
+    threshold: jax.Array
+    max_strain: jax.Array
+
+
+class Recording(eqx.Module):
+    """What to record, shared by all lanes: curve interval in strain, snapshot triggers.
+
+    snap_target (S,): strain (snap_is_stress False) or mean stress (True) at which the first
+    step reaching it saves positions and the alive mask.
+    """
+
+    record_every: jax.Array
+    snap_target: jax.Array
+    snap_is_stress: jax.Array
+
+
+class LaneState(eqx.Module):
+    """The state of B lanes; every field has the lane axis last."""
+
+    u: jax.Array  # (2, C, n, B) displacements from the reference lattice
+    v: jax.Array  # (2, C, n, B) velocities at u
+    k: jax.Array  # (3, C, n, B) spring constants, 0 for cut springs (alive = k > 0)
+    n_full: jax.Array  # (B,) full steps taken
+    n_redo: jax.Array  # (B,) refined (shortened) steps taken
+    t_part: jax.Array  # (B,) time advanced by refined steps; t = n_full dt + t_part
+    sigma: jax.Array  # (2, B) wall stresses now (after any cut)
+    energy: jax.Array  # (B,) elastic energy now
+    sigma_max: jax.Array  # (B,)
+    eps_max: jax.Array  # (B,)
+    E_s: jax.Array  # (B,)
+    E_r: jax.Array  # (B,)
+    energy_excess: jax.Array  # (B,) max over steps of (dU - W) / (U + |W|) (see step)
+    n_cut: jax.Array  # (B,)
+    next_mark: jax.Array  # (B,) next curve mark (in units of record_every)
+    status: jax.Array  # (B,)
+    parent: jax.Array  # (m, B) dual forest
+    rank: jax.Array  # (m, B)
+    curve: jax.Array  # (3, P, B): eps, sigma_left, sigma_right
+    n_curve: jax.Array  # (B,)
+    breaks: jax.Array  # (4, M, B): time, eps, sigma (mean, before the cut), energy released
+    break_spring: jax.Array  # (M, B) canonical spring index
+    snap_u: jax.Array  # (S, 2, C, n, B)
+    snap_alive: jax.Array  # (S, 3, C, n, B) bool
+    snap_at: jax.Array  # (2, S, B): eps and mean sigma when taken
+    snap_taken: jax.Array  # (S, B) bool
+
+    def time(self, params: LaneParams):
+        return self.n_full * params.dt + self.t_part
+
+
+def strain(t, vs, lattice: Lattice):
+    """eps = (|X_r - X_l| - W0) / W0 with the walls moving out at vs each."""
+    return 2.0 * vs * t / lattice.W0
+
+
+def _select(mask, a, b):
+    """Per lane: a where mask else b (mask (B,), leaves with the lane axis last)."""
+    return jax.tree.map(lambda x, y: jnp.where(mask, x, y), a, b)
+
+
+def init_lanes(spec: RunSpec, rec: Recording, params: LaneParams, k_grid, active) -> LaneState:
+    """Fresh lanes: unstrained lattice with the crack cut; ``k_grid`` (3, C, n, B)."""
+    lat = spec.lattice
+    tab = spec._tables
+    B = k_grid.shape[-1]
+    dtype = k_grid.dtype
+    C, n = lat.shape
+    k = k_grid * jnp.asarray(tab["initial_alive_grid"], dtype)[..., None]
+    u = jnp.zeros((2, C, n, B), dtype)
+    ev = evaluate(spec.step, u, k, params.vs, active)
+    zf = lambda *s: jnp.zeros(s + (B,), dtype)  # noqa: E731
+    zi = lambda *s: jnp.zeros(s + (B,), jnp.int32)  # noqa: E731
+    curve = zf(3, spec.max_curve).at[1:, 0].set(ev.sigma)
+    S = spec.n_snapshots
+    return LaneState(
+        u=u, v=ev.v, k=k, n_full=zi(), n_redo=zi(), t_part=zf(), sigma=ev.sigma, energy=ev.energy,
+        sigma_max=jnp.mean(ev.sigma, 0), eps_max=zf(), E_s=zf(), E_r=zf(),
+        energy_excess=jnp.full((B,), -jnp.inf, dtype),
+        n_cut=zi(), next_mark=jnp.ones((B,), jnp.int32),
+        status=jnp.where(active, RUNNING, IDLE).astype(jnp.int32),
+        parent=jnp.broadcast_to(jnp.asarray(tab["parent"])[:, None], (len(tab["parent"]), B)),
+        rank=jnp.broadcast_to(jnp.asarray(tab["rank"])[:, None], (len(tab["rank"]), B)),
+        curve=curve, n_curve=jnp.ones((B,), jnp.int32),
+        breaks=jnp.full((4, spec.max_breaks, B), jnp.nan, dtype),
+        break_spring=jnp.full((spec.max_breaks, B), -1, jnp.int32),
+        snap_u=zf(S, 2, C, n), snap_alive=jnp.zeros((S, 3, C, n, B), bool),
+        snap_at=jnp.full((2, S, B), jnp.nan, dtype), snap_taken=jnp.zeros((S, B), bool),
+    )
+
+
+def _cut(spec: RunSpec, s, k, parent, rank, target, crossed, thr, n_cut, breaks, break_spring,
+         t, eps, sigma_pre):
+    """Cut, in the crossed lanes, the crossing spring and every alive spring above threshold.
+
+    s, k: (3, C, n, B) criterion quantities before the cut and spring constants. One event per
+    cut spring is recorded (ascending grid = canonical order) and the dual forest updated.
+    Written for the lane-last layout directly (no vmap, so XLA keeps the buffers in place).
+    """
+    tab = spec._tables
+    shape = k.shape
+    G, B = s.size // shape[-1], shape[-1]
+    lanes = jnp.arange(B)
+    s2, k2 = s.reshape(G, B), k.reshape(G, B)
+    mask = crossed & (((s2 > thr) & (k2 > 0)) | (jnp.arange(G)[:, None] == target))
+    count = jnp.sum(mask, 0)
+    cuts, valids = [], []
+    for _ in range(spec.max_cuts_at_once):  # the first few cut springs of each lane, in order
+        p = jnp.argmax(mask, axis=0)
+        ok = mask[p, lanes]
+        mask = mask.at[p, lanes].set(False)
+        cuts.append(p)
+        valids.append(ok)
+    cut, valid = jnp.stack(cuts), jnp.stack(valids)  # (X, B)
+    kc, sc = k2[cut, lanes], s2[cut, lanes]
+    if spec.step.criterion == "force":
+        released = sc**2 / (2 * jnp.where(valid, kc, 1.0))
+    else:
+        released = jnp.abs(sc)
+    released = jnp.where(valid, released, 0.0)
+    X = spec.max_cuts_at_once
+    slot = jnp.where(valid, n_cut + jnp.arange(X)[:, None], spec.max_breaks)
+    ev = jnp.stack([jnp.broadcast_to(t, (X, B)), jnp.broadcast_to(eps, (X, B)),
+                    jnp.broadcast_to(sigma_pre, (X, B)), released])
+    breaks = breaks.at[:, slot, lanes].set(ev, mode="drop")
+    break_spring = break_spring.at[slot, lanes].set(jnp.asarray(tab["grid_to_canon"])[cut], mode="drop")
+    faces = jnp.asarray(tab["grid_faces"])[cut]  # (X, B, 2)
+    for i in range(X):
+        parent, rank = _connectivity.union(parent, rank, faces[i, :, 0], faces[i, :, 1], valid[i], tab["depth"])
+    k = k2.at[jnp.where(valid, cut, G), lanes].set(0.0, mode="drop").reshape(shape)
+    n_new = n_cut + jnp.sum(valid, 0).astype(n_cut.dtype)
+    disconnected = crossed & _connectivity.walls_disconnected(parent, spec.lattice, tab["depth"])
+    overflow = n_cut + count > spec.max_breaks
+    too_many = count > X
+    return (k, parent, rank, n_new, jnp.sum(released, 0), breaks, break_spring, disconnected,
+            overflow, too_many)
+
+
+def step_lanes(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState) -> LaneState:
+    """Advance every running lane by one (possibly refined) step."""
+    lat = spec.lattice
+    running = st.status == RUNNING
+    dt = par.dt
+    h_full = jnp.where(running, dt, 0.0)
+    trial = trial_step(spec.step, st.u, st.v, st.k, h_full, par.vs, par.threshold, running)
+    crossed = running & (trial.n_cross > 0)
+    h = jnp.where(crossed, trial.frac * dt, h_full)
+
+    def redo(_):
+        o = trial_step(spec.step, st.u, st.v, st.k, jnp.where(crossed, h, 0.0), par.vs, par.threshold, crossed)
+        return _select(crossed, o, trial)
+
+    out = jax.lax.cond(jnp.any(crossed), redo, lambda _: trial, None)
+
+    n_full = st.n_full + (running & ~crossed).astype(jnp.int32)
+    n_redo = st.n_redo + crossed.astype(jnp.int32)
+    t_part = st.t_part + jnp.where(crossed, h, 0.0)
+    t_old = st.time(par)
+    t_new = n_full * dt + t_part
+    eps_old, eps_new = strain(t_old, par.vs, lat), strain(t_new, par.vs, lat)
+    sig_pre = out.sigma
+    mean_pre = jnp.mean(sig_pre, 0)
+
+    # ---- cuts (only when some lane crossed)
+    def cut_all(_):
+        ev = evaluate(spec.step, out.u, st.k, par.vs, crossed)
+        res = _cut(spec, ev.s, st.k, st.parent, st.rank, trial.arg, crossed, par.threshold, st.n_cut,
+                   st.breaks, st.break_spring, t_new, eps_new, mean_pre)
+        k, parent, rank, n_cut, released, breaks, break_spring, disc, overflow, too_many = res
+        post = evaluate(spec.step, out.u, k, par.vs, crossed)
+        return (k, parent, rank, n_cut, released, breaks, break_spring, disc, overflow, too_many,
+                jnp.where(crossed, post.v, out.v), jnp.where(crossed, post.sigma, sig_pre),
+                jnp.where(crossed, post.energy, out.energy))
+
+    def no_cut(_):
+        f = jnp.zeros_like(crossed)
+        return (st.k, st.parent, st.rank, st.n_cut, jnp.zeros_like(st.E_r), st.breaks,
+                st.break_spring, f, f, f, out.v, sig_pre, out.energy)
+
+    (k, parent, rank, n_cut, released, breaks, break_spring, disc, overflow, too_many, v_new,
+     sig_post, energy_post) = jax.lax.cond(jnp.any(crossed), cut_all, no_cut, None)
+
+    # ---- observables
+    mean_old = jnp.mean(st.sigma, 0)
+    E_s = st.E_s + jnp.where(running, lat.H0 * lat.W0 * 0.5 * (mean_old + mean_pre) * (eps_new - eps_old), 0.0)
+    higher = running & (mean_pre > st.sigma_max)
+    sigma_max = jnp.where(higher, mean_pre, st.sigma_max)
+    eps_max = jnp.where(higher, eps_new, st.eps_max)
+    # Gradient flow: U(t+h) - U(t) = (wall work) - (dissipation) <= wall work. A step that gains
+    # more energy than the walls put in is numerically unstable (diagnostic, not a stop rule).
+    work = lat.H0 * par.vs * h * 0.5 * (jnp.sum(st.sigma, 0) + jnp.sum(sig_pre, 0))
+    excess = (out.energy - st.energy - work) / (st.energy + jnp.abs(work) + 1e-300)
+    energy_excess = jnp.where(running, jnp.maximum(st.energy_excess, excess), st.energy_excess)
+
+    # ---- curve: at each mark of record_every in strain, and before/after every cut
+    mark = running & (eps_new >= st.next_mark * rec.record_every)
+    next_mark = jnp.where(mark, jnp.floor(eps_new / rec.record_every).astype(jnp.int32) + 1, st.next_mark)
+    n_pts = crossed.astype(jnp.int32) + (crossed | mark).astype(jnp.int32)
+    curve_full = running & (st.n_curve + n_pts > spec.max_curve)
+
+    lanes = jnp.arange(crossed.shape[0])
+    i_pre = jnp.where(crossed, st.n_curve, spec.max_curve)
+    i_post = jnp.where(crossed | mark, st.n_curve + crossed, spec.max_curve)
+    curve = st.curve.at[:, i_pre, lanes].set(jnp.concatenate([eps_new[None], sig_pre]), mode="drop")
+    curve = curve.at[:, i_post, lanes].set(jnp.concatenate([eps_new[None], sig_post]), mode="drop")
+    n_curve = jnp.minimum(st.n_curve + n_pts, spec.max_curve)
+
+    # ---- snapshots
+    mean_post = jnp.mean(sig_post, 0)
+    if spec.n_snapshots:
+        value = jnp.where(rec.snap_is_stress[:, None], mean_post[None], eps_new[None])
+        trig = running[None] & ~st.snap_taken & (value >= rec.snap_target[:, None])
+
+        def snap(args):
+            su, sa, sat = args
+            t5 = trig[:, None, None, None, :]
+            su = jnp.where(t5, out.u[None], su)
+            sa = jnp.where(t5, (k > 0)[None], sa)
+            sat = jnp.where(trig[None], jnp.stack([jnp.broadcast_to(eps_new, trig.shape),
+                                                   jnp.broadcast_to(mean_post, trig.shape)]), sat)
+            return su, sa, sat
+
+        snap_u, snap_alive, snap_at = jax.lax.cond(jnp.any(trig), snap, lambda a: a,
+                                                   (st.snap_u, st.snap_alive, st.snap_at))
+        snap_taken = st.snap_taken | trig
+    else:
+        snap_u, snap_alive, snap_at, snap_taken = st.snap_u, st.snap_alive, st.snap_at, st.snap_taken
+
+    # ---- stop rules (first matching wins)
+    status = jnp.select(
+        [out.nonfinite > 0, too_many, overflow, curve_full, disc, eps_new >= par.max_strain],
+        [UNSTABLE, TOO_MANY_CUTS, BREAKS_FULL, CURVE_FULL, DISCONNECTED, MAX_STRAIN], RUNNING)
+    status = jnp.where(running, status, st.status).astype(jnp.int32)
+    keep = lambda new, old: jnp.where(running, new, old)  # noqa: E731
+    return LaneState(
+        u=jnp.where(running, out.u, st.u), v=jnp.where(running, v_new, st.v), k=k,
+        n_full=n_full, n_redo=n_redo, t_part=t_part, sigma=keep(sig_post, st.sigma),
+        energy=keep(energy_post, st.energy), sigma_max=sigma_max, eps_max=eps_max, E_s=E_s,
+        E_r=st.E_r + released, energy_excess=energy_excess, n_cut=n_cut, next_mark=next_mark,
+        status=status, parent=parent, rank=rank, curve=curve, n_curve=n_curve, breaks=breaks,
+        break_spring=break_spring, snap_u=snap_u, snap_alive=snap_alive, snap_at=snap_at,
+        snap_taken=snap_taken,
+    )
+
+
+def run_lanes(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState, max_steps,
+              stop_on_finish=False):
+    """Step until no lane runs, ``max_steps`` iterations passed, or (``stop_on_finish``) a lane
+    that was running at entry has finished. Returns (state, iterations)."""
+    running0 = st.status == RUNNING
+
+    def cond(c):
+        s, i = c
+        running = s.status == RUNNING
+        finished = jnp.any(running0 & ~running)
+        return jnp.any(running) & (i < max_steps) & ~(stop_on_finish & finished)
+
+    def body(c):
+        s, i = c
+        return step_lanes(spec, rec, par, s), i + 1
+
+    return jax.lax.while_loop(cond, body, (st, jnp.int32(0)))
+
+
+def permute_lanes(st: LaneState, perm) -> LaneState:
+    """Reorder lanes (every leaf has the lane axis last)."""
+    return jax.tree.map(lambda x: jnp.take(x, perm, axis=-1), st)
+
+
+def merge_lanes(mask, new: LaneState, old: LaneState) -> LaneState:
+    return _select(mask, new, old)

@@ -1,0 +1,204 @@
+"""The ``jaxfrac`` command line: ``jaxfrac run`` (an ensemble at one (r, k) point, written to
+HDF5 with a figure) and ``jaxfrac plot FILE.h5``."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, no usage dump
+        raise SystemExit(f"jaxfrac: error: {message}")
+
+
+def _positive(name):
+    def f(s):
+        try:
+            v = float(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"--{name} must be a number, got {s!r}") from None
+        if not (v > 0 and np.isfinite(v)):
+            raise argparse.ArgumentTypeError(f"--{name} must be positive, got {s}")
+        return v
+
+    return f
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="jaxfrac", description="Fracture of disordered spring lattices (Urabe & Takesue).")
+    sub = p.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
+    r = sub.add_parser("run", help="run an ensemble of disorder samples at one (r, k) point")
+    r.add_argument("--r", type=float, default=0.1, help="fraction of soft springs (default 0.1)")
+    r.add_argument("--k", type=float, default=10.0, help="hard/soft spring constant ratio k >= 1 (default 10)")
+    r.add_argument("--samples", type=int, default=None, help="disorder samples (default 30)")
+    r.add_argument("--seed", type=int, default=0, help="PRNG seed; sample i uses fold_in(PRNGKey(seed), i)")
+    r.add_argument("--exact-count", action="store_true", help="exactly round(r N) soft springs per sample")
+    r.add_argument("--vs", type=_positive("vs"), default=1e-3, help="wall speed (default 1e-3)")
+    r.add_argument("--dt", type=_positive("dt"), default=1e-2, help="time step (default 1e-2)")
+    r.add_argument("--cols", type=int, default=51, help="columns C (default 51)")
+    r.add_argument("--rows", type=int, default=50, help="rows n (default 50)")
+    r.add_argument("--criterion", choices=["force", "energy"], default="force")
+    r.add_argument("--threshold", type=_positive("threshold"), default=None,
+                   help="breaking threshold (default 1 for force, 5 for energy)")
+    r.add_argument("--walls", choices=["free", "clamped", "compressible"], default="free")
+    r.add_argument("--solver", choices=["rk4", "euler"], default="rk4")
+    r.add_argument("--no-crack", action="store_true", help="start without the initial crack")
+    r.add_argument("--max-strain", type=_positive("max-strain"), default=2.0)
+    r.add_argument("--record-every", type=_positive("record-every"), default=1e-4,
+                   help="strain interval of the recorded curve (default 1e-4)")
+    r.add_argument("--snapshot-strain", type=float, action="append", default=[],
+                   help="save positions at this strain (repeatable)")
+    r.add_argument("--snapshot-stress", type=float, action="append", default=[],
+                   help="save positions when the stress first reaches this value (repeatable)")
+    r.add_argument("--max-breaks", type=int, default=2048)
+    r.add_argument("--float32", action="store_true", help="compute in float32 (default float64)")
+    r.add_argument("--k-file", type=str, default=None,
+                   help=".npy of spring constants: one row per sample, or one row (one sample), "
+                        "in the spring order of the HDF5 spring table")
+    r.add_argument("--backend", choices=["auto", "ffi", "xla"], default="auto")
+    r.add_argument("--lanes", type=int, default=32, help="samples computed side by side (default 32)")
+    r.add_argument("--out", type=str, default=None, help="HDF5 output (default results/run_r{r}_k{k}.h5)")
+    r.add_argument("--no-plot", action="store_true", help="do not write the PNG figure")
+    r.add_argument("--quiet", action="store_true", help="no progress display")
+    pl = sub.add_parser("plot", help="stress-strain curves and the crack pattern of a results file")
+    pl.add_argument("file")
+    pl.add_argument("--sample", type=int, default=0)
+    pl.add_argument("--snapshot", type=int, default=None, help="draw this snapshot instead of the end")
+    pl.add_argument("--out", type=str, default=None, help="PNG (default: FILE with .png)")
+    return p
+
+
+def _validate_run(a):
+    if not (0.0 <= a.r <= 1.0):
+        raise SystemExit(f"jaxfrac: error: --r must lie in [0, 1], got {a.r}")
+    if not (a.k >= 1.0) or not np.isfinite(a.k):
+        raise SystemExit(f"jaxfrac: error: --k must be >= 1 (k1 >= k2 = 1), got {a.k}")
+    if a.samples is not None and a.samples < 1:
+        raise SystemExit(f"jaxfrac: error: --samples must be >= 1, got {a.samples}")
+    if a.cols < 6 or a.rows < 4:
+        raise SystemExit(f"jaxfrac: error: the lattice needs --cols >= 6 and --rows >= 4, got {a.cols} x {a.rows}")
+    if a.lanes < 1 or a.max_breaks < 1:
+        raise SystemExit("jaxfrac: error: --lanes and --max-breaks must be >= 1")
+
+
+def _summary(res, lattice, stream=sys.stdout):
+    def row(name, x):
+        x = np.asarray(x, float)
+        se = x.std(ddof=1) / np.sqrt(len(x)) if len(x) > 1 else float("nan")
+        stream.write(f"  {name:<10} {x.mean():>12.5g} {se:>12.3g} {x.min():>12.5g} {x.max():>12.5g}\n")
+
+    stream.write(f"  {'':<10} {'mean':>12} {'std.err.':>12} {'min':>12} {'max':>12}\n")
+    row("sigma_max", res.sigma_max)
+    row("eps_max", res.eps_max)
+    row("N_cut", res.n_cut)
+    row("E_s", res.E_s)
+    row("E_r", res.E_r)
+    row("steps", res.n_steps)
+    names, counts = np.unique(res.status_names(), return_counts=True)
+    stream.write("  runs ended: " + ", ".join(f"{c} {n}" for n, c in zip(names, counts)) + "\n")
+
+
+def cmd_run(a) -> int:
+    _validate_run(a)
+    import jax
+
+    import jaxfrac as jf
+    from jaxfrac import io, plot
+    from jaxfrac._ensemble import EnsembleInterrupted, run_ensemble
+
+    if not a.float32:
+        jf.enable_x64()
+    try:
+        lattice = jf.Lattice(a.cols, a.rows, crack=not a.no_crack)
+    except (ValueError, TypeError) as e:
+        raise SystemExit(f"jaxfrac: error: {e}") from None
+    if a.k_file:
+        try:
+            k = np.load(a.k_file)
+        except (OSError, ValueError) as e:
+            raise SystemExit(f"jaxfrac: error: cannot read --k-file {a.k_file}: {e}") from None
+        from jaxfrac._disorder import check_spring_constants
+
+        try:
+            k = check_spring_constants(k, lattice)
+        except ValueError as e:
+            raise SystemExit(f"jaxfrac: error: --k-file: {e}") from None
+        if a.samples is not None and a.samples != len(k):
+            raise SystemExit(f"jaxfrac: error: --samples {a.samples} but --k-file has {len(k)} rows")
+        source = f"k-file {a.k_file}"
+    else:
+        S = 30 if a.samples is None else a.samples
+        key = jax.random.PRNGKey(a.seed)
+        soft = np.stack([np.asarray(jf.draw_soft(jax.random.fold_in(key, i), lattice, a.r, exact=a.exact_count))
+                         for i in range(S)])
+        k = np.where(soft, 1.0, a.k)
+        source = f"r = {a.r}, k = {a.k}, seed {a.seed}"
+    options = dict(vs=a.vs, dt=a.dt, threshold=a.threshold, criterion=a.criterion, walls=a.walls,
+                   solver=a.solver, max_strain=a.max_strain, record_every=a.record_every,
+                   snapshot_strains=tuple(a.snapshot_strain), snapshot_stresses=tuple(a.snapshot_stress),
+                   max_breaks=a.max_breaks, dtype="float32" if a.float32 else "float64", backend=a.backend)
+    out = Path(a.out or f"results/run_r{a.r:g}_k{a.k:g}.h5")
+    attrs = dict(r=a.r if not a.k_file else "k-file", k=a.k if not a.k_file else "k-file", k1=a.k, k2=1.0,
+                 seed=a.seed, exact_count=a.exact_count, criterion=a.criterion, walls=a.walls,
+                 solver=a.solver, dtype=options["dtype"], record_every=a.record_every,
+                 max_strain=a.max_strain, command="jaxfrac " + " ".join(sys.argv[1:]), complete=True)
+    snap_target = list(a.snapshot_strain) + list(a.snapshot_stress)
+    snap_kind = ["strain"] * len(a.snapshot_strain) + ["stress"] * len(a.snapshot_stress)
+    print(f"jaxfrac {jf.__version__}: {len(k)} samples on a {lattice.cols} x {lattice.rows} lattice "
+          f"({lattice.n_particles} particles, {lattice.n_springs} springs), {source}, "
+          f"v_s = {a.vs:g}, dt = {a.dt:g}, {a.criterion} criterion, {a.walls} walls")
+    t0 = time.perf_counter()
+    try:
+        res = run_ensemble(k, lattice, lanes=a.lanes, progress=not a.quiet, **options)
+    except EnsembleInterrupted as e:
+        if e.done is not None:
+            attrs.update(complete=False, samples_done=np.asarray(e.indices))
+            io.write_results(out, e.done, lattice, attrs, snap_target, snap_kind)
+            print(f"\ninterrupted: {len(e.indices)} finished samples written to {out}", file=sys.stderr)
+        else:
+            print("\ninterrupted before any sample finished; nothing written", file=sys.stderr)
+        return 130
+    except jf.JaxfracError as e:
+        raise SystemExit(f"jaxfrac: error: {e}") from None
+    wall = time.perf_counter() - t0
+    attrs["wall_seconds"] = wall
+    io.write_results(out, res, lattice, attrs, snap_target, snap_kind)
+    print(f"done in {wall:.1f} s; results in {out}")
+    _summary(res, lattice)
+    if not a.no_plot:
+        png = out.with_suffix(".png")
+        plot.figure_results(io.read_results(out), 0, png)
+        print(f"figure in {png}")
+    return 0
+
+
+def cmd_plot(a) -> int:
+    from jaxfrac import io, plot
+
+    try:
+        rf = io.read_results(a.file)
+    except (OSError, ValueError) as e:
+        raise SystemExit(f"jaxfrac: error: cannot read {a.file}: {e}") from None
+    if not (0 <= a.sample < rf.n_samples):
+        raise SystemExit(f"jaxfrac: error: --sample must lie in [0, {rf.n_samples - 1}]")
+    out = Path(a.out) if a.out else Path(a.file).with_suffix(".png")
+    plot.figure_results(rf, a.sample, out, snapshot=a.snapshot)
+    print(f"figure in {out}")
+    return 0
+
+
+def main(argv=None) -> int:
+    a = _parser().parse_args(argv)
+    if a.cmd == "run":
+        return cmd_run(a)
+    return cmd_plot(a)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
