@@ -20,7 +20,8 @@ from ._integrators import RK4, Euler, Solver
 from ._lattice import Lattice
 from ._options import Options, stability_bound
 from ._results import Result
-from ._run import simulate, simulate_batch
+from ._ensemble import Progress, run_ensemble
+from ._run import ElasticResponse, elastic_response, simulate, simulate_batch
 from ._simulate import STATUS_NAMES
 
 
@@ -30,7 +31,8 @@ def enable_x64(enable: bool = True) -> None:
 
 
 __all__ = [
-    "Lattice", "draw_soft", "spring_constants", "simulate", "simulate_batch", "Result",
+    "Lattice", "draw_soft", "spring_constants", "simulate", "simulate_batch", "run_ensemble",
+    "Progress", "elastic_response", "ElasticResponse", "Result",
     "Options", "RK4", "Euler", "Solver", "stability_bound", "emt_k_star", "emt_youngs_modulus",
     "enable_x64", "STATUS_NAMES", "JaxfracError", "InputError", "StabilityError",
     "BufferOverflowError", "__version__",

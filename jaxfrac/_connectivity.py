@@ -50,7 +50,7 @@ def initial_forest(lattice: Lattice) -> tuple[np.ndarray, np.ndarray]:
 def find(parent, x, depth: int):
     """Roots of x (B,) in the forests parent (m, B), one forest per lane."""
     lanes = jnp.arange(parent.shape[-1])
-    return jax.lax.fori_loop(0, depth, lambda _, y: parent[y, lanes], x)
+    return jax.lax.fori_loop(0, depth, lambda _, y: parent[y, lanes], jnp.asarray(x, parent.dtype))
 
 
 def union(parent, rank, a, b, do, depth: int):

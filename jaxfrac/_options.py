@@ -36,6 +36,8 @@ class Options:
     max_strain / record_every marks plus two points per break).
     dtype: "float64" (needs jax_enable_x64) or "float32". backend: "auto" | "ffi" | "xla".
     check_stability: refuse a dt past the solver's stability bound.
+    energy_tol: runtime instability guard: stop a run (status "unstable") when a step gains more
+    energy than the walls supplied by this fraction of (U + |W|).
     """
 
     vs: float = 1e-3
@@ -54,6 +56,7 @@ class Options:
     dtype: str = "float64"
     backend: str = "auto"
     check_stability: bool = True
+    energy_tol: float = 1e-2
 
     @property
     def threshold_value(self):
@@ -115,6 +118,7 @@ def validate(opts: Options) -> tuple[Solver, str]:
     for name in ("vs", "dt", "max_strain", "record_every"):
         _positive(name, getattr(opts, name))
     _positive("threshold", opts.threshold_value)
+    _positive("energy_tol", opts.energy_tol)
     for name in ("max_breaks", "max_cuts_at_once"):
         v = getattr(opts, name)
         if not isinstance(v, (int, np.integer)) or v < 1:
@@ -185,6 +189,7 @@ def build(opts: Options, lattice: Lattice, solver: Solver, backend: str) -> tupl
         record_every=jnp.asarray(opts.record_every, dtype),
         snap_target=jnp.asarray([s for s, _ in snaps], dtype).reshape(-1),
         snap_is_stress=jnp.asarray([b for _, b in snaps], bool).reshape(-1),
+        energy_tol=jnp.asarray(opts.energy_tol, dtype),
     )
     return spec, rec
 

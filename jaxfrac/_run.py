@@ -8,6 +8,7 @@ progress and checkpoints see :mod:`jaxfrac._ensemble`.
 from __future__ import annotations
 
 import functools
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -36,7 +37,8 @@ def check_result(res: Result, opts: _options.Options, solver, k_max) -> None:
         return
     bad = lambda code: np.flatnonzero(status == code)  # noqa: E731
     if len(bad(UNSTABLE)):
-        msg = (f"run went unstable (non-finite positions) in sample(s) {bad(UNSTABLE).tolist()}")
+        msg = (f"run went unstable (energy grew beyond the walls' work, or positions went "
+               f"non-finite) in sample(s) {bad(UNSTABLE).tolist()}")
         km = _options._concrete(k_max)
         dt = _options._concrete(opts.dt)
         if km is not None and dt is not None:
@@ -52,8 +54,16 @@ def check_result(res: Result, opts: _options.Options, solver, k_max) -> None:
                                       f"increase {fix} (the run stopped there; no data was dropped silently)")
 
 
+def _traced(*xs) -> bool:
+    return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(xs))
+
+
 def _prepare(k, lattice, batched, kw):
     lattice = lattice or Lattice()
+    if kw.get("backend", "auto") == "auto" and _traced(k, kw.get("vs"), kw.get("dt"), kw.get("threshold")):
+        # Under jit/jvp/grad/vmap the pure-JAX path: derivatives of the C kernel are those of
+        # the same reference anyway, and it runs one sample without padding to 8 lanes.
+        kw = {**kw, "backend": "xla"}
     opts = _options.make_options(**kw)
     solver, backend = _options.validate(opts)
     dtype = _options.resolve_dtype(opts.dtype)
@@ -124,3 +134,66 @@ def simulate(k_springs, lattice: Lattice | None = None, *, max_steps: int | None
     _options.check_k(k, lattice or Lattice(), batched=False)
     res = simulate_batch(k[None], lattice, max_steps=max_steps, check=check, **options)
     return res.sample(0)
+
+
+class ElasticResponse(NamedTuple):
+    """Wall stresses at a given strain of a run without breaking (see :func:`elastic_response`)."""
+
+    sigma: jax.Array  # mean wall stress
+    sigma_left: jax.Array
+    sigma_right: jax.Array
+    xy: jax.Array  # (n_particles, 2) positions
+    exceeded: jax.Array  # bool: some spring went past the threshold (the result is then not
+    # the run's: springs would have broken)
+
+
+def elastic_response(k_springs, lattice: Lattice | None = None, *, strain, n_steps: int,
+                     **options) -> ElasticResponse:
+    """Stress at strain ``strain`` of a run in which nothing breaks, in exactly ``n_steps``
+    steps (dt = t(strain) / n_steps, so dt follows ``vs``).
+
+    A fixed-length ``lax.scan`` of the same trial step :func:`simulate` uses, with no
+    breaking; reverse mode (``jax.grad``) works through it, as do jvp and vmap. ``exceeded``
+    reports whether any spring passed the threshold on the way (then the run would have
+    broken springs and this is not its answer).
+    """
+    lattice = lattice or Lattice()
+    opts = _options.make_options(**options)
+    solver, backend = _options.validate(opts)
+    dtype = _options.resolve_dtype(opts.dtype)
+    k_max = _options.check_k(k_springs, lattice, batched=False)
+    if not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
+        raise _options.InputError(f"n_steps must be a positive integer, got {n_steps!r}")
+    _options._positive("strain", strain)
+    vs = jnp.asarray(opts.vs, dtype)
+    t_end = jnp.asarray(strain, dtype) * lattice.W0 / (2 * vs)
+    h = t_end / n_steps
+    if k_max is not None and _options._concrete(h) is not None:
+        _options.check_stability(_options.make_options(**{**options, "dt": float(h)}), solver, k_max)
+    spec, _ = _options.build(opts, lattice, solver, backend)
+    B = _options.lanes_for(1, backend)
+    k_grid = _grid_lanes(lattice, jnp.asarray(k_springs, dtype)[None], B, dtype)
+    thr = jnp.full((B,), opts.threshold_value, dtype)
+    return _elastic_scan(spec, k_grid, jnp.broadcast_to(vs, (B,)), thr, jnp.broadcast_to(h, (B,)), int(n_steps))
+
+
+@functools.partial(jax.jit, static_argnums=(0, 5))
+def _elastic_scan(spec: RunSpec, k_grid, vsb, thr, hb, n_steps: int) -> ElasticResponse:
+    from ._step import evaluate, trial_step
+
+    lattice = spec.lattice
+    B, dtype = k_grid.shape[-1], k_grid.dtype
+    k_grid = k_grid * jnp.asarray(spec._tables["initial_alive_grid"], dtype)[..., None]
+    active = jnp.arange(B) < 1
+    u0 = jnp.zeros((2, lattice.cols, lattice.rows, B), dtype)
+    v0 = evaluate(spec.step, u0, k_grid, vsb, active).v
+
+    def body(carry, _):
+        u, v, over = carry
+        o = trial_step(spec.step, u, v, k_grid, hb, vsb, thr, active)
+        return (o.u, o.v, over | (o.n_cross[0] > 0)), None
+
+    (u, v, over), _ = jax.lax.scan(body, (u0, v0, jnp.asarray(False)), None, length=n_steps)
+    s = evaluate(spec.step, u, k_grid, vsb, active).sigma[:, 0]
+    xy = lattice.grid_to_particles(jnp.asarray(lattice.grid_xy, dtype) + u[..., 0])
+    return ElasticResponse(0.5 * (s[0] + s[1]), s[0], s[1], xy, over)

@@ -91,12 +91,14 @@ class Recording(eqx.Module):
     """What to record, shared by all lanes: curve interval in strain, snapshot triggers.
 
     snap_target (S,): strain (snap_is_stress False) or mean stress (True) at which the first
-    step reaching it saves positions and the alive mask.
+    step reaching it saves positions and the alive mask. energy_tol: a step whose energy gain
+    beyond the walls' work exceeds this fraction of (U + |W|) marks the run unstable.
     """
 
     record_every: jax.Array
     snap_target: jax.Array
     snap_is_stress: jax.Array
+    energy_tol: jax.Array
 
 
 class LaneState(eqx.Module):
@@ -271,7 +273,9 @@ def step_lanes(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState) ->
     sigma_max = jnp.where(higher, mean_pre, st.sigma_max)
     eps_max = jnp.where(higher, eps_new, st.eps_max)
     # Gradient flow: U(t+h) - U(t) = (wall work) - (dissipation) <= wall work. A step that gains
-    # more energy than the walls put in is numerically unstable (diagnostic, not a stop rule).
+    # clearly more energy than the walls put in is numerically unstable: an unstable run does
+    # not go non-finite first, it breaks springs until the walls disconnect, so this is the
+    # runtime guard (stable runs stay near -1e-4; 5% past the RK4 bound gives ~0.2).
     work = lat.H0 * par.vs * h * 0.5 * (jnp.sum(st.sigma, 0) + jnp.sum(sig_pre, 0))
     excess = (out.energy - st.energy - work) / (st.energy + jnp.abs(work) + 1e-300)
     energy_excess = jnp.where(running, jnp.maximum(st.energy_excess, excess), st.energy_excess)
@@ -311,8 +315,9 @@ def step_lanes(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState) ->
         snap_u, snap_alive, snap_at, snap_taken = st.snap_u, st.snap_alive, st.snap_at, st.snap_taken
 
     # ---- stop rules (first matching wins)
+    unstable = (out.nonfinite > 0) | (excess > rec.energy_tol)
     status = jnp.select(
-        [out.nonfinite > 0, too_many, overflow, curve_full, disc, eps_new >= par.max_strain],
+        [unstable, too_many, overflow, curve_full, disc, eps_new >= par.max_strain],
         [UNSTABLE, TOO_MANY_CUTS, BREAKS_FULL, CURVE_FULL, DISCONNECTED, MAX_STRAIN], RUNNING)
     status = jnp.where(running, status, st.status).astype(jnp.int32)
     keep = lambda new, old: jnp.where(running, new, old)  # noqa: E731

@@ -3,7 +3,8 @@
 Layout (format version 1; axis 0 of every per-sample dataset is the sample):
 
 Root attributes: ``format`` ("jaxfrac-results"), ``format_version``, ``jaxfrac_version``,
-``created`` (UTC ISO time), the lattice (``cols``, ``rows``, ``crack``, ``n_crack``,
+``created`` (UTC ISO time), the lattice (``cols``, ``rows``, ``crack``, ``crack_length``
+(-1: the default round(0.4 n)), ``n_crack``,
 ``n_particles``, ``n_springs``, ``H0``, ``W0``), the run options (``criterion``, ``walls``,
 ``solver``, ``backend``, ``dtype``, ``record_every``, ``max_strain``, ...), and whatever the
 caller adds (``r``, ``k``, ``seed``, ``command``...). ``status_names``: JSON of the codes.
@@ -78,6 +79,7 @@ def write_results(path, res: Result, lattice: Lattice, attrs: dict | None = None
             f.attrs["created"] = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
             f.attrs["status_names"] = json.dumps({str(k): v for k, v in STATUS_NAMES.items()})
             for k, v in dict(cols=lattice.cols, rows=lattice.rows, crack=lattice.crack,
+                             crack_length=-1 if lattice.crack_length is None else lattice.crack_length,
                              n_crack=lattice.n_crack, n_particles=lattice.n_particles,
                              n_springs=lattice.n_springs, H0=lattice.H0, W0=lattice.W0).items():
                 f.attrs[k] = v
@@ -130,8 +132,8 @@ class ResultsFile:
             self.attrs = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in f.attrs.items()}
             self.data = {k: f[k][()] for k in f.keys()}
         a = self.attrs
-        crack_len = int(a["n_crack"]) if a["crack"] else None
-        self.lattice = Lattice(int(a["cols"]), int(a["rows"]), bool(a["crack"]), crack_len)
+        crack_len = int(a.get("crack_length", -1))
+        self.lattice = Lattice(int(a["cols"]), int(a["rows"]), bool(a["crack"]), None if crack_len < 0 else crack_len)
 
     def __getitem__(self, name):
         return self.data[name]

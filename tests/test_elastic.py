@@ -1,0 +1,64 @@
+"""Elastic response: Young's modulus and Poisson ratio against an independent static solve and
+the bulk values 2k/sqrt(3) and 1/3; convergence orders of RK4 and Euler."""
+
+import numpy as np
+import pytest
+
+import jaxfrac as jf
+from jaxfrac._static import static_response
+
+from conftest import disorder
+
+
+@pytest.mark.parametrize("shape,tol_Y,tol_nu", [((51, 50), 2e-3, 2e-3), ((101, 100), 1e-3, 1e-3)])
+def test_static_limit_approaches_bulk_values(shape, tol_Y, tol_nu):
+    """Uniform lattice: Y -> 2k/sqrt(3) and nu -> 1/3 up to O(1/n) edge corrections."""
+    L = jf.Lattice(*shape, crack=False)
+    k = 10.0
+    st = static_response(L, np.full(L.n_springs, k))
+    assert abs(st.youngs_modulus / (2 * k / np.sqrt(3)) - 1) < tol_Y
+    assert abs(st.poisson_ratio - 1 / 3) < tol_nu
+
+
+def _initial_modulus(res, lo=1e-3, hi=6e-3):
+    e, s = res.curve()
+    m = (e > lo) & (e < hi)
+    return np.polyfit(e[m], s[m], 2)[1]  # slope at eps -> 0 (the curve bends: geometric nonlinearity)
+
+
+@pytest.mark.parametrize("r", [0.0, 0.3])
+def test_dynamic_youngs_modulus_and_poisson_ratio(r):
+    """Slow walls (v_s = 1e-4, compressible, no crack): the dynamics reproduce the static
+    solution (an independent sparse solve) to 1e-3 in Y and 0.01 in nu."""
+    L = jf.Lattice(21, 20, crack=False)
+    k = np.full(L.n_springs, 10.0) if r == 0 else disorder(L, r, seed=4)
+    st = static_response(L, k)
+    res = jf.simulate(k, L, vs=1e-4, walls="compressible", max_strain=0.006)
+    assert res.status_names() == ["max_strain"] and int(res.n_cut) == 0
+    assert abs(_initial_modulus(res) / st.youngs_modulus - 1) < 1e-3
+    if r == 0:
+        assert abs(st.youngs_modulus / (20 / np.sqrt(3)) - 1) < 5e-3  # 21 x 20 edge correction
+        mid = L.particle_cr[:, 0] == 10
+        uy = np.asarray(res.xy_end)[mid, 1] - L.xy[mid, 1]
+        nu = -np.polyfit(L.xy[mid, 1], uy, 1)[0] / float(res.eps_end)
+        assert abs(nu - st.poisson_ratio) < 0.01
+        assert abs(nu - 1 / 3) < 0.01
+
+
+def _final_positions(k, L, dt, solver, T=6.4):
+    n = int(round(T / dt))
+    res = jf.simulate(k, L, vs=2e-2, dt=dt, solver=solver, max_steps=n, max_strain=10.0, check=False)
+    assert np.isclose(float(res.t_end), T) and int(res.n_cut) == 0
+    return np.asarray(res.xy_end)
+
+
+@pytest.mark.parametrize("solver,dts,order", [("rk4", [0.2, 0.1, 0.05], 4), ("euler", [0.02, 0.01, 0.005], 1)])
+def test_convergence_order(solver, dts, order):
+    """Error at a fixed time, against a run with dt/8 of the finest: observed order of the
+    solver on a short run without breaks (disordered soft lattice, walls moving)."""
+    L = jf.Lattice(11, 10, crack=False)
+    k = 1.0 + np.random.default_rng(0).random(L.n_springs)
+    ref = _final_positions(k, L, dts[-1] / 8, solver)
+    err = np.array([np.abs(_final_positions(k, L, dt, solver) - ref).max() for dt in dts])
+    observed = np.log2(err[:-1] / err[1:])
+    assert np.all(np.abs(observed - order) < 0.35), observed

@@ -1,0 +1,76 @@
+"""HDF5 round trip, atomic writes, the documented dataset names, and the command line."""
+
+import os
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+
+import jaxfrac as jf
+from jaxfrac import io
+
+from conftest import disorder
+
+DOCUMENTED = ["sigma_max", "eps_max", "n_cut", "E_s", "E_r", "n_steps", "eps", "sigma", "break_spring",
+              "spring_xy", "k_springs", "alive", "break_time", "break_eps", "break_sigma", "break_energy"]
+
+
+def test_round_trip(small, tmp_path):
+    ks = np.stack([disorder(small, 0.3, seed=s) for s in range(2)])
+    res = jf.simulate_batch(ks, small, vs=1e-2, snapshot_stresses=(0.3,), snapshot_strains=(0.01,))
+    path = io.write_results(tmp_path / "a.h5", res, small, dict(r=0.3, k=10.0, seed=0), [0.3, 0.01], ["stress", "strain"])
+    assert [p.name for p in tmp_path.iterdir()] == ["a.h5"]  # no temporary file left behind
+    rf = io.read_results(path)
+    for name in DOCUMENTED:
+        assert name in rf, name
+    assert rf.attrs["r"] == 0.3 and rf.attrs["jaxfrac_version"] == jf.__version__
+    assert rf.lattice == small
+    assert np.array_equal(rf["sigma_max"], res.sigma_max) and np.array_equal(rf["n_cut"], res.n_cut)
+    assert np.array_equal(rf["k_springs"], ks) and np.array_equal(rf["spring_xy"], small.spring_xy)
+    for i in range(2):
+        e, s = rf.curve(i)
+        e0, s0 = res.curve(i)
+        assert np.array_equal(e, e0) and np.array_equal(s, s0)
+        n = int(res.n_cut[i])
+        assert np.array_equal(rf["break_spring"][i, :n], res.break_spring[i, :n])
+        assert (rf["break_spring"][i, n:] == -1).all() and np.isnan(rf["break_time"][i, n:]).all()
+        # the cut springs are exactly the springs no longer alive, crack excluded
+        dead = np.flatnonzero(~rf["alive"][i])
+        assert set(dead) == set(rf["break_spring"][i, :n]) | set(small.crack_springs)
+    assert rf["snap_taken"].all() and rf["snap_xy"].shape == (2, 2, small.n_particles, 2)
+
+
+def test_failed_write_leaves_nothing(small, tmp_path, monkeypatch):
+    res = jf.simulate(disorder(small, 0.3), small, vs=1e-2)
+
+    def boom(*a, **k):
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr(h5py.File, "create_dataset", boom)
+    try:
+        io.write_results(tmp_path / "b.h5", res, small)
+    except RuntimeError:
+        pass
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_cli_run_and_plot(tmp_path):
+    out = tmp_path / "run.h5"
+    kfile = tmp_path / "k.npy"
+    L = jf.Lattice(8, 6)
+    np.save(kfile, np.stack([disorder(L, 0.2, seed=s) for s in range(2)]))
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    cmd = [sys.executable, "-m", "jaxfrac.cli", "run", "--cols", "8", "--rows", "6", "--vs", "0.02", "--k-file", str(kfile),
+           "--out", str(out), "--quiet"]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+    assert p.returncode == 0, p.stderr
+    assert "sigma_max" in p.stdout and out.exists() and out.with_suffix(".png").exists()
+    rf = io.read_results(out)
+    assert rf.n_samples == 2 and np.array_equal(rf["k_springs"], np.load(kfile))
+    # the same spring constants through the Python API give the same numbers
+    res = jf.simulate(np.load(kfile)[1], L, vs=0.02)
+    assert np.isclose(rf["sigma_max"][1], res.sigma_max, rtol=1e-12)
+    p = subprocess.run([sys.executable, "-m", "jaxfrac.cli", "plot", str(out), "--sample", "1", "--out", str(tmp_path / "p.png")],
+                       capture_output=True, text=True, timeout=300, env=env)
+    assert p.returncode == 0 and (tmp_path / "p.png").stat().st_size > 10_000

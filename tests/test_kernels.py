@@ -1,0 +1,105 @@
+"""Forces, criteria and wall stress: grid kernel vs the edge-list kernel; C kernel vs JAX."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxfrac as jf
+from jaxfrac import _kernels
+from jaxfrac._step import StepSpec, evaluate, trial_step
+
+from conftest import BACKENDS
+
+
+def _random_state(L, rng, B=1, amp=0.04):
+    u = rng.normal(size=(2,) + L.shape + (B,)) * amp
+    u[0, 0] = -0.05  # walls: rigid in x (the stress formula assumes it)
+    u[0, -1] = 0.07
+    u *= L.particle_valid[None, :, :, None]
+    k = np.stack([L.springs_to_grid(np.where(rng.random(L.n_springs) < 0.3, 1.0, 10.0) * L.initial_alive)
+                  for _ in range(B)], -1)
+    return u, k
+
+
+@pytest.mark.parametrize("shape", [(11, 10), (12, 7)])
+def test_grid_kernel_equals_edge_list(shape):
+    L = jf.Lattice(*shape)
+    rng = np.random.default_rng(0)
+    u, k = _random_state(L, rng)
+    u, k = u[..., 0], k[..., 0]
+    ev = _kernels.grid_eval(jnp.asarray(u), jnp.asarray(k), 1e-3, lattice=L, walls="compressible")
+    x = L.xy + L.grid_to_particles(u)
+    kc = L.grid_to_springs(k)
+    F, t = _kernels.edge_forces(jnp.asarray(x), jnp.asarray(kc), L.spring_ij)
+    inner = L.wall == 0
+    Fg = L.grid_to_particles(np.asarray(ev.velocity))
+    assert np.allclose(Fg[inner], np.asarray(F)[inner], atol=1e-13)
+    assert np.allclose(L.grid_to_springs(np.asarray(ev.s)), np.asarray(t), atol=1e-13)
+    assert np.allclose(ev.sigma, _kernels.edge_wall_stress(jnp.asarray(x), jnp.asarray(kc), L), atol=1e-13)
+    assert np.isclose(ev.energy, np.sum(0.5 * kc * (np.asarray(t) / np.where(kc > 0, kc, 1)) ** 2 * (kc > 0)))
+    # walls: prescribed x velocity, compressible -> each particle's own vertical force
+    w = L.wall
+    assert np.allclose(Fg[w == -1, 0], -1e-3) and np.allclose(Fg[w == 1, 0], 1e-3)
+    assert np.allclose(Fg[w != 0, 1], np.asarray(F)[w != 0, 1])
+
+
+def test_wall_models():
+    L = jf.Lattice(11, 10)
+    rng = np.random.default_rng(1)
+    u, k = _random_state(L, rng)
+    x = L.xy + L.grid_to_particles(u[..., 0])
+    F, _ = _kernels.edge_forces(jnp.asarray(x), jnp.asarray(L.grid_to_springs(k[..., 0])), L.spring_ij)
+    F = np.asarray(F)
+    for walls, expect in [("free", lambda f: f.mean()), ("clamped", lambda f: 0.0)]:
+        ev = _kernels.grid_eval(jnp.asarray(u[..., 0]), jnp.asarray(k[..., 0]), 2e-3, lattice=L, walls=walls)
+        v = L.grid_to_particles(np.asarray(ev.velocity))
+        for side in (-1, 1):
+            assert np.allclose(v[L.wall == side, 1], expect(F[L.wall == side, 1]))
+            assert np.allclose(v[L.wall == side, 0], side * 2e-3)
+
+
+def test_energy_criterion_quantity():
+    k = jnp.array([1.0, 10.0, 10.0])
+    length = jnp.array([1.5, 1.1, 0.9])
+    s = jf._criteria.quantity("energy", k, length)
+    assert np.allclose(s, [0.125, 0.05, -0.05])  # signed: compression negative
+    assert np.allclose(jf._criteria.quantity("force", k, length), [0.5, 1.0, -1.0])
+
+
+@pytest.mark.skipif("ffi" not in BACKENDS, reason="C kernel unavailable")
+@pytest.mark.parametrize("walls", ["free", "clamped", "compressible"])
+@pytest.mark.parametrize("criterion", ["force", "energy"])
+@pytest.mark.parametrize("solver", [jf.RK4(), jf.Euler()])
+def test_c_kernel_matches_reference(walls, criterion, solver):
+    L = jf.Lattice(11, 10)
+    rng = np.random.default_rng(2)
+    B = 16
+    u, k = _random_state(L, rng, B, amp=0.004)
+    u[0] = 0.02 * L.grid_xy[0][..., None] * L.particle_valid[..., None]  # stretched, rigid walls
+    vs, h, act = np.full(B, 2.0), np.full(B, 0.01), np.ones(B, bool)  # fast walls: springs cross
+    sx, sf = (StepSpec(L, solver, walls, criterion, b) for b in ("xla", "ffi"))
+    ex, ef = evaluate(sx, u, k, vs, act), evaluate(sf, u, k, vs, act)
+    # As in a run, every alive spring starts below threshold; some cross during the step.
+    s0 = np.asarray(ex.s).reshape(-1, B)
+    thr = s0.max(0) + (1e-2 if criterion == "force" else 1e-3)
+    for a, b in zip(ex, ef):
+        assert np.allclose(a, b, rtol=1e-12, atol=1e-13)
+    ox, of = trial_step(sx, u, ex.v, k, h, vs, thr, act), trial_step(sf, u, ef.v, k, h, vs, thr, act)
+    assert np.allclose(ox.u, of.u, rtol=0, atol=1e-15)
+    for name in ("v", "sigma", "energy", "frac"):
+        assert np.allclose(getattr(ox, name), getattr(of, name), rtol=1e-11, atol=1e-13), name
+    assert (np.asarray(ox.n_cross) == np.asarray(of.n_cross)).all()
+    assert (np.asarray(ox.arg) == np.asarray(of.arg)).all()
+    assert np.asarray(ox.n_cross).min() > 0  # crossings were exercised
+
+
+@pytest.mark.skipif("ffi" not in BACKENDS, reason="C kernel unavailable")
+def test_c_kernel_float32_close_to_float64():
+    L = jf.Lattice(11, 10)
+    rng = np.random.default_rng(3)
+    u, k = _random_state(L, rng, 8)
+    sf = StepSpec(L, jf.RK4(), "free", "force", "ffi")
+    e64 = evaluate(sf, u, k, np.full(8, 1e-3), np.ones(8, bool))
+    e32 = evaluate(sf, u.astype(np.float32), k.astype(np.float32), np.full(8, 1e-3, np.float32), np.ones(8, bool))
+    assert e32.v.dtype == jnp.float32
+    assert np.allclose(e32.v, e64.v, atol=2e-5) and np.allclose(e32.sigma, e64.sigma, atol=2e-5)

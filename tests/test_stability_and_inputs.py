@@ -1,0 +1,97 @@
+"""The stability guard (a priori and at run time) and clear errors for bad input."""
+
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+import jaxfrac as jf
+
+
+def test_dt_past_the_stability_bound_is_refused(small):
+    k = np.full(small.n_springs, 10.0)
+    bound = jf.stability_bound(10.0, jf.RK4())
+    assert np.isclose(bound, 2.785293563405282 / 60)
+    with pytest.raises(jf.StabilityError) as e:
+        jf.simulate(k, small, dt=1.1 * bound)
+    assert f"{1.1 * bound:g}" in str(e.value) and f"{bound:.4g}" in str(e.value)
+    assert np.isclose(jf.stability_bound(10.0, jf.Euler()), 2 / 60)
+
+
+@pytest.mark.parametrize("factor", [1.05, 1.5, 3.0])
+def test_an_unstable_run_stops_with_an_error_not_garbage(small, factor):
+    """Past the bound the run goes unstable; without the a-priori check the energy guard stops
+    it (an unstable run breaks springs long before anything turns NaN)."""
+    k = np.full(small.n_springs, 10.0)
+    dt = factor * jf.stability_bound(10.0, jf.RK4())
+    with pytest.raises(jf.StabilityError) as e:
+        jf.simulate(k, small, vs=1e-2, dt=dt, check_stability=False)
+    assert "unstable" in str(e.value) and f"{dt:g}" in str(e.value)
+    res = jf.simulate(k, small, vs=1e-2, dt=dt, check_stability=False, check=False)
+    assert res.status_names() == ["unstable"] and int(res.n_cut) == 0  # stopped before breaking
+
+
+def test_just_inside_the_bound_runs_cleanly(small):
+    k = np.full(small.n_springs, 10.0)
+    res = jf.simulate(k, small, vs=1e-2, dt=0.9 * jf.stability_bound(10.0, jf.RK4()))
+    assert res.status_names() == ["disconnected"] and float(res.energy_excess) < 1e-3
+
+
+BAD = [
+    (dict(dt=-1.0), "dt"), (dict(vs=0.0), "vs"), (dict(threshold=-1.0), "threshold"),
+    (dict(criterion="stress"), "criterion"), (dict(walls="sticky"), "wall"), (dict(solver="rk45"), "solver"),
+    (dict(max_strain=0.0), "max_strain"), (dict(backend="gpu"), "backend"), (dict(colour="red"), "unknown option"),
+    (dict(max_breaks=0), "max_breaks"), (dict(dtype="float16"), "dtype"),
+]
+
+
+@pytest.mark.parametrize("kw,word", BAD)
+def test_bad_options_raise_before_compiling(small, kw, word):
+    k = np.full(small.n_springs, 10.0)
+    t = time.perf_counter()
+    with pytest.raises(jf.InputError) as e:
+        jf.simulate(k, small, **kw)
+    assert word in str(e.value)
+    assert time.perf_counter() - t < 0.5  # no compilation happened
+
+
+def test_bad_spring_constants(small):
+    with pytest.raises(jf.InputError, match="n_springs"):
+        jf.simulate(np.ones(small.n_springs - 1), small)
+    with pytest.raises(jf.InputError, match="> 0"):
+        jf.simulate(np.zeros(small.n_springs), small)
+    with pytest.raises(ValueError, match=r"\[0, 1\]"):
+        jf.draw_soft(np.zeros(2, np.uint32), small, 1.5)
+
+
+def test_float64_default_needs_x64_enabled_explicitly():
+    code = ("import numpy as np, jaxfrac as jf\n"
+            "import jax; assert not jax.config.jax_enable_x64  # import changed nothing\n"
+            "L = jf.Lattice(8, 6)\n"
+            "try:\n    jf.simulate(np.ones(L.n_springs), L)\nexcept jf.InputError as e:\n    print('ERR', e)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert "ERR" in out.stdout and "enable_x64" in out.stdout
+
+
+@pytest.mark.parametrize("args,word", [
+    (["--r", "1.5"], "--r"), (["--k", "0.5"], "--k"), (["--dt", "-1"], "--dt"), (["--vs", "0"], "--vs"),
+    (["--cols", "3"], "cols"), (["--criterion", "stress"], "criterion"), (["--bogus"], "unrecognized"),
+    (["--samples", "0"], "--samples"), (["--k-file", "/nonexistent.npy"], "k-file"),
+])
+def test_cli_bad_input_one_line_no_traceback(args, word, tmp_path):
+    out = subprocess.run([sys.executable, "-m", "jaxfrac.cli", "run", "--out", str(tmp_path / "x.h5"), *args],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode != 0
+    lines = [ln for ln in out.stderr.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1 and word in lines[0] and "Traceback" not in out.stderr, out.stderr
+
+
+def test_cli_k_file_wrong_length(tmp_path):
+    f = tmp_path / "k.npy"
+    np.save(f, np.ones((2, 100)))
+    out = subprocess.run([sys.executable, "-m", "jaxfrac.cli", "run", "--cols", "8", "--rows", "6", "--k-file", str(f),
+                          "--out", str(tmp_path / "x.h5")], capture_output=True, text=True, timeout=120)
+    assert out.returncode != 0 and "n_springs" in out.stderr and "Traceback" not in out.stderr
