@@ -25,7 +25,8 @@ import jaxlib
 
 _SOURCE = Path(__file__).with_name("csrc") / "kernel.cc"
 _FLAGS = ["-O3", "-march=native", "-ffp-contract=off", "-std=c++17", "-shared", "-fPIC"]
-_TARGETS = ("jaxfrac_step_f64", "jaxfrac_step_f32", "jaxfrac_eval_f64", "jaxfrac_eval_f32")
+_TARGETS = ("jaxfrac_step_f64", "jaxfrac_step_f32", "jaxfrac_eval_f64", "jaxfrac_eval_f32",
+            "jaxfrac_run_f64", "jaxfrac_run_f32")
 _lock = threading.Lock()
 _state: dict = {}
 

@@ -179,11 +179,15 @@ def check_k(k, lattice: Lattice, *, batched: bool):
     return float(arr.max())
 
 
-def build(opts: Options, lattice: Lattice, solver: Solver, backend: str) -> tuple[RunSpec, Recording]:
+def build(opts: Options, lattice: Lattice, solver: Solver, backend: str,
+          traced: bool = False) -> tuple[RunSpec, Recording]:
+    """The static spec and the recording settings. The C engine runs the loop for concrete
+    (not traced) runs on the C backend; traced runs (jvp, grad, jit) use the JAX loop."""
     step = StepSpec(lattice, solver, opts.walls, opts.criterion, backend)
     snaps = [(float(x), False) for x in np.ravel(opts.snapshot_strains)]
     snaps += [(float(x), True) for x in np.ravel(opts.snapshot_stresses)]
-    spec = RunSpec(step, opts.curve_points, int(opts.max_breaks), len(snaps), int(opts.max_cuts_at_once))
+    engine = "c" if backend == "ffi" and not traced else "jax"
+    spec = RunSpec(step, opts.curve_points, int(opts.max_breaks), len(snaps), int(opts.max_cuts_at_once), engine)
     dtype = resolve_dtype(opts.dtype)
     rec = Recording(
         record_every=jnp.asarray(opts.record_every, dtype),

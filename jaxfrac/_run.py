@@ -60,7 +60,8 @@ def _traced(*xs) -> bool:
 
 def _prepare(k, lattice, batched, kw):
     lattice = lattice or Lattice()
-    if kw.get("backend", "auto") == "auto" and _traced(k, kw.get("vs"), kw.get("dt"), kw.get("threshold")):
+    traced = _traced(k, kw.get("vs"), kw.get("dt"), kw.get("threshold"))
+    if kw.get("backend", "auto") == "auto" and traced:
         # Under jit/jvp/grad/vmap the pure-JAX path: derivatives of the C kernel are those of
         # the same reference anyway, and it runs one sample without padding to 8 lanes.
         kw = {**kw, "backend": "xla"}
@@ -72,7 +73,7 @@ def _prepare(k, lattice, batched, kw):
         k_max = None
     else:
         _options.check_stability(opts, solver, k_max)
-    spec, rec = _options.build(opts, lattice, solver, backend)
+    spec, rec = _options.build(opts, lattice, solver, backend, traced)
     return lattice, opts, solver, backend, dtype, k_max, spec, rec
 
 

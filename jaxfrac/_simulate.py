@@ -52,7 +52,8 @@ class RunSpec:
 
     max_curve: points in the stress-strain buffer; max_breaks: break events;
     n_snapshots: snapshot slots; max_cuts_at_once: springs cut at one instant (more stops the
-    run with TOO_MANY_CUTS).
+    run with TOO_MANY_CUTS). engine: "jax" (the loop below, differentiable) or "c" (the same
+    loop inside the C kernel, :func:`run_lanes_c`; forward only).
     """
 
     step: StepSpec
@@ -60,6 +61,7 @@ class RunSpec:
     max_breaks: int
     n_snapshots: int = 0
     max_cuts_at_once: int = 8
+    engine: str = "jax"
 
     @property
     def lattice(self) -> Lattice:
@@ -336,6 +338,8 @@ def run_lanes(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState, max
               stop_on_finish=False):
     """Step until no lane runs, ``max_steps`` iterations passed, or (``stop_on_finish``) a lane
     that was running at entry has finished. Returns (state, iterations)."""
+    if spec.engine == "c":
+        return run_lanes_c(spec, rec, par, st, max_steps, stop_on_finish)
     running0 = st.status == RUNNING
 
     def cond(c):
@@ -358,3 +362,47 @@ def permute_lanes(st: LaneState, perm) -> LaneState:
 
 def merge_lanes(mask, new: LaneState, old: LaneState) -> LaneState:
     return _select(mask, new, old)
+
+
+def run_lanes_c(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState, max_steps,
+                stop_on_finish=False):
+    """:func:`run_lanes` inside the C kernel: each 8-lane group steps on its own thread with the
+    same operations as :func:`step_lanes` (lanes are independent, so where a group stops does
+    not change any lane's result). The state is updated in place. Forward mode only."""
+    from . import _ffi
+    from ._criteria import CRITERION_CODE
+    from ._kernels import WALL_CODE
+
+    _ffi.load()
+    lat, tab = spec.lattice, spec._tables
+    dtype = st.u.dtype
+    suffix = "f64" if dtype == jnp.float64 else "f32"
+    fs = jnp.stack([st.t_part, st.sigma[0], st.sigma[1], st.energy, st.sigma_max, st.eps_max,
+                    st.E_s, st.E_r, st.energy_excess]).astype(dtype)
+    ints = jnp.stack([st.n_full, st.n_redo, st.n_cut, st.next_mark, st.status, st.n_curve]).astype(jnp.int32)
+    state = (st.u, st.v, st.k, fs, ints, st.parent, st.rank, st.curve, st.breaks, st.break_spring,
+             st.snap_u, st.snap_alive, st.snap_at, st.snap_taken)
+    consts = (
+        jnp.stack([par.dt, par.vs, par.threshold, par.max_strain]).astype(dtype),
+        jnp.stack([rec.record_every, rec.energy_tol, jnp.asarray(lat.H0), jnp.asarray(lat.W0)]).astype(dtype),
+        rec.snap_target.astype(dtype), rec.snap_is_stress,
+        jnp.asarray(tab["grid_to_canon"]), jnp.asarray(tab["grid_faces"]),
+        jnp.stack([jnp.asarray(max_steps, jnp.int32), jnp.asarray(stop_on_finish, jnp.int32)]),
+    )
+    out_types = [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in state]
+    out_types.append(jax.ShapeDtypeStruct((), jnp.int32))
+    call = jax.ffi.ffi_call("jaxfrac_run_" + suffix, out_types,
+                            input_output_aliases={i: i for i in range(len(state))})
+    res = call(*state, *consts, solver=np.int64(spec.step.solver.kernel_code),
+               walls=np.int64(WALL_CODE[spec.step.walls]),
+               criterion=np.int64(CRITERION_CODE[spec.step.criterion]),
+               max_cuts=np.int64(spec.max_cuts_at_once))
+    (u, v, k, fs, ints, parent, rank, curve, breaks, break_spring, snap_u, snap_alive, snap_at,
+     snap_taken, iters) = res
+    new = LaneState(
+        u=u, v=v, k=k, n_full=ints[0], n_redo=ints[1], t_part=fs[0], sigma=fs[1:3], energy=fs[3],
+        sigma_max=fs[4], eps_max=fs[5], E_s=fs[6], E_r=fs[7], energy_excess=fs[8], n_cut=ints[2],
+        next_mark=ints[3], status=ints[4], parent=parent, rank=rank, curve=curve, n_curve=ints[5],
+        breaks=breaks, break_spring=break_spring, snap_u=snap_u, snap_alive=snap_alive,
+        snap_at=snap_at, snap_taken=snap_taken)
+    return new, iters

@@ -62,3 +62,29 @@ def test_convergence_order(solver, dts, order):
     err = np.array([np.abs(_final_positions(k, L, dt, solver) - ref).max() for dt in dts])
     observed = np.log2(err[:-1] / err[1:])
     assert np.all(np.abs(observed - order) < 0.35), observed
+
+
+def test_rk4_agrees_with_an_independent_adaptive_integrator():
+    """Our fixed-step RK4 against diffrax's 8th-order Dormand-Prince at tight tolerances on the
+    same equations of motion (an independent integrator; no breaks in this window)."""
+    import diffrax
+    import jax
+    import jax.numpy as jnp
+
+    from jaxfrac import _kernels
+
+    L = jf.Lattice(11, 10)
+    k = disorder(L, 0.3, seed=8)
+    vs, T = 2e-2, 3.0
+    ours = jf.simulate(k, L, vs=vs, dt=0.01, max_steps=300, check=False)
+    assert int(ours.n_cut) == 0
+    kg = jnp.asarray(L.springs_to_grid(k * L.initial_alive))
+
+    def rhs(t, u, args):
+        return _kernels.grid_eval(u, kg, vs, lattice=L).velocity
+
+    sol = diffrax.diffeqsolve(diffrax.ODETerm(rhs), diffrax.Dopri8(), 0.0, T, 0.01,
+                              jnp.zeros((2,) + L.shape), stepsize_controller=diffrax.PIDController(rtol=1e-12, atol=1e-14),
+                              max_steps=100_000)
+    ref = L.xy + L.grid_to_particles(np.asarray(sol.ys[-1]))
+    assert np.abs(np.asarray(ours.xy_end) - ref).max() < 1e-10

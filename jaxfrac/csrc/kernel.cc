@@ -229,7 +229,8 @@ struct Full {  // inputs and results of a full sweep, besides the velocity
   V<T> sig_l = {}, sig_r = {}, energy = {};
 };
 
-template <class T>
+// Per-thread scratch memory; ID keeps the users apart (0: step_group, 1-2: the engine).
+template <class T, int ID>
 std::vector<T>& scratch(size_t size) {
   thread_local std::vector<T> buf;
   if (buf.size() < size) buf.resize(size);
@@ -437,7 +438,7 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
   // Stage positions and the increment live for at most four consecutive columns of the
   // wavefront: ring buffers of four columns (Ring::col wraps c mod 4) keep them in L1/L2.
   const int64_t rplane = int64_t(RING) * n * L;
-  std::vector<T>& buf = scratch<T>(8 * rplane);
+  std::vector<T>& buf = scratch<T, 0>(8 * rplane);
   Ring<T> ys2{buf.data(), rplane, n}, ys3{buf.data() + 2 * rplane, rplane, n};
   Ring<T> ys4{buf.data() + 4 * rplane, rplane, n}, inc{buf.data() + 6 * rplane, rplane, n};
   Field<const T> c2 = ys2.field(), c3 = ys3.field(), c4 = ys4.field();
@@ -557,6 +558,229 @@ inline bool group_active(const int32_t* active, int g) {
   return false;
 }
 
+// ---------------------------------------------------------------------------------------
+// The engine: whole runs in C. Each group of 8 lanes loops on its own: trial step, refined
+// redo for lanes whose springs crossed the threshold, cuts (with events, the dual forest and
+// the disconnection test), the observables and the stop rules. It mirrors
+// jaxfrac/_simulate.py::step_lanes operation for operation (tests compare the two).
+
+enum Status { RUNNING = 0, DISCONNECTED, MAX_STRAIN, CURVE_FULL, BREAKS_FULL, UNSTABLE, TOO_MANY_CUTS, IDLE };
+
+// Per-lane scalar state, packed (rows of a (NF, B) float and a (NI, B) int array).
+enum FloatRow { F_T_PART = 0, F_SIG_L, F_SIG_R, F_ENERGY, F_SIGMA_MAX, F_EPS_MAX, F_E_S, F_E_R, F_EXCESS, NF };
+enum IntRow { I_N_FULL = 0, I_N_REDO, I_N_CUT, I_NEXT_MARK, I_STATUS, I_N_CURVE, NI };
+enum ParamRow { P_DT = 0, P_VS, P_THR, P_MAX_STRAIN, NP };
+
+template <class T>
+struct Engine {
+  Geo G;
+  int64_t B;
+  int P, M, S, X, depth, n_faces;
+  int solver, walls, criterion;
+  T H0, W0, record_every, energy_tol;
+  T *u, *v, *k, *fs, *curve, *breaks, *snap_u, *snap_at;
+  int32_t *is, *parent, *rank, *break_spring;
+  bool *snap_alive, *snap_taken;
+  const T *par, *snap_target;
+  const bool* snap_is_stress;
+  const int32_t *grid_to_canon, *grid_faces;
+  int max_steps;
+  bool stop_on_finish;
+  std::atomic<bool>* finished;
+};
+
+template <class T>
+int32_t uf_find(const int32_t* parent, int64_t B, int64_t lane, int32_t x) {
+  while (parent[x * B + lane] != x) x = parent[x * B + lane];
+  return x;
+}
+
+template <class T>
+void uf_union(int32_t* parent, int32_t* rank, int64_t B, int64_t lane, int32_t a, int32_t b) {
+  int32_t ra = uf_find<T>(parent, B, lane, a), rb = uf_find<T>(parent, B, lane, b);
+  if (ra == rb) return;
+  bool swap = rank[ra * B + lane] < rank[rb * B + lane];
+  int32_t hi = swap ? rb : ra, lo = swap ? ra : rb;
+  parent[lo * B + lane] = hi;
+  if (rank[hi * B + lane] == rank[lo * B + lane]) rank[hi * B + lane] += 1;
+}
+
+// Run group g for up to E.max_steps iterations; returns the iterations done.
+template <class T>
+int run_group(const Engine<T>& E, int g) {
+  const Geo& G = E.G;
+  const int C = G.C, n = G.n;
+  const int64_t B = E.B, cn = int64_t(C) * n, plane = cn * L, G3 = 3 * cn;
+  auto fs = [&](int row, int l) -> T& { return E.fs[row * B + g * L + l]; };
+  auto is = [&](int row, int l) -> int32_t& { return E.is[row * B + g * L + l]; };
+  auto par = [&](int row, int l) { return E.par[row * B + g * L + l]; };
+  const Field<T> state_u{E.u + g * L, B, cn * B, n}, state_v{E.v + g * L, B, cn * B, n};
+  const Field<T> kf{E.k + g * L, B, cn * B, n};
+  const Field<const T> kc{kf.base, B, cn * B, n};
+  // Ping-pong buffers: the state arrays and a compact scratch copy.
+  std::vector<T>& buf = scratch<T, 1>(size_t(4 + 2 + 3) * plane);
+  std::vector<T>& buf2 = scratch<T, 2>(size_t(4) * plane);
+  Field<T> su{buf.data(), L, plane, n}, sv{buf.data() + 2 * plane, L, plane, n};
+  Field<T> pv{buf.data() + 4 * plane, L, plane, n};  // post-cut velocity
+  Field<T> s_pre{buf.data() + 6 * plane, L, plane, n};
+  Field<T> vtmp{buf2.data(), L, plane, n};
+  Field<T> cur_u = state_u, cur_v = state_v, nxt_u = su, nxt_v = sv;
+  V<T> dt = {}, vs = {}, thr = {};
+  for (int l = 0; l < L; l++) dt[l] = par(P_DT, l), vs[l] = par(P_VS, l), thr[l] = par(P_THR, l);
+  bool running_at_entry[L];
+  for (int l = 0; l < L; l++) running_at_entry[l] = is(I_STATUS, l) == RUNNING;
+  int it = 0;
+  for (; it < E.max_steps; it++) {
+    if (E.stop_on_finish && E.finished->load(std::memory_order_relaxed)) break;
+    bool running[L], any_running = false;
+    V<T> h = {};
+    for (int l = 0; l < L; l++) {
+      running[l] = is(I_STATUS, l) == RUNNING;
+      any_running |= running[l];
+      h[l] = running[l] ? dt[l] : T(0);
+    }
+    if (!any_running) break;
+    Field<const T> u0{cur_u.base, cur_u.stride, cur_u.pstride, n}, v0{cur_v.base, cur_v.stride, cur_v.pstride, n};
+    GroupOut<T> out;
+    step_group<T>(G, u0, v0, kc, nxt_u, nxt_v, h, vs, thr, E.solver, E.walls, E.criterion, out);
+    bool crossed[L], any_crossed = false;
+    int64_t target[L];
+    for (int l = 0; l < L; l++) {
+      crossed[l] = running[l] && out.cross.count[l] > 0;
+      any_crossed |= crossed[l];
+      target[l] = out.cross.arg[l];
+      if (crossed[l]) h[l] = out.cross.frac[l] * dt[l];
+    }
+    if (any_crossed) {  // redo: crossing lanes with the shortened step, the others unchanged
+      GroupOut<T> redo;
+      step_group<T>(G, u0, v0, kc, nxt_u, nxt_v, h, vs, thr, E.solver, E.walls, E.criterion, redo);
+      out.sig_l = redo.sig_l, out.sig_r = redo.sig_r, out.energy = redo.energy;
+      for (int l = 0; l < L; l++) out.nonfinite[l] = redo.nonfinite[l];
+    }
+    Field<const T> u1{nxt_u.base, nxt_u.stride, nxt_u.pstride, n};
+    // ---- cuts
+    bool disc[L] = {}, overflow[L] = {}, too_many[L] = {};
+    T released[L] = {};
+    V<T> sig_post_l = out.sig_l, sig_post_r = out.sig_r, energy_post = out.energy;
+    T t_new[L], eps_new[L], mean_pre[L];
+    for (int l = 0; l < L; l++) {
+      int32_t nf = is(I_N_FULL, l) + (running[l] && !crossed[l] ? 1 : 0);
+      T tp = fs(F_T_PART, l) + (crossed[l] ? h[l] : T(0));
+      t_new[l] = T(nf) * dt[l] + tp;
+      eps_new[l] = T(2) * vs[l] * t_new[l] / E.W0;
+      mean_pre[l] = (out.sig_l[l] + out.sig_r[l]) / T(2);
+    }
+    if (any_crossed) {
+      GroupOut<T> pre;
+      eval_group<T>(G, u1, kc, vtmp, s_pre, vs, E.walls, E.criterion, pre);
+      for (int l = 0; l < L; l++) {
+        if (!crossed[l]) continue;
+        const int64_t lane = g * L + l;
+        int count = 0, nvalid = 0;
+        for (int64_t p = 0; p < G3; p++) {
+          int f = int(p / cn), c = int((p / n) % C), j = int(p % n);
+          T sp = s_pre.at(f, c, j)[l], kp = kf.at(f, c, j)[l];
+          if (!((sp > thr[l] && kp > T(0)) || p == target[l])) continue;
+          count++;
+          if (nvalid >= E.X) continue;
+          T rel = E.criterion == FORCE ? sp * sp / (T(2) * kp) : std::abs(sp);
+          int32_t slot = is(I_N_CUT, l) + nvalid;
+          if (slot < E.M) {
+            E.breaks[(0 * E.M + slot) * B + lane] = t_new[l];
+            E.breaks[(1 * E.M + slot) * B + lane] = eps_new[l];
+            E.breaks[(2 * E.M + slot) * B + lane] = mean_pre[l];
+            E.breaks[(3 * E.M + slot) * B + lane] = rel;
+            E.break_spring[slot * B + lane] = E.grid_to_canon[p];
+          }
+          released[l] += rel;
+          uf_union<T>(E.parent, E.rank, B, lane, E.grid_faces[2 * p], E.grid_faces[2 * p + 1]);
+          kf.at(f, c, j)[l] = T(0);
+          nvalid++;
+        }
+        overflow[l] = is(I_N_CUT, l) + count > E.M;
+        too_many[l] = count > E.X;
+        is(I_N_CUT, l) += nvalid;
+        disc[l] = uf_find<T>(E.parent, B, lane, E.n_faces) == uf_find<T>(E.parent, B, lane, E.n_faces + 1);
+      }
+      GroupOut<T> post;
+      eval_group<T>(G, u1, kc, pv, s_pre, vs, E.walls, E.criterion, post);
+      for (int l = 0; l < L; l++) {
+        if (!crossed[l]) continue;
+        sig_post_l[l] = post.sig_l[l], sig_post_r[l] = post.sig_r[l], energy_post[l] = post.energy[l];
+        for (int p = 0; p < 2; p++)
+          for (int c = 0; c < C; c++)
+            for (int j = 0; j < n; j++) nxt_v.at(p, c, j)[l] = pv.at(p, c, j)[l];
+      }
+    }
+    // ---- observables, curve, snapshots, stop rules (per lane)
+    for (int l = 0; l < L; l++) {
+      if (!running[l]) continue;
+      const int64_t lane = g * L + l;
+      T t_old = T(is(I_N_FULL, l)) * dt[l] + fs(F_T_PART, l);
+      T eps_old = T(2) * vs[l] * t_old / E.W0;
+      is(I_N_FULL, l) += crossed[l] ? 0 : 1;
+      is(I_N_REDO, l) += crossed[l] ? 1 : 0;
+      if (crossed[l]) fs(F_T_PART, l) += h[l];
+      T mean_old = (fs(F_SIG_L, l) + fs(F_SIG_R, l)) / T(2);
+      fs(F_E_S, l) += E.H0 * E.W0 * T(0.5) * (mean_old + mean_pre[l]) * (eps_new[l] - eps_old);
+      if (mean_pre[l] > fs(F_SIGMA_MAX, l)) fs(F_SIGMA_MAX, l) = mean_pre[l], fs(F_EPS_MAX, l) = eps_new[l];
+      T work = E.H0 * vs[l] * h[l] * T(0.5) * ((fs(F_SIG_L, l) + fs(F_SIG_R, l)) + (out.sig_l[l] + out.sig_r[l]));
+      T excess = (out.energy[l] - fs(F_ENERGY, l) - work) / (fs(F_ENERGY, l) + std::abs(work) + T(1e-300));
+      fs(F_EXCESS, l) = std::max(fs(F_EXCESS, l), excess);
+      bool mark = eps_new[l] >= T(is(I_NEXT_MARK, l)) * E.record_every;
+      if (mark) is(I_NEXT_MARK, l) = int32_t(std::floor(eps_new[l] / E.record_every)) + 1;
+      int npts = (crossed[l] ? 1 : 0) + ((crossed[l] || mark) ? 1 : 0);
+      bool curve_full = is(I_N_CURVE, l) + npts > E.P;
+      int32_t nc = is(I_N_CURVE, l);
+      auto put = [&](int32_t i, T e, T sl, T sr) {
+        if (i >= E.P) return;
+        E.curve[(0 * int64_t(E.P) + i) * B + lane] = e;
+        E.curve[(1 * int64_t(E.P) + i) * B + lane] = sl;
+        E.curve[(2 * int64_t(E.P) + i) * B + lane] = sr;
+      };
+      if (crossed[l]) put(nc, eps_new[l], out.sig_l[l], out.sig_r[l]);
+      if (crossed[l] || mark) put(nc + (crossed[l] ? 1 : 0), eps_new[l], sig_post_l[l], sig_post_r[l]);
+      is(I_N_CURVE, l) = std::min(nc + npts, E.P);
+      T mean_post = (sig_post_l[l] + sig_post_r[l]) / T(2);
+      for (int s = 0; s < E.S; s++) {
+        if (E.snap_taken[s * B + lane]) continue;
+        T value = E.snap_is_stress[s] ? mean_post : eps_new[l];
+        if (!(value >= E.snap_target[s])) continue;
+        E.snap_taken[s * B + lane] = true;
+        E.snap_at[(0 * int64_t(E.S) + s) * B + lane] = eps_new[l];
+        E.snap_at[(1 * int64_t(E.S) + s) * B + lane] = mean_post;
+        for (int p = 0; p < 2; p++)
+          for (int c = 0; c < C; c++)
+            for (int j = 0; j < n; j++)
+              E.snap_u[((((int64_t(s) * 2 + p) * C + c) * n) + j) * B + lane] = u1.at(p, c, j)[l];
+        for (int f = 0; f < 3; f++)
+          for (int c = 0; c < C; c++)
+            for (int j = 0; j < n; j++)
+              E.snap_alive[((((int64_t(s) * 3 + f) * C + c) * n) + j) * B + lane] = kf.at(f, c, j)[l] > T(0);
+      }
+      fs(F_SIG_L, l) = sig_post_l[l], fs(F_SIG_R, l) = sig_post_r[l], fs(F_ENERGY, l) = energy_post[l];
+      fs(F_E_R, l) += released[l];
+      bool unstable = out.nonfinite[l] || excess > E.energy_tol;
+      int32_t st = unstable ? UNSTABLE : too_many[l] ? TOO_MANY_CUTS : overflow[l] ? BREAKS_FULL
+                 : curve_full ? CURVE_FULL : disc[l] ? DISCONNECTED
+                 : eps_new[l] >= par(P_MAX_STRAIN, l) ? MAX_STRAIN : RUNNING;
+      is(I_STATUS, l) = st;
+      if (st != RUNNING && running_at_entry[l]) E.finished->store(true, std::memory_order_relaxed);
+    }
+    std::swap(cur_u, nxt_u);
+    std::swap(cur_v, nxt_v);
+  }
+  if (cur_u.base != state_u.base) {  // the final state lives in the scratch: copy it back
+    for (int p = 0; p < 2; p++)
+      for (int c = 0; c < C; c++)
+        for (int j = 0; j < n; j++) {
+          store(state_u.at(p, c, j), load(cur_u.at(p, c, j)));
+          store(state_v.at(p, c, j), load(cur_v.at(p, c, j)));
+        }
+  }
+  return it;
+}
+
 #ifndef JAXFRAC_NO_FFI
 // Run body(g) for g in [0, G) on the intra-op thread pool (and this thread).
 template <class F>
@@ -674,6 +898,58 @@ ffi::Error Eval(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> kb, ff
   return ffi::Error::Success();
 }
 
+template <ffi::DataType DT>
+ffi::Error Run(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> vb, ffi::Buffer<DT> kb,
+               ffi::Buffer<DT> fsb, ffi::Buffer<ffi::S32> isb, ffi::Buffer<ffi::S32> parentb,
+               ffi::Buffer<ffi::S32> rankb, ffi::Buffer<DT> curveb, ffi::Buffer<DT> breaksb,
+               ffi::Buffer<ffi::S32> bspringb, ffi::Buffer<DT> snapub, ffi::Buffer<ffi::PRED> snapab,
+               ffi::Buffer<DT> snapatb, ffi::Buffer<ffi::PRED> snaptb, ffi::Buffer<DT> parb,
+               ffi::Buffer<DT> recb, ffi::Buffer<DT> snaptargetb, ffi::Buffer<ffi::PRED> snapstressb,
+               ffi::Buffer<ffi::S32> g2cb, ffi::Buffer<ffi::S32> facesb, ffi::Buffer<ffi::S32> ctlb,
+               int64_t solver, int64_t walls, int64_t criterion, int64_t max_cuts,
+               ffi::ResultBuffer<DT> uo, ffi::ResultBuffer<DT> vo, ffi::ResultBuffer<DT> ko,
+               ffi::ResultBuffer<DT> fso, ffi::ResultBuffer<ffi::S32> iso,
+               ffi::ResultBuffer<ffi::S32> parento, ffi::ResultBuffer<ffi::S32> ranko,
+               ffi::ResultBuffer<DT> curveo, ffi::ResultBuffer<DT> breakso,
+               ffi::ResultBuffer<ffi::S32> bspringo, ffi::ResultBuffer<DT> snapuo,
+               ffi::ResultBuffer<ffi::PRED> snapao, ffi::ResultBuffer<DT> snapato,
+               ffi::ResultBuffer<ffi::PRED> snapto, ffi::ResultBuffer<ffi::S32> itero) {
+  using T = ffi::NativeType<DT>;
+  auto dims = ub.dimensions();
+  if (dims.size() != 4 || dims[0] != 2 || dims[3] % L != 0)
+    return ffi::Error::InvalidArgument("jaxfrac_run: u must have shape (2, C, n, 8*G)");
+  if (uo->typed_data() != ub.typed_data())
+    return ffi::Error::InvalidArgument("jaxfrac_run: the state must be updated in place (aliased)");
+  Engine<T> E;
+  E.G = Geo{int(dims[1]), int(dims[2])};
+  E.B = dims[3];
+  const int groups = int(E.B / L);
+  E.P = int(curveb.dimensions()[1]);
+  E.M = int(breaksb.dimensions()[1]);
+  E.S = int(snaptargetb.dimensions()[0]);
+  E.X = int(max_cuts);
+  E.n_faces = int(parentb.dimensions()[0]) - 2;
+  E.solver = int(solver), E.walls = int(walls), E.criterion = int(criterion);
+  const T* rec = recb.typed_data();
+  E.record_every = rec[0], E.energy_tol = rec[1], E.H0 = rec[2], E.W0 = rec[3];
+  E.u = uo->typed_data(), E.v = vo->typed_data(), E.k = ko->typed_data(), E.fs = fso->typed_data();
+  E.is = iso->typed_data(), E.parent = parento->typed_data(), E.rank = ranko->typed_data();
+  E.curve = curveo->typed_data(), E.breaks = breakso->typed_data(), E.break_spring = bspringo->typed_data();
+  E.snap_u = snapuo->typed_data(), E.snap_alive = snapao->typed_data(), E.snap_at = snapato->typed_data();
+  E.snap_taken = snapto->typed_data();
+  E.par = parb.typed_data(), E.snap_target = snaptargetb.typed_data(), E.snap_is_stress = snapstressb.typed_data();
+  E.grid_to_canon = g2cb.typed_data(), E.grid_faces = facesb.typed_data();
+  E.max_steps = ctlb.typed_data()[0];
+  E.stop_on_finish = ctlb.typed_data()[1] != 0;
+  std::atomic<bool> finished{false};
+  E.finished = &finished;
+  // every output must alias its input (checked for u above; XLA honours input_output_aliases)
+  std::vector<int> iters(groups, 0);
+  parallel_groups(pool, groups, [&](int g) { iters[g] = run_group<T>(E, g); });
+  itero->typed_data()[0] = *std::max_element(iters.begin(), iters.end());
+  return ffi::Error::Success();
+}
+
 #endif
 
 }  // namespace
@@ -721,4 +997,52 @@ JAXFRAC_STEP(jaxfrac_step_f64, ffi::F64)
 JAXFRAC_STEP(jaxfrac_step_f32, ffi::F32)
 JAXFRAC_EVAL(jaxfrac_eval_f64, ffi::F64)
 JAXFRAC_EVAL(jaxfrac_eval_f32, ffi::F32)
+
+#define JAXFRAC_RUN(NAME, DT)                                                          \
+  XLA_FFI_DEFINE_HANDLER_SYMBOL(NAME, Run<DT>,                                         \
+                                ffi::Ffi::Bind()                                       \
+                                    .Ctx<ffi::ThreadPool>()                            \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<ffi::S32>>()                      \
+                                    .Arg<ffi::Buffer<ffi::S32>>()                      \
+                                    .Arg<ffi::Buffer<ffi::S32>>()                      \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<ffi::S32>>()                      \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<ffi::PRED>>()                     \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<ffi::PRED>>()                     \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<ffi::PRED>>()                     \
+                                    .Arg<ffi::Buffer<ffi::S32>>()                      \
+                                    .Arg<ffi::Buffer<ffi::S32>>()                      \
+                                    .Arg<ffi::Buffer<ffi::S32>>()                      \
+                                    .Attr<int64_t>("solver")                           \
+                                    .Attr<int64_t>("walls")                            \
+                                    .Attr<int64_t>("criterion")                        \
+                                    .Attr<int64_t>("max_cuts")                         \
+                                    .Ret<ffi::Buffer<DT>>()                            \
+                                    .Ret<ffi::Buffer<DT>>()                            \
+                                    .Ret<ffi::Buffer<DT>>()                            \
+                                    .Ret<ffi::Buffer<DT>>()                            \
+                                    .Ret<ffi::Buffer<ffi::S32>>()                      \
+                                    .Ret<ffi::Buffer<ffi::S32>>()                      \
+                                    .Ret<ffi::Buffer<ffi::S32>>()                      \
+                                    .Ret<ffi::Buffer<DT>>()                            \
+                                    .Ret<ffi::Buffer<DT>>()                            \
+                                    .Ret<ffi::Buffer<ffi::S32>>()                      \
+                                    .Ret<ffi::Buffer<DT>>()                            \
+                                    .Ret<ffi::Buffer<ffi::PRED>>()                     \
+                                    .Ret<ffi::Buffer<DT>>()                            \
+                                    .Ret<ffi::Buffer<ffi::PRED>>()                     \
+                                    .Ret<ffi::Buffer<ffi::S32>>());
+
+JAXFRAC_RUN(jaxfrac_run_f64, ffi::F64)
+JAXFRAC_RUN(jaxfrac_run_f32, ffi::F32)
 #endif
