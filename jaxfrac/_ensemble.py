@@ -5,10 +5,11 @@ chunks the host
 
 * collects the results of lanes that finished and refills them with pending samples, so that
   the batch never waits for its slowest sample while work is left;
-* once nothing is pending, packs the running lanes into as few 8-lane groups as possible (the
-  C kernel skips groups without a running lane), so the tail costs what the running samples
-  cost;
 * reports progress (samples done, strain reached, springs cut, time left).
+
+On the C backend the engine runs every sample as its own group spread over the SIMD lanes
+(see :func:`jaxfrac._simulate.run_lanes_c`), so a finished or idle lane costs nothing and the
+last, slowest sample runs at full speed: the total tracks the sum of the samples' steps.
 
 Samples are independent: every sample's result is the same (to the bit, on a given backend)
 as when it runs alone.
@@ -17,7 +18,6 @@ as when it runs alone.
 from __future__ import annotations
 
 import functools
-import math
 import sys
 import time
 from typing import Callable
@@ -46,11 +46,6 @@ def _advance(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState, max_
 @jax.jit
 def _merge(mask, new, old):
     return jax.tree.map(lambda a, b: jnp.where(mask, a, b), new, old)
-
-
-@jax.jit
-def _permute(tree, perm):
-    return jax.tree.map(lambda x: jnp.take(x, perm, axis=-1), tree)
 
 
 @functools.partial(jax.jit, static_argnums=(0, 4))
@@ -181,18 +176,6 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
                     par = to_params()
                     fresh = _init(spec, rec, par, kg, jnp.asarray(mask))
                     st = _merge(jnp.asarray(mask), fresh, st)
-            if not queue and backend == "ffi":
-                # pack running lanes into the first groups so that idle groups are skipped
-                run_now = np.flatnonzero(lane_sample >= 0)
-                groups_used = len(np.unique(run_now // 8))
-                if groups_used > math.ceil(len(run_now) / 8):
-                    perm = np.concatenate([run_now, np.flatnonzero(lane_sample < 0)])
-                    st = _permute(st, jnp.asarray(perm))
-                    kg = _permute(kg, jnp.asarray(perm))
-                    lane_sample = lane_sample[perm]
-                    k_lanes = k_lanes[perm]
-                    p_lanes = p_lanes[:, perm]
-                    par = to_params()
             if report:
                 run_lanes_ = lane_sample >= 0
                 t_now = np.asarray(st.n_full) * p_lanes[0] + np.asarray(st.t_part)

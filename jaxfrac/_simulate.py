@@ -364,24 +364,52 @@ def merge_lanes(mask, new: LaneState, old: LaneState) -> LaneState:
     return _select(mask, new, old)
 
 
+def fold_rows(x, n: int):
+    """(..., C, n, S) lane layout -> (..., C, R, 8 S) fold layout, R = ceil(n / 8): each
+    sample becomes one group of 8 lanes, lane l holding rows l R .. l R + R - 1 (rows past
+    n are zero: no particle, no spring)."""
+    R = -(-n // 8)
+    S = x.shape[-1]
+    x = jnp.pad(x, [(0, 0)] * (x.ndim - 2) + [(0, 8 * R - n), (0, 0)])
+    x = x.reshape(x.shape[:-2] + (8, R, S))
+    x = jnp.moveaxis(x, -3, -1)  # (..., C, R, S, 8)
+    return x.reshape(x.shape[:-2] + (8 * S,))
+
+
+def unfold_rows(x, n: int):
+    """Inverse of :func:`fold_rows`."""
+    R = -(-n // 8)
+    S = x.shape[-1] // 8
+    x = x.reshape(x.shape[:-1] + (S, 8))
+    x = jnp.moveaxis(x, -1, -3)  # (..., C, 8, R, S)
+    x = x.reshape(x.shape[:-3] + (8 * R, S))
+    return x[..., :n, :]
+
+
 def run_lanes_c(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState, max_steps,
                 stop_on_finish=False):
-    """:func:`run_lanes` inside the C kernel: each 8-lane group steps on its own thread with the
-    same operations as :func:`step_lanes` (lanes are independent, so where a group stops does
-    not change any lane's result). The state is updated in place. Forward mode only."""
+    """:func:`run_lanes` inside the C kernel, with the same operations as :func:`step_lanes`
+    (lanes are independent, so where the engine stops a sample does not change its result).
+
+    The engine runs each sample as one group spread over the 8 SIMD lanes (the fold layout:
+    rows in blocks per lane), so every sample runs at full speed whatever the others do, idle
+    lanes cost nothing, and the 2 threads share out the samples. Forward mode only.
+    """
     from . import _ffi
     from ._criteria import CRITERION_CODE
     from ._kernels import WALL_CODE
 
     _ffi.load()
     lat, tab = spec.lattice, spec._tables
+    n = lat.rows
     dtype = st.u.dtype
     suffix = "f64" if dtype == jnp.float64 else "f32"
     fs = jnp.stack([st.t_part, st.sigma[0], st.sigma[1], st.energy, st.sigma_max, st.eps_max,
                     st.E_s, st.E_r, st.energy_excess]).astype(dtype)
     ints = jnp.stack([st.n_full, st.n_redo, st.n_cut, st.next_mark, st.status, st.n_curve]).astype(jnp.int32)
-    state = (st.u, st.v, st.k, fs, ints, st.parent, st.rank, st.curve, st.breaks, st.break_spring,
-             st.snap_u, st.snap_alive, st.snap_at, st.snap_taken)
+    fold = lambda x: fold_rows(x, n)  # noqa: E731
+    state = (fold(st.u), fold(st.v), fold(st.k), fs, ints, st.parent, st.rank, st.curve, st.breaks,
+             st.break_spring, fold(st.snap_u), fold(st.snap_alive), st.snap_at, st.snap_taken)
     consts = (
         jnp.stack([par.dt, par.vs, par.threshold, par.max_strain]).astype(dtype),
         jnp.stack([rec.record_every, rec.energy_tol, jnp.asarray(lat.H0), jnp.asarray(lat.W0)]).astype(dtype),
@@ -396,13 +424,14 @@ def run_lanes_c(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState, m
     res = call(*state, *consts, solver=np.int64(spec.step.solver.kernel_code),
                walls=np.int64(WALL_CODE[spec.step.walls]),
                criterion=np.int64(CRITERION_CODE[spec.step.criterion]),
-               max_cuts=np.int64(spec.max_cuts_at_once))
+               max_cuts=np.int64(spec.max_cuts_at_once), fold=np.int64(1), rows=np.int64(n))
     (u, v, k, fs, ints, parent, rank, curve, breaks, break_spring, snap_u, snap_alive, snap_at,
      snap_taken, iters) = res
+    unfold = lambda x: unfold_rows(x, n)  # noqa: E731
     new = LaneState(
-        u=u, v=v, k=k, n_full=ints[0], n_redo=ints[1], t_part=fs[0], sigma=fs[1:3], energy=fs[3],
-        sigma_max=fs[4], eps_max=fs[5], E_s=fs[6], E_r=fs[7], energy_excess=fs[8], n_cut=ints[2],
-        next_mark=ints[3], status=ints[4], parent=parent, rank=rank, curve=curve, n_curve=ints[5],
-        breaks=breaks, break_spring=break_spring, snap_u=snap_u, snap_alive=snap_alive,
-        snap_at=snap_at, snap_taken=snap_taken)
+        u=unfold(u), v=unfold(v), k=unfold(k), n_full=ints[0], n_redo=ints[1], t_part=fs[0],
+        sigma=fs[1:3], energy=fs[3], sigma_max=fs[4], eps_max=fs[5], E_s=fs[6], E_r=fs[7],
+        energy_excess=fs[8], n_cut=ints[2], next_mark=ints[3], status=ints[4], parent=parent,
+        rank=rank, curve=curve, n_curve=ints[5], breaks=breaks, break_spring=break_spring,
+        snap_u=unfold(snap_u), snap_alive=unfold(snap_alive), snap_at=snap_at, snap_taken=snap_taken)
     return new, iters

@@ -109,3 +109,27 @@ def test_refilled_lanes_and_backends_agree(small):
     assert np.allclose(a.E_s, b.E_s, rtol=1e-8)
     assert np.array_equal(a.break_spring, b.break_spring)
     assert set(a.status_names()) == {"disconnected"}
+
+
+@pytest.mark.skipif("ffi" not in BACKENDS, reason="C kernel unavailable")
+def test_c_engine_equals_the_jax_loop(small):
+    """The C engine (whole loop in C, one sample spread over the SIMD lanes) against the JAX
+    while_loop with the same C trial step: the same discrete history, floats to rounding."""
+    import dataclasses
+
+    from jaxfrac import _options, _run
+
+    ks = np.stack([disorder(small, 0.3, seed=20 + s) for s in range(3)])
+    kw = dict(backend="ffi", vs=1e-2, snapshot_stresses=(0.2,), snapshot_strains=(0.02,))
+    lattice, opts, solver, backend, dtype, k_max, spec, rec = _run._prepare(ks, small, True, kw)
+    assert spec.engine == "c"
+    par = _options.lane_params(opts, 8, dtype)
+    kg = _run._grid_lanes(small, ks, 8, dtype)
+    active = np.arange(8) < 3
+    a = _run._run_batch(spec, rec, par, kg, active, 10**7, 3)
+    b = _run._run_batch(dataclasses.replace(spec, engine="jax"), rec, par, kg, active, 10**7, 3)
+    for name in ("n_cut", "n_steps", "n_redo", "status", "break_spring", "alive", "n_curve", "snap_taken"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    for name in ("sigma_max", "eps_max", "E_s", "E_r", "curve_sigma_left", "curve_eps", "break_time",
+                 "break_energy", "xy_end", "snap_xy", "snap_eps"):
+        assert np.allclose(getattr(a, name), getattr(b, name), rtol=1e-11, atol=1e-12, equal_nan=True), name

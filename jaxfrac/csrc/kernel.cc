@@ -27,6 +27,7 @@
 #include <cstring>
 #include <memory>
 #include <thread>
+#include <type_traits>
 #include <vector>
 
 #ifndef JAXFRAC_NO_FFI
@@ -77,6 +78,27 @@ inline bool any_lane(M m) {
   bool any = false;
   for (int l = 0; l < L; l++) any |= m[l] != 0;
   return any;
+}
+
+// Fold layout lane moves: lane l receives lane l+1 (rot_down: "the row above my block") or
+// lane l-1 (rot_up); the lane shifted in from outside gets 0.
+template <class T>
+inline V<T> rot_down(V<T> v) {
+  typedef typename VecOf<std::conditional_t<sizeof(T) == 8, int64_t, int32_t>>::type I;
+  const I idx = {1, 2, 3, 4, 5, 6, 7, 8};
+  return __builtin_shuffle(v, V<T>{}, idx);
+}
+template <class T>
+inline V<T> rot_up(V<T> v) {
+  typedef typename VecOf<std::conditional_t<sizeof(T) == 8, int64_t, int32_t>>::type I;
+  const I idx = {8, 0, 1, 2, 3, 4, 5, 6};
+  return __builtin_shuffle(v, V<T>{}, idx);
+}
+template <class T>
+inline T hsum(V<T> v) {
+  T s = 0;
+  for (int l = 0; l < L; l++) s += v[l];
+  return s;
 }
 
 // Fused multiply-add a*b + c and c - a*b, where the hardware has them. Used explicitly (the
@@ -165,8 +187,11 @@ struct Ring {
   Field<const T> field() const { return Field<const T>{base, L, pstride, n, RING}; }
 };
 
+// Lattice geometry as one group sees it. Lane layout: n = the lattice's rows. Fold layout
+// (FOLD below: one sample spread over the lanes, rows in blocks of n per lane): n = rows per
+// lane, ng = the lattice's rows. Either way H0 = ng - 1.
 struct Geo {
-  int C, n;
+  int C, n, ng;
   double sx(int s) const { return ((s & 1) ? 1.0 : -1.0) * 0.86602540378443864676; }
   int odd(int s) const { return (s & 1) ? s : s + 1; }
   int even(int s) const { return (s & 1) ? s + 1 : s; }
@@ -179,16 +204,26 @@ enum Solver { EULER = 0, RK4 = 1 };
 // Spring vector of grid spring (f, c, j) at displacements u. The main sweep below writes the
 // same expressions inline; both must stay identical so that s0 recomputed here for a crossing
 // spring equals, bit for bit, the s the previous step's sweep saw.
-template <class T>
+// The row above row j of column c: in the fold layout the top row of a lane's block is
+// followed by the next lane's row 0.
+template <class T, bool FOLD>
+inline V<T> row_above(const T* col, int64_t stride, int j, int n) {
+  if (FOLD && j == n - 1) return rot_down<T>(load(col));
+  return load(col + (j + 1) * stride);
+}
+
+template <class T, bool FOLD>
 inline void spring_vector(const Geo& G, const Field<const T>& u, int f, int c, int j, V<T>& dx,
                           V<T>& dy) {
   if (f == 0) {
-    dx = load(u.at(0, c, j + 1)) - load(u.at(0, c, j));
-    dy = T(1) + (load(u.at(1, c, j + 1)) - load(u.at(1, c, j)));
+    dx = row_above<T, FOLD>(u.col(0, c), u.stride, j, G.n) - load(u.at(0, c, j));
+    dy = T(1) + (row_above<T, FOLD>(u.col(1, c), u.stride, j, G.n) - load(u.at(1, c, j)));
   } else {
-    int o = G.odd(c), e = G.even(c), je = (f == 1) ? j : j + 1;
-    dx = (T(G.sx(c)) + load(u.at(0, e, je))) - load(u.at(0, o, j));
-    dy = (T(f == 1 ? -0.5 : 0.5) + load(u.at(1, e, je))) - load(u.at(1, o, j));
+    int o = G.odd(c), e = G.even(c);
+    V<T> ex = f == 1 ? load(u.at(0, e, j)) : row_above<T, FOLD>(u.col(0, e), u.stride, j, G.n);
+    V<T> ey = f == 1 ? load(u.at(1, e, j)) : row_above<T, FOLD>(u.col(1, e), u.stride, j, G.n);
+    dx = (T(G.sx(c)) + ex) - load(u.at(0, o, j));
+    dy = (T(f == 1 ? -0.5 : 0.5) + ey) - load(u.at(1, o, j));
   }
 }
 
@@ -199,11 +234,11 @@ inline W quantity(W len, W k, int criterion) {
   return criterion == FORCE ? t : W(t * 0.5) * vabs(stretch);
 }
 
-template <class T>
+template <class T, bool FOLD>
 inline V<T> spring_quantity(const Geo& G, const Field<const T>& u, const Field<const T>& k, int f,
                             int c, int j, int criterion) {
   V<T> dx, dy;
-  spring_vector(G, u, f, c, j, dx, dy);
+  spring_vector<T, FOLD>(G, u, f, c, j, dx, dy);
   V<T> q = fmadd(dx, dx, dy * dy);
   V<T> r = inv_sqrt(q);
   return quantity(q * r, load(k.at(f, c, j)), criterion);
@@ -245,7 +280,7 @@ std::vector<T>& scratch(size_t size) {
 // column c-1: the wall constraint is applied and fin(c-1, Fx, Fy) receives its velocities
 // (after which nothing in this sweep reads pos's column c-1 again). advance(C) completes the
 // last column. With FULL: criterion quantities, wall stress, energy, threshold crossings.
-template <class T, bool FULL, class Prep, class Fin>
+template <class T, bool FULL, bool FOLD, class Prep, class Fin>
 struct Sweep {
   const Geo& G;
   const Field<const T>& pos;
@@ -287,15 +322,18 @@ struct Sweep {
   void check_row(int f, int c, int jmax) {
     Crossing<T>& X = *full->cross;
     for (int j = 0; j < jmax; j++) {
-      V<T> s1 = spring_quantity(G, pos, k, f, c, j, full->criterion);
-      V<T> s0 = spring_quantity(G, *full->u0, k, f, c, j, full->criterion);
-      int64_t p = (int64_t(f) * G.C + c) * G.n + j;
+      V<T> s1 = spring_quantity<T, FOLD>(G, pos, k, f, c, j, full->criterion);
+      V<T> s0 = spring_quantity<T, FOLD>(G, *full->u0, k, f, c, j, full->criterion);
       for (int l = 0; l < L; l++) {
         if (!(s1[l] > full->thr[l])) continue;
+        // grid index of the spring in the (3, C, ng) layout of the lattice; in the fold layout
+        // the whole group is one sample, recorded in slot 0
+        int64_t p = (int64_t(f) * G.C + c) * G.ng + (FOLD ? l * G.n + j : j);
+        int x = FOLD ? 0 : l;
         T fr = (full->thr[l] - s0[l]) / (s1[l] - s0[l]);
         fr = std::min(std::max(fr, T(0)), T(1));
-        X.count[l]++;
-        if (fr < X.frac[l] || (fr == X.frac[l] && p < X.arg[l])) X.frac[l] = fr, X.arg[l] = p;
+        X.count[x]++;
+        if (fr < X.frac[x] || (fr == X.frac[x] && p < X.arg[x])) X.frac[x] = fr, X.arg[x] = p;
       }
     }
   }
@@ -312,19 +350,24 @@ struct Sweep {
     const int criterion = crit();
     T* so = s_base();
     auto over = zero < zero;
-    for (int j = 0; j < nc - 1; j++) {
-      V<T> dx = load(px + (j + 1) * ps) - load(px + j * ps);
-      V<T> dy = T(1) + (load(py + (j + 1) * ps) - load(py + j * ps));
+    const int jmax = FOLD ? n : nc - 1;  // fold: every local row (unused springs have k = 0)
+    for (int j = 0; j < jmax; j++) {
+      V<T> dx = row_above<T, FOLD>(px, ps, j, n) - load(px + j * ps);
+      V<T> dy = T(1) + (row_above<T, FOLD>(py, ps, j, n) - load(py + j * ps));
       V<T> fx, fy;
       V<T> s = spring(0, c, j, dx, dy, load(kc + j * ks), fx, fy, e, criterion, so);
       if (detect()) over |= s > thr;
       Fx[j] = fx - prevx, Fy[j] = fy - prevy;
       prevx = fx, prevy = fy;
     }
-    Fx[nc - 1] = zero - prevx, Fy[nc - 1] = zero - prevy;
-    if (nc < n) Fx[n - 1] = zero, Fy[n - 1] = zero;  // ghost row
+    if (FOLD) {  // the top spring of each block pulls on row 0 of the next lane's block
+      Fx[0] -= rot_up<T>(prevx), Fy[0] -= rot_up<T>(prevy);
+    } else {
+      Fx[nc - 1] = zero - prevx, Fy[nc - 1] = zero - prevy;
+      if (nc < n) Fx[n - 1] = zero, Fy[n - 1] = zero;  // ghost row
+    }
     energy += e;
-    if (detect() && any_lane(over)) check_row(0, c, nc - 1);
+    if (detect() && any_lane(over)) check_row(0, c, jmax);
   }
 
   void strip(int s) {
@@ -340,10 +383,11 @@ struct Sweep {
     const int criterion = crit();
     T* so = s_base();
     auto over_lo = zero < zero, over_up = zero < zero;
-    for (int j = 0; j < n - 1; j++) {
+    const int jmax = FOLD ? n : n - 1;
+    for (int j = 0; j < jmax; j++) {
       V<T> oxj = load(ox + j * ps), oyj = load(oy + j * ps);
       V<T> dxl = (sx + load(ex + j * ps)) - oxj, dyl = (T(-0.5) + load(ey + j * ps)) - oyj;
-      V<T> dxu = (sx + load(ex + (j + 1) * ps)) - oxj, dyu = (T(0.5) + load(ey + (j + 1) * ps)) - oyj;
+      V<T> dxu = (sx + row_above<T, FOLD>(ex, ps, j, n)) - oxj, dyu = (T(0.5) + row_above<T, FOLD>(ey, ps, j, n)) - oyj;
       V<T> flx, fly, fux, fuy;
       V<T> s_lo = spring(1, s, j, dxl, dyl, load(klo + j * ks), flx, fly, en, criterion, so);
       V<T> s_up = spring(2, s, j, dxu, dyu, load(kup + j * ks), fux, fuy, en, criterion, so);
@@ -356,17 +400,21 @@ struct Sweep {
       Fex[j] -= flx + upx, Fey[j] -= fly + upy;
       upx = fux, upy = fuy;
     }
-    Fex[n - 1] -= upx, Fey[n - 1] -= upy;
+    if (FOLD) {
+      Fex[0] -= rot_up<T>(upx), Fey[0] -= rot_up<T>(upy);
+    } else {
+      Fex[n - 1] -= upx, Fey[n - 1] -= upy;
+    }
     energy += en;
     if (s == 0) sig_l += wall;
     if (s == G.C - 2) sig_r += wall;
-    if (detect() && any_lane(over_lo)) check_row(1, s, n - 1);
-    if (detect() && any_lane(over_up)) check_row(2, s, n - 1);
+    if (detect() && any_lane(over_lo)) check_row(1, s, jmax);
+    if (detect() && any_lane(over_up)) check_row(2, s, jmax);
   }
 
   void finalize(int c) {
     V<T>*Fx = col(c, 0), *Fy = col(c, 1);
-    if (c == 0 || c == G.C - 1) {
+    if ((c == 0 || c == G.C - 1) && !FOLD) {
       const int nc = G.n - (c & 1);
       const V<T> zero = {};
       V<T> vx = (c == 0 ? T(-1) : T(1)) * vs;
@@ -378,6 +426,20 @@ struct Sweep {
       for (int j = 0; j < nc; j++) {
         Fx[j] = vx;
         if (walls == FREE) Fy[j] = mean;
+        if (walls == CLAMPED) Fy[j] = zero;
+      }
+    } else if (c == 0 || c == G.C - 1) {  // fold: one wall over all lanes; rows past it stay put
+      const int nc = G.ng - (c & 1);
+      const V<T> zero = {};
+      V<T> vx = (c == 0 ? T(-1) : T(1)) * vs;
+      V<T> sum = zero;
+      for (int j = 0; j < G.n; j++) sum += Fy[j];  // unused rows carry no force
+      V<T> mean = splat<T>(hsum<T>(sum) / T(nc));
+      for (int j = 0; j < G.n; j++) {
+        V<T> m = zero;
+        for (int l = 0; l < L; l++) m[l] = l * G.n + j < nc ? T(1) : T(0);
+        Fx[j] = m * vx;
+        if (walls == FREE) Fy[j] = m * mean;
         if (walls == CLAMPED) Fy[j] = zero;
       }
     }
@@ -392,18 +454,20 @@ struct Sweep {
     } else {
       finalize(G.C - 1);
       if constexpr (FULL) {
-        full->sig_l = sig_l / T(G.n - 1);
-        full->sig_r = sig_r / T(G.n - 1);
+        if (FOLD) sig_l = splat<T>(hsum<T>(sig_l)), sig_r = splat<T>(hsum<T>(sig_r)), energy = splat<T>(hsum<T>(energy));
+        full->sig_l = sig_l / T(G.ng - 1);
+        full->sig_r = sig_r / T(G.ng - 1);
         full->energy = energy;
       }
     }
   }
 };
 
-template <class T, bool FULL, class Prep, class Fin>
-Sweep<T, FULL, Prep, Fin> make_sweep(const Geo& G, const Field<const T>& pos, const Field<const T>& k,
-                                     V<T> vs, int walls, Full<T>* full, V<T>* F, Prep& prep, Fin& fin) {
-  return Sweep<T, FULL, Prep, Fin>{G, pos, k, vs, walls, full, F, prep, fin};
+template <class T, bool FULL, bool FOLD, class Prep, class Fin>
+Sweep<T, FULL, FOLD, Prep, Fin> make_sweep(const Geo& G, const Field<const T>& pos,
+                                           const Field<const T>& k, V<T> vs, int walls, Full<T>* full,
+                                           V<T>* F, Prep& prep, Fin& fin) {
+  return Sweep<T, FULL, FOLD, Prep, Fin>{G, pos, k, vs, walls, full, F, prep, fin};
 }
 
 // Rolling force buffers for `sweeps` concurrent sweeps (C++17 aligned allocation).
@@ -428,7 +492,7 @@ struct GroupOut {  // per-lane results of one group
 // The stages run as a wavefront: at time tau, stage 2 advances column tau, stage 3 column
 // tau-1, stage 4 tau-2 and the final evaluation at u1 tau-3 (each needs its input one column
 // ahead of what it finalizes), so only a handful of columns are in cache at any time.
-template <class T>
+template <class T, bool FOLD = false>
 void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0,
                 const Field<const T>& k, const Field<T>& u1, const Field<T>& v1, V<T> h, V<T> vs,
                 V<T> thr, int solver, int walls, int criterion, GroupOut<T>& out) {
@@ -497,11 +561,11 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
   Full<T> full;
   full.criterion = criterion, full.u0 = &u0, full.thr = thr, full.cross = &out.cross;
   Field<const T> u1c{u1.base, u1.stride, u1.pstride, n};
-  auto s5 = make_sweep<T, true>(G, u1c, k, vs, walls, &full, F + 12 * n, prep5, fin5);
+  auto s5 = make_sweep<T, true, FOLD>(G, u1c, k, vs, walls, &full, F + 12 * n, prep5, fin5);
   if (solver == RK4) {
-    auto s2 = make_sweep<T, false>(G, c2, k, vs, walls, nullptr, F, prep2, fin2);
-    auto s3 = make_sweep<T, false>(G, c3, k, vs, walls, nullptr, F + 4 * n, none, fin3);
-    auto s4 = make_sweep<T, false>(G, c4, k, vs, walls, nullptr, F + 8 * n, none, fin4);
+    auto s2 = make_sweep<T, false, FOLD>(G, c2, k, vs, walls, nullptr, F, prep2, fin2);
+    auto s3 = make_sweep<T, false, FOLD>(G, c3, k, vs, walls, nullptr, F + 4 * n, none, fin3);
+    auto s4 = make_sweep<T, false, FOLD>(G, c4, k, vs, walls, nullptr, F + 8 * n, none, fin4);
     for (int tau = 0; tau <= C + 3; tau++) {
       if (tau <= C) s2.advance(tau);
       if (tau >= 1 && tau - 1 <= C) s3.advance(tau - 1);
@@ -512,11 +576,11 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
     for (int c = 0; c <= C; c++) s5.advance(c);
   }
   out.sig_l = full.sig_l, out.sig_r = full.sig_r, out.energy = full.energy;
-  for (int l = 0; l < L; l++) out.nonfinite[l] = flag[l] != 0;
+  for (int l = 0; l < L; l++) out.nonfinite[l] = FOLD ? any_lane(flag) : flag[l] != 0;
 }
 
 // Full evaluation of one group: velocity, s of every spring (unused entries 0), stress, energy.
-template <class T>
+template <class T, bool FOLD = false>
 void eval_group(const Geo& G, const Field<const T>& u, const Field<const T>& k, const Field<T>& v,
                 const Field<T>& s, V<T> vs, int walls, int criterion, GroupOut<T>& out) {
   for (int p = 0; p < 3; p++)
@@ -528,7 +592,7 @@ void eval_group(const Geo& G, const Field<const T>& u, const Field<const T>& k, 
   auto write_v = [&](int c, V<T>* Fx, V<T>* Fy) {
     for (int j = 0; j < G.n; j++) store(v.at(0, c, j), Fx[j]), store(v.at(1, c, j), Fy[j]);
   };
-  auto sw = make_sweep<T, true>(G, u, k, vs, walls, &full, rolling<T>(1, G.n), none, write_v);
+  auto sw = make_sweep<T, true, FOLD>(G, u, k, vs, walls, &full, rolling<T>(1, G.n), none, write_v);
   for (int c = 0; c <= G.C; c++) sw.advance(c);
   out.sig_l = full.sig_l, out.sig_r = full.sig_r, out.energy = full.energy;
 }
@@ -606,17 +670,25 @@ void uf_union(int32_t* parent, int32_t* rank, int64_t B, int64_t lane, int32_t a
 }
 
 // Run group g for up to E.max_steps iterations; returns the iterations done.
-template <class T>
+// Lane layout: the group holds 8 samples (slots 0..7 = lanes). Fold layout: the group holds
+// one sample (slot 0) spread over the lanes; per-sample arrays then have one column per group.
+template <class T, bool FOLD>
 int run_group(const Engine<T>& E, int g) {
+  constexpr int NS = FOLD ? 1 : L;  // samples per group
   const Geo& G = E.G;
-  const int C = G.C, n = G.n;
-  const int64_t B = E.B, cn = int64_t(C) * n, plane = cn * L, G3 = 3 * cn;
-  auto fs = [&](int row, int l) -> T& { return E.fs[row * B + g * L + l]; };
-  auto is = [&](int row, int l) -> int32_t& { return E.is[row * B + g * L + l]; };
-  auto par = [&](int row, int l) { return E.par[row * B + g * L + l]; };
+  const int C = G.C, n = G.n, ng = G.ng;
+  const int64_t B = E.B, Bs = FOLD ? E.B / L : E.B, cn = int64_t(C) * n, plane = cn * L;
+  const int64_t G3 = 3 * int64_t(C) * ng;
+  auto fs = [&](int row, int s) -> T& { return E.fs[row * Bs + g * NS + s]; };
+  auto is = [&](int row, int s) -> int32_t& { return E.is[row * Bs + g * NS + s]; };
+  auto par = [&](int row, int s) { return E.par[row * Bs + g * NS + s]; };
   const Field<T> state_u{E.u + g * L, B, cn * B, n}, state_v{E.v + g * L, B, cn * B, n};
   const Field<T> kf{E.k + g * L, B, cn * B, n};
   const Field<const T> kc{kf.base, B, cn * B, n};
+  // element (f, c, j) of sample s (j a row of the lattice) in a field of this group
+  auto elem = [&](const Field<T>& fld, int f, int c, int j, int s) -> T& {
+    return FOLD ? fld.at(f, c, j % n)[j / n] : fld.at(f, c, j)[s];
+  };
   // Ping-pong buffers: the state arrays and a compact scratch copy.
   std::vector<T>& buf = scratch<T, 1>(size_t(4 + 2 + 3) * plane);
   std::vector<T>& buf2 = scratch<T, 2>(size_t(4) * plane);
@@ -625,147 +697,160 @@ int run_group(const Engine<T>& E, int g) {
   Field<T> s_pre{buf.data() + 6 * plane, L, plane, n};
   Field<T> vtmp{buf2.data(), L, plane, n};
   Field<T> cur_u = state_u, cur_v = state_v, nxt_u = su, nxt_v = sv;
-  V<T> dt = {}, vs = {}, thr = {};
-  for (int l = 0; l < L; l++) dt[l] = par(P_DT, l), vs[l] = par(P_VS, l), thr[l] = par(P_THR, l);
-  bool running_at_entry[L];
-  for (int l = 0; l < L; l++) running_at_entry[l] = is(I_STATUS, l) == RUNNING;
+  T dt[NS], vs_[NS], thr_[NS];
+  V<T> vs = {}, thr = {};
+  for (int s = 0; s < NS; s++) dt[s] = par(P_DT, s), vs_[s] = par(P_VS, s), thr_[s] = par(P_THR, s);
+  for (int l = 0; l < L; l++) vs[l] = vs_[FOLD ? 0 : l], thr[l] = thr_[FOLD ? 0 : l];
+  auto lanes_of = [&](const T* per_sample) {
+    V<T> v = {};
+    for (int l = 0; l < L; l++) v[l] = per_sample[FOLD ? 0 : l];
+    return v;
+  };
+  bool running_at_entry[NS];
+  for (int s = 0; s < NS; s++) running_at_entry[s] = is(I_STATUS, s) == RUNNING;
   int it = 0;
   for (; it < E.max_steps; it++) {
     if (E.stop_on_finish && E.finished->load(std::memory_order_relaxed)) break;
-    bool running[L], any_running = false;
-    V<T> h = {};
-    for (int l = 0; l < L; l++) {
-      running[l] = is(I_STATUS, l) == RUNNING;
-      any_running |= running[l];
-      h[l] = running[l] ? dt[l] : T(0);
+    bool running[NS], any_running = false;
+    T h[NS];
+    for (int s = 0; s < NS; s++) {
+      running[s] = is(I_STATUS, s) == RUNNING;
+      any_running |= running[s];
+      h[s] = running[s] ? dt[s] : T(0);
     }
     if (!any_running) break;
     Field<const T> u0{cur_u.base, cur_u.stride, cur_u.pstride, n}, v0{cur_v.base, cur_v.stride, cur_v.pstride, n};
     GroupOut<T> out;
-    step_group<T>(G, u0, v0, kc, nxt_u, nxt_v, h, vs, thr, E.solver, E.walls, E.criterion, out);
-    bool crossed[L], any_crossed = false;
-    int64_t target[L];
-    for (int l = 0; l < L; l++) {
-      crossed[l] = running[l] && out.cross.count[l] > 0;
-      any_crossed |= crossed[l];
-      target[l] = out.cross.arg[l];
-      if (crossed[l]) h[l] = out.cross.frac[l] * dt[l];
+    step_group<T, FOLD>(G, u0, v0, kc, nxt_u, nxt_v, lanes_of(h), vs, thr, E.solver, E.walls, E.criterion, out);
+    bool crossed[NS], any_crossed = false;
+    int64_t target[NS];
+    for (int s = 0; s < NS; s++) {
+      crossed[s] = running[s] && out.cross.count[s] > 0;
+      any_crossed |= crossed[s];
+      target[s] = out.cross.arg[s];
+      if (crossed[s]) h[s] = out.cross.frac[s] * dt[s];
     }
-    if (any_crossed) {  // redo: crossing lanes with the shortened step, the others unchanged
+    if (any_crossed) {  // redo: crossing samples with the shortened step, the others unchanged
       GroupOut<T> redo;
-      step_group<T>(G, u0, v0, kc, nxt_u, nxt_v, h, vs, thr, E.solver, E.walls, E.criterion, redo);
+      step_group<T, FOLD>(G, u0, v0, kc, nxt_u, nxt_v, lanes_of(h), vs, thr, E.solver, E.walls, E.criterion, redo);
       out.sig_l = redo.sig_l, out.sig_r = redo.sig_r, out.energy = redo.energy;
       for (int l = 0; l < L; l++) out.nonfinite[l] = redo.nonfinite[l];
     }
     Field<const T> u1{nxt_u.base, nxt_u.stride, nxt_u.pstride, n};
     // ---- cuts
-    bool disc[L] = {}, overflow[L] = {}, too_many[L] = {};
-    T released[L] = {};
-    V<T> sig_post_l = out.sig_l, sig_post_r = out.sig_r, energy_post = out.energy;
-    T t_new[L], eps_new[L], mean_pre[L];
-    for (int l = 0; l < L; l++) {
-      int32_t nf = is(I_N_FULL, l) + (running[l] && !crossed[l] ? 1 : 0);
-      T tp = fs(F_T_PART, l) + (crossed[l] ? h[l] : T(0));
-      t_new[l] = T(nf) * dt[l] + tp;
-      eps_new[l] = T(2) * vs[l] * t_new[l] / E.W0;
-      mean_pre[l] = (out.sig_l[l] + out.sig_r[l]) / T(2);
+    bool disc[NS] = {}, overflow[NS] = {}, too_many[NS] = {};
+    T released[NS] = {};
+    T sig_post_l[NS], sig_post_r[NS], energy_post[NS], t_new[NS], eps_new[NS], mean_pre[NS];
+    for (int s = 0; s < NS; s++) {
+      sig_post_l[s] = out.sig_l[s], sig_post_r[s] = out.sig_r[s], energy_post[s] = out.energy[s];
+      int32_t nf = is(I_N_FULL, s) + (running[s] && !crossed[s] ? 1 : 0);
+      T tp = fs(F_T_PART, s) + (crossed[s] ? h[s] : T(0));
+      t_new[s] = T(nf) * dt[s] + tp;
+      eps_new[s] = T(2) * vs_[s] * t_new[s] / E.W0;
+      mean_pre[s] = (out.sig_l[s] + out.sig_r[s]) / T(2);
     }
     if (any_crossed) {
       GroupOut<T> pre;
-      eval_group<T>(G, u1, kc, vtmp, s_pre, vs, E.walls, E.criterion, pre);
-      for (int l = 0; l < L; l++) {
-        if (!crossed[l]) continue;
-        const int64_t lane = g * L + l;
+      eval_group<T, FOLD>(G, u1, kc, vtmp, s_pre, vs, E.walls, E.criterion, pre);
+      for (int s = 0; s < NS; s++) {
+        if (!crossed[s]) continue;
+        const int64_t slot0 = g * NS + s;
         int count = 0, nvalid = 0;
         for (int64_t p = 0; p < G3; p++) {
-          int f = int(p / cn), c = int((p / n) % C), j = int(p % n);
-          T sp = s_pre.at(f, c, j)[l], kp = kf.at(f, c, j)[l];
-          if (!((sp > thr[l] && kp > T(0)) || p == target[l])) continue;
+          int f = int(p / (int64_t(C) * ng)), c = int((p / ng) % C), j = int(p % ng);
+          if (FOLD ? (j / n >= L) : false) continue;
+          T sp = elem(s_pre, f, c, j, s), kp = elem(kf, f, c, j, s);
+          if (!((sp > thr_[s] && kp > T(0)) || p == target[s])) continue;
           count++;
           if (nvalid >= E.X) continue;
           T rel = E.criterion == FORCE ? sp * sp / (T(2) * kp) : std::abs(sp);
-          int32_t slot = is(I_N_CUT, l) + nvalid;
+          int32_t slot = is(I_N_CUT, s) + nvalid;
           if (slot < E.M) {
-            E.breaks[(0 * E.M + slot) * B + lane] = t_new[l];
-            E.breaks[(1 * E.M + slot) * B + lane] = eps_new[l];
-            E.breaks[(2 * E.M + slot) * B + lane] = mean_pre[l];
-            E.breaks[(3 * E.M + slot) * B + lane] = rel;
-            E.break_spring[slot * B + lane] = E.grid_to_canon[p];
+            E.breaks[(0 * int64_t(E.M) + slot) * Bs + slot0] = t_new[s];
+            E.breaks[(1 * int64_t(E.M) + slot) * Bs + slot0] = eps_new[s];
+            E.breaks[(2 * int64_t(E.M) + slot) * Bs + slot0] = mean_pre[s];
+            E.breaks[(3 * int64_t(E.M) + slot) * Bs + slot0] = rel;
+            E.break_spring[slot * Bs + slot0] = E.grid_to_canon[p];
           }
-          released[l] += rel;
-          uf_union<T>(E.parent, E.rank, B, lane, E.grid_faces[2 * p], E.grid_faces[2 * p + 1]);
-          kf.at(f, c, j)[l] = T(0);
+          released[s] += rel;
+          uf_union<T>(E.parent, E.rank, Bs, slot0, E.grid_faces[2 * p], E.grid_faces[2 * p + 1]);
+          elem(kf, f, c, j, s) = T(0);
           nvalid++;
         }
-        overflow[l] = is(I_N_CUT, l) + count > E.M;
-        too_many[l] = count > E.X;
-        is(I_N_CUT, l) += nvalid;
-        disc[l] = uf_find<T>(E.parent, B, lane, E.n_faces) == uf_find<T>(E.parent, B, lane, E.n_faces + 1);
+        overflow[s] = is(I_N_CUT, s) + count > E.M;
+        too_many[s] = count > E.X;
+        is(I_N_CUT, s) += nvalid;
+        disc[s] = uf_find<T>(E.parent, Bs, slot0, E.n_faces) == uf_find<T>(E.parent, Bs, slot0, E.n_faces + 1);
       }
       GroupOut<T> post;
-      eval_group<T>(G, u1, kc, pv, s_pre, vs, E.walls, E.criterion, post);
-      for (int l = 0; l < L; l++) {
-        if (!crossed[l]) continue;
-        sig_post_l[l] = post.sig_l[l], sig_post_r[l] = post.sig_r[l], energy_post[l] = post.energy[l];
+      eval_group<T, FOLD>(G, u1, kc, pv, s_pre, vs, E.walls, E.criterion, post);
+      for (int s = 0; s < NS; s++) {
+        if (!crossed[s]) continue;
+        sig_post_l[s] = post.sig_l[s], sig_post_r[s] = post.sig_r[s], energy_post[s] = post.energy[s];
         for (int p = 0; p < 2; p++)
           for (int c = 0; c < C; c++)
-            for (int j = 0; j < n; j++) nxt_v.at(p, c, j)[l] = pv.at(p, c, j)[l];
+            for (int j = 0; j < n; j++) {
+              if (FOLD) store(nxt_v.at(p, c, j), load(pv.at(p, c, j)));
+              else nxt_v.at(p, c, j)[s] = pv.at(p, c, j)[s];
+            }
       }
     }
-    // ---- observables, curve, snapshots, stop rules (per lane)
-    for (int l = 0; l < L; l++) {
-      if (!running[l]) continue;
-      const int64_t lane = g * L + l;
-      T t_old = T(is(I_N_FULL, l)) * dt[l] + fs(F_T_PART, l);
-      T eps_old = T(2) * vs[l] * t_old / E.W0;
-      is(I_N_FULL, l) += crossed[l] ? 0 : 1;
-      is(I_N_REDO, l) += crossed[l] ? 1 : 0;
-      if (crossed[l]) fs(F_T_PART, l) += h[l];
-      T mean_old = (fs(F_SIG_L, l) + fs(F_SIG_R, l)) / T(2);
-      fs(F_E_S, l) += E.H0 * E.W0 * T(0.5) * (mean_old + mean_pre[l]) * (eps_new[l] - eps_old);
-      if (mean_pre[l] > fs(F_SIGMA_MAX, l)) fs(F_SIGMA_MAX, l) = mean_pre[l], fs(F_EPS_MAX, l) = eps_new[l];
-      T work = E.H0 * vs[l] * h[l] * T(0.5) * ((fs(F_SIG_L, l) + fs(F_SIG_R, l)) + (out.sig_l[l] + out.sig_r[l]));
-      T excess = (out.energy[l] - fs(F_ENERGY, l) - work) / (fs(F_ENERGY, l) + std::abs(work) + T(1e-300));
-      fs(F_EXCESS, l) = std::max(fs(F_EXCESS, l), excess);
-      bool mark = eps_new[l] >= T(is(I_NEXT_MARK, l)) * E.record_every;
-      if (mark) is(I_NEXT_MARK, l) = int32_t(std::floor(eps_new[l] / E.record_every)) + 1;
-      int npts = (crossed[l] ? 1 : 0) + ((crossed[l] || mark) ? 1 : 0);
-      bool curve_full = is(I_N_CURVE, l) + npts > E.P;
-      int32_t nc = is(I_N_CURVE, l);
+    // ---- observables, curve, snapshots, stop rules (per sample)
+    for (int s = 0; s < NS; s++) {
+      if (!running[s]) continue;
+      const int64_t slot0 = g * NS + s;
+      T t_old = T(is(I_N_FULL, s)) * dt[s] + fs(F_T_PART, s);
+      T eps_old = T(2) * vs_[s] * t_old / E.W0;
+      is(I_N_FULL, s) += crossed[s] ? 0 : 1;
+      is(I_N_REDO, s) += crossed[s] ? 1 : 0;
+      if (crossed[s]) fs(F_T_PART, s) += h[s];
+      T mean_old = (fs(F_SIG_L, s) + fs(F_SIG_R, s)) / T(2);
+      fs(F_E_S, s) += E.H0 * E.W0 * T(0.5) * (mean_old + mean_pre[s]) * (eps_new[s] - eps_old);
+      if (mean_pre[s] > fs(F_SIGMA_MAX, s)) fs(F_SIGMA_MAX, s) = mean_pre[s], fs(F_EPS_MAX, s) = eps_new[s];
+      T work = E.H0 * vs_[s] * h[s] * T(0.5) * ((fs(F_SIG_L, s) + fs(F_SIG_R, s)) + (out.sig_l[s] + out.sig_r[s]));
+      T excess = (out.energy[s] - fs(F_ENERGY, s) - work) / (fs(F_ENERGY, s) + std::abs(work) + T(1e-300));
+      fs(F_EXCESS, s) = std::max(fs(F_EXCESS, s), excess);
+      bool mark = eps_new[s] >= T(is(I_NEXT_MARK, s)) * E.record_every;
+      if (mark) is(I_NEXT_MARK, s) = int32_t(std::floor(eps_new[s] / E.record_every)) + 1;
+      int npts = (crossed[s] ? 1 : 0) + ((crossed[s] || mark) ? 1 : 0);
+      bool curve_full = is(I_N_CURVE, s) + npts > E.P;
+      int32_t nc = is(I_N_CURVE, s);
       auto put = [&](int32_t i, T e, T sl, T sr) {
         if (i >= E.P) return;
-        E.curve[(0 * int64_t(E.P) + i) * B + lane] = e;
-        E.curve[(1 * int64_t(E.P) + i) * B + lane] = sl;
-        E.curve[(2 * int64_t(E.P) + i) * B + lane] = sr;
+        E.curve[(0 * int64_t(E.P) + i) * Bs + slot0] = e;
+        E.curve[(1 * int64_t(E.P) + i) * Bs + slot0] = sl;
+        E.curve[(2 * int64_t(E.P) + i) * Bs + slot0] = sr;
       };
-      if (crossed[l]) put(nc, eps_new[l], out.sig_l[l], out.sig_r[l]);
-      if (crossed[l] || mark) put(nc + (crossed[l] ? 1 : 0), eps_new[l], sig_post_l[l], sig_post_r[l]);
-      is(I_N_CURVE, l) = std::min(nc + npts, E.P);
-      T mean_post = (sig_post_l[l] + sig_post_r[l]) / T(2);
-      for (int s = 0; s < E.S; s++) {
-        if (E.snap_taken[s * B + lane]) continue;
-        T value = E.snap_is_stress[s] ? mean_post : eps_new[l];
-        if (!(value >= E.snap_target[s])) continue;
-        E.snap_taken[s * B + lane] = true;
-        E.snap_at[(0 * int64_t(E.S) + s) * B + lane] = eps_new[l];
-        E.snap_at[(1 * int64_t(E.S) + s) * B + lane] = mean_post;
-        for (int p = 0; p < 2; p++)
+      if (crossed[s]) put(nc, eps_new[s], out.sig_l[s], out.sig_r[s]);
+      if (crossed[s] || mark) put(nc + (crossed[s] ? 1 : 0), eps_new[s], sig_post_l[s], sig_post_r[s]);
+      is(I_N_CURVE, s) = std::min(nc + npts, E.P);
+      T mean_post = (sig_post_l[s] + sig_post_r[s]) / T(2);
+      for (int q = 0; q < E.S; q++) {
+        if (E.snap_taken[q * Bs + slot0]) continue;
+        T value = E.snap_is_stress[q] ? mean_post : eps_new[s];
+        if (!(value >= E.snap_target[q])) continue;
+        E.snap_taken[q * Bs + slot0] = true;
+        E.snap_at[(0 * int64_t(E.S) + q) * Bs + slot0] = eps_new[s];
+        E.snap_at[(1 * int64_t(E.S) + q) * Bs + slot0] = mean_post;
+        // snapshots are stored in the group's own layout: (S, P, C, n, B)
+        for (int p = 0; p < 3; p++)
           for (int c = 0; c < C; c++)
             for (int j = 0; j < n; j++)
-              E.snap_u[((((int64_t(s) * 2 + p) * C + c) * n) + j) * B + lane] = u1.at(p, c, j)[l];
-        for (int f = 0; f < 3; f++)
-          for (int c = 0; c < C; c++)
-            for (int j = 0; j < n; j++)
-              E.snap_alive[((((int64_t(s) * 3 + f) * C + c) * n) + j) * B + lane] = kf.at(f, c, j)[l] > T(0);
+              for (int l = 0; l < L; l++) {
+                if (!FOLD && l != s) continue;
+                int64_t at = ((((int64_t(q) * 3 + p) * C + c) * n) + j) * B + g * L + l;
+                E.snap_alive[at] = kf.at(p, c, j)[l] > T(0);
+                if (p < 2) E.snap_u[((((int64_t(q) * 2 + p) * C + c) * n) + j) * B + g * L + l] = u1.at(p, c, j)[l];
+              }
       }
-      fs(F_SIG_L, l) = sig_post_l[l], fs(F_SIG_R, l) = sig_post_r[l], fs(F_ENERGY, l) = energy_post[l];
-      fs(F_E_R, l) += released[l];
-      bool unstable = out.nonfinite[l] || excess > E.energy_tol;
-      int32_t st = unstable ? UNSTABLE : too_many[l] ? TOO_MANY_CUTS : overflow[l] ? BREAKS_FULL
-                 : curve_full ? CURVE_FULL : disc[l] ? DISCONNECTED
-                 : eps_new[l] >= par(P_MAX_STRAIN, l) ? MAX_STRAIN : RUNNING;
-      is(I_STATUS, l) = st;
-      if (st != RUNNING && running_at_entry[l]) E.finished->store(true, std::memory_order_relaxed);
+      fs(F_SIG_L, s) = sig_post_l[s], fs(F_SIG_R, s) = sig_post_r[s], fs(F_ENERGY, s) = energy_post[s];
+      fs(F_E_R, s) += released[s];
+      bool unstable = out.nonfinite[s] || excess > E.energy_tol;
+      int32_t st = unstable ? UNSTABLE : too_many[s] ? TOO_MANY_CUTS : overflow[s] ? BREAKS_FULL
+                 : curve_full ? CURVE_FULL : disc[s] ? DISCONNECTED
+                 : eps_new[s] >= par(P_MAX_STRAIN, s) ? MAX_STRAIN : RUNNING;
+      is(I_STATUS, s) = st;
+      if (st != RUNNING && running_at_entry[s]) E.finished->store(true, std::memory_order_relaxed);
     }
     std::swap(cur_u, nxt_u);
     std::swap(cur_v, nxt_v);
@@ -823,7 +908,7 @@ ffi::Error Step(ffi::ThreadPool pool, ffi::Buffer<DT> u0b, ffi::Buffer<DT> v0b, 
   if (dims.size() != 4 || dims[0] != 2 || dims[3] % L != 0)
     return ffi::Error::InvalidArgument("jaxfrac_step: u0 must have shape (2, C, n, 8*G)");
   Dims<T> d{int(dims[1]), int(dims[2]), dims[3], int(dims[3] / L)};
-  Geo G{d.C, d.n};
+  Geo G{d.C, d.n, d.n};
   const T *u0p = u0b.typed_data(), *v0p = v0b.typed_data(), *kp = kb.typed_data();
   const T *hp = hb.typed_data(), *vsp = vsb.typed_data(), *thrp = thrb.typed_data();
   const int32_t* active = activeb.typed_data();
@@ -869,7 +954,7 @@ ffi::Error Eval(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> kb, ff
   if (dims.size() != 4 || dims[0] != 2 || dims[3] % L != 0)
     return ffi::Error::InvalidArgument("jaxfrac_eval: u must have shape (2, C, n, 8*G)");
   Dims<T> d{int(dims[1]), int(dims[2]), dims[3], int(dims[3] / L)};
-  Geo G{d.C, d.n};
+  Geo G{d.C, d.n, d.n};
   const T *up = ub.typed_data(), *kp = kb.typed_data(), *vsp = vsb.typed_data();
   const int32_t* active = activeb.typed_data();
   T *vp = vb->typed_data(), *sp = sb->typed_data(), *sigp = sigb->typed_data();
@@ -907,7 +992,7 @@ ffi::Error Run(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> vb, ffi
                ffi::Buffer<DT> recb, ffi::Buffer<DT> snaptargetb, ffi::Buffer<ffi::PRED> snapstressb,
                ffi::Buffer<ffi::S32> g2cb, ffi::Buffer<ffi::S32> facesb, ffi::Buffer<ffi::S32> ctlb,
                int64_t solver, int64_t walls, int64_t criterion, int64_t max_cuts,
-               ffi::ResultBuffer<DT> uo, ffi::ResultBuffer<DT> vo, ffi::ResultBuffer<DT> ko,
+               int64_t fold, int64_t rows, ffi::ResultBuffer<DT> uo, ffi::ResultBuffer<DT> vo, ffi::ResultBuffer<DT> ko,
                ffi::ResultBuffer<DT> fso, ffi::ResultBuffer<ffi::S32> iso,
                ffi::ResultBuffer<ffi::S32> parento, ffi::ResultBuffer<ffi::S32> ranko,
                ffi::ResultBuffer<DT> curveo, ffi::ResultBuffer<DT> breakso,
@@ -921,7 +1006,7 @@ ffi::Error Run(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> vb, ffi
   if (uo->typed_data() != ub.typed_data())
     return ffi::Error::InvalidArgument("jaxfrac_run: the state must be updated in place (aliased)");
   Engine<T> E;
-  E.G = Geo{int(dims[1]), int(dims[2])};
+  E.G = Geo{int(dims[1]), int(dims[2]), int(rows)};
   E.B = dims[3];
   const int groups = int(E.B / L);
   E.P = int(curveb.dimensions()[1]);
@@ -945,7 +1030,10 @@ ffi::Error Run(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> vb, ffi
   E.finished = &finished;
   // every output must alias its input (checked for u above; XLA honours input_output_aliases)
   std::vector<int> iters(groups, 0);
-  parallel_groups(pool, groups, [&](int g) { iters[g] = run_group<T>(E, g); });
+  if (fold)
+    parallel_groups(pool, groups, [&](int g) { iters[g] = run_group<T, true>(E, g); });
+  else
+    parallel_groups(pool, groups, [&](int g) { iters[g] = run_group<T, false>(E, g); });
   itero->typed_data()[0] = *std::max_element(iters.begin(), iters.end());
   return ffi::Error::Success();
 }
@@ -1027,6 +1115,8 @@ JAXFRAC_EVAL(jaxfrac_eval_f32, ffi::F32)
                                     .Attr<int64_t>("walls")                            \
                                     .Attr<int64_t>("criterion")                        \
                                     .Attr<int64_t>("max_cuts")                         \
+                                    .Attr<int64_t>("fold")                             \
+                                    .Attr<int64_t>("rows")                             \
                                     .Ret<ffi::Buffer<DT>>()                            \
                                     .Ret<ffi::Buffer<DT>>()                            \
                                     .Ret<ffi::Buffer<DT>>()                            \
