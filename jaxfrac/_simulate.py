@@ -365,24 +365,20 @@ def merge_lanes(mask, new: LaneState, old: LaneState) -> LaneState:
 
 
 def fold_rows(x, n: int):
-    """(..., C, n, S) lane layout -> (..., C, R, 8 S) fold layout, R = ceil(n / 8): each
-    sample becomes one group of 8 lanes, lane l holding rows l R .. l R + R - 1 (rows past
-    n are zero: no particle, no spring)."""
+    """(..., C, n, S) lane layout -> (S, ..., C, R, 8) fold layout, R = ceil(n / 8): each
+    sample one contiguous block in which lane l holds rows l R .. l R + R - 1 (rows past n
+    are zero: no particle, no spring)."""
     R = -(-n // 8)
-    S = x.shape[-1]
     x = jnp.pad(x, [(0, 0)] * (x.ndim - 2) + [(0, 8 * R - n), (0, 0)])
-    x = x.reshape(x.shape[:-2] + (8, R, S))
-    x = jnp.moveaxis(x, -3, -1)  # (..., C, R, S, 8)
-    return x.reshape(x.shape[:-2] + (8 * S,))
+    x = x.reshape(x.shape[:-2] + (8, R, x.shape[-1]))  # (..., C, 8, R, S)
+    return jnp.moveaxis(jnp.moveaxis(x, -3, -1), -2, 0)  # (S, ..., C, R, 8)
 
 
 def unfold_rows(x, n: int):
     """Inverse of :func:`fold_rows`."""
-    R = -(-n // 8)
-    S = x.shape[-1] // 8
-    x = x.reshape(x.shape[:-1] + (S, 8))
-    x = jnp.moveaxis(x, -1, -3)  # (..., C, 8, R, S)
-    x = x.reshape(x.shape[:-3] + (8 * R, S))
+    R = x.shape[-2]
+    x = jnp.moveaxis(jnp.moveaxis(x, 0, -1), -2, -3)  # (..., C, 8, R, S)
+    x = x.reshape(x.shape[:-3] + (8 * R, x.shape[-1]))
     return x[..., :n, :]
 
 
@@ -424,7 +420,7 @@ def run_lanes_c(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState, m
     res = call(*state, *consts, solver=np.int64(spec.step.solver.kernel_code),
                walls=np.int64(WALL_CODE[spec.step.walls]),
                criterion=np.int64(CRITERION_CODE[spec.step.criterion]),
-               max_cuts=np.int64(spec.max_cuts_at_once), fold=np.int64(1), rows=np.int64(n))
+               max_cuts=np.int64(spec.max_cuts_at_once), rows=np.int64(n))
     (u, v, k, fs, ints, parent, rank, curve, breaks, break_spring, snap_u, snap_alive, snap_at,
      snap_taken, iters) = res
     unfold = lambda x: unfold_rows(x, n)  # noqa: E731

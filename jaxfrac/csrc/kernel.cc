@@ -168,14 +168,15 @@ struct Field {
   int64_t stride;   // distance between consecutive (c, j) points
   int64_t pstride;  // distance between planes
   int n;
-  int wrap = 0;     // if > 0: a ring buffer of `wrap` columns (column c stored at c mod wrap)
+  int wrap = 0;     // if > 0: a ring buffer of `wrap` columns (a power of 2; c at c mod wrap)
   T* col(int p, int c) const {
-    return base + p * pstride + int64_t(wrap ? c % wrap : c) * n * stride;
+    return base + p * pstride + int64_t(wrap ? c & (wrap - 1) : c) * n * stride;
   }
   T* at(int p, int c, int j) const { return col(p, c) + j * stride; }
 };
 
-constexpr int RING = 4;
+constexpr int RING = 4;  // a power of 2
+static_assert((RING & (RING - 1)) == 0, "RING must be a power of 2");
 
 // A compact (stride L) ring buffer of RING columns of a two-plane field.
 template <class T>
@@ -183,7 +184,7 @@ struct Ring {
   T* base;
   int64_t pstride;
   int n;
-  T* col(int p, int c) const { return base + p * pstride + int64_t(c % RING) * n * L; }
+  T* col(int p, int c) const { return base + p * pstride + int64_t(c & (RING - 1)) * n * L; }
   Field<const T> field() const { return Field<const T>{base, L, pstride, n, RING}; }
 };
 
@@ -379,7 +380,7 @@ struct Sweep {
     V<T>*Fox = col(o, 0), *Foy = col(o, 1), *Fex = col(e, 0), *Fey = col(e, 1);
     const V<T> zero = {}, thr = FULL && full->u0 ? full->thr : zero;
     V<T> upx = zero, upy = zero;  // upper-diagonal force of the previous row, due at (e, j)
-    V<T> wall = zero, en = zero;
+    V<T> wall = zero, en = zero, en2 = zero;  // two energy chains: the adds do not wait on each other
     const int criterion = crit();
     T* so = s_base();
     auto over_lo = zero < zero, over_up = zero < zero;
@@ -390,7 +391,7 @@ struct Sweep {
       V<T> dxu = (sx + row_above<T, FOLD>(ex, ps, j, n)) - oxj, dyu = (T(0.5) + row_above<T, FOLD>(ey, ps, j, n)) - oyj;
       V<T> flx, fly, fux, fuy;
       V<T> s_lo = spring(1, s, j, dxl, dyl, load(klo + j * ks), flx, fly, en, criterion, so);
-      V<T> s_up = spring(2, s, j, dxu, dyu, load(kup + j * ks), fux, fuy, en, criterion, so);
+      V<T> s_up = spring(2, s, j, dxu, dyu, load(kup + j * ks), fux, fuy, en2, criterion, so);
       if (detect()) over_lo |= s_lo > thr, over_up |= s_up > thr;
       if (FULL && (s == 0 || s == G.C - 2)) {
         // g |dx| = (g dx) sign(dx): the horizontal component of the tension (signed).
@@ -405,7 +406,7 @@ struct Sweep {
     } else {
       Fex[n - 1] -= upx, Fey[n - 1] -= upy;
     }
-    energy += en;
+    energy += en + en2;
     if (s == 0) sig_l += wall;
     if (s == G.C - 2) sig_r += wall;
     if (detect() && any_lane(over_lo)) check_row(1, s, jmax);
@@ -669,26 +670,26 @@ void uf_union(int32_t* parent, int32_t* rank, int64_t B, int64_t lane, int32_t a
   if (rank[hi * B + lane] == rank[lo * B + lane]) rank[hi * B + lane] += 1;
 }
 
-// Run group g for up to E.max_steps iterations; returns the iterations done.
-// Lane layout: the group holds 8 samples (slots 0..7 = lanes). Fold layout: the group holds
-// one sample (slot 0) spread over the lanes; per-sample arrays then have one column per group.
-template <class T, bool FOLD>
+// Run group g (one sample spread over the lanes: the fold layout, each sample's arrays one
+// contiguous block (planes, C, n, L)) for up to E.max_steps iterations; returns the
+// iterations done. Written for NS samples per group (slot s) so that the bookkeeping reads
+// like step_lanes; the fold layout has NS = 1.
+template <class T>
 int run_group(const Engine<T>& E, int g) {
-  constexpr int NS = FOLD ? 1 : L;  // samples per group
+  constexpr bool FOLD = true;
+  constexpr int NS = 1;
   const Geo& G = E.G;
   const int C = G.C, n = G.n, ng = G.ng;
-  const int64_t B = E.B, Bs = FOLD ? E.B / L : E.B, cn = int64_t(C) * n, plane = cn * L;
+  const int64_t Bs = E.B, cn = int64_t(C) * n, plane = cn * L;
   const int64_t G3 = 3 * int64_t(C) * ng;
   auto fs = [&](int row, int s) -> T& { return E.fs[row * Bs + g * NS + s]; };
   auto is = [&](int row, int s) -> int32_t& { return E.is[row * Bs + g * NS + s]; };
   auto par = [&](int row, int s) { return E.par[row * Bs + g * NS + s]; };
-  const Field<T> state_u{E.u + g * L, B, cn * B, n}, state_v{E.v + g * L, B, cn * B, n};
-  const Field<T> kf{E.k + g * L, B, cn * B, n};
-  const Field<const T> kc{kf.base, B, cn * B, n};
+  const Field<T> state_u{E.u + g * 2 * plane, L, plane, n}, state_v{E.v + g * 2 * plane, L, plane, n};
+  const Field<T> kf{E.k + g * 3 * plane, L, plane, n};
+  const Field<const T> kc{kf.base, L, plane, n};
   // element (f, c, j) of sample s (j a row of the lattice) in a field of this group
-  auto elem = [&](const Field<T>& fld, int f, int c, int j, int s) -> T& {
-    return FOLD ? fld.at(f, c, j % n)[j / n] : fld.at(f, c, j)[s];
-  };
+  auto elem = [&](const Field<T>& fld, int f, int c, int j, int) -> T& { return fld.at(f, c, j % n)[j / n]; };
   // Ping-pong buffers: the state arrays and a compact scratch copy.
   std::vector<T>& buf = scratch<T, 1>(size_t(4 + 2 + 3) * plane);
   std::vector<T>& buf2 = scratch<T, 2>(size_t(4) * plane);
@@ -758,7 +759,6 @@ int run_group(const Engine<T>& E, int g) {
         int count = 0, nvalid = 0;
         for (int64_t p = 0; p < G3; p++) {
           int f = int(p / (int64_t(C) * ng)), c = int((p / ng) % C), j = int(p % ng);
-          if (FOLD ? (j / n >= L) : false) continue;
           T sp = elem(s_pre, f, c, j, s), kp = elem(kf, f, c, j, s);
           if (!((sp > thr_[s] && kp > T(0)) || p == target[s])) continue;
           count++;
@@ -832,15 +832,17 @@ int run_group(const Engine<T>& E, int g) {
         E.snap_taken[q * Bs + slot0] = true;
         E.snap_at[(0 * int64_t(E.S) + q) * Bs + slot0] = eps_new[s];
         E.snap_at[(1 * int64_t(E.S) + q) * Bs + slot0] = mean_post;
-        // snapshots are stored in the group's own layout: (S, P, C, n, B)
+        // snapshots in the group's own layout: block g of (groups, S, planes, C, n, L)
         for (int p = 0; p < 3; p++)
           for (int c = 0; c < C; c++)
             for (int j = 0; j < n; j++)
               for (int l = 0; l < L; l++) {
-                if (!FOLD && l != s) continue;
-                int64_t at = ((((int64_t(q) * 3 + p) * C + c) * n) + j) * B + g * L + l;
-                E.snap_alive[at] = kf.at(p, c, j)[l] > T(0);
-                if (p < 2) E.snap_u[((((int64_t(q) * 2 + p) * C + c) * n) + j) * B + g * L + l] = u1.at(p, c, j)[l];
+                int64_t at = (((int64_t(g) * E.S + q) * 3 + p) * C + c) * n + j;
+                E.snap_alive[at * L + l] = kf.at(p, c, j)[l] > T(0);
+                if (p < 2) {
+                  int64_t au = (((int64_t(g) * E.S + q) * 2 + p) * C + c) * n + j;
+                  E.snap_u[au * L + l] = u1.at(p, c, j)[l];
+                }
               }
       }
       fs(F_SIG_L, s) = sig_post_l[s], fs(F_SIG_R, s) = sig_post_r[s], fs(F_ENERGY, s) = energy_post[s];
@@ -992,7 +994,7 @@ ffi::Error Run(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> vb, ffi
                ffi::Buffer<DT> recb, ffi::Buffer<DT> snaptargetb, ffi::Buffer<ffi::PRED> snapstressb,
                ffi::Buffer<ffi::S32> g2cb, ffi::Buffer<ffi::S32> facesb, ffi::Buffer<ffi::S32> ctlb,
                int64_t solver, int64_t walls, int64_t criterion, int64_t max_cuts,
-               int64_t fold, int64_t rows, ffi::ResultBuffer<DT> uo, ffi::ResultBuffer<DT> vo, ffi::ResultBuffer<DT> ko,
+               int64_t rows, ffi::ResultBuffer<DT> uo, ffi::ResultBuffer<DT> vo, ffi::ResultBuffer<DT> ko,
                ffi::ResultBuffer<DT> fso, ffi::ResultBuffer<ffi::S32> iso,
                ffi::ResultBuffer<ffi::S32> parento, ffi::ResultBuffer<ffi::S32> ranko,
                ffi::ResultBuffer<DT> curveo, ffi::ResultBuffer<DT> breakso,
@@ -1001,14 +1003,14 @@ ffi::Error Run(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> vb, ffi
                ffi::ResultBuffer<ffi::PRED> snapto, ffi::ResultBuffer<ffi::S32> itero) {
   using T = ffi::NativeType<DT>;
   auto dims = ub.dimensions();
-  if (dims.size() != 4 || dims[0] != 2 || dims[3] % L != 0)
-    return ffi::Error::InvalidArgument("jaxfrac_run: u must have shape (2, C, n, 8*G)");
+  if (dims.size() != 5 || dims[1] != 2 || dims[4] != L)
+    return ffi::Error::InvalidArgument("jaxfrac_run: u must have shape (samples, 2, C, n/8, 8)");
   if (uo->typed_data() != ub.typed_data())
     return ffi::Error::InvalidArgument("jaxfrac_run: the state must be updated in place (aliased)");
   Engine<T> E;
-  E.G = Geo{int(dims[1]), int(dims[2]), int(rows)};
-  E.B = dims[3];
-  const int groups = int(E.B / L);
+  E.G = Geo{int(dims[2]), int(dims[3]), int(rows)};
+  E.B = dims[0];  // samples = groups; per-sample arrays have this many columns
+  const int groups = int(E.B);
   E.P = int(curveb.dimensions()[1]);
   E.M = int(breaksb.dimensions()[1]);
   E.S = int(snaptargetb.dimensions()[0]);
@@ -1030,10 +1032,7 @@ ffi::Error Run(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> vb, ffi
   E.finished = &finished;
   // every output must alias its input (checked for u above; XLA honours input_output_aliases)
   std::vector<int> iters(groups, 0);
-  if (fold)
-    parallel_groups(pool, groups, [&](int g) { iters[g] = run_group<T, true>(E, g); });
-  else
-    parallel_groups(pool, groups, [&](int g) { iters[g] = run_group<T, false>(E, g); });
+  parallel_groups(pool, groups, [&](int g) { iters[g] = run_group<T>(E, g); });
   itero->typed_data()[0] = *std::max_element(iters.begin(), iters.end());
   return ffi::Error::Success();
 }
@@ -1115,7 +1114,6 @@ JAXFRAC_EVAL(jaxfrac_eval_f32, ffi::F32)
                                     .Attr<int64_t>("walls")                            \
                                     .Attr<int64_t>("criterion")                        \
                                     .Attr<int64_t>("max_cuts")                         \
-                                    .Attr<int64_t>("fold")                             \
                                     .Attr<int64_t>("rows")                             \
                                     .Ret<ffi::Buffer<DT>>()                            \
                                     .Ret<ffi::Buffer<DT>>()                            \
