@@ -26,6 +26,7 @@
 #include <cstdint>
 #include <cstring>
 #include <memory>
+#include <mutex>
 #include <thread>
 #include <type_traits>
 #include <vector>
@@ -675,7 +676,7 @@ void uf_union(int32_t* parent, int32_t* rank, int64_t B, int64_t lane, int32_t a
 // iterations done. Written for NS samples per group (slot s) so that the bookkeeping reads
 // like step_lanes; the fold layout has NS = 1.
 template <class T>
-int run_group(const Engine<T>& E, int g) {
+int run_group(const Engine<T>& E, int g, int budget) {
   constexpr bool FOLD = true;
   constexpr int NS = 1;
   const Geo& G = E.G;
@@ -710,7 +711,7 @@ int run_group(const Engine<T>& E, int g) {
   bool running_at_entry[NS];
   for (int s = 0; s < NS; s++) running_at_entry[s] = is(I_STATUS, s) == RUNNING;
   int it = 0;
-  for (; it < E.max_steps; it++) {
+  for (; it < budget; it++) {
     if (E.stop_on_finish && E.finished->load(std::memory_order_relaxed)) break;
     bool running[NS], any_running = false;
     T h[NS];
@@ -894,6 +895,57 @@ void parallel_groups(ffi::ThreadPool& pool, int groups, F body) {
   while (sh->done.load() < groups) std::this_thread::yield();
 }
 
+
+// Run many groups for up to max_steps iterations each, in slices: a thread takes the free
+// group that has advanced least, runs it for `slice` iterations and puts it back. With more
+// groups than threads but not many (the end of an ensemble: 3 long samples on 2 cores), every
+// thread stays busy and the groups advance evenly, instead of one thread idling while another
+// finishes its last group. run(g, budget) returns the iterations done; fewer than budget means
+// the group is done for this call.
+template <class F>
+void parallel_slices(ffi::ThreadPool& pool, int groups, int max_steps, int slice, F run) {
+  struct Shared {
+    std::mutex m;
+    std::vector<int> done;
+    std::vector<char> busy, over;
+    int busy_count = 0;
+  };
+  auto sh = std::make_shared<Shared>();
+  sh->done.assign(groups, 0), sh->busy.assign(groups, 0), sh->over.assign(groups, 0);
+  auto take = [sh, groups, max_steps]() -> int {  // -1: nothing free now
+    int best = -1;
+    for (int g = 0; g < groups; g++)
+      if (!sh->busy[g] && !sh->over[g] && sh->done[g] < max_steps && (best < 0 || sh->done[g] < sh->done[best])) best = g;
+    return best;
+  };
+  auto work = [sh, take, slice, max_steps, &run]() {
+    for (;;) {
+      int g, budget;
+      {
+        std::lock_guard<std::mutex> lock(sh->m);
+        g = take();
+        if (g < 0) return;
+        sh->busy[g] = 1, sh->busy_count++;
+        budget = std::min(slice, max_steps - sh->done[g]);
+      }
+      int it = run(g, budget);
+      std::lock_guard<std::mutex> lock(sh->m);
+      sh->done[g] += it;
+      if (it < budget) sh->over[g] = 1;
+      sh->busy[g] = 0, sh->busy_count--;
+    }
+  };
+  int helpers = std::min<int64_t>(pool.num_threads(), groups) - 1;
+  for (int t = 0; t < helpers; t++) {
+    // A helper that starts late finds nothing to take and touches only the shared state.
+    pool.Schedule([sh, work]() { work(); });
+  }
+  for (;;) {
+    work();
+    std::lock_guard<std::mutex> lock(sh->m);
+    if (sh->busy_count == 0 && take() < 0) break;  // all done (or at max_steps), none running
+  }
+}
 #endif
 
 #ifndef JAXFRAC_NO_FFI
@@ -1032,7 +1084,11 @@ ffi::Error Run(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> vb, ffi
   E.finished = &finished;
   // every output must alias its input (checked for u above; XLA honours input_output_aliases)
   std::vector<int> iters(groups, 0);
-  parallel_groups(pool, groups, [&](int g) { iters[g] = run_group<T>(E, g); });
+  parallel_slices(pool, groups, E.max_steps, 256, [&](int g, int budget) {
+    int it = run_group<T>(E, g, budget);
+    iters[g] += it;
+    return it;
+  });
   itero->typed_data()[0] = *std::max_element(iters.begin(), iters.end());
   return ffi::Error::Success();
 }
