@@ -310,7 +310,7 @@ struct Sweep {
     if constexpr (FULL) {
       V<T> len = q * r;
       V<T> stretch = len - T(1);
-      e += T(0.5) * (kk * stretch) * stretch;
+      e += (kk * stretch) * stretch;  // twice the energy; halved once per sweep
       V<T> s = quantity(len, kk, criterion);
       if (s_out) store(s_out + f * full->s_out->pstride + (int64_t(c) * G.n + j) * full->s_out->stride, s);
       return s;
@@ -459,7 +459,7 @@ struct Sweep {
         if (FOLD) sig_l = splat<T>(hsum<T>(sig_l)), sig_r = splat<T>(hsum<T>(sig_r)), energy = splat<T>(hsum<T>(energy));
         full->sig_l = sig_l / T(G.ng - 1);
         full->sig_r = sig_r / T(G.ng - 1);
-        full->energy = energy;
+        full->energy = energy * T(0.5);
       }
     }
   }
@@ -499,7 +499,6 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
                 const Field<const T>& k, const Field<T>& u1, const Field<T>& v1, V<T> h, V<T> vs,
                 V<T> thr, int solver, int walls, int criterion, GroupOut<T>& out) {
   const int C = G.C, n = G.n;
-  auto flag = V<T>{} < V<T>{};
   const V<T> half = h * T(0.5), third = h / T(3), sixth = h / T(6);
   // Stage positions and the increment live for at most four consecutive columns of the
   // wavefront: ring buffers of four columns (Ring::col wraps c mod 4) keep them in L1/L2.
@@ -549,9 +548,7 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
       T* y = u1.col(p, c);
       for (int j = 0; j < n; j++) {
         V<T> d = load(w + j * ws);
-        V<T> x = load(a + j * s0) + (solver == RK4 ? d : h * d);
-        flag |= (vabs(x) > T(1e30)) | (x != x);
-        store(y + j * u1.stride, x);
+        store(y + j * u1.stride, load(a + j * s0) + (solver == RK4 ? d : h * d));
       }
     }
   };
@@ -578,6 +575,8 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
     for (int c = 0; c <= C; c++) s5.advance(c);
   }
   out.sig_l = full.sig_l, out.sig_r = full.sig_r, out.energy = full.energy;
+  // A non-finite position anywhere makes its springs', hence the whole energy, non-finite.
+  auto flag = !(vabs(full.energy) <= T(1e300));
   for (int l = 0; l < L; l++) out.nonfinite[l] = FOLD ? any_lane(flag) : flag[l] != 0;
 }
 
