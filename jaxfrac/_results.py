@@ -30,7 +30,8 @@ class Result(eqx.Module):
     curve_*: the stress-strain curve, (P,), recorded every ``record_every`` of strain and just
     before and after every cut. break_*: one entry per cut spring, in the order cut.
     alive: (n_springs,) springs present at the end; xy_end: (n_particles, 2) positions then.
-    snap_*: snapshots (S, ...).
+    snap_*: snapshots (S, ...): strain, stress, positions, alive springs and the tension
+    k (|d| - 1) of every spring (0 if cut) at the first step reaching each target.
     energy_excess: largest relative energy gain of a step beyond the walls' work (a stable,
     accurate integration keeps it near rounding level; see docs).
     """
@@ -63,6 +64,7 @@ class Result(eqx.Module):
     snap_taken: jax.Array
     snap_xy: jax.Array
     snap_alive: jax.Array
+    snap_tension: jax.Array
     dt: jax.Array
     vs: jax.Array
     threshold: jax.Array
@@ -109,6 +111,11 @@ def lanes_to_result(spec: RunSpec, st: LaneState, par: LaneParams, k_grid, lanes
     vs = take(par.vs)
     grid_xy = jnp.asarray(lat.grid_xy, st.u.dtype)
     snap_xy = lat.grid_to_particles(grid_xy + take(st.snap_u))
+    snap_alive = lat.grid_to_springs(take(st.snap_alive))
+    k_springs = lat.grid_to_springs(take(k_grid))
+    ij = lat.spring_ij
+    d = snap_xy[..., ij[:, 1], :] - snap_xy[..., ij[:, 0], :]
+    snap_tension = jnp.where(snap_alive, k_springs[:, None] * (jnp.linalg.norm(d, axis=-1) - 1.0), 0.0)
     return Result(
         sigma_max=take(st.sigma_max), eps_max=take(st.eps_max), n_cut=take(st.n_cut),
         E_s=take(st.E_s), E_r=take(st.E_r), n_steps=take(st.n_full + st.n_redo),
@@ -118,9 +125,9 @@ def lanes_to_result(spec: RunSpec, st: LaneState, par: LaneParams, k_grid, lanes
         n_curve=n_curve, break_time=breaks[:, 0], break_eps=breaks[:, 1],
         break_sigma=breaks[:, 2], break_energy=breaks[:, 3], break_spring=take(st.break_spring),
         alive=lat.grid_to_springs(take(st.k) > 0), xy_end=lat.grid_to_particles(grid_xy + take(st.u)),
-        k_springs=lat.grid_to_springs(take(k_grid)),
+        k_springs=k_springs,
         snap_eps=take(st.snap_at[0]), snap_sigma=take(st.snap_at[1]), snap_taken=take(st.snap_taken),
-        snap_xy=snap_xy, snap_alive=lat.grid_to_springs(take(st.snap_alive)),
+        snap_xy=snap_xy, snap_alive=snap_alive, snap_tension=snap_tension,
         dt=take(par.dt), vs=vs, threshold=take(par.threshold),
     )
 

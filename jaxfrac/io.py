@@ -19,7 +19,8 @@ NaN-padded) and ``break_spring`` (spring indices in the order cut, -1 padded); `
 ``k_springs`` (samples x springs). Snapshots (if any):
 ``snap_target``, ``snap_kind`` ("strain"/"stress"), ``snap_eps``, ``snap_sigma``,
 ``snap_taken``, ``snap_xy`` (samples x snapshots x particles x 2, positions),
-``snap_alive`` (samples x snapshots x springs).
+``snap_alive`` and ``snap_tension`` (samples x snapshots x springs: alive mask, and the tension
+k (|d| - 1) of every spring, 0 if cut).
 
 Lattice tables (shared): ``spring_xy`` (springs x 4: initial x1, y1, x2, y2), ``spring_ij``
 (springs x 2, particle indices), ``spring_family`` (0 vertical, 1 lower, 2 upper diagonal),
@@ -113,6 +114,7 @@ def write_results(path, res: Result, lattice: Lattice, attrs: dict | None = None
                     f.create_dataset(name, data=getattr(res, name))
                 f.create_dataset("snap_xy", data=res.snap_xy, **gz)
                 f.create_dataset("snap_alive", data=res.snap_alive.astype(bool), **gz)
+                f.create_dataset("snap_tension", data=res.snap_tension, **gz)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -92,3 +92,19 @@ def test_reverse_mode_in_the_elastic_regime(backend):
         assert np.isclose(gi, fd, rtol=1e-6), (i, gi, fd)
     assert not bool(jf.elastic_response(jf.spring_constants(soft, 10.0, 1.0), L, strain=0.01, n_steps=1000,
                                         walls="compressible").exceeded)
+
+
+def test_jacfwd_through_a_fracture_run():
+    L = jf.Lattice(8, 6)
+    soft = jf.draw_soft(jax.random.PRNGKey(5), L, 0.3)
+
+    def f(p):
+        r = jf.simulate(jf.spring_constants(soft, p[0], p[1]), L, vs=2e-2)
+        return jnp.stack([r.sigma_max, r.E_r])
+
+    p = jnp.array([10.0, 1.0])
+    J = jax.jacfwd(f)(p)
+    for i in range(2):
+        _, col = jax.jvp(f, (p,), (jnp.eye(2)[i],))
+        assert np.allclose(J[:, i], col, rtol=1e-10)
+    assert J.shape == (2, 2) and np.all(np.isfinite(J))

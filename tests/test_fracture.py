@@ -133,3 +133,24 @@ def test_c_engine_equals_the_jax_loop(small):
     for name in ("sigma_max", "eps_max", "E_s", "E_r", "curve_sigma_left", "curve_eps", "break_time",
                  "break_energy", "xy_end", "snap_xy", "snap_eps"):
         assert np.allclose(getattr(a, name), getattr(b, name), rtol=1e-11, atol=1e-12, equal_nan=True), name
+
+
+def test_full_buffers_stop_the_run_with_an_error(small):
+    k = disorder(small, 0.3, seed=6)
+    with pytest.raises(jf.BufferOverflowError, match="max_breaks"):
+        jf.simulate(k, small, vs=1e-2, max_breaks=3)
+    with pytest.raises(jf.BufferOverflowError, match="max_curve"):
+        jf.simulate(k, small, vs=1e-2, max_curve=20)
+    res = jf.simulate(k, small, vs=1e-2, max_breaks=3, check=False)
+    # the run stopped at the cut that did not fit; the three recorded events are kept
+    assert res.status_names() == ["break_buffer_full"] and int(res.n_cut) > 3
+    assert (np.asarray(res.break_spring) >= 0).sum() == 3
+
+
+def test_float32_runs_close_to_float64(small):
+    k = disorder(small, 0.2, seed=7)
+    a = jf.simulate(k, small, vs=1e-2)
+    b = jf.simulate(k, small, vs=1e-2, dtype="float32")
+    assert b.sigma_max.dtype == np.float32 and b.status_names() == ["disconnected"]
+    assert abs(float(b.sigma_max) / float(a.sigma_max) - 1) < 1e-3
+    assert abs(float(b.eps_max) / float(a.eps_max) - 1) < 1e-2

@@ -74,3 +74,19 @@ def test_cli_run_and_plot(tmp_path):
     p = subprocess.run([sys.executable, "-m", "jaxfrac.cli", "plot", str(out), "--sample", "1", "--out", str(tmp_path / "p.png")],
                        capture_output=True, text=True, timeout=300, env=env)
     assert p.returncode == 0 and (tmp_path / "p.png").stat().st_size > 10_000
+
+
+def test_snapshot_tensions_are_the_forces_at_the_snapshot(small, tmp_path):
+    """Snapshots at a stress: the recorded tensions are the spring forces at those positions,
+    the mean wall stress they imply is the recorded one, and no alive spring exceeds sigma*."""
+    from jaxfrac import _kernels
+
+    k = disorder(small, 0.3, seed=2)
+    res = jf.simulate(k, small, vs=1e-2, snapshot_stresses=(0.3,))
+    assert bool(res.snap_taken[0]) and float(res.snap_sigma[0]) >= 0.3
+    xy, alive = np.asarray(res.snap_xy[0]), np.asarray(res.snap_alive[0])
+    _, t = _kernels.edge_forces(xy, np.asarray(k) * alive, small.spring_ij)
+    assert np.allclose(res.snap_tension[0], t, atol=1e-12)
+    sig = _kernels.edge_wall_stress(xy, np.asarray(k) * alive, small)
+    assert np.isclose(np.mean(sig), res.snap_sigma[0], rtol=1e-10)
+    assert np.max(res.snap_tension[0]) <= 1.0 + 1e-12
