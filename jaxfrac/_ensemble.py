@@ -30,7 +30,7 @@ from . import _options
 from ._lattice import Lattice
 from ._results import Result, lanes_to_result
 from ._run import _grid_lanes, check_result
-from ._simulate import RUNNING, IDLE, LaneParams, LaneState, Recording, RunSpec, init_lanes, run_lanes, strain
+from ._simulate import RUNNING, LaneParams, LaneState, Recording, RunSpec, init_lanes, run_lanes, strain
 
 
 @functools.partial(jax.jit, static_argnums=(0,))

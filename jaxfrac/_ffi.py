@@ -1,7 +1,7 @@
 """Build, load and register the C++ CPU kernel (``csrc/kernel.cc``) with XLA's FFI.
 
 The kernel is compiled on first use with the machine's C++ compiler (``$CXX``, else ``c++``),
-``-O3 -march=native``, against the FFI headers that ship with jaxlib, and cached in
+``-O3 -march=native`` (``$JAXFRAC_MARCH`` overrides the target), against the FFI headers that ship with jaxlib, and cached in
 ``$JAXFRAC_CACHE`` (default ``~/.cache/jaxfrac``) under a name that hashes the source, the
 jaxlib version, the flags and the CPU's feature flags. Without a compiler, jaxfrac falls back to
 the pure-JAX backend (``backend="xla"``) with a warning.
@@ -24,7 +24,10 @@ import jax
 import jaxlib
 
 _SOURCE = Path(__file__).with_name("csrc") / "kernel.cc"
-_FLAGS = ["-O3", "-march=native", "-ffp-contract=off", "-std=c++17", "-shared", "-fPIC"]
+def _flags() -> list[str]:
+    """Compiler flags; ``$JAXFRAC_MARCH`` picks the target (default: this machine)."""
+    march = os.environ.get("JAXFRAC_MARCH", "native")
+    return ["-O3", f"-march={march}", "-ffp-contract=off", "-std=c++17", "-shared", "-fPIC"]
 _TARGETS = ("jaxfrac_step_f64", "jaxfrac_step_f32", "jaxfrac_eval_f64", "jaxfrac_eval_f32",
             "jaxfrac_run_f64", "jaxfrac_run_f32")
 _lock = threading.Lock()
@@ -53,7 +56,7 @@ def library_path() -> Path:
     """Where the compiled kernel for this machine and jaxlib lives (built or not)."""
     cxx = os.environ.get("CXX", "c++")
     h = hashlib.sha256()
-    for part in (_SOURCE.read_bytes(), jaxlib.__version__.encode(), " ".join(_FLAGS).encode(),
+    for part in (_SOURCE.read_bytes(), jaxlib.__version__.encode(), " ".join(_flags()).encode(),
                  cxx.encode(), _cpu_signature().encode()):
         h.update(part)
     return _cache_dir() / f"jaxfrac_kernel_{h.hexdigest()[:16]}.so"
@@ -70,7 +73,7 @@ def build(verbose: bool = False) -> Path:
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(suffix=".so", dir=out.parent)
     os.close(fd)
-    cmd = [cxx, *_FLAGS, "-I", jax.ffi.include_dir(), str(_SOURCE), "-o", tmp]
+    cmd = [cxx, *_flags(), "-I", jax.ffi.include_dir(), str(_SOURCE), "-o", tmp]
     if verbose:
         print(" ".join(cmd))
     proc = subprocess.run(cmd, capture_output=True, text=True)

@@ -68,10 +68,8 @@ def _prepare(k, lattice, batched, kw):
     opts = _options.make_options(**kw)
     solver, backend = _options.validate(opts)
     dtype = _options.resolve_dtype(opts.dtype)
-    k_max = _options.check_k(k, lattice, batched=batched)
-    if k_max is None:  # traced spring constants: bound from the primal values is unavailable
-        k_max = None
-    else:
+    k_max = _options.check_k(k, lattice, batched=batched)  # None if traced
+    if k_max is not None:
         _options.check_stability(opts, solver, k_max)
     spec, rec = _options.build(opts, lattice, solver, backend, traced)
     return lattice, opts, solver, backend, dtype, k_max, spec, rec

@@ -355,15 +355,6 @@ def run_lanes(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState, max
     return jax.lax.while_loop(cond, body, (st, jnp.int32(0)))
 
 
-def permute_lanes(st: LaneState, perm) -> LaneState:
-    """Reorder lanes (every leaf has the lane axis last)."""
-    return jax.tree.map(lambda x: jnp.take(x, perm, axis=-1), st)
-
-
-def merge_lanes(mask, new: LaneState, old: LaneState) -> LaneState:
-    return _select(mask, new, old)
-
-
 def fold_rows(x, n: int):
     """(..., C, n, S) lane layout -> (S, ..., C, R, 8) fold layout, R = ceil(n / 8): each
     sample one contiguous block in which lane l holds rows l R .. l R + R - 1 (rows past n

@@ -84,19 +84,19 @@ def _ref_step_one(spec: StepSpec, u0, v0, k, h, vs, thr):
     return StepOut(u1, ev.velocity, ev.sigma, ev.energy, n, frac, arg, nonfinite)
 
 
-def _lanes(fn, n_fields):
+def _lanes(fn):
     """vmap a per-sample function over the trailing lane axis of every argument and result."""
     return jax.vmap(fn, in_axes=-1, out_axes=-1)
 
 
 def _ref_step(spec: StepSpec, u0, v0, k, h, vs, thr, active):
     del active
-    return _lanes(functools.partial(_ref_step_one, spec), 6)(u0, v0, k, h, vs, thr)
+    return _lanes(functools.partial(_ref_step_one, spec))(u0, v0, k, h, vs, thr)
 
 
 def _ref_eval(spec: StepSpec, u, k, vs, active):
     del active
-    ev = _lanes(functools.partial(_eval_one, spec), 3)(u, k, vs)
+    ev = _lanes(functools.partial(_eval_one, spec))(u, k, vs)
     return EvalOut(ev.velocity, ev.s, ev.sigma, ev.energy)
 
 
@@ -196,8 +196,3 @@ def evaluate(spec: StepSpec, u, k, vs, active) -> EvalOut:
     if spec.backend == "ffi":
         return _ffi_eval(spec, u, k, vs, active)
     return _ref_eval(spec, u, k, vs, active)
-
-
-def ensure_backend(backend: str) -> str:
-    b = _ffi.resolve_backend(backend)
-    return b

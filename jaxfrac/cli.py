@@ -4,7 +4,6 @@ HDF5 with a figure) and ``jaxfrac plot FILE.h5``."""
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path

@@ -68,7 +68,6 @@ def test_rk4_agrees_with_an_independent_adaptive_integrator():
     """Our fixed-step RK4 against diffrax's 8th-order Dormand-Prince at tight tolerances on the
     same equations of motion (an independent integrator; no breaks in this window)."""
     import diffrax
-    import jax
     import jax.numpy as jnp
 
     from jaxfrac import _kernels

@@ -103,3 +103,30 @@ def test_c_kernel_float32_close_to_float64():
     e32 = evaluate(sf, u.astype(np.float32), k.astype(np.float32), np.full(8, 1e-3, np.float32), np.ones(8, bool))
     assert e32.v.dtype == jnp.float32
     assert np.allclose(e32.v, e64.v, atol=2e-5) and np.allclose(e32.sigma, e64.sigma, atol=2e-5)
+
+
+@pytest.mark.skipif("ffi" not in BACKENDS or __import__("platform").machine() != "x86_64",
+                    reason="C kernel unavailable, or not an x86-64 machine")
+def test_portable_build_matches_reference(tmp_path):
+    """The kernel built without AVX-512 (portable vector code: 1/sqrt instead of rsqrt14 +
+    Newton) gives the same step, and the same whole run, as the pure-JAX reference."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np, jaxfrac as jf, sys\n"
+        "sys.path.insert(0, 'tests')\n"
+        "from test_kernels import test_c_kernel_matches_reference as t\n"
+        "jf.enable_x64()\n"
+        "t('compressible', 'force', jf.RK4())\n"
+        "L = jf.Lattice(8, 6); k = np.where(np.random.default_rng(0).random(L.n_springs) < 0.3, 1.0, 10.0)\n"
+        "a = jf.simulate(k, L, vs=2e-2, backend='ffi'); b = jf.simulate(k, L, vs=2e-2, backend='xla')\n"
+        "assert np.array_equal(a.break_spring, b.break_spring) and np.isclose(a.E_s, b.E_s, rtol=1e-10)\n"
+        "import jaxfrac._ffi as f; print('built', f.library_path())\n"
+    )
+    env = {**os.environ, "JAXFRAC_MARCH": "x86-64-v3", "JAXFRAC_CACHE": str(tmp_path)}
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=root, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert str(tmp_path) in out.stdout

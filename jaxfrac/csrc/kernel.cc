@@ -1,9 +1,12 @@
-// jaxfrac CPU kernel: one trial time step of the spring lattice for a batch of samples.
+// jaxfrac CPU kernel: the spring lattice of MODEL.md, time-stepped in SIMD registers.
 //
-// Layout (see jaxfrac/_lattice.py): arrays are batch-last, shape (P, C, n, B) with B a multiple
-// of 8. Eight consecutive samples ("lanes") form a group and are computed together in SIMD
-// registers: every vector operation below handles the same spring of eight samples, so there
-// is no masking, no gather and no scatter. Groups are spread over XLA's intra-op thread pool.
+// Two data layouts, one set of sweep routines (template parameter FOLD):
+// * lanes: arrays (P, C, n, B), B a multiple of 8; eight consecutive samples form a group and
+//   every vector operation handles the same spring of eight samples (no masks, no gathers).
+//   Used by the trial-step and evaluation handlers below (the JAX loop and derivatives).
+// * fold: one sample per group, arrays (samples, P, C, ceil(n/8), 8): lane l holds rows
+//   l*R .. l*R+R-1 of every column; springs that cross a block boundary take their far end
+//   from the next lane by a lane rotation. Used by the engine, which runs whole simulations.
 //
 // Physics (eta = 1, l0 = 1): spring vector d = reference vector + (u_second - u_first),
 // g = k (1 - 1/|d|), force g d on the first endpoint and -g d on the second; wall columns move
@@ -11,14 +14,17 @@
 // (compressible). Criterion quantity s: tension k(|d|-1) or signed energy. Wall stress: sum of
 // g |d_x| over the diagonals at a wall, divided by H0 = n - 1.
 //
-// Two handlers, each for float32 and float64:
+// Handlers, each for float32 and float64:
 //   jaxfrac_step_*: trial step (RK4 or Euler) from (u0, v0 = velocity at u0) with step h per
 //     lane -> u1, v1, sigma, energy at u1, and the first threshold crossing (count, fraction
 //     of the step by linear interpolation of s, spring index; ties to the lowest index).
 //   jaxfrac_eval_*: velocity, s of every spring, sigma and energy at u.
+//   jaxfrac_run_*: the engine: up to max_steps iterations of jaxfrac/_simulate.py's
+//     step_lanes for every sample (trial step, refined redo, cuts with the dual forest,
+//     observables, stop rules), in place on the state arrays.
 //
 // Compiled at first use by jaxfrac/_ffi.py with -O3 -march=native -ffp-contract=off (so that
-// the same expression always rounds the same way).
+// the same expression always rounds the same way; fused multiply-adds are written explicitly).
 
 #include <algorithm>
 #include <atomic>
