@@ -184,8 +184,7 @@ def build(opts: Options, lattice: Lattice, solver: Solver, backend: str,
     """The static spec and the recording settings. The C engine runs the loop for concrete
     (not traced) runs on the C backend; traced runs (jvp, grad, jit) use the JAX loop."""
     step = StepSpec(lattice, solver, opts.walls, opts.criterion, backend)
-    snaps = [(float(x), False) for x in np.ravel(opts.snapshot_strains)]
-    snaps += [(float(x), True) for x in np.ravel(opts.snapshot_stresses)]
+    snaps = [(t, kind == "stress") for t, kind in snapshot_order(opts)]
     engine = "c" if backend == "ffi" and not traced else "jax"
     spec = RunSpec(step, opts.curve_points, int(opts.max_breaks), len(snaps), int(opts.max_cuts_at_once), engine)
     dtype = resolve_dtype(opts.dtype)
@@ -196,6 +195,12 @@ def build(opts: Options, lattice: Lattice, solver: Solver, backend: str,
         energy_tol=jnp.asarray(opts.energy_tol, dtype),
     )
     return spec, rec
+
+
+def snapshot_order(opts: Options) -> list[tuple[float, str]]:
+    """The snapshots' (target, "strain" | "stress") in the order of the snap_* arrays."""
+    return ([(float(x), "strain") for x in np.ravel(opts.snapshot_strains)]
+            + [(float(x), "stress") for x in np.ravel(opts.snapshot_stresses)])
 
 
 def lane_params(opts: Options, B: int, dtype) -> LaneParams:

@@ -147,8 +147,11 @@ def cmd_run(a) -> int:
                  seed=a.seed, exact_count=a.exact_count, criterion=a.criterion, walls=a.walls,
                  solver=a.solver, dtype=options["dtype"], record_every=a.record_every,
                  max_strain=a.max_strain, command="jaxfrac " + " ".join(sys.argv[1:]), complete=True)
-    snap_target = list(a.snapshot_strain) + list(a.snapshot_stress)
-    snap_kind = ["strain"] * len(a.snapshot_strain) + ["stress"] * len(a.snapshot_stress)
+    from jaxfrac._options import make_options, snapshot_order
+
+    order = snapshot_order(make_options(snapshot_strains=options["snapshot_strains"],
+                                        snapshot_stresses=options["snapshot_stresses"]))
+    snap_target, snap_kind = [t for t, _ in order], [kd for _, kd in order]
     print(f"jaxfrac {jf.__version__}: {len(k)} samples on a {lattice.cols} x {lattice.rows} lattice "
           f"({lattice.n_particles} particles, {lattice.n_springs} springs), {source}, "
           f"v_s = {a.vs:g}, dt = {a.dt:g}, {a.criterion} criterion, {a.walls} walls")

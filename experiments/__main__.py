@@ -1,0 +1,60 @@
+"""Regenerate the paper's results: ``python -m experiments all`` (or one of the names below).
+
+    python -m experiments all [--quick] [--data DIR] [--figures DIR]
+    python -m experiments sigma_r | forces | youngs | k | energy | size | setup
+
+Data: one HDF5 file per (r, k) point under DIR/<scale>/<sweep>/ (default results/experiments);
+a rerun skips the points already written, so an interrupted sweep loses at most the point in
+flight. Figures: docs/figures/ (quick mode: docs/figures/quick/, or --figures). Summaries of
+the numbers: DIR/<scale>/summary_*.json. --quick: an 11 x 10 lattice, 3 samples, v_s = 1e-2
+(exercises every script in seconds; the tests run it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+import time
+from pathlib import Path
+
+from ._common import FULL, QUICK, ROOT
+
+SCRIPTS = {
+    "sigma_r": "sigma_r",  # S-S curves, <sigma_max>(r), E_s, E_r, N_cut, E_s/E_r
+    "forces": "forces",  # force against distance, force distribution (sigma = 0.38)
+    "youngs": "youngs",  # Young's modulus and Poisson ratio against r, EMT
+    "k": "k_dependence",  # <sigma_max>(k) at r = 0.1
+    "energy": "energy_criterion",  # e* = 5
+    "size": "size",  # 101 x 100
+    "setup": "setup",  # lattice, walls, crack; a fractured sample
+}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m experiments", description=__doc__.splitlines()[0])
+    ap.add_argument("what", choices=["all", *SCRIPTS])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--data", default=str(ROOT / "results" / "experiments"))
+    ap.add_argument("--figures", default=None)
+    ap.add_argument("--quiet", action="store_true")
+    a = ap.parse_args(argv)
+    import jaxfrac as jf
+
+    jf.enable_x64()
+    scale = QUICK if a.quick else FULL
+    names = list(SCRIPTS) if a.what == "all" else [a.what]
+    t0 = time.perf_counter()
+    for name in names:
+        mod = importlib.import_module(f"experiments.{SCRIPTS[name]}")
+        t = time.perf_counter()
+        figs, _ = mod.run(scale, Path(a.data), a.figures, progress=not a.quiet)
+        for f in figs.values():
+            print(f"{name}: {f}")
+        print(f"{name}: {time.perf_counter() - t:.1f} s")
+    print(f"done in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,153 @@
+"""Shared machinery of the reproduction scripts: (r, k) points, sweeps that write one HDF5
+file per point as it finishes (a rerun skips finished points), fixed seeds, quick mode."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+FIGURES = ROOT / "docs" / "figures"
+
+
+@dataclasses.dataclass(frozen=True)
+class Scale:
+    """Lattice size, samples per point and wall speed of a run of the experiments."""
+
+    cols: int = 51
+    rows: int = 50
+    samples: int = 30
+    vs: float = 1e-3
+    name: str = "full"
+
+
+FULL = Scale()
+QUICK = Scale(cols=11, rows=10, samples=3, vs=1e-2, name="quick")
+
+
+@dataclasses.dataclass(frozen=True)
+class Point:
+    """One (r, k) point of a sweep and everything else that fixes its runs."""
+
+    sweep: str
+    r: float
+    k: float
+    scale: Scale
+    criterion: str = "force"
+    threshold: float | None = None
+    walls: str = "free"
+    crack: bool = True
+    dt: float = 1e-2
+    max_strain: float = 2.0
+    samples: int | None = None  # default: scale.samples
+    snapshot_stresses: tuple = ()
+    snapshot_strains: tuple = ()
+    cols: int | None = None  # default: scale.cols
+    rows: int | None = None
+
+    @property
+    def n_samples(self) -> int:
+        return self.samples or self.scale.samples
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (self.cols or self.scale.cols, self.rows or self.scale.rows)
+
+    @property
+    def tag(self) -> str:
+        t = f"r{self.r:g}_k{self.k:g}"
+        if self.criterion != "force":
+            t += f"_{self.criterion}{self.threshold:g}"
+        if self.dt != 1e-2:
+            t += f"_dt{self.dt:g}"
+        if self.cols or self.rows:
+            t += f"_{self.shape[0]}x{self.shape[1]}"
+        return t
+
+    @property
+    def seed(self) -> int:
+        """A fixed seed per point (recorded in the file), so reruns reproduce every number."""
+        h = hashlib.sha256(f"{self.sweep}/{self.r:g}/{self.k:g}/{self.criterion}".encode()).digest()
+        return int.from_bytes(h[:4], "little") & 0x7FFFFFFF
+
+
+def data_dir(out: Path, scale: Scale) -> Path:
+    return Path(out) / scale.name
+
+
+def point_path(out: Path, p: Point) -> Path:
+    return data_dir(out, p.scale) / p.sweep / f"{p.tag}.h5"
+
+
+def spring_constants(p: Point, lattice):
+    import jax
+
+    import jaxfrac as jf
+
+    key = jax.random.PRNGKey(p.seed)
+    soft = np.stack([np.asarray(jf.draw_soft(jax.random.fold_in(key, i), lattice, p.r)) for i in range(p.n_samples)])
+    return np.where(soft, 1.0, p.k)
+
+
+def run_point(p: Point, out: Path, progress=True):
+    """Run one point unless its file exists; returns the results file (read back)."""
+    import jaxfrac as jf
+    from jaxfrac import io
+    from jaxfrac._options import make_options, snapshot_order
+
+    path = point_path(out, p)
+    if path.exists():
+        return io.read_results(path)
+    lattice = jf.Lattice(*p.shape, crack=p.crack)
+    k = spring_constants(p, lattice)
+    t0 = time.perf_counter()
+    res = jf.run_ensemble(k, lattice, vs=p.scale.vs, dt=p.dt, criterion=p.criterion, threshold=p.threshold,
+                          walls=p.walls, max_strain=p.max_strain, snapshot_stresses=p.snapshot_stresses,
+                          snapshot_strains=p.snapshot_strains, progress=progress)
+    attrs = dict(r=p.r, k=p.k, k1=p.k, k2=1.0, seed=p.seed, sweep=p.sweep, scale=p.scale.name,
+                 criterion=p.criterion, walls=p.walls, dt_option=p.dt, max_strain=p.max_strain,
+                 wall_seconds=time.perf_counter() - t0, complete=True)
+    order = snapshot_order(make_options(snapshot_strains=p.snapshot_strains, snapshot_stresses=p.snapshot_stresses))
+    io.write_results(path, res, lattice, attrs, [t for t, _ in order], [kd for _, kd in order])
+    return io.read_results(path)
+
+
+def run_sweep(points, out: Path, progress=True):
+    """Run every point (skipping finished ones), reporting points done and time left."""
+    points = list(points)
+    t0, ran, results = time.perf_counter(), 0, []
+    for i, p in enumerate(points):
+        todo = [q for q in points[i:] if not point_path(out, q).exists()]
+        if progress and todo and todo[0] == p:
+            el = time.perf_counter() - t0
+            eta = f", ~{el / ran * len(todo):.0f}s left" if ran else ""
+            sys.stderr.write(f"[{p.sweep}] point {i + 1}/{len(points)}: {p.tag}, "
+                             f"{p.n_samples} samples{eta}\n")
+            ran += 1
+        results.append(run_point(p, out, progress=progress))
+    return results
+
+
+def mean_se(x):
+    x = np.asarray(x, float)
+    return x.mean(), (x.std(ddof=1) / np.sqrt(len(x)) if len(x) > 1 else 0.0)
+
+
+def figure_path(name: str, scale: Scale, figdir: Path | None = None) -> Path:
+    d = Path(figdir) if figdir else (FIGURES if scale.name == "full" else FIGURES / scale.name)
+    d.mkdir(parents=True, exist_ok=True)
+    return d / f"{name}.png"
+
+
+def mpl():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt

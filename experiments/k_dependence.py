@@ -1,0 +1,60 @@
+"""<sigma_max> against k at r = 0.1 (paper: rises for 1 <= k <= 10, falls beyond).
+
+RK4 is stable for dt <= 2.785 / (6 k_max), so the time step follows k:
+dt(k) = min(1e-2, bound(k) / 2). To show that the results do not depend on that choice, the two
+largest k are also run with dt(k) / 2 (same samples).
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from ._common import Point, data_dir, figure_path, mean_se, mpl, run_sweep
+
+K_VALUES = [1.0, 1.5, 2.0, 3.0, 5.0, 7.5, 10.0, 15.0, 20.0, 30.0, 50.0]
+
+
+def dt_for(k: float) -> float:
+    import jaxfrac as jf
+
+    return float(min(1e-2, 0.5 * jf.stability_bound(k, jf.RK4())))
+
+
+def points(scale):
+    ks = K_VALUES if scale.name == "full" else [2.0, 10.0, 30.0]
+    pts = [Point("k", 0.1, k, scale, dt=dt_for(k), samples=1 if k == 1.0 else None) for k in ks]
+    pts += [Point("k", 0.1, k, scale, dt=dt_for(k) / 2) for k in ks[-2:]]  # the dt check
+    return pts
+
+
+def run(scale, out, figdir=None, progress=True):
+    pts = points(scale)
+    results = run_sweep(pts, out, progress)
+    rows = [dict(k=p.k, dt=p.dt, sigma_max=mean_se(rf["sigma_max"]), E_s=mean_se(rf["E_s"]),
+                 n_cut=mean_se(rf["n_cut"]), samples=rf.n_samples) for p, rf in zip(pts, results)]
+    main = [x for x in rows if np.isclose(x["dt"], dt_for(x["k"]))]
+    check = [x for x in rows if not np.isclose(x["dt"], dt_for(x["k"]))]
+    for c in check:  # the same samples at half the time step
+        m = next(x for x in main if x["k"] == c["k"])
+        c["sigma_max_change_vs_dt"] = (c["sigma_max"][0] - m["sigma_max"][0]) / m["sigma_max"][0]
+    (data_dir(out, scale) / "summary_k.json").write_text(json.dumps(rows, indent=1))
+    plt = mpl()
+    fig, ax = plt.subplots(figsize=(6, 4))
+    k = np.array([x["k"] for x in main])
+    v = np.array([x["sigma_max"] for x in main])
+    ax.errorbar(k, v[:, 0], v[:, 1], fmt="o-", capsize=3, label="dt(k) = min(0.01, bound/2)")
+    if check:
+        kc = np.array([x["k"] for x in check])
+        vc = np.array([x["sigma_max"] for x in check])
+        ax.errorbar(kc, vc[:, 0], vc[:, 1], fmt="x", color="C3", capsize=3, label="dt(k) / 2")
+    ax.set_xscale("log")
+    ax.set_xlabel("k = k1 / k2")
+    ax.set_ylabel(r"$\langle\sigma_{max}\rangle$ (r = 0.1)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = figure_path("sigma_max_vs_k", scale, figdir)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return {"k": path}, rows

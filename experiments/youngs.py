@@ -1,0 +1,80 @@
+"""Young's modulus against r at k = 10, with effective-medium theory; the Poisson ratio.
+
+Uncracked lattice, compressible walls (MODEL.md). Two ways:
+* dynamics at v_s = 1e-3 (the paper's runs), to strain 0.006: Y is the slope at eps -> 0 of a
+  quadratic fit of sigma(eps) over 0.001 < eps < 0.006 (the curve bends slightly by geometric
+  nonlinearity); nu = -eps_yy / eps_xx of the middle column at the end;
+* the slow limit v_s -> 0 exactly: one sparse linear solve per sample (jaxfrac._static), the
+  cheaper model for that scene than a run at v_s = 1e-7.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from ._common import Point, data_dir, figure_path, mean_se, mpl, run_sweep, spring_constants
+
+R_VALUES = [round(0.1 * i, 1) for i in range(11)]
+
+
+def points(scale):
+    rs = R_VALUES if scale.name == "full" else [0.0, 0.5, 1.0]
+    return [Point("youngs", r, 10.0, scale, walls="compressible", crack=False, max_strain=0.006,
+                  samples=1 if r in (0.0, 1.0) else None) for r in rs]
+
+
+def dynamic_moduli(rf):
+    lat = rf.lattice
+    Y, nu = [], []
+    c_mid = lat.cols // 2 - (lat.cols // 2) % 2
+    mid = lat.particle_cr[:, 0] == c_mid
+    for i in range(rf.n_samples):
+        e, s = rf.curve(i)
+        m = (e > 0.001) & (e < 0.006)
+        Y.append(np.polyfit(e[m], s[m], 2)[1])
+        uy = rf["xy_end"][i][mid, 1] - lat.xy[mid, 1]
+        nu.append(-np.polyfit(lat.xy[mid, 1], uy, 1)[0] / rf["eps_end"][i])
+    return np.array(Y), np.array(nu)
+
+
+def run(scale, out, figdir=None, progress=True):
+    import jaxfrac as jf
+    from jaxfrac._static import static_response
+
+    pts = points(scale)
+    results = run_sweep(pts, out, progress)
+    rows = []
+    for p, rf in zip(pts, results):
+        Yd, nud = dynamic_moduli(rf)
+        k = spring_constants(p, rf.lattice)
+        st = [static_response(rf.lattice, k[i]) for i in range(min(len(k), 10))]
+        rows.append(dict(r=p.r, Y_dynamic=mean_se(Yd), nu_dynamic=mean_se(nud),
+                         Y_static=mean_se([s.youngs_modulus for s in st]),
+                         nu_static=mean_se([s.poisson_ratio for s in st]),
+                         Y_emt=float(jf.emt_youngs_modulus(p.r, 10.0))))
+    (data_dir(out, scale) / "summary_youngs.json").write_text(json.dumps(rows, indent=1))
+    plt = mpl()
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
+    r = np.array([x["r"] for x in rows])
+    rr = np.linspace(0, 1, 101)
+    a1.plot(rr, np.asarray(jf.emt_youngs_modulus(rr, 10.0)), "k:", label="effective-medium theory")
+    for key, fmt, label in (("Y_dynamic", "o", f"dynamics, v_s = {scale.vs:g}"), ("Y_static", "s", "slow limit (static solve)")):
+        v = np.array([x[key] for x in rows])
+        a1.errorbar(r, v[:, 0], v[:, 1], fmt=fmt, capsize=3, label=label, mfc="none")
+    a1.set_xlabel("fraction of soft springs r")
+    a1.set_ylabel("Young's modulus Y")
+    a1.legend(fontsize=8)
+    for key, fmt, label in (("nu_dynamic", "o", f"dynamics, v_s = {scale.vs:g}"), ("nu_static", "s", "slow limit")):
+        v = np.array([x[key] for x in rows])
+        a2.errorbar(r, v[:, 0], v[:, 1], fmt=fmt, capsize=3, label=label, mfc="none")
+    a2.axhline(1 / 3, color="k", ls=":", label="1/3")
+    a2.set_xlabel("fraction of soft springs r")
+    a2.set_ylabel("Poisson ratio")
+    a2.legend(fontsize=8)
+    fig.tight_layout()
+    path = figure_path("youngs_modulus_vs_r", scale, figdir)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return {"youngs": path}, rows

@@ -1,0 +1,45 @@
+"""Every reproduction script in quick mode (so none can rot), the rerun that skips finished
+points, and a few physical checks on what they produce."""
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+FIGURES = ["ss_curves", "sigma_max_vs_r", "energies_vs_r", "ncut_vs_r", "es_over_er_vs_r", "force_vs_distance",
+           "force_distribution", "youngs_modulus_vs_r", "sigma_max_vs_k", "energy_criterion", "size_check", "setup"]
+
+
+def _run(tmp_path):
+    cmd = [sys.executable, "-m", "experiments", "all", "--quick", "--quiet", "--data", str(tmp_path / "data"),
+           "--figures", str(tmp_path / "fig")]
+    t = time.perf_counter()
+    p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=900)
+    assert p.returncode == 0, p.stderr[-3000:]
+    return time.perf_counter() - t
+
+
+def test_quick_reproduction(tmp_path):
+    first = _run(tmp_path)
+    for name in FIGURES:
+        f = tmp_path / "fig" / f"{name}.png"
+        assert f.exists() and f.stat().st_size > 5000, name
+    data = tmp_path / "data" / "quick"
+    files = sorted(data.rglob("*.h5"))
+    assert len(files) >= 15
+    stamps = {f: f.stat().st_mtime for f in files}
+    second = _run(tmp_path)  # a rerun skips every finished point
+    assert all(f.stat().st_mtime == stamps[f] for f in files)
+    assert second < first
+    youngs = json.loads((data / "summary_youngs.json").read_text())
+    r0 = next(x for x in youngs if x["r"] == 0.0)
+    assert abs(r0["Y_static"][0] / (20 / np.sqrt(3)) - 1) < 0.01  # uniform lattice, 11 x 10
+    assert abs(r0["Y_emt"] - 20 / np.sqrt(3)) < 1e-9
+    forces = json.loads((data / "summary_forces.json").read_text())
+    assert abs(forces["r0"]["sigma"] - 0.38) < 0.01  # the snapshot sits at sigma = 0.38
+    sig = json.loads((data / "summary_sigma_r.json").read_text())
+    assert all(x["status"] == [1] for x in sig)  # every run ended disconnected
