@@ -31,15 +31,12 @@ def main(argv=None):
     ap.add_argument("--samples", type=int, default=8)
     ap.add_argument("--vs", type=float, default=1e-2)
     args = ap.parse_args(argv)
-    import jax
 
     import jaxfrac as jf
 
     jf.enable_x64()
     L = jf.Lattice(args.cols, args.rows)
-    key = jax.random.PRNGKey(0)
-    k = np.stack([np.where(np.asarray(jf.draw_soft(jax.random.fold_in(key, i), L, 0.1)), 1.0, 10.0)
-                  for i in range(args.samples)])
+    k = jf.ensemble_spring_constants(0, L, 0.1, 10.0, args.samples)
 
     def run(solver, dt):
         t = time.perf_counter()

@@ -35,15 +35,12 @@ def main(argv=None):
     ap.add_argument("--name", default="bench_ensemble")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
-    import jax
 
     import jaxfrac as jf
 
     jf.enable_x64()
     L = jf.Lattice(args.cols, args.rows)
-    key = jax.random.PRNGKey(args.seed)
-    soft = np.stack([np.asarray(jf.draw_soft(jax.random.fold_in(key, i), L, args.r)) for i in range(args.samples)])
-    k = np.where(soft, 1.0, args.k)
+    k = jf.ensemble_spring_constants(args.seed, L, args.r, args.k, args.samples)
     t1 = time.perf_counter()
     res = jf.run_ensemble(k, L, vs=args.vs, lanes=args.lanes, progress=True)
     wall = time.perf_counter() - t1

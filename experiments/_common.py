@@ -85,13 +85,9 @@ def point_path(out: Path, p: Point) -> Path:
 
 
 def spring_constants(p: Point, lattice):
-    import jax
-
     import jaxfrac as jf
 
-    key = jax.random.PRNGKey(p.seed)
-    soft = np.stack([np.asarray(jf.draw_soft(jax.random.fold_in(key, i), lattice, p.r)) for i in range(p.n_samples)])
-    return np.where(soft, 1.0, p.k)
+    return jf.ensemble_spring_constants(p.seed, lattice, p.r, p.k, p.n_samples)
 
 
 def run_point(p: Point, out: Path, progress=True):

@@ -13,7 +13,7 @@ __version__ = "0.1.0"
 
 import jax as _jax
 
-from ._disorder import draw_soft, spring_constants
+from ._disorder import draw_soft, ensemble_spring_constants, spring_constants
 from ._emt import emt_k_star, emt_youngs_modulus
 from ._errors import BufferOverflowError, InputError, JaxfracError, StabilityError
 from ._integrators import RK4, Euler, Solver
@@ -31,7 +31,7 @@ def enable_x64(enable: bool = True) -> None:
 
 
 __all__ = [
-    "Lattice", "draw_soft", "spring_constants", "simulate", "simulate_batch", "run_ensemble",
+    "Lattice", "draw_soft", "spring_constants", "ensemble_spring_constants", "simulate", "simulate_batch", "run_ensemble",
     "Progress", "elastic_response", "ElasticResponse", "Result",
     "Options", "RK4", "Euler", "Solver", "stability_bound", "emt_k_star", "emt_youngs_modulus",
     "enable_x64", "STATUS_NAMES", "JaxfracError", "InputError", "StabilityError",

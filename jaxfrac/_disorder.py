@@ -38,6 +38,19 @@ def draw_soft(key, lattice: Lattice, r: float, *, exact: bool = False) -> Bool[A
     return jax.random.uniform(key, (n,)) < r
 
 
+def ensemble_spring_constants(seed: int, lattice: Lattice, r: float, k: float, samples: int, *,
+                              exact: bool = False, k2: float = 1.0) -> np.ndarray:
+    """Spring constants of ``samples`` disorder samples, (samples, n_springs) NumPy.
+
+    Sample i is soft/hard by ``draw_soft(fold_in(PRNGKey(seed), i), ...)``: the convention of
+    ``jaxfrac run --seed`` and of the experiments, so a sample is reproducible on its own.
+    """
+    key = jax.random.PRNGKey(seed)
+    soft = np.stack([np.asarray(draw_soft(jax.random.fold_in(key, i), lattice, r, exact=exact))
+                     for i in range(samples)])
+    return np.where(soft, k2, float(k))
+
+
 def spring_constants(
     soft: Bool[Array, "*batch n_springs"], k1: float | Array = 10.0, k2: float | Array = 1.0
 ) -> Float[Array, "*batch n_springs"]:

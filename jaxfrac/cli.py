@@ -105,8 +105,6 @@ def _summary(res, lattice, stream=sys.stdout):
 
 def cmd_run(a) -> int:
     _validate_run(a)
-    import jax
-
     import jaxfrac as jf
     from jaxfrac import io, plot
     from jaxfrac._ensemble import EnsembleInterrupted, run_ensemble
@@ -133,10 +131,7 @@ def cmd_run(a) -> int:
         source = f"k-file {a.k_file}"
     else:
         S = 30 if a.samples is None else a.samples
-        key = jax.random.PRNGKey(a.seed)
-        soft = np.stack([np.asarray(jf.draw_soft(jax.random.fold_in(key, i), lattice, a.r, exact=a.exact_count))
-                         for i in range(S)])
-        k = np.where(soft, 1.0, a.k)
+        k = jf.ensemble_spring_constants(a.seed, lattice, a.r, a.k, S, exact=a.exact_count)
         source = f"r = {a.r}, k = {a.k}, seed {a.seed}"
     options = dict(vs=a.vs, dt=a.dt, threshold=a.threshold, criterion=a.criterion, walls=a.walls,
                    solver=a.solver, max_strain=a.max_strain, record_every=a.record_every,

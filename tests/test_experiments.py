@@ -43,3 +43,6 @@ def test_quick_reproduction(tmp_path):
     assert abs(forces["r0"]["sigma"] - 0.38) < 0.01  # the snapshot sits at sigma = 0.38
     sig = json.loads((data / "summary_sigma_r.json").read_text())
     assert all(x["status"] == [1] for x in sig)  # every run ended disconnected
+    tables = subprocess.run([sys.executable, "-m", "experiments.tables", "--quick", "--data", str(tmp_path / "data")],
+                            capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert tables.returncode == 0 and tables.stdout.count("### ") == 6, tables.stderr

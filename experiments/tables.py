@@ -1,0 +1,86 @@
+"""Markdown tables of the numbers behind the figures, from the summary_*.json files the
+scripts write: ``python -m experiments.tables [--data DIR] [--quick]`` prints them (they are
+what docs/reproduction.md quotes)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from ._common import FULL, QUICK, ROOT, data_dir
+
+
+def fmt(ms, digits=4):
+    m, s = ms
+    return f"{m:.{digits}g} ± {s:.2g}" if s else f"{m:.{digits}g}"
+
+
+def table(rows, cols):
+    out = ["| " + " | ".join(h for h, _ in cols) + " |", "|" + "---|" * len(cols)]
+    for r in rows:
+        out.append("| " + " | ".join(f(r) for _, f in cols) + " |")
+    return "\n".join(out)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--data", default=str(ROOT / "results" / "experiments"))
+    ap.add_argument("--quick", action="store_true")
+    a = ap.parse_args(argv)
+    d = data_dir(Path(a.data), QUICK if a.quick else FULL)
+    load = lambda name: json.loads((d / f"summary_{name}.json").read_text()) if (d / f"summary_{name}.json").exists() else None  # noqa: E731
+    s = load("sigma_r")
+    if s:
+        print("### k = 10 sweep over r (and uniform lattices)\n")
+        print(table(s, [("r", lambda r: f"{r['r']:g}"), ("k", lambda r: f"{r['k']:g}"), ("samples", lambda r: str(r["samples"])),
+                        ("<sigma_max>", lambda r: fmt(r["sigma_max"])), ("<eps_max>", lambda r: fmt(r["eps_max"])),
+                        ("<N_cut>", lambda r: fmt(r["n_cut"])), ("<E_s>", lambda r: fmt(r["E_s"])),
+                        ("<E_r>", lambda r: fmt(r["E_r"])), ("<E_s/E_r>", lambda r: fmt(r["ratio"])),
+                        ("above both uniform", lambda r: f"{r['frac_above_uniform']:.0%}"),
+                        ("<steps>", lambda r: f"{r['steps']:.3g}")]))
+        print()
+    y = load("youngs")
+    if y:
+        print("### Young's modulus and Poisson ratio (k = 10, uncracked, compressible walls)\n")
+        print(table(y, [("r", lambda r: f"{r['r']:g}"), ("Y EMT", lambda r: f"{r['Y_emt']:.4g}"),
+                        ("Y slow limit", lambda r: fmt(r["Y_static"])), ("Y dynamics", lambda r: fmt(r["Y_dynamic"])),
+                        ("nu slow limit", lambda r: fmt(r["nu_static"], 3)), ("nu dynamics", lambda r: fmt(r["nu_dynamic"], 3))]))
+        print()
+    f = load("forces")
+    if f:
+        print("### Forces at sigma = 0.38\n")
+        rows = [dict(name=k, **v) for k, v in f.items()]
+        print(table(rows, [("lattice", lambda r: r["name"]), ("eps", lambda r: f"{r['eps']:.4f}"),
+                           ("sigma", lambda r: f"{r['sigma']:.4f}"), ("springs at d > 10", lambda r: str(r["far_springs"])),
+                           ("of which sigma'_x > 0.3", lambda r: f"{r['far_fx_above_0.3']} ({r['far_frac_above_0.3']:.1%})"),
+                           ("+-30 deg: mean force", lambda r: f"{r['diag_tension_mean']:.4f}"),
+                           ("+-30 deg: force > 0.3", lambda r: f"{r['diag_frac_above_0.3']:.1%}"),
+                           ("angle change (deg)", lambda r: f"{r['angle_change_mean']:.2f} ± {r['angle_change_std']:.2f} (sd)")]))
+        print()
+    k = load("k")
+    if k:
+        print("### <sigma_max> against k at r = 0.1\n")
+        print(table(k, [("k", lambda r: f"{r['k']:g}"), ("dt", lambda r: f"{r['dt']:.4g}"), ("samples", lambda r: str(r["samples"])),
+                        ("<sigma_max>", lambda r: fmt(r["sigma_max"])), ("<E_s>", lambda r: fmt(r["E_s"])),
+                        ("change at dt/2", lambda r: f"{r['sigma_max_change_vs_dt']:+.2e}" if "sigma_max_change_vs_dt" in r else "")]))
+        print()
+    e = load("energy")
+    if e:
+        print("### Energy criterion e* = 5, k = 10\n")
+        print(table(e, [("r", lambda r: f"{r['r']:g}"), ("samples", lambda r: str(r["samples"])),
+                        ("<sigma_max>", lambda r: fmt(r["sigma_max"])), ("<E_s>", lambda r: fmt(r["E_s"])),
+                        ("paper E_s", lambda r: str(r["paper"]["E_s"])), ("<E_r>", lambda r: fmt(r["E_r"])),
+                        ("paper E_r", lambda r: str(r["paper"]["E_r"])), ("<N_cut>", lambda r: fmt(r["n_cut"]))]))
+        print()
+    z = load("size")
+    if z:
+        print("### Size check\n")
+        print(table(z, [("r", lambda r: f"{r['r']:g}"),
+                        ("<sigma_max> small", lambda r: fmt(r["sigma_max_small"])), ("<sigma_max> big", lambda r: fmt(r["sigma_max_big"])),
+                        ("N_cut/n small", lambda r: fmt(r["n_cut_per_row_small"], 3)), ("N_cut/n big", lambda r: fmt(r["n_cut_per_row_big"], 3)),
+                        ("E_s/n small", lambda r: fmt(r["E_s_per_row_small"], 3)), ("E_s/n big", lambda r: fmt(r["E_s_per_row_big"], 3))]))
+
+
+if __name__ == "__main__":
+    main()
