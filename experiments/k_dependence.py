@@ -2,7 +2,9 @@
 
 RK4 is stable for dt <= 2.785 / (6 k_max), so the time step follows k:
 dt(k) = min(1e-2, bound(k) / 2). To show that the results do not depend on that choice, the two
-largest k are also run with dt(k) / 2 (same samples).
+largest k are also run with dt(k) / 2 on the first N_CHECK samples of the same ensemble (the
+samples of a point are drawn from fold_in(seed, i), so a shorter ensemble is a prefix of the
+longer one); the summary gives the per-sample change of sigma_max.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import numpy as np
 from ._common import Point, data_dir, figure_path, mean_se, mpl, run_sweep
 
 K_VALUES = [1.0, 1.5, 2.0, 3.0, 5.0, 7.5, 10.0, 15.0, 20.0, 30.0, 50.0]
+N_CHECK = 10  # samples rerun at dt(k) / 2 (full scale)
 
 
 def dt_for(k: float) -> float:
@@ -25,7 +28,8 @@ def dt_for(k: float) -> float:
 def points(scale):
     ks = K_VALUES if scale.name == "full" else [2.0, 10.0, 30.0]
     pts = [Point("k", 0.1, k, scale, dt=dt_for(k), samples=1 if k == 1.0 else None) for k in ks]
-    pts += [Point("k", 0.1, k, scale, dt=dt_for(k) / 2) for k in ks[-2:]]  # the dt check
+    n_check = N_CHECK if scale.name == "full" else None
+    pts += [Point("k", 0.1, k, scale, dt=dt_for(k) / 2, samples=n_check) for k in ks[-2:]]  # the dt check
     return pts
 
 
@@ -34,11 +38,15 @@ def run(scale, out, figdir=None, progress=True):
     results = run_sweep(pts, out, progress)
     rows = [dict(k=p.k, dt=p.dt, sigma_max=mean_se(rf["sigma_max"]), E_s=mean_se(rf["E_s"]),
                  n_cut=mean_se(rf["n_cut"]), samples=rf.n_samples) for p, rf in zip(pts, results)]
+    by_dt = {(p.k, p.dt): rf for p, rf in zip(pts, results)}
     main = [x for x in rows if np.isclose(x["dt"], dt_for(x["k"]))]
     check = [x for x in rows if not np.isclose(x["dt"], dt_for(x["k"]))]
     for c in check:  # the same samples at half the time step
-        m = next(x for x in main if x["k"] == c["k"])
-        c["sigma_max_change_vs_dt"] = (c["sigma_max"][0] - m["sigma_max"][0]) / m["sigma_max"][0]
+        fine = np.asarray(by_dt[(c["k"], c["dt"])]["sigma_max"])
+        coarse = np.asarray(by_dt[(c["k"], dt_for(c["k"]))]["sigma_max"])[: len(fine)]
+        rel = (fine - coarse) / coarse
+        c["sigma_max_rel_change_vs_dt"] = dict(mean=float(rel.mean()), max_abs=float(np.abs(rel).max()),
+                                               samples=len(fine))
     (data_dir(out, scale) / "summary_k.json").write_text(json.dumps(rows, indent=1))
     plt = mpl()
     fig, ax = plt.subplots(figsize=(6, 4))

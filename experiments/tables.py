@@ -63,7 +63,9 @@ def main(argv=None):
         print("### <sigma_max> against k at r = 0.1\n")
         print(table(k, [("k", lambda r: f"{r['k']:g}"), ("dt", lambda r: f"{r['dt']:.4g}"), ("samples", lambda r: str(r["samples"])),
                         ("<sigma_max>", lambda r: fmt(r["sigma_max"])), ("<E_s>", lambda r: fmt(r["E_s"])),
-                        ("change at dt/2", lambda r: f"{r['sigma_max_change_vs_dt']:+.2e}" if "sigma_max_change_vs_dt" in r else "")]))
+                        ("sigma_max change at dt/2 (mean, max abs, samples)",
+                         lambda r: "{mean:+.1e}, {max_abs:.1e}, {samples}".format(**r["sigma_max_rel_change_vs_dt"])
+                         if "sigma_max_rel_change_vs_dt" in r else "")]))
         print()
     e = load("energy")
     if e:
