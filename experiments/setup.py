@@ -1,5 +1,6 @@
 """The set-up (paper's first three figures): the lattice with its walls and the initial crack,
-and an r = 0.1 sample after fracture (cut springs drawn, springs coloured by force)."""
+and an r = 0.1 sample, at sigma = 0.38 before the peak (springs coloured by force) and after
+fracture (cut springs drawn)."""
 
 from __future__ import annotations
 
@@ -16,7 +17,9 @@ def run(scale, out, figdir=None, progress=True):
 
     plt = mpl()
     lat = jf.Lattice(scale.cols, scale.rows)
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 5), gridspec_kw=dict(width_ratios=[1, 1.15]))
+    from .forces import stress_snapshot
+
+    fig, (a1, a3, a2) = plt.subplots(1, 3, figsize=(17, 5), gridspec_kw=dict(width_ratios=[1, 1.15, 1.15]))
     ij = lat.spring_ij
     segs = np.stack([lat.xy[ij[:, 0]], lat.xy[ij[:, 1]]], axis=1)
     alive = lat.initial_alive
@@ -36,6 +39,10 @@ def run(scale, out, figdir=None, progress=True):
     pts = {(p.r, p.k): p for p in sweep_points(scale)}
     rf = run_point(pts[(0.1, 10.0)], out, progress)
     k = rf["k_springs"][0]
+    snap = stress_snapshot(rf, 0)
+    plot.plot_lattice(a3, rf.lattice, rf["snap_xy"][0, snap], rf["snap_alive"][0, snap], k)
+    a3.set_title(f"the same sample at sigma = {float(rf['snap_sigma'][0, snap]):.2f}, "
+                 f"eps = {float(rf['snap_eps'][0, snap]):.4f}", fontsize=9)
     plot.plot_lattice(a2, rf.lattice, rf["xy_end"][0], rf["alive"][0], k)
     a2.set_title(f"r = 0.1, k = 10, sample 0 after fracture: {int(rf['n_cut'][0])} springs cut (black)", fontsize=9)
     fig.tight_layout()

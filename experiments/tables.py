@@ -45,6 +45,7 @@ def main(argv=None):
         print("### Young's modulus and Poisson ratio (k = 10, uncracked, compressible walls)\n")
         print(table(y, [("r", lambda r: f"{r['r']:g}"), ("Y EMT", lambda r: f"{r['Y_emt']:.4g}"),
                         ("Y slow limit", lambda r: fmt(r["Y_static"])), ("Y dynamics", lambda r: fmt(r["Y_dynamic"])),
+                        ("Y transient window", lambda r: fmt(r["Y_early"]) if "Y_early" in r else ""),
                         ("nu slow limit", lambda r: fmt(r["nu_static"], 3)), ("nu dynamics", lambda r: fmt(r["nu_dynamic"], 3))]))
         print()
     f = load("forces")
