@@ -26,6 +26,19 @@ def points(scale):
     return pts
 
 
+def energy_budget(rf):
+    """Per sample: U_end (elastic energy left at the end), the viscous dissipation
+    E_s - E_r - U_end, and the drag estimate N v_s^2 t_end / 3 (the work of dragging the lattice
+    at a linear velocity profile, eta = 1): the rest is dissipated as the lattice relaxes after
+    the cuts."""
+    ij = rf["spring_ij"]
+    d = rf["xy_end"][:, ij[:, 1]] - rf["xy_end"][:, ij[:, 0]]
+    u_end = (0.5 * rf["k_springs"] * (np.linalg.norm(d, axis=-1) - 1.0) ** 2 * rf["alive"]).sum(1)
+    diss = rf["E_s"] - rf["E_r"] - u_end
+    drag = rf.lattice.n_particles * np.asarray(rf["vs"]) ** 2 * rf["t_end"] / 3.0
+    return u_end, diss, drag
+
+
 def summarise(results, pts):
     """Mean and standard error of every observable per point, and the paper's first claim:
     the fraction of disordered samples whose sigma_max exceeds both uniform lattices'."""
@@ -33,7 +46,9 @@ def summarise(results, pts):
     uniform_best = max(by[(0.0, 10.0)]["sigma_max"].max(), by[(1.0, 10.0)]["sigma_max"].max())
     rows = []
     for p, rf in zip(pts, results):
-        rows.append(dict(r=p.r, k=p.k, samples=rf.n_samples,
+        u_end, diss, drag = energy_budget(rf)
+        rows.append(dict(r=p.r, k=p.k, samples=rf.n_samples, U_end=mean_se(u_end),
+                         dissipated_frac=mean_se(diss / rf["E_s"]), drag_frac=mean_se(drag / rf["E_s"]),
                          sigma_max=mean_se(rf["sigma_max"]), eps_max=mean_se(rf["eps_max"]),
                          E_s=mean_se(rf["E_s"]), E_r=mean_se(rf["E_r"]), n_cut=mean_se(rf["n_cut"]),
                          ratio=mean_se(rf["E_s"] / rf["E_r"]), steps=float(np.mean(rf["n_steps"])),

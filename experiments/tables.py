@@ -38,6 +38,8 @@ def main(argv=None):
                         ("<N_cut>", lambda r: fmt(r["n_cut"])), ("<E_s>", lambda r: fmt(r["E_s"])),
                         ("<E_r>", lambda r: fmt(r["E_r"])), ("<E_s/E_r>", lambda r: fmt(r["ratio"])),
                         ("above both uniform", lambda r: f"{r['frac_above_uniform']:.0%}"),
+                        ("dissipated / E_s", lambda r: fmt(r["dissipated_frac"], 2) if "dissipated_frac" in r else ""),
+                        ("drag / E_s", lambda r: fmt(r["drag_frac"], 2) if "drag_frac" in r else ""),
                         ("<steps>", lambda r: f"{r['steps']:.3g}")]))
         print()
     y = load("youngs")
