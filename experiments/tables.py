@@ -85,6 +85,33 @@ def main(argv=None):
                         ("<sigma_max> small", lambda r: fmt(r["sigma_max_small"])), ("<sigma_max> big", lambda r: fmt(r["sigma_max_big"])),
                         ("N_cut/n small", lambda r: fmt(r["n_cut_per_row_small"], 3)), ("N_cut/n big", lambda r: fmt(r["n_cut_per_row_big"], 3)),
                         ("E_s/n small", lambda r: fmt(r["E_s_per_row_small"], 3)), ("E_s/n big", lambda r: fmt(r["E_s_per_row_big"], 3))]))
+        print()
+    w = wall_times(d)
+    if w:
+        print("### Wall time of the runs (from the files' wall_seconds)\n")
+        w.append(dict(sweep="total", points=sum(x["points"] for x in w), samples=sum(x["samples"] for x in w),
+                      sample_steps=sum(x["sample_steps"] for x in w), seconds=sum(x["seconds"] for x in w)))
+        print(table(w, [("sweep", lambda r: r["sweep"]), ("points", lambda r: str(r["points"])),
+                        ("samples", lambda r: str(r["samples"])), ("sample-steps", lambda r: f"{r['sample_steps']:.3g}"),
+                        ("wall (min)", lambda r: f"{r['seconds'] / 60:.1f}")]))
+
+
+def wall_times(d: Path):
+    """Per sweep directory: points, samples, sample-steps and the summed wall time of the runs."""
+    import h5py
+
+    rows = []
+    for sweep in sorted(p for p in d.iterdir() if p.is_dir()) if d.exists() else []:
+        row = dict(sweep=sweep.name, points=0, samples=0, sample_steps=0.0, seconds=0.0)
+        for f in sorted(sweep.glob("*.h5")):
+            with h5py.File(f, "r") as h:
+                row["points"] += 1
+                row["samples"] += int(h["n_steps"].shape[0])
+                row["sample_steps"] += float(h["n_steps"][()].sum())
+                row["seconds"] += float(h.attrs.get("wall_seconds", 0.0))
+        if row["points"]:
+            rows.append(row)
+    return rows
 
 
 if __name__ == "__main__":

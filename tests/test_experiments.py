@@ -45,4 +45,4 @@ def test_quick_reproduction(tmp_path):
     assert all(x["status"] == [1] for x in sig)  # every run ended disconnected
     tables = subprocess.run([sys.executable, "-m", "experiments.tables", "--quick", "--data", str(tmp_path / "data")],
                             capture_output=True, text=True, cwd=ROOT, timeout=300)
-    assert tables.returncode == 0 and tables.stdout.count("### ") == 6, tables.stderr
+    assert tables.returncode == 0 and tables.stdout.count("### ") == 7, tables.stderr
