@@ -147,3 +147,19 @@ def mpl():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def save_figure(fig, path: Path, dpi: int = 120) -> Path:
+    """Save a figure as a small PNG (quantised to a 256-colour palette) and close it."""
+    import io as _io
+
+    from PIL import Image
+
+    buf = _io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    buf.seek(0)
+    Image.open(buf).convert("RGB").quantize(256).save(path, optimize=True)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return path

@@ -11,7 +11,7 @@ import json
 
 import numpy as np
 
-from ._common import Point, data_dir, figure_path, mean_se, mpl, run_sweep
+from ._common import Point, data_dir, figure_path, mean_se, mpl, run_sweep, save_figure
 
 PAPER = {0.0: dict(E_s=696, E_r=390), 0.1: dict(E_s=941, E_r=420)}
 
@@ -47,6 +47,5 @@ def run(scale, out, figdir=None, progress=True):
     fig.suptitle("energy criterion e* = 5, k = 10", fontsize=10)
     fig.tight_layout()
     path = figure_path("energy_criterion", scale, figdir)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
     return {"energy": path}, rows

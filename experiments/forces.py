@@ -13,7 +13,7 @@ import json
 
 import numpy as np
 
-from ._common import data_dir, figure_path, mpl, run_point
+from ._common import data_dir, figure_path, mpl, run_point, save_figure
 from .sigma_r import points as sweep_points
 
 
@@ -69,8 +69,7 @@ def run(scale, out, figdir=None, progress=True):
     axes[0].set_ylabel(r"$\sigma'_x$ of each spring")
     fig.tight_layout()
     figs["force_distance"] = figure_path("force_vs_distance", scale, figdir)
-    fig.savefig(figs["force_distance"], dpi=120)
-    plt.close(fig)
+    save_figure(fig, figs["force_distance"], dpi=120)
 
     fig, ax = plt.subplots(figsize=(6, 4))
     bins = np.linspace(-0.5, 1.0, 61)
@@ -94,7 +93,6 @@ def run(scale, out, figdir=None, progress=True):
     ins.tick_params(labelsize=6)
     fig.tight_layout()
     figs["force_distribution"] = figure_path("force_distribution", scale, figdir)
-    fig.savefig(figs["force_distribution"], dpi=120)
-    plt.close(fig)
+    save_figure(fig, figs["force_distribution"], dpi=120)
     (data_dir(out, scale) / "summary_forces.json").write_text(json.dumps(summary, indent=1))
     return figs, summary

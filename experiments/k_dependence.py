@@ -13,7 +13,7 @@ import json
 
 import numpy as np
 
-from ._common import Point, data_dir, figure_path, mean_se, mpl, run_sweep
+from ._common import Point, data_dir, figure_path, mean_se, mpl, run_sweep, save_figure
 
 K_VALUES = [1.0, 1.5, 2.0, 3.0, 5.0, 7.5, 10.0, 15.0, 20.0, 30.0, 50.0]
 N_CHECK = 10  # samples rerun at dt(k) / 2 (full scale)
@@ -63,6 +63,5 @@ def run(scale, out, figdir=None, progress=True):
     ax.legend(fontsize=8)
     fig.tight_layout()
     path = figure_path("sigma_max_vs_k", scale, figdir)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
     return {"k": path}, rows

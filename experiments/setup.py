@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._common import figure_path, mpl, run_point
+from ._common import figure_path, mpl, run_point, save_figure
 from .sigma_r import points as sweep_points
 
 
@@ -47,6 +47,5 @@ def run(scale, out, figdir=None, progress=True):
     a2.set_title(f"r = 0.1, k = 10, sample 0 after fracture: {int(rf['n_cut'][0])} springs cut (black)", fontsize=9)
     fig.tight_layout()
     path = figure_path("setup", scale, figdir)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=80)
     return {"setup": path}, {}

@@ -12,7 +12,7 @@ import json
 
 import numpy as np
 
-from ._common import Point, data_dir, figure_path, mean_se, mpl, run_sweep
+from ._common import Point, data_dir, figure_path, mean_se, mpl, run_sweep, save_figure
 
 R_VALUES = [round(0.1 * i, 1) for i in range(11)]
 UNIFORM = [(1.1, 0.9), (2.5, 0.5), (7.8, 0.1)]  # (k at r = 0, the r of k = 10 it stands for)
@@ -79,8 +79,7 @@ def figures(results, pts, scale, figdir=None):
     ax.set_title(f"S-S curves, k = 10 (sample 0 of each r), v_s = {scale.vs:g}", fontsize=9)
     fig.tight_layout()
     out["curves"] = figure_path("ss_curves", scale, figdir)
-    fig.savefig(out["curves"], dpi=120)
-    plt.close(fig)
+    save_figure(fig, out["curves"], dpi=120)
 
     # <sigma_max> against r, with the uniform lattices of equal Young's modulus
     sm = stat("sigma_max")
@@ -96,8 +95,7 @@ def figures(results, pts, scale, figdir=None):
     ax.legend(fontsize=8)
     fig.tight_layout()
     out["sigma_max"] = figure_path("sigma_max_vs_r", scale, figdir)
-    fig.savefig(out["sigma_max"], dpi=120)
-    plt.close(fig)
+    save_figure(fig, out["sigma_max"], dpi=120)
 
     # E_s and E_r; N_cut; E_s / E_r
     for name, series, ylabel, fname in (
@@ -113,8 +111,7 @@ def figures(results, pts, scale, figdir=None):
         ax.legend(fontsize=8)
         fig.tight_layout()
         out[name] = figure_path(fname, scale, figdir)
-        fig.savefig(out[name], dpi=120)
-        plt.close(fig)
+        save_figure(fig, out[name], dpi=120)
     ratio = np.array([mean_se(rf["E_s"] / rf["E_r"]) for _, rf in disordered])
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.errorbar(rs, ratio[:, 0], ratio[:, 1], fmt="o-", capsize=3)
@@ -123,8 +120,7 @@ def figures(results, pts, scale, figdir=None):
     ax.set_ylim(0, None)
     fig.tight_layout()
     out["ratio"] = figure_path("es_over_er_vs_r", scale, figdir)
-    fig.savefig(out["ratio"], dpi=120)
-    plt.close(fig)
+    save_figure(fig, out["ratio"], dpi=120)
     return out
 
 

@@ -7,7 +7,7 @@ import json
 
 import numpy as np
 
-from ._common import Point, data_dir, figure_path, mean_se, mpl, run_sweep
+from ._common import Point, data_dir, figure_path, mean_se, mpl, run_sweep, save_figure
 from .sigma_r import points as base_points
 
 R_SUBSET = [0.0, 0.1, 0.3, 0.5]
@@ -48,6 +48,5 @@ def run(scale, out, figdir=None, progress=True):
     ax.legend(fontsize=8)
     fig.tight_layout()
     path = figure_path("size_check", scale, figdir)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
     return {"size": path}, rows

@@ -19,7 +19,7 @@ import json
 
 import numpy as np
 
-from ._common import Point, data_dir, figure_path, mean_se, mpl, run_sweep, spring_constants
+from ._common import Point, data_dir, figure_path, mean_se, mpl, run_sweep, save_figure, spring_constants
 
 R_VALUES = [round(0.1 * i, 1) for i in range(11)]
 EPS_FIT = (0.02, 0.05)  # steady window of the dynamic runs (see the module docstring)
@@ -93,6 +93,5 @@ def run(scale, out, figdir=None, progress=True):
     a2.legend(fontsize=8)
     fig.tight_layout()
     path = figure_path("youngs_modulus_vs_r", scale, figdir)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
     return {"youngs": path}, rows
