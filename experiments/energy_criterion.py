@@ -12,6 +12,7 @@ import json
 import numpy as np
 
 from ._common import Point, data_dir, figure_path, mean_se, mpl, run_sweep, save_figure
+from .sigma_r import energy_budget
 
 PAPER = {0.0: dict(E_s=696, E_r=390), 0.1: dict(E_s=941, E_r=420)}
 
@@ -21,12 +22,40 @@ def points(scale):
                   samples=1 if r == 0.0 else None) for r in (0.0, 0.1)]
 
 
+def energy_checks(rf):
+    """Per sample, the checks behind the E_s comparison with the paper: E_s recomputed as
+    H0 W0 times the trapezoid integral of the recorded S-S curve (an independent route to the
+    same number); the work injected before sigma_max and after the first cut; and the energy
+    budget (elastic energy left, viscous dissipation, drag estimate; experiments.sigma_r)."""
+    lat = rf.lattice
+    hw = lat.H0 * lat.W0
+    curve, before_peak, after_first_cut = [], [], []
+    for i in range(rf.n_samples):
+        e, s = rf.curve(i)
+        curve.append(hw * np.trapezoid(s, e))
+        before_peak.append(hw * np.trapezoid(s[: np.searchsorted(e, rf["eps_max"][i]) + 1],
+                                             e[: np.searchsorted(e, rf["eps_max"][i]) + 1]))
+        eb = rf["break_eps"][i]
+        j = np.searchsorted(e, eb[np.isfinite(eb) & (eb > 0)].min())
+        after_first_cut.append(hw * np.trapezoid(s[j:], e[j:]))
+    u_end, diss, drag = energy_budget(rf)
+    return dict(E_s_from_curve=np.array(curve), work_before_peak=np.array(before_peak),
+                work_after_first_cut=np.array(after_first_cut), U_end=u_end, dissipated=diss, drag=drag)
+
+
 def run(scale, out, figdir=None, progress=True):
     pts = points(scale)
     results = run_sweep(pts, out, progress)
-    rows = [dict(r=p.r, sigma_max=mean_se(rf["sigma_max"]), E_s=mean_se(rf["E_s"]), E_r=mean_se(rf["E_r"]),
-                 n_cut=mean_se(rf["n_cut"]), paper=PAPER[p.r], samples=rf.n_samples,
-                 sigma_max_samples=[float(x) for x in rf["sigma_max"]]) for p, rf in zip(pts, results)]
+    uniform_sigma_max = float(results[0]["sigma_max"].max())
+    rows = []
+    for p, rf in zip(pts, results):
+        chk = energy_checks(rf)
+        rows.append(dict(r=p.r, sigma_max=mean_se(rf["sigma_max"]), E_s=mean_se(rf["E_s"]), E_r=mean_se(rf["E_r"]),
+                         n_cut=mean_se(rf["n_cut"]), paper=PAPER[p.r], samples=rf.n_samples,
+                         sigma_max_samples=[float(x) for x in rf["sigma_max"]],
+                         frac_sigma_max_above_uniform=float(np.mean(rf["sigma_max"] > uniform_sigma_max)),
+                         **{k: mean_se(v) for k, v in chk.items()},
+                         E_s_curve_rel_diff_max=float(np.max(np.abs(chk["E_s_from_curve"] / rf["E_s"] - 1)))))
     (data_dir(out, scale) / "summary_energy.json").write_text(json.dumps(rows, indent=1))
     plt = mpl()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4), gridspec_kw=dict(width_ratios=[2, 1]))

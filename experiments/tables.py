@@ -76,7 +76,17 @@ def main(argv=None):
         print(table(e, [("r", lambda r: f"{r['r']:g}"), ("samples", lambda r: str(r["samples"])),
                         ("<sigma_max>", lambda r: fmt(r["sigma_max"])), ("<E_s>", lambda r: fmt(r["E_s"])),
                         ("paper E_s", lambda r: str(r["paper"]["E_s"])), ("<E_r>", lambda r: fmt(r["E_r"])),
-                        ("paper E_r", lambda r: str(r["paper"]["E_r"])), ("<N_cut>", lambda r: fmt(r["n_cut"]))]))
+                        ("paper E_r", lambda r: str(r["paper"]["E_r"])), ("<N_cut>", lambda r: fmt(r["n_cut"])),
+                        ("sigma_max above r = 0", lambda r: f"{r['frac_sigma_max_above_uniform']:.0%}" if "work_before_peak" in r else "")]))
+        print()
+        print("Where E_s goes (means; E_s from the curve: H0 W0 times the trapezoid integral of the recorded S-S curve)\n")
+        print(table([r for r in e if "work_before_peak" in r],
+                    [("r", lambda r: f"{r['r']:g}"), ("<E_s>", lambda r: f"{r['E_s'][0]:.1f}"),
+                     ("E_s from curve (max rel. diff.)", lambda r: f"{r['E_s_from_curve'][0]:.1f} ({r['E_s_curve_rel_diff_max']:.1e})"),
+                     ("work before sigma_max", lambda r: f"{r['work_before_peak'][0]:.1f}"),
+                     ("work after the first cut", lambda r: f"{r['work_after_first_cut'][0]:.1f}"),
+                     ("E_r", lambda r: f"{r['E_r'][0]:.1f}"), ("elastic energy left", lambda r: f"{r['U_end'][0]:.1f}"),
+                     ("viscous dissipation", lambda r: f"{r['dissipated'][0]:.1f}"), ("of which drag", lambda r: f"{r['drag'][0]:.1f}")]))
         print()
     z = load("size")
     if z:
