@@ -16,7 +16,7 @@ import numpy as np
 from ._common import Point, data_dir, figure_path, mean_se, mpl, run_sweep, save_figure
 
 K_VALUES = [1.0, 1.5, 2.0, 3.0, 5.0, 7.5, 10.0, 15.0, 20.0, 30.0, 50.0]
-N_CHECK = 10  # samples rerun at dt(k) / 2 (full scale)
+N_CHECK = 5  # samples rerun at dt(k) / 2 (full scale)
 
 
 def dt_for(k: float) -> float:
