@@ -191,7 +191,7 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
         raise EnsembleInterrupted(part, idx) from None
     out = jax.tree.map(lambda *xs: np.stack(xs), *results)
     if check:
-        check_result(out, opts, solver, k_max)
+        check_result(out, opts, solver, k_max, dt=dts)
     return out
 
 

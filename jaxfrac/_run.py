@@ -29,20 +29,32 @@ def _run_batch(spec: RunSpec, rec: Recording, par: LaneParams, k_grid, active, m
     return lanes_to_result(spec, st, par, k_grid, np.arange(n_samples))
 
 
-def check_result(res: Result, opts: _options.Options, solver, k_max) -> None:
-    """Raise on runs that did not finish cleanly (only for concrete results)."""
+def check_result(res: Result, opts: _options.Options, solver, k_max, dt=None) -> None:
+    """Raise on runs that did not finish cleanly (only for concrete results).
+
+    ``dt``: the time step(s) the run used, per sample or one value (default: ``opts.dt``)."""
     try:
         status = np.atleast_1d(np.asarray(res.status))
+        excess = np.atleast_1d(np.asarray(res.energy_excess))
     except (TypeError, jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
         return
     bad = lambda code: np.flatnonzero(status == code)  # noqa: E731
     if len(bad(UNSTABLE)):
-        msg = (f"run went unstable (energy grew beyond the walls' work, or positions went "
-               f"non-finite) in sample(s) {bad(UNSTABLE).tolist()}")
+        idx = bad(UNSTABLE)
+        guard = np.broadcast_to(excess, status.shape)[idx] > float(opts.energy_tol)
+        if guard.any():
+            msg = (f"run went unstable (a step gained more energy than the walls put in) in "
+                   f"sample(s) {idx[guard].tolist()}")
+        else:
+            msg = (f"run went unstable: positions went non-finite in sample(s) {idx.tolist()} before "
+                   f"the energy guard fired (largest excess "
+                   f"{np.max(np.broadcast_to(excess, status.shape)[idx]):.1e}); if dt is well inside "
+                   f"the bound, this is not a time-step instability: please report it")
         km = _options._concrete(k_max)
-        dt = _options._concrete(opts.dt)
-        if km is not None and dt is not None:
-            msg += "; " + _options.stability_message(dt, km, solver).replace("is past", "vs")
+        dts = np.atleast_1d(np.asarray(opts.dt if dt is None else dt, float))
+        dt_bad = float(np.max(np.broadcast_to(dts, status.shape)[idx]))
+        if km is not None:
+            msg += "; " + _options.stability_message(dt_bad, km, solver).replace("is past", "vs")
         raise StabilityError(msg)
     for code, what, fix in (
         (BREAKS_FULL, "break-event buffer", "max_breaks"),

@@ -95,3 +95,15 @@ def test_cli_k_file_wrong_length(tmp_path):
     out = subprocess.run([sys.executable, "-m", "jaxfrac.cli", "run", "--cols", "8", "--rows", "6", "--k-file", str(f),
                           "--out", str(tmp_path / "x.h5")], capture_output=True, text=True, timeout=120)
     assert out.returncode != 0 and "n_springs" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_the_instability_error_names_the_time_step_the_sample_used(small):
+    """run_ensemble with per-sample dt: the error names the unstable sample and its own dt
+    (not the options' default)."""
+    k = np.full((2, small.n_springs), 10.0)
+    bound = jf.stability_bound(10.0, jf.RK4())
+    dts = np.array([0.5 * bound, 1.5 * bound])
+    with pytest.raises(jf.StabilityError) as e:
+        jf.run_ensemble(k, small, vs=1e-2, dt=dts, check_stability=False)
+    msg = str(e.value)
+    assert "sample(s) [1]" in msg and f"{dts[1]:g}" in msg and "energy" in msg
