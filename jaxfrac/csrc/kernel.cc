@@ -139,9 +139,12 @@ inline V<float> fnmadd(V<float> a, V<float> b, V<float> c) {
 #endif
 }
 
-// 1/sqrt(q) to full precision.
+// 1/sqrt(q) to full precision. q is floored at a tiny positive value: a spring whose two ends
+// coincide (possible once it is cut: nothing keeps particles apart) would otherwise give
+// 0 * inf = NaN in its (zero) force; with the floor its force is exactly 0.
 inline V<double> inv_sqrt(V<double> q) {
 #if defined(__AVX512F__)
+  q = (V<double>)_mm512_max_pd((__m512d)q, _mm512_set1_pd(1e-300));
   V<double> y = (V<double>)_mm512_rsqrt14_pd((__m512d)q);  // relative error < 2^-14
   V<double> h = q * 0.5, c = {};
   c += 1.5;
@@ -150,12 +153,13 @@ inline V<double> inv_sqrt(V<double> q) {
   return y;
 #else
   V<double> r;
-  for (int i = 0; i < L; i++) r[i] = 1.0 / std::sqrt(q[i]);
+  for (int i = 0; i < L; i++) r[i] = 1.0 / std::sqrt(std::max(q[i], 1e-300));
   return r;
 #endif
 }
 inline V<float> inv_sqrt(V<float> q) {
 #if defined(__AVX512F__) && defined(__AVX512VL__)
+  q = (V<float>)_mm256_max_ps((__m256)q, _mm256_set1_ps(1e-30f));
   V<float> y = (V<float>)_mm256_rsqrt14_ps((__m256)q);
   V<float> h = q * 0.5f, c = {};
   c += 1.5f;
@@ -163,7 +167,7 @@ inline V<float> inv_sqrt(V<float> q) {
   return y;
 #else
   V<float> r;
-  for (int i = 0; i < L; i++) r[i] = 1.0f / std::sqrt(q[i]);
+  for (int i = 0; i < L; i++) r[i] = 1.0f / std::sqrt(std::max(q[i], 1e-30f));
   return r;
 #endif
 }
