@@ -33,8 +33,8 @@ def energy_checks(rf):
     for i in range(rf.n_samples):
         e, s = rf.curve(i)
         curve.append(hw * np.trapezoid(s, e))
-        before_peak.append(hw * np.trapezoid(s[: np.searchsorted(e, rf["eps_max"][i]) + 1],
-                                             e[: np.searchsorted(e, rf["eps_max"][i]) + 1]))
+        peak = np.searchsorted(e, rf["eps_max"][i]) + 1
+        before_peak.append(hw * np.trapezoid(s[:peak], e[:peak]))
         eb = rf["break_eps"][i]
         j = np.searchsorted(e, eb[np.isfinite(eb) & (eb > 0)].min())
         after_first_cut.append(hw * np.trapezoid(s[j:], e[j:]))

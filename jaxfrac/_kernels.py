@@ -110,7 +110,7 @@ def grid_eval(
 ) -> Eval:
     """Evaluate forces, velocities, criterion quantities, wall stress and energy at u."""
     d = spring_vectors(u, lattice)
-    length = jnp.sqrt(d[0] ** 2 + d[1] ** 2)
+    length = _length(d)
     g = k * (1.0 - 1.0 / length)  # tension / length
     F = _accumulate(g[None] * d, lattice)
     C = lattice.cols
@@ -121,9 +121,14 @@ def grid_eval(
     return Eval(wall_velocity(F, vs, walls, lattice), s, sigma, energy)
 
 
+def _length(d):
+    """|d|, floored at a tiny positive value as in the C kernel: a cut spring whose two ends
+    coincide (nothing keeps particles apart) then has zero force instead of 0 * inf = NaN."""
+    return jnp.sqrt(jnp.maximum(d[0] ** 2 + d[1] ** 2, jnp.finfo(d.dtype).tiny))
+
+
 def spring_lengths(u: Float[Array, "2 C n"], lattice: Lattice) -> Float[Array, "3 C n"]:
-    d = spring_vectors(u, lattice)
-    return jnp.sqrt(d[0] ** 2 + d[1] ** 2)
+    return _length(spring_vectors(u, lattice))
 
 
 # ---------------------------------------------------------------- edge list

@@ -41,20 +41,19 @@ def check_result(res: Result, opts: _options.Options, solver, k_max, dt=None) ->
     bad = lambda code: np.flatnonzero(status == code)  # noqa: E731
     if len(bad(UNSTABLE)):
         idx = bad(UNSTABLE)
-        guard = np.broadcast_to(excess, status.shape)[idx] > float(opts.energy_tol)
-        if guard.any():
-            msg = (f"run went unstable (a step gained more energy than the walls put in) in "
-                   f"sample(s) {idx[guard].tolist()}")
-        else:
-            msg = (f"run went unstable: positions went non-finite in sample(s) {idx.tolist()} before "
-                   f"the energy guard fired (largest excess "
-                   f"{np.max(np.broadcast_to(excess, status.shape)[idx]):.1e}); if dt is well inside "
-                   f"the bound, this is not a time-step instability: please report it")
+        guarded = excess[idx] > float(opts.energy_tol)
+        parts = []
+        if guarded.any():
+            parts.append(f"a step gained more energy than the walls put in, in sample(s) {idx[guarded].tolist()}")
+        if not guarded.all():
+            parts.append(f"positions went non-finite before the energy guard fired, in sample(s) "
+                         f"{idx[~guarded].tolist()} (if dt is well inside the bound, this is not a "
+                         f"time-step instability: please report it)")
+        msg = "run went unstable: " + "; ".join(parts)
         km = _options._concrete(k_max)
-        dts = np.atleast_1d(np.asarray(opts.dt if dt is None else dt, float))
-        dt_bad = float(np.max(np.broadcast_to(dts, status.shape)[idx]))
+        dts = np.broadcast_to(np.asarray(opts.dt if dt is None else dt, float), status.shape)
         if km is not None:
-            msg += "; " + _options.stability_message(dt_bad, km, solver).replace("is past", "vs")
+            msg += "; " + _options.stability_message(float(dts[idx].max()), km, solver).replace("is past", "vs")
         raise StabilityError(msg)
     for code, what, fix in (
         (BREAKS_FULL, "break-event buffer", "max_breaks"),
