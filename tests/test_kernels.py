@@ -130,3 +130,37 @@ def test_portable_build_matches_reference(tmp_path):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=root, timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     assert str(tmp_path) in out.stdout
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("family", ["vertical", "diagonal"])
+def test_cut_spring_with_coinciding_ends_exerts_no_force(backend, family):
+    """Nothing keeps particles apart, so the two ends of a cut spring can meet (it happened at
+    r = 0.1, k = 30). That spring must then exert no force: the step stays finite and the
+    forces equal those of the spring list without it (regression: 0 * 1/sqrt(0) gave NaN)."""
+    L = jf.Lattice(11, 10)
+    rng = np.random.default_rng(4)
+    interior = (L.wall_springs == 0) & L.initial_alive
+    pick = L.is_vertical if family == "vertical" else L.is_diagonal
+    s = int(np.flatnonzero(interior & pick)[7])
+    i, j = L.spring_ij[s]
+    kc = np.where(rng.random(L.n_springs) < 0.3, 1.0, 10.0) * L.initial_alive
+    kc[s] = 0.0
+    x = L.xy + rng.normal(size=L.xy.shape) * 0.01
+    x[j] = x[i]  # the cut spring's ends on one point
+    B = 8  # the C kernel takes lanes in multiples of 8
+    u = np.repeat((L.particles_to_grid(x) - L.grid_xy)[..., None], B, -1)
+    k = np.repeat(L.springs_to_grid(kc)[..., None], B, -1)
+    spec = StepSpec(L, jf.RK4(), "compressible", "force", backend)
+    vs, act = np.full(B, 1e-3), np.ones(B, bool)
+    ev = evaluate(spec, u, k, vs, act)
+    keep = np.arange(L.n_springs) != s
+    F, _ = _kernels.edge_forces(jnp.asarray(x), jnp.asarray(kc[keep]), L.spring_ij[keep])
+    Fg = L.grid_to_particles(np.asarray(ev.v)[..., 0])
+    assert np.isfinite(Fg).all() and np.isfinite(np.asarray(ev.s)).all()
+    inner = L.wall == 0
+    assert np.allclose(Fg[inner], np.asarray(F)[inner], rtol=1e-12, atol=1e-13)
+    assert np.asarray(ev.s)[..., 0].ravel()[L.spring_grid_index[s]] == 0.0
+    assert np.isfinite(np.asarray(ev.energy)).all()
+    out = trial_step(spec, u, ev.v, k, np.full(B, 0.01), vs, np.full(B, 1.0), act)
+    assert np.isfinite(np.asarray(out.u)).all() and not np.asarray(out.nonfinite).any()
