@@ -33,6 +33,25 @@ def points(scale):
     return pts
 
 
+def dt_check(coarse, fine) -> dict:
+    """Compare the first samples of a point at dt(k) (``coarse``) with the same samples at
+    dt(k) / 2 (``fine``): relative change of sigma_max and E_s per sample, and how many
+    samples cut the same springs in the same order."""
+    m = len(fine["sigma_max"])
+    out = {}
+    for name in ("sigma_max", "E_s"):
+        a, b = np.asarray(coarse[name])[:m], np.asarray(fine[name])
+        rel = (b - a) / a
+        out[f"{name}_rel_change_vs_dt"] = dict(mean=float(rel.mean()), max_abs=float(np.abs(rel).max()), samples=m)
+    out["sigma_max_coarse"] = mean_se(np.asarray(coarse["sigma_max"])[:m])
+    bc, bf = np.asarray(coarse["break_spring"])[:m], np.asarray(fine["break_spring"])
+    w = min(bc.shape[1], bf.shape[1])
+    same = [(bc[i, w:] < 0).all() and (bf[i, w:] < 0).all() and np.array_equal(bc[i, :w], bf[i, :w])
+            for i in range(m)]
+    out["same_break_order"] = int(sum(same))
+    return out
+
+
 def run(scale, out, figdir=None, progress=True):
     pts = points(scale)
     results = run_sweep(pts, out, progress)
@@ -42,21 +61,22 @@ def run(scale, out, figdir=None, progress=True):
     main = [x for x in rows if np.isclose(x["dt"], dt_for(x["k"]))]
     check = [x for x in rows if not np.isclose(x["dt"], dt_for(x["k"]))]
     for c in check:  # the same samples at half the time step
-        fine = np.asarray(by_dt[(c["k"], c["dt"])]["sigma_max"])
-        coarse = np.asarray(by_dt[(c["k"], dt_for(c["k"]))]["sigma_max"])[: len(fine)]
-        rel = (fine - coarse) / coarse
-        c["sigma_max_rel_change_vs_dt"] = dict(mean=float(rel.mean()), max_abs=float(np.abs(rel).max()),
-                                               samples=len(fine))
+        fine, coarse = by_dt[(c["k"], c["dt"])], by_dt[(c["k"], dt_for(c["k"]))]
+        c.update(dt_check(coarse, fine))
     (data_dir(out, scale) / "summary_k.json").write_text(json.dumps(rows, indent=1))
     plt = mpl()
     fig, ax = plt.subplots(figsize=(6, 4))
     k = np.array([x["k"] for x in main])
     v = np.array([x["sigma_max"] for x in main])
     ax.errorbar(k, v[:, 0], v[:, 1], fmt="o-", capsize=3, label="dt(k) = min(0.01, bound/2)")
-    if check:
-        kc = np.array([x["k"] for x in check])
-        vc = np.array([x["sigma_max"] for x in check])
-        ax.errorbar(kc, vc[:, 0], vc[:, 1], fmt="x", color="C3", capsize=3, label="dt(k) / 2")
+    for i, c in enumerate(check):  # like with like: the same first samples at both time steps
+        kc = c["k"]
+        lab = dict(label=f"first {c['samples']} samples: dt(k)") if i == 0 else {}
+        ax.errorbar(kc * 0.93, *c["sigma_max_coarse"], fmt="s", mfc="none", color="C2", capsize=3, **lab)
+        lab = dict(label=f"the same {c['samples']} samples: dt(k) / 2") if i == 0 else {}
+        ax.errorbar(kc * 1.07, *c["sigma_max"], fmt="x", color="C3", capsize=3, **lab)
+        ax.annotate(f"max |change| {c['sigma_max_rel_change_vs_dt']['max_abs']:.0e}", (kc, c["sigma_max"][0]),
+                    textcoords="offset points", xytext=(4, -30), ha="right", fontsize=7)
     ax.set_xscale("log")
     ax.set_xlabel("k = k1 / k2")
     ax.set_ylabel(r"$\langle\sigma_{max}\rangle$ (r = 0.1)")

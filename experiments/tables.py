@@ -64,12 +64,23 @@ def main(argv=None):
     k = load("k")
     if k:
         print("### <sigma_max> against k at r = 0.1\n")
-        print(table(k, [("k", lambda r: f"{r['k']:g}"), ("dt", lambda r: f"{r['dt']:.4g}"), ("samples", lambda r: str(r["samples"])),
-                        ("<sigma_max>", lambda r: fmt(r["sigma_max"])), ("<E_s>", lambda r: fmt(r["E_s"])),
-                        ("sigma_max change at dt/2 (mean, max abs, samples)",
-                         lambda r: "{mean:+.1e}, {max_abs:.1e}, {samples}".format(**r["sigma_max_rel_change_vs_dt"])
-                         if "sigma_max_rel_change_vs_dt" in r else "")]))
+        main = [r for r in k if "sigma_max_rel_change_vs_dt" not in r]
+        check = [r for r in k if "sigma_max_rel_change_vs_dt" in r]
+        print(table(main, [("k", lambda r: f"{r['k']:g}"), ("dt", lambda r: f"{r['dt']:.4g}"), ("samples", lambda r: str(r["samples"])),
+                           ("<sigma_max>", lambda r: fmt(r["sigma_max"])), ("<E_s>", lambda r: fmt(r["E_s"])),
+                           ("<N_cut>", lambda r: fmt(r["n_cut"]))]))
         print()
+        if check:
+            print("The dt check: the first samples of a point rerun at dt(k) / 2 (per-sample relative changes)\n")
+            ch = lambda r, q: "{mean:+.1e} / {max_abs:.1e}".format(**r[f"{q}_rel_change_vs_dt"])  # noqa: E731
+            print(table(check, [("k", lambda r: f"{r['k']:g}"), ("dt / 2", lambda r: f"{r['dt']:.4g}"),
+                                ("samples", lambda r: str(r["samples"])),
+                                ("<sigma_max> at dt", lambda r: fmt(r["sigma_max_coarse"])),
+                                ("<sigma_max> at dt / 2", lambda r: fmt(r["sigma_max"])),
+                                ("sigma_max change (mean / max abs)", lambda r: ch(r, "sigma_max")),
+                                ("E_s change (mean / max abs)", lambda r: ch(r, "E_s")),
+                                ("same springs cut in the same order", lambda r: f"{r['same_break_order']} of {r['samples']}")]))
+            print()
     e = load("energy")
     if e:
         print("### Energy criterion e* = 5, k = 10\n")

@@ -43,6 +43,10 @@ def test_quick_reproduction(tmp_path):
     assert abs(forces["r0"]["sigma"] - 0.38) < 0.01  # the snapshot sits at sigma = 0.38
     sig = json.loads((data / "summary_sigma_r.json").read_text())
     assert all(x["status"] == [1] for x in sig)  # every run ended disconnected
+    check = [x for x in json.loads((data / "summary_k.json").read_text()) if "same_break_order" in x]
+    assert len(check) == 2  # halving dt changes nothing but rounding-level time-step error
+    assert all(x["sigma_max_rel_change_vs_dt"]["max_abs"] < 1e-5 and x["E_s_rel_change_vs_dt"]["max_abs"] < 1e-4
+               and x["same_break_order"] == x["samples"] for x in check)
     tables = subprocess.run([sys.executable, "-m", "experiments.tables", "--quick", "--data", str(tmp_path / "data")],
                             capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert tables.returncode == 0 and tables.stdout.count("### ") == 7, tables.stderr
