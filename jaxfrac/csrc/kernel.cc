@@ -139,12 +139,9 @@ inline V<float> fnmadd(V<float> a, V<float> b, V<float> c) {
 #endif
 }
 
-// 1/sqrt(q) to full precision. q is floored at a tiny positive value: a spring whose two ends
-// coincide (possible once it is cut: nothing keeps particles apart) would otherwise give
-// 0 * inf = NaN in its (zero) force; with the floor its force is exactly 0.
+// 1/sqrt(q) to full precision, for q > 0 (see sq_length).
 inline V<double> inv_sqrt(V<double> q) {
 #if defined(__AVX512F__)
-  q = (V<double>)_mm512_max_pd((__m512d)q, _mm512_set1_pd(1e-300));
   V<double> y = (V<double>)_mm512_rsqrt14_pd((__m512d)q);  // relative error < 2^-14
   V<double> h = q * 0.5, c = {};
   c += 1.5;
@@ -153,13 +150,12 @@ inline V<double> inv_sqrt(V<double> q) {
   return y;
 #else
   V<double> r;
-  for (int i = 0; i < L; i++) r[i] = 1.0 / std::sqrt(std::max(q[i], 1e-300));
+  for (int i = 0; i < L; i++) r[i] = 1.0 / std::sqrt(q[i]);
   return r;
 #endif
 }
 inline V<float> inv_sqrt(V<float> q) {
 #if defined(__AVX512F__) && defined(__AVX512VL__)
-  q = (V<float>)_mm256_max_ps((__m256)q, _mm256_set1_ps(1e-30f));
   V<float> y = (V<float>)_mm256_rsqrt14_ps((__m256)q);
   V<float> h = q * 0.5f, c = {};
   c += 1.5f;
@@ -167,9 +163,20 @@ inline V<float> inv_sqrt(V<float> q) {
   return y;
 #else
   V<float> r;
-  for (int i = 0; i < L; i++) r[i] = 1.0f / std::sqrt(std::max(q[i], 1e-30f));
+  for (int i = 0; i < L; i++) r[i] = 1.0f / std::sqrt(q[i]);
   return r;
 #endif
+}
+
+// |d|^2 = dx^2 + (dy^2 + tiny), in the same fused multiply-adds as dx^2 + dy^2 would take. The
+// tiny addend keeps q > 0: a spring whose two ends coincide (possible once it is cut: nothing
+// keeps particles apart) would otherwise give 0 * 1/sqrt(0) = NaN in its (zero) force. For any
+// q not itself tiny the addend vanishes in rounding, so results are those of dx^2 + dy^2; it
+// costs nothing (an FMA in place of a multiply), unlike a max() before 1/sqrt.
+template <class T>
+inline V<T> sq_length(V<T> dx, V<T> dy) {
+  const V<T> tiny = splat<T>(sizeof(T) == 8 ? T(1e-300) : T(1e-30));
+  return fmadd(dx, dx, fmadd(dy, dy, tiny));
 }
 
 // A (P, C, n, lanes) field seen from one group: element (p, c, j) at p*pstride + (c*n+j)*stride.
@@ -251,7 +258,7 @@ inline V<T> spring_quantity(const Geo& G, const Field<const T>& u, const Field<c
                             int c, int j, int criterion) {
   V<T> dx, dy;
   spring_vector<T, FOLD>(G, u, f, c, j, dx, dy);
-  V<T> q = fmadd(dx, dx, dy * dy);
+  V<T> q = sq_length<T>(dx, dy);
   V<T> r = inv_sqrt(q);
   return quantity(q * r, load(k.at(f, c, j)), criterion);
 }
@@ -312,7 +319,7 @@ struct Sweep {
   // store to the force buffer, which has the same type).
   V<T> spring(int f, int c, int j, V<T> dx, V<T> dy, V<T> kk, V<T>& fx, V<T>& fy, V<T>& e,
               int criterion, T* s_out) {
-    V<T> q = fmadd(dx, dx, dy * dy);
+    V<T> q = sq_length<T>(dx, dy);
     V<T> r = inv_sqrt(q);
     V<T> g = fnmadd(kk, r, kk);  // tension / length = k (1 - 1/l)
     fx = g * dx;
