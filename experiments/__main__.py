@@ -2,6 +2,7 @@
 
     python -m experiments all [--quick] [--data DIR] [--figures DIR]
     python -m experiments sigma_r | forces | youngs | k | energy | size | setup
+    python -m experiments size --finished-only   # summarise the finished points, run none
 
 Data: one HDF5 file per (r, k) point under DIR/<scale>/<sweep>/ (default results/experiments);
 a rerun skips the points already written, so an interrupted sweep loses at most the point in
@@ -38,17 +39,22 @@ def main(argv=None) -> int:
     ap.add_argument("--data", default=str(ROOT / "results" / "experiments"))
     ap.add_argument("--figures", default=None)
     ap.add_argument("--quiet", action="store_true")
+    ap.add_argument("--finished-only", action="store_true",
+                    help="run nothing: summarise and plot the points already written (size only)")
     a = ap.parse_args(argv)
     import jaxfrac as jf
 
     jf.enable_x64()
     scale = QUICK if a.quick else FULL
     names = list(SCRIPTS) if a.what == "all" else [a.what]
+    if a.finished_only and names != ["size"]:
+        ap.error("--finished-only is supported for 'size' only")
+    extra = dict(finished_only=True) if a.finished_only else {}
     t0 = time.perf_counter()
     for name in names:
         mod = importlib.import_module(f"experiments.{SCRIPTS[name]}")
         t = time.perf_counter()
-        figs, _ = mod.run(scale, Path(a.data), a.figures, progress=not a.quiet)
+        figs, _ = mod.run(scale, Path(a.data), a.figures, progress=not a.quiet, **extra)
         for f in figs.values():
             print(f"{name}: {f}")
         print(f"{name}: {time.perf_counter() - t:.1f} s")

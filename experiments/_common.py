@@ -113,9 +113,14 @@ def run_point(p: Point, out: Path, progress=True):
     return io.read_results(path)
 
 
-def run_sweep(points, out: Path, progress=True):
-    """Run every point (skipping finished ones), reporting points done and time left."""
+def run_sweep(points, out: Path, progress=True, finished_only=False):
+    """Run every point (skipping finished ones), reporting points done and time left.
+
+    With ``finished_only``, run nothing: return the results of the points already written
+    and None for the others (to summarise a long sweep while it is incomplete)."""
     points = list(points)
+    if finished_only:
+        return [run_point(p, out) if point_path(out, p).exists() else None for p in points]
     t0, ran, results = time.perf_counter(), 0, []
     for i, p in enumerate(points):
         todo = [q for q in points[i:] if not point_path(out, q).exists()]

@@ -22,14 +22,18 @@ def points(scale):
             for r in rs]
 
 
-def run(scale, out, figdir=None, progress=True):
+def run(scale, out, figdir=None, progress=True, finished_only=False):
+    """Run (or, with ``finished_only``, only summarise the points already written) and plot."""
     big = points(scale)
-    rs = [p.r for p in big]
-    small = [p for p in base_points(scale) if p.k == 10.0 and p.r in rs]
-    res_big = run_sweep(big, out, progress)
-    res_small = run_sweep(small, out, progress)
+    small = [next(q for q in base_points(scale) if q.k == 10.0 and q.r == p.r) for p in big]
+    res_big = run_sweep(big, out, progress, finished_only)
+    res_small = run_sweep(small, out, progress, finished_only)
+    done = [(p, rb, rs_) for p, rb, rs_ in zip(big, res_big, res_small) if rb is not None and rs_ is not None]
+    if not done:
+        raise SystemExit("size: no finished point to summarise")
+    rs = [p.r for p, _, _ in done]
     rows = []
-    for p, rb, rs_ in zip(big, res_big, res_small):
+    for p, rb, rs_ in done:
         n_b, n_s = rb.lattice.rows, rs_.lattice.rows
         rows.append(dict(r=p.r, sigma_max_big=mean_se(rb["sigma_max"]), sigma_max_small=mean_se(rs_["sigma_max"]),
                          n_cut_per_row_big=mean_se(rb["n_cut"] / n_b), n_cut_per_row_small=mean_se(rs_["n_cut"] / n_s),
