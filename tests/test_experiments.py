@@ -50,3 +50,13 @@ def test_quick_reproduction(tmp_path):
     tables = subprocess.run([sys.executable, "-m", "experiments.tables", "--quick", "--data", str(tmp_path / "data")],
                             capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert tables.returncode == 0 and tables.stdout.count("### ") == 7, tables.stderr
+    # --finished-only summarises the points on disk and runs none
+    big = sorted((data / "size").glob("r0.5_*"))
+    assert len(big) == 1
+    big[0].unlink()
+    p = subprocess.run([sys.executable, "-m", "experiments", "size", "--quick", "--quiet", "--finished-only",
+                        "--data", str(tmp_path / "data"), "--figures", str(tmp_path / "fig")],
+                       capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert not big[0].exists()
+    assert [x["r"] for x in json.loads((data / "summary_size.json").read_text())] == [0.0]
