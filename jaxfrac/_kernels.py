@@ -122,8 +122,10 @@ def grid_eval(
 
 
 def _length(d):
-    """|d|, floored at a tiny positive value as in the C kernel: a cut spring whose two ends
-    coincide (nothing keeps particles apart) then has zero force instead of 0 * inf = NaN."""
+    """|d|, kept away from 0 (|d|^2 floored at the dtype's smallest normal; the C kernel adds
+    a tiny value instead, which costs it nothing): a cut spring whose two ends coincide
+    (nothing keeps particles apart) then has zero force instead of 0 * inf = NaN. No other
+    value changes."""
     return jnp.sqrt(jnp.maximum(d[0] ** 2 + d[1] ** 2, jnp.finfo(d.dtype).tiny))
 
 
