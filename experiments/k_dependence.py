@@ -44,11 +44,9 @@ def dt_check(coarse, fine) -> dict:
         rel = (b - a) / a
         out[f"{name}_rel_change_vs_dt"] = dict(mean=float(rel.mean()), max_abs=float(np.abs(rel).max()), samples=m)
     out["sigma_max_coarse"] = mean_se(np.asarray(coarse["sigma_max"])[:m])
-    bc, bf = np.asarray(coarse["break_spring"])[:m], np.asarray(fine["break_spring"])
-    w = min(bc.shape[1], bf.shape[1])
-    same = [(bc[i, w:] < 0).all() and (bf[i, w:] < 0).all() and np.array_equal(bc[i, :w], bf[i, :w])
-            for i in range(m)]
-    out["same_break_order"] = int(sum(same))
+    bc, bf = np.asarray(coarse["break_spring"]), np.asarray(fine["break_spring"])
+    cut = lambda row: row[row >= 0]  # noqa: E731  (spring indices in the order cut; -1 pads)
+    out["same_break_order"] = sum(np.array_equal(cut(bc[i]), cut(bf[i])) for i in range(m))
     return out
 
 

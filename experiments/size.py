@@ -25,7 +25,8 @@ def points(scale):
 def run(scale, out, figdir=None, progress=True, finished_only=False):
     """Run (or, with ``finished_only``, only summarise the points already written) and plot."""
     big = points(scale)
-    small = [next(q for q in base_points(scale) if q.k == 10.0 and q.r == p.r) for p in big]
+    base = {q.r: q for q in base_points(scale) if q.k == 10.0}
+    small = [base[p.r] for p in big]
     res_big = run_sweep(big, out, progress, finished_only)
     res_small = run_sweep(small, out, progress, finished_only)
     done = [(p, rb, rs_) for p, rb, rs_ in zip(big, res_big, res_small) if rb is not None and rs_ is not None]
