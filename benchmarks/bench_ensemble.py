@@ -1,9 +1,11 @@
 """The headline ensemble: all 30 samples at (r = 0.1, k = 10, v_s = 1e-3) on 51 x 50 to complete
 fracture, timed end to end (compilation included), with the schedule's efficiency.
 
-    python benchmarks/bench_ensemble.py [--samples 30] [--cols 51 --rows 50] [--lanes 32]
+    python benchmarks/bench_ensemble.py [--samples 30] [--cols 51 --rows 50] [--lanes 32] [--cached-kernel]
 
-Reports wall time, sample-steps, microseconds of wall time per sample-step, the spread of
+First builds the C kernel in a fresh cache and times it (what a fresh machine pays once, before
+its first run; --cached-kernel skips this). Then reports the run's wall time (JAX compilation
+included), sample-steps, microseconds of wall time per sample-step, the spread of
 steps per sample (what load balancing is up against), the refinement's share of the work, and
 the lower bound set by the longest sample. Writes benchmarks/results/bench_ensemble.json and a
 histogram of steps per sample (bench_ensemble.png).
@@ -33,10 +35,21 @@ def main(argv=None):
     ap.add_argument("--lanes", type=int, default=32)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--name", default="bench_ensemble")
+    ap.add_argument("--cached-kernel", action="store_true",
+                    help="use the cached C kernel instead of timing its build in a fresh cache")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
+    if not args.cached_kernel:  # time the one-off build a fresh machine pays on its first run
+        import os
+        import tempfile
+
+        os.environ["JAXFRAC_CACHE"] = tempfile.mkdtemp(prefix="jaxfrac-bench-")
 
     import jaxfrac as jf
+
+    tb = time.perf_counter()
+    jf._ffi.build()
+    build = time.perf_counter() - tb
 
     jf.enable_x64()
     L = jf.Lattice(args.cols, args.rows)
@@ -52,13 +65,18 @@ def main(argv=None):
     refine_share = (redo.sum() * 1.5) / total * 8 / 8
     data = dict(
         machine=machine(), lattice=[args.cols, args.rows], samples=args.samples, r=args.r, k=args.k,
-        vs=args.vs, lanes=args.lanes, wall_seconds=wall, setup_seconds=t1 - t0, sample_steps=total,
+        vs=args.vs, lanes=args.lanes, wall_seconds=wall, setup_seconds=t1 - t0,
+        kernel_build_seconds=None if args.cached_kernel else build, sample_steps=total,
         us_per_sample_step=wall / total * 1e6, steps_mean=steps.mean(), steps_median=float(np.median(steps)),
         steps_max=steps.max(), refined_steps=redo.sum(), refinement_work_share_upper_bound=refine_share,
         sigma_max_mean=float(np.mean(res.sigma_max)), n_cut_mean=float(np.mean(res.n_cut)),
         status=sorted(set(res.status_names())),
     )
-    rows = [("wall time (s, compile included)", f"{wall:.1f}"), ("sample-steps", f"{total:.3g}"),
+    rows = [("wall time (s, JAX compilation included)", f"{wall:.1f}")]
+    if not args.cached_kernel:
+        rows += [("C kernel build (s, once per machine, cached)", f"{build:.1f}"),
+                 ("fresh machine: build + run (s)", f"{build + wall:.1f}")]
+    rows += [("sample-steps", f"{total:.3g}"),
             ("us wall / sample-step", f"{wall / total * 1e6:.2f}"),
             ("steps per sample: mean / median / max", f"{steps.mean():.3g} / {np.median(steps):.3g} / {steps.max():.3g}"),
             ("refined steps (share of steps)", f"{redo.sum():.0f} ({redo.sum() / total:.2%})"),

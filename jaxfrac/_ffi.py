@@ -71,16 +71,25 @@ def build(verbose: bool = False) -> Path:
     if shutil.which(cxx) is None:
         raise KernelUnavailable(f"no C++ compiler ({cxx!r}) found to build the jaxfrac kernel")
     out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=".so", dir=out.parent)
-    os.close(fd)
-    cmd = [cxx, *_flags(), "-I", jax.ffi.include_dir(), str(_SOURCE), "-o", tmp]
-    if verbose:
-        print(" ".join(cmd))
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    if proc.returncode != 0:
-        os.unlink(tmp)
-        raise KernelUnavailable("building the jaxfrac kernel failed:\n" + proc.stderr[-4000:])
-    os.replace(tmp, out)  # atomic: concurrent builders never see a partial library
+    with tempfile.TemporaryDirectory(dir=out.parent) as work:
+        # The float64 and float32 halves compile in parallel (about half the time on 2 cores),
+        # then link into one library.
+        objs = [os.path.join(work, f"part{p}.o") for p in (64, 32)]
+        cmds = [[cxx, *_flags(), f"-DJAXFRAC_PART={p}", "-I", jax.ffi.include_dir(), "-c", str(_SOURCE), "-o", o]
+                for p, o in zip((64, 32), objs)]
+        tmp = os.path.join(work, "kernel.so")
+        link = [cxx, *_flags(), *objs, "-o", tmp]
+        if verbose:
+            print("\n".join(" ".join(c) for c in [*cmds, link]))
+        procs = [subprocess.Popen(c, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for c in cmds]
+        errs = [p.communicate()[1] for p in procs]
+        proc = None
+        if all(p.returncode == 0 for p in procs):
+            proc = subprocess.run(link, capture_output=True, text=True)
+            errs.append(proc.stderr)
+        if proc is None or proc.returncode != 0:
+            raise KernelUnavailable("building the jaxfrac kernel failed:\n" + "".join(errs)[-4000:])
+        os.replace(tmp, out)  # atomic: concurrent builders never see a partial library
     return out
 
 

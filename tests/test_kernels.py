@@ -94,6 +94,32 @@ def test_c_kernel_matches_reference(walls, criterion, solver):
 
 
 @pytest.mark.skipif("ffi" not in BACKENDS, reason="C kernel unavailable")
+def test_c_kernel_spring_length_to_rounding():
+    """The C kernel's 1/sqrt (rsqrt14 and one fourth-order correction on AVX-512) is good to
+    rounding: every spring's stretch s/k = |d| - 1 agrees with a correctly rounded float64
+    computation to 4e-15 (a few ulp of |d|; measured 1.3e-15). Dropping the correction's e^3 term
+    puts the worst spring of these ~17k off by 4e-13 (checked), a single Newton step by ~1e-8."""
+    L = jf.Lattice(21, 20)
+    rng = np.random.default_rng(5)
+    B = 16
+    u, k = _random_state(L, rng, B, amp=0.05)
+    spec = StepSpec(L, jf.RK4(), "compressible", "force", "ffi")
+    ev = evaluate(spec, u, k, np.full(B, 1e-3), np.ones(B, bool))
+    i, j = L.spring_ij.T
+    ref = (L.xy[j] - L.xy[i])  # bond vectors of the undeformed lattice: unit length
+    worst = 0.0
+    for b in range(B):
+        kc = L.grid_to_springs(k[..., b])
+        up = L.grid_to_particles(u[..., b])
+        d = ref + (up[j] - up[i])
+        stretch = np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2) - 1.0
+        s = L.grid_to_springs(np.asarray(ev.s)[..., b])
+        on = kc > 0
+        worst = max(worst, float(np.max(np.abs(s[on] / kc[on] - stretch[on]))))
+    assert worst < 4e-15, worst
+
+
+@pytest.mark.skipif("ffi" not in BACKENDS, reason="C kernel unavailable")
 def test_c_kernel_float32_close_to_float64():
     L = jf.Lattice(11, 10)
     rng = np.random.default_rng(3)

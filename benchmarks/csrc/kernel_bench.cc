@@ -10,12 +10,26 @@
 
 #include "../../jaxfrac/csrc/kernel.cc"
 
+// 64-byte aligned storage, as the engine gets from XLA: a plain std::vector<double> is only
+// 16-byte aligned, and every 512-bit access would then straddle two cache lines.
+template <class T>
+struct Aligned64 {
+  typedef T value_type;
+  Aligned64() = default;
+  template <class U>
+  Aligned64(const Aligned64<U>&) {}
+  T* allocate(size_t n) { return static_cast<T*>(::operator new(n * sizeof(T), std::align_val_t(64))); }
+  void deallocate(T* p, size_t) { ::operator delete(p, std::align_val_t(64)); }
+  bool operator==(const Aligned64&) const { return true; }
+  bool operator!=(const Aligned64&) const { return false; }
+};
+
 template <bool FOLD>
 double time_steps(int C, int n, int steps, int solver) {
   const int R = FOLD ? (n + L - 1) / L : n;
   Geo G{C, R, n};
   int64_t plane = int64_t(C) * R * L;
-  std::vector<double> u0(2 * plane, 0.0), v0(2 * plane, 0.0), k(3 * plane, 0.0), u1(2 * plane), v1(2 * plane);
+  std::vector<double, Aligned64<double>> u0(2 * plane, 0.0), v0(2 * plane, 0.0), k(3 * plane, 0.0), u1(2 * plane), v1(2 * plane);
   std::mt19937 rng(1);
   std::uniform_real_distribution<double> U(0, 1);
   for (int f = 0; f < 3; f++)

@@ -143,11 +143,14 @@ inline V<float> fnmadd(V<float> a, V<float> b, V<float> c) {
 inline V<double> inv_sqrt(V<double> q) {
 #if defined(__AVX512F__)
   V<double> y = (V<double>)_mm512_rsqrt14_pd((__m512d)q);  // relative error < 2^-14
-  V<double> h = q * 0.5, c = {};
-  c += 1.5;
-  y = y * fnmadd(h, y * y, c);  // two Newton steps: error ~ 2^-55
-  y = y * fnmadd(h, y * y, c);
-  return y;
+  // One fourth-order correction (benchmarks/NOTES.md, entry 18): with e = 1 - q y^2,
+  // 1/sqrt(q) = y (1 - e)^(-1/2) = y (1 + e/2 + 3e^2/8 + 5e^3/16) + O(y e^4), e^4 < 2^-56.
+  // Fewer operations and a shorter chain than two Newton steps, and more accurate (max. relative
+  // error 1.3e-16 against 2.7e-16).
+  V<double> e = fnmadd(q, y * y, splat(1.0));
+  V<double> p = fmadd(e, splat(0.3125), splat(0.375));
+  p = fmadd(e, p, splat(0.5));
+  return fmadd(y, e * p, y);
 #else
   V<double> r;
   for (int i = 0; i < L; i++) r[i] = 1.0 / std::sqrt(q[i]);
@@ -285,10 +288,11 @@ struct Full {  // inputs and results of a full sweep, besides the velocity
 
 // Per-thread scratch memory; ID keeps the users apart (0: step_group, 1-2: the engine).
 template <class T, int ID>
-std::vector<T>& scratch(size_t size) {
-  thread_local std::vector<T> buf;
-  if (buf.size() < size) buf.resize(size);
-  return buf;
+T* scratch(size_t size) {
+  thread_local std::vector<V<T>> buf;  // vectors: 64-byte aligned (C++17 aligned new)
+  const size_t nv = (size + L - 1) / L;
+  if (buf.size() < nv) buf.resize(nv);
+  return reinterpret_cast<T*>(buf.data());
 }
 
 // A sweep over the lattice at positions `pos`, advanced one column at a time so that several
@@ -520,9 +524,9 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
   // Stage positions and the increment live for at most four consecutive columns of the
   // wavefront: ring buffers of four columns (Ring::col wraps c mod 4) keep them in L1/L2.
   const int64_t rplane = int64_t(RING) * n * L;
-  std::vector<T>& buf = scratch<T, 0>(8 * rplane);
-  Ring<T> ys2{buf.data(), rplane, n}, ys3{buf.data() + 2 * rplane, rplane, n};
-  Ring<T> ys4{buf.data() + 4 * rplane, rplane, n}, inc{buf.data() + 6 * rplane, rplane, n};
+  T* buf = scratch<T, 0>(8 * rplane);
+  Ring<T> ys2{buf, rplane, n}, ys3{buf + 2 * rplane, rplane, n};
+  Ring<T> ys4{buf + 4 * rplane, rplane, n}, inc{buf + 6 * rplane, rplane, n};
   Field<const T> c2 = ys2.field(), c3 = ys3.field(), c4 = ys4.field();
   V<T>* F = rolling<T>(4, n);
   const int64_t s0 = u0.stride;
@@ -708,12 +712,12 @@ int run_group(const Engine<T>& E, int g, int budget) {
   // element (f, c, j) of sample s (j a row of the lattice) in a field of this group
   auto elem = [&](const Field<T>& fld, int f, int c, int j, int) -> T& { return fld.at(f, c, j % n)[j / n]; };
   // Ping-pong buffers: the state arrays and a compact scratch copy.
-  std::vector<T>& buf = scratch<T, 1>(size_t(4 + 2 + 3) * plane);
-  std::vector<T>& buf2 = scratch<T, 2>(size_t(4) * plane);
-  Field<T> su{buf.data(), L, plane, n}, sv{buf.data() + 2 * plane, L, plane, n};
-  Field<T> pv{buf.data() + 4 * plane, L, plane, n};  // post-cut velocity
-  Field<T> s_pre{buf.data() + 6 * plane, L, plane, n};
-  Field<T> vtmp{buf2.data(), L, plane, n};
+  T* buf = scratch<T, 1>(size_t(4 + 2 + 3) * plane);
+  T* buf2 = scratch<T, 2>(size_t(4) * plane);
+  Field<T> su{buf, L, plane, n}, sv{buf + 2 * plane, L, plane, n};
+  Field<T> pv{buf + 4 * plane, L, plane, n};  // post-cut velocity
+  Field<T> s_pre{buf + 6 * plane, L, plane, n};
+  Field<T> vtmp{buf2, L, plane, n};
   Field<T> cur_u = state_u, cur_v = state_v, nxt_u = su, nxt_v = sv;
   T dt[NS], vs_[NS], thr_[NS];
   V<T> vs = {}, thr = {};
@@ -1152,10 +1156,16 @@ ffi::Error Run(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> vb, ffi
                                     .Ret<ffi::Buffer<DT>>()                            \
                                     .Ret<ffi::Buffer<DT>>());
 
+// JAXFRAC_PART = 64 or 32 compiles the handlers of one precision only: jaxfrac/_ffi.py builds
+// the two halves in parallel and links them into one library. Undefined: both.
+#if !defined(JAXFRAC_PART) || JAXFRAC_PART == 64
 JAXFRAC_STEP(jaxfrac_step_f64, ffi::F64)
-JAXFRAC_STEP(jaxfrac_step_f32, ffi::F32)
 JAXFRAC_EVAL(jaxfrac_eval_f64, ffi::F64)
+#endif
+#if !defined(JAXFRAC_PART) || JAXFRAC_PART == 32
+JAXFRAC_STEP(jaxfrac_step_f32, ffi::F32)
 JAXFRAC_EVAL(jaxfrac_eval_f32, ffi::F32)
+#endif
 
 #define JAXFRAC_RUN(NAME, DT)                                                          \
   XLA_FFI_DEFINE_HANDLER_SYMBOL(NAME, Run<DT>,                                         \
@@ -1203,6 +1213,10 @@ JAXFRAC_EVAL(jaxfrac_eval_f32, ffi::F32)
                                     .Ret<ffi::Buffer<ffi::PRED>>()                     \
                                     .Ret<ffi::Buffer<ffi::S32>>());
 
+#if !defined(JAXFRAC_PART) || JAXFRAC_PART == 64
 JAXFRAC_RUN(jaxfrac_run_f64, ffi::F64)
+#endif
+#if !defined(JAXFRAC_PART) || JAXFRAC_PART == 32
 JAXFRAC_RUN(jaxfrac_run_f32, ffi::F32)
+#endif
 #endif
