@@ -314,9 +314,15 @@ struct Sweep {
   V<T>* F;  // 4 n vectors: [parity][component][row]
   Prep& prep;
   Fin& fin;
+  // If set: forces accumulate straight into this (2, C, n) field instead of the rolling
+  // buffer (it must hold each column's n vectors contiguously and 64-byte aligned).
+  const Field<T>* direct = nullptr;
   V<T> sig_l = {}, sig_r = {}, energy = {};
 
-  V<T>* col(int c, int comp) const { return F + size_t((c & 1) * 2 + comp) * G.n; }
+  V<T>* col(int c, int comp) const {
+    if (direct) return reinterpret_cast<V<T>*>(direct->col(comp, c));
+    return F + size_t((c & 1) * 2 + comp) * G.n;
+  }
 
   // Force of a spring with vector (dx, dy) on its first endpoint; with FULL, also its s, and
   // its energy added to e (a local of the caller: a member would be reloaded after every
@@ -573,7 +579,11 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
       }
     }
   };
+  // The final sweep's forces are the velocity v1: accumulated in v1 itself where its layout
+  // allows (fold layout), else copied there column by column.
+  const bool direct = v1.stride == L && reinterpret_cast<uintptr_t>(v1.base) % 64 == 0;
   auto fin5 = [&](int c, V<T>* Fx, V<T>* Fy) {
+    if (direct) return;
     T *px = v1.col(0, c), *py = v1.col(1, c);
     for (int j = 0; j < n; j++) store(px + j * v1.stride, Fx[j]), store(py + j * v1.stride, Fy[j]);
   };
@@ -582,6 +592,7 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
   full.criterion = criterion, full.u0 = &u0, full.thr = thr, full.cross = &out.cross;
   Field<const T> u1c{u1.base, u1.stride, u1.pstride, n};
   auto s5 = make_sweep<T, true, FOLD>(G, u1c, k, vs, walls, &full, F + 12 * n, prep5, fin5);
+  if (direct) s5.direct = &v1;
   if (solver == RK4) {
     auto s2 = make_sweep<T, false, FOLD>(G, c2, k, vs, walls, nullptr, F, prep2, fin2);
     auto s3 = make_sweep<T, false, FOLD>(G, c3, k, vs, walls, nullptr, F + 4 * n, none, fin3);
