@@ -73,7 +73,9 @@ def test_energy_criterion_quantity():
 def test_c_kernel_matches_reference(walls, criterion, solver):
     L = jf.Lattice(11, 10)
     rng = np.random.default_rng(2)
-    B = 16
+    # one lane group (8) writes the final sweep's forces straight into the output velocity;
+    # two groups (16) go through the rolling buffer and a copy: both paths are checked
+    B = 8 if walls == "free" else 16
     u, k = _random_state(L, rng, B, amp=0.004)
     u[0] = 0.02 * L.grid_xy[0][..., None] * L.particle_valid[..., None]  # stretched, rigid walls
     vs, h, act = np.full(B, 2.0), np.full(B, 0.01), np.ones(B, bool)  # fast walls: springs cross
