@@ -65,18 +65,18 @@ def main(argv=None):
     refine_share = (redo.sum() * 1.5) / total * 8 / 8
     data = dict(
         machine=machine(), lattice=[args.cols, args.rows], samples=args.samples, r=args.r, k=args.k,
-        vs=args.vs, lanes=args.lanes, wall_seconds=wall, setup_seconds=t1 - t0,
-        kernel_build_seconds=None if args.cached_kernel else build, sample_steps=total,
+        vs=args.vs, lanes=args.lanes, wall_seconds=wall, setup_seconds=t1 - t0 - build,
+        kernel_build_seconds=build, kernel_cached=args.cached_kernel, sample_steps=total,
         us_per_sample_step=wall / total * 1e6, steps_mean=steps.mean(), steps_median=float(np.median(steps)),
         steps_max=steps.max(), refined_steps=redo.sum(), refinement_work_share_upper_bound=refine_share,
         sigma_max_mean=float(np.mean(res.sigma_max)), n_cut_mean=float(np.mean(res.n_cut)),
         status=sorted(set(res.status_names())),
     )
-    rows = [("wall time (s, JAX compilation included)", f"{wall:.1f}")]
-    if not args.cached_kernel:
-        rows += [("C kernel build (s, once per machine, cached)", f"{build:.1f}"),
-                 ("fresh machine: build + run (s)", f"{build + wall:.1f}")]
-    rows += [("sample-steps", f"{total:.3g}"),
+    where = "from the cache" if args.cached_kernel else "fresh: once per machine"
+    rows = [("wall time (s, JAX compilation included)", f"{wall:.1f}"),
+            (f"C kernel build (s, {where})", f"{build:.1f}"),
+            ("build + run (s)", f"{build + wall:.1f}"),
+            ("sample-steps", f"{total:.3g}"),
             ("us wall / sample-step", f"{wall / total * 1e6:.2f}"),
             ("steps per sample: mean / median / max", f"{steps.mean():.3g} / {np.median(steps):.3g} / {steps.max():.3g}"),
             ("refined steps (share of steps)", f"{redo.sum():.0f} ({redo.sum() / total:.2%})"),

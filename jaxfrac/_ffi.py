@@ -81,13 +81,13 @@ def build(verbose: bool = False) -> Path:
         link = [cxx, *_flags(), *objs, "-o", tmp]
         if verbose:
             print("\n".join(" ".join(c) for c in [*cmds, link]))
-        procs = [subprocess.Popen(c, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for c in cmds]
+        procs = [subprocess.Popen(c, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True) for c in cmds]
         errs = [p.communicate()[1] for p in procs]
-        proc = None
-        if all(p.returncode == 0 for p in procs):
-            proc = subprocess.run(link, capture_output=True, text=True)
-            errs.append(proc.stderr)
-        if proc is None or proc.returncode != 0:
+        ok = all(p.returncode == 0 for p in procs)
+        if ok:
+            linked = subprocess.run(link, capture_output=True, text=True)
+            ok, errs = linked.returncode == 0, [*errs, linked.stderr]
+        if not ok:
             raise KernelUnavailable("building the jaxfrac kernel failed:\n" + "".join(errs)[-4000:])
         os.replace(tmp, out)  # atomic: concurrent builders never see a partial library
     return out

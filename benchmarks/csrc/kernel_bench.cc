@@ -10,26 +10,18 @@
 
 #include "../../jaxfrac/csrc/kernel.cc"
 
-// 64-byte aligned storage, as the engine gets from XLA: a plain std::vector<double> is only
-// 16-byte aligned, and every 512-bit access would then straddle two cache lines.
-template <class T>
-struct Aligned64 {
-  typedef T value_type;
-  Aligned64() = default;
-  template <class U>
-  Aligned64(const Aligned64<U>&) {}
-  T* allocate(size_t n) { return static_cast<T*>(::operator new(n * sizeof(T), std::align_val_t(64))); }
-  void deallocate(T* p, size_t) { ::operator delete(p, std::align_val_t(64)); }
-  bool operator==(const Aligned64&) const { return true; }
-  bool operator!=(const Aligned64&) const { return false; }
-};
+// Storage in whole vectors, 64-byte aligned as the engine's XLA buffers and the kernel's own
+// scratch are (a std::vector<double> is only 16-byte aligned: every 512-bit access would
+// straddle two cache lines).
+using Buf = std::vector<V<double>>;
+inline double* data(Buf& b) { return reinterpret_cast<double*>(b.data()); }
 
 template <bool FOLD>
 double time_steps(int C, int n, int steps, int solver) {
   const int R = FOLD ? (n + L - 1) / L : n;
   Geo G{C, R, n};
   int64_t plane = int64_t(C) * R * L;
-  std::vector<double, Aligned64<double>> u0(2 * plane, 0.0), v0(2 * plane, 0.0), k(3 * plane, 0.0), u1(2 * plane), v1(2 * plane);
+  Buf u0(2 * plane / L), v0(2 * plane / L), k(3 * plane / L), u1(2 * plane / L), v1(2 * plane / L);
   std::mt19937 rng(1);
   std::uniform_real_distribution<double> U(0, 1);
   for (int f = 0; f < 3; f++)
@@ -38,10 +30,10 @@ double time_steps(int C, int n, int steps, int solver) {
         for (int l = 0; l < L; l++) {
           int j = FOLD ? l * R + jl : jl;
           bool valid = f == 0 ? j < n - (c & 1) - 1 : (c < C - 1 && j < n - 1);
-          k[((f * C + c) * R + jl) * L + l] = valid ? (U(rng) < 0.1 ? 1.0 : 10.0) : 0.0;
+          k[(f * C + c) * R + jl][l] = valid ? (U(rng) < 0.1 ? 1.0 : 10.0) : 0.0;
         }
-  Field<const double> fu0{u0.data(), L, plane, R}, fv0{v0.data(), L, plane, R}, fk{k.data(), L, plane, R};
-  Field<double> fu1{u1.data(), L, plane, R}, fv1{v1.data(), L, plane, R};
+  Field<const double> fu0{data(u0), L, plane, R}, fv0{data(v0), L, plane, R}, fk{data(k), L, plane, R};
+  Field<double> fu1{data(u1), L, plane, R}, fv1{data(v1), L, plane, R};
   V<double> h = splat<double>(0.01), vs = splat<double>(1e-3), thr = splat<double>(1.0);
   GroupOut<double> out;
   std::vector<double> ts;
@@ -50,7 +42,7 @@ double time_steps(int C, int n, int steps, int solver) {
     for (int s = 0; s < steps; s++) {
       step_group<double, FOLD>(G, fu0, fv0, fk, fu1, fv1, h, vs, thr, solver, 0, 0, out);
       std::swap(u0, u1), std::swap(v0, v1);
-      fu0.base = u0.data(), fv0.base = v0.data(), fu1.base = u1.data(), fv1.base = v1.data();
+      fu0.base = data(u0), fv0.base = data(v0), fu1.base = data(u1), fv1.base = data(v1);
     }
     ts.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count() / steps);
   }

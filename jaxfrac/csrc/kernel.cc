@@ -581,9 +581,9 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
   };
   // The final sweep's forces are the velocity v1: accumulated in v1 itself where its layout
   // allows (fold layout), else copied there column by column.
-  const bool direct = v1.stride == L && reinterpret_cast<uintptr_t>(v1.base) % 64 == 0;
+  const Field<T>* direct = v1.stride == L && reinterpret_cast<uintptr_t>(v1.base) % 64 == 0 ? &v1 : nullptr;
   auto fin5 = [&](int c, V<T>* Fx, V<T>* Fy) {
-    if (direct) return;
+    if (direct) return;  // already there
     T *px = v1.col(0, c), *py = v1.col(1, c);
     for (int j = 0; j < n; j++) store(px + j * v1.stride, Fx[j]), store(py + j * v1.stride, Fy[j]);
   };
@@ -592,7 +592,7 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
   full.criterion = criterion, full.u0 = &u0, full.thr = thr, full.cross = &out.cross;
   Field<const T> u1c{u1.base, u1.stride, u1.pstride, n};
   auto s5 = make_sweep<T, true, FOLD>(G, u1c, k, vs, walls, &full, F + 12 * n, prep5, fin5);
-  if (direct) s5.direct = &v1;
+  s5.direct = direct;
   if (solver == RK4) {
     auto s2 = make_sweep<T, false, FOLD>(G, c2, k, vs, walls, nullptr, F, prep2, fin2);
     auto s3 = make_sweep<T, false, FOLD>(G, c3, k, vs, walls, nullptr, F + 4 * n, none, fin3);
@@ -1167,17 +1167,6 @@ ffi::Error Run(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> vb, ffi
                                     .Ret<ffi::Buffer<DT>>()                            \
                                     .Ret<ffi::Buffer<DT>>());
 
-// JAXFRAC_PART = 64 or 32 compiles the handlers of one precision only: jaxfrac/_ffi.py builds
-// the two halves in parallel and links them into one library. Undefined: both.
-#if !defined(JAXFRAC_PART) || JAXFRAC_PART == 64
-JAXFRAC_STEP(jaxfrac_step_f64, ffi::F64)
-JAXFRAC_EVAL(jaxfrac_eval_f64, ffi::F64)
-#endif
-#if !defined(JAXFRAC_PART) || JAXFRAC_PART == 32
-JAXFRAC_STEP(jaxfrac_step_f32, ffi::F32)
-JAXFRAC_EVAL(jaxfrac_eval_f32, ffi::F32)
-#endif
-
 #define JAXFRAC_RUN(NAME, DT)                                                          \
   XLA_FFI_DEFINE_HANDLER_SYMBOL(NAME, Run<DT>,                                         \
                                 ffi::Ffi::Bind()                                       \
@@ -1224,10 +1213,16 @@ JAXFRAC_EVAL(jaxfrac_eval_f32, ffi::F32)
                                     .Ret<ffi::Buffer<ffi::PRED>>()                     \
                                     .Ret<ffi::Buffer<ffi::S32>>());
 
+// JAXFRAC_PART = 64 or 32 compiles the handlers of one precision only: jaxfrac/_ffi.py builds
+// the two halves in parallel and links them into one library. Undefined: both.
 #if !defined(JAXFRAC_PART) || JAXFRAC_PART == 64
+JAXFRAC_STEP(jaxfrac_step_f64, ffi::F64)
+JAXFRAC_EVAL(jaxfrac_eval_f64, ffi::F64)
 JAXFRAC_RUN(jaxfrac_run_f64, ffi::F64)
 #endif
 #if !defined(JAXFRAC_PART) || JAXFRAC_PART == 32
+JAXFRAC_STEP(jaxfrac_step_f32, ffi::F32)
+JAXFRAC_EVAL(jaxfrac_eval_f32, ffi::F32)
 JAXFRAC_RUN(jaxfrac_run_f32, ffi::F32)
 #endif
 #endif
