@@ -107,6 +107,9 @@ def test_refilled_lanes_and_backends_agree(small):
     assert np.array_equal(a.n_cut, b.n_cut)
     assert np.allclose(a.sigma_max, b.sigma_max, rtol=1e-10)
     assert np.allclose(a.E_s, b.E_s, rtol=1e-8)
+    assert np.allclose(a.E_r, b.E_r, rtol=1e-12)
+    for res in (a, b):  # E_r is the sum of the energies the cuts released, sample by sample
+        assert np.allclose(res.E_r, np.nansum(np.asarray(res.break_energy), axis=1), rtol=1e-13)
     assert np.array_equal(a.break_spring, b.break_spring)
     assert set(a.status_names()) == {"disconnected"}
 

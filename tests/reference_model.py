@@ -1,0 +1,170 @@
+"""An independent implementation of MODEL.md's dynamics in NumPy, for tests only.
+
+It shares nothing with jaxfrac's two engines but the lattice tables (reference positions, the
+spring list, the walls and the crack, which ``test_lattice.py`` checks on their own): absolute
+positions on an edge list, scatter-adds by ``np.bincount``, the paper's RK4 with one linear
+crossing-time redo, the cuts (the crossing spring, lowest index on a tie, and every alive
+spring above threshold at that instant), the stress and energy definitions of MODEL.md, and
+wall-to-wall connectivity by ``scipy.sparse.csgraph`` (the engines use a dual union-find).
+
+Besides the observables it integrates, with the same RK4 stages as the positions, the work
+``W`` the walls do and the viscous dissipation ``D``: along the exact dynamics
+``dU/dt = P_walls - D_rate`` and a cut removes the cut spring's energy, so
+``W = U_end + E_r + D`` to the integrator's error. That balance, not the trapezoid rule, is
+what says E_s (the wall work) is right.
+
+Units as in MODEL.md: l0 = 1, eta = 1 (a velocity equals a force), sigma* = 1.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+
+@dataclasses.dataclass
+class Run:
+    """What one reference run gives (break arrays in the order cut)."""
+
+    sigma_max: float
+    eps_max: float
+    E_s: float  # H0 W0 times the trapezoid of (eps, mean sigma) over the steps
+    E_r: float  # sum of the cut springs' elastic energies k (l - 1)^2 / 2
+    W: float  # wall work, integrated with the RK4 stages
+    D: float  # viscous dissipation, integrated with the RK4 stages
+    U_end: float  # elastic energy at the end
+    n_steps: int
+    break_spring: np.ndarray
+    break_time: np.ndarray
+    break_tension: np.ndarray  # k (l - 1) of each cut spring at its cut
+    disconnected: bool
+    x_end: np.ndarray
+
+
+class Model:
+    """One sample of MODEL.md: spring constants ``k`` (canonical order), wall speed ``vs``."""
+
+    def __init__(self, lattice, k, vs, *, threshold=1.0, criterion="force", walls="free"):
+        self.lattice = lattice
+        self.i, self.j = lattice.spring_ij[:, 0], lattice.spring_ij[:, 1]
+        self.N = lattice.n_particles
+        self.wall = np.asarray(lattice.wall)
+        self.left, self.right = self.wall == -1, self.wall == 1
+        self.inner = self.wall == 0
+        self.k = np.asarray(k, float) * np.asarray(lattice.initial_alive, float)
+        self.vs, self.thr, self.criterion, self.walls = float(vs), float(threshold), criterion, walls
+        self.H0, self.W0 = float(lattice.H0), float(lattice.W0)
+        touches = self.wall[self.i] + self.wall[self.j]  # -1: left wall spring, +1: right
+        self.at_left, self.at_right = touches == -1, touches == 1
+
+    # -- physics of one configuration
+    def _springs(self, x):
+        d = x[self.j] - x[self.i]
+        length = np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2)
+        return d, length
+
+    def quantity(self, x, k):
+        """The criterion's quantity of every spring (0 for cut ones)."""
+        _, length = self._springs(x)
+        e = length - 1.0
+        return k * e if self.criterion == "force" else 0.5 * k * e * np.abs(e)
+
+    def sigma(self, x, k):
+        """(left, right) wall stress: (1/H0) sum of k (l - 1) |dx| / l over wall springs."""
+        d, length = self._springs(x)
+        term = k * (length - 1.0) * np.abs(d[:, 0]) / length
+        return np.array([term[self.at_left].sum(), term[self.at_right].sum()]) / self.H0
+
+    def energy(self, x, k):
+        _, length = self._springs(x)
+        return 0.5 * np.sum(k * (length - 1.0) ** 2)
+
+    def rates(self, x, k):
+        """Velocity of every particle, dissipation rate and wall power at positions x."""
+        d, length = self._springs(x)
+        f = (k * (1.0 - 1.0 / length))[:, None] * d  # force on the first endpoint
+        F = np.stack([np.bincount(self.i, f[:, a], self.N) - np.bincount(self.j, f[:, a], self.N)
+                      for a in (0, 1)], axis=1)
+        v = F.copy()
+        diss = np.sum(F[self.inner] ** 2)
+        power = 0.0
+        for side, sign in ((self.left, -1.0), (self.right, 1.0)):
+            vy = F[side, 1].mean() if self.walls == "free" else 0.0
+            v[side, 0], v[side, 1] = sign * self.vs, vy
+            diss += side.sum() * vy**2  # the rigid wall's drag N_w eta
+            power += sign * self.vs * (-F[side, 0].sum())  # the puller balances the springs
+        return v, diss, power
+
+    def rk4(self, x, k, h):
+        """One RK4 step of the positions, with W and D integrated by the same stages."""
+        v1, d1, p1 = self.rates(x, k)
+        v2, d2, p2 = self.rates(x + 0.5 * h * v1, k)
+        v3, d3, p3 = self.rates(x + 0.5 * h * v2, k)
+        v4, d4, p4 = self.rates(x + h * v3, k)
+        x1 = x + h / 6 * (v1 + 2 * v2 + 2 * v3 + v4)
+        return x1, h / 6 * (d1 + 2 * d2 + 2 * d3 + d4), h / 6 * (p1 + 2 * p2 + 2 * p3 + p4)
+
+    def connected(self, k):
+        """A path of alive springs from wall to wall (each wall one body)?"""
+        alive = k > 0
+        L, R = self.N, self.N + 1
+        rows = np.concatenate([self.i[alive], np.flatnonzero(self.left), np.flatnonzero(self.right)])
+        cols = np.concatenate([self.j[alive], np.full(self.left.sum(), L), np.full(self.right.sum(), R)])
+        g = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(self.N + 2, self.N + 2))
+        _, label = connected_components(g, directed=False)
+        return label[L] == label[R]
+
+    # -- the run
+    def run(self, dt=1e-2, max_strain=2.0) -> Run:
+        """Integrate to disconnection (or max_strain) with the paper's method."""
+        x, k = np.array(self.lattice.xy, float), self.k.copy()
+        n_full, n_redo, t_part = 0, 0, 0.0
+        mean_old = self.sigma(x, k).mean()
+        sigma_max, eps_max, E_s, E_r, W, D = mean_old, 0.0, 0.0, 0.0, 0.0, 0.0
+        eps_old = 0.0
+        spring, when, tension = [], [], []
+        s0 = self.quantity(x, k)
+        disconnected = False
+        while True:
+            x1, dD, dW = self.rk4(x, k, dt)
+            s1 = self.quantity(x1, k)
+            cross = (k > 0) & (s1 > self.thr)
+            target = -1
+            if cross.any():
+                frac = np.full(len(k), np.inf)
+                frac[cross] = np.clip((self.thr - s0[cross]) / (s1[cross] - s0[cross]), 0.0, 1.0)
+                target = int(np.argmin(frac))  # the first of equal minima: the lowest index
+                h = frac[target] * dt
+                x1, dD, dW = self.rk4(x, k, h)
+                t_part += h
+                n_redo += 1
+            else:
+                n_full += 1
+            t = n_full * dt + t_part
+            eps = 2.0 * self.vs * t / self.W0
+            mean_pre = self.sigma(x1, k).mean()
+            E_s += self.H0 * self.W0 * 0.5 * (mean_old + mean_pre) * (eps - eps_old)
+            W, D = W + dW, D + dD
+            if mean_pre > sigma_max:
+                sigma_max, eps_max = mean_pre, eps
+            if target >= 0:
+                s = self.quantity(x1, k)
+                cut = ((k > 0) & (s > self.thr)) | (np.arange(len(k)) == target)
+                _, length = self._springs(x1)
+                for c in np.flatnonzero(cut):
+                    spring.append(c)
+                    when.append(t)
+                    tension.append(k[c] * (length[c] - 1.0))
+                    E_r += 0.5 * k[c] * (length[c] - 1.0) ** 2
+                k[cut] = 0.0
+                disconnected = not self.connected(k)
+            x, eps_old = x1, eps
+            mean_old = self.sigma(x, k).mean() if target >= 0 else mean_pre
+            s0 = self.quantity(x, k) if target >= 0 else s1
+            if disconnected or eps >= max_strain:
+                break
+        return Run(sigma_max, eps_max, E_s, E_r, W, D, self.energy(x, k), n_full + n_redo,
+                   np.array(spring, int), np.array(when), np.array(tension), disconnected, x)

@@ -1,0 +1,172 @@
+"""The rules of MODEL.md checked run by run, against computations that share no code with the
+engines: an independent NumPy implementation of the model (``reference_model.py``), the energy
+balance, the positions at every cut, and graph connectivity by scipy.sparse.csgraph.
+
+Each test names the defect it is there to catch: springs cut in compression, E_s integrated by
+another rule, E_r not the sum of the released energies, ties not resolved to the lowest index,
+a run that stops one cut late (or early).
+"""
+
+import numpy as np
+import pytest
+
+import jaxfrac as jf
+from jaxfrac import _options, _run, _step
+from jaxfrac._simulate import init_lanes
+
+from conftest import BACKENDS, disorder
+from reference_model import Model
+
+# 11 x 10 at v_s = 2e-2: ~20 cuts in 4e3-9e3 steps, so the NumPy model runs in seconds.
+SCENES = {"force": (1.0, 1), "energy": (0.05, 1)}  # threshold, disorder seed
+VS = 2e-2
+
+
+@pytest.fixture(scope="module")
+def references(small):
+    out = {}
+    for criterion, (thr, seed) in SCENES.items():
+        k = disorder(small, 0.2, seed=seed)
+        out[criterion] = (k, Model(small, k, VS, threshold=thr, criterion=criterion).run())
+    return out
+
+
+def _engine(k, lattice, criterion, backend, **kw):
+    return jf.simulate(k, lattice, vs=VS, criterion=criterion, threshold=SCENES[criterion][0],
+                       backend=backend, **kw)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("criterion", list(SCENES))
+def test_engines_agree_with_an_independent_model(small, references, criterion, backend):
+    """Same cuts in the same order at the same times; observables to rounding; E_r is the sum
+    of the released energies (each the cut spring's k (l - 1)^2 / 2)."""
+    k, ref = references[criterion]
+    res = _engine(k, small, criterion, backend)
+    n = int(res.n_cut)
+    assert n >= 15 and ref.disconnected and res.status_names() == ["disconnected"]
+    assert np.array_equal(np.asarray(res.break_spring)[:n], ref.break_spring)
+    assert int(res.n_steps) == ref.n_steps
+    assert np.allclose(np.asarray(res.break_time)[:n], ref.break_time, rtol=0, atol=1e-8)
+    for name in ("sigma_max", "eps_max", "E_s", "E_r"):
+        assert float(getattr(res, name)) == pytest.approx(getattr(ref, name), rel=1e-10), name
+    energies = np.asarray(res.break_energy)[:n]
+    assert float(res.E_r) == pytest.approx(energies.sum(), rel=1e-13)
+    assert np.isnan(np.asarray(res.break_energy)[n:]).all()
+    spring_energy = 0.5 * k[ref.break_spring] * (ref.break_tension / k[ref.break_spring]) ** 2
+    assert np.allclose(energies, spring_energy, rtol=1e-9)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_E_s_is_the_work_of_the_walls(small, references, backend):
+    """Energy balance: the walls' work goes into elastic energy, into the springs cut and into
+    viscous drag, E_s = U_end + E_r + D. U_end is computed here from the engine's final
+    positions and alive springs, D from the independent model's run (the same trajectory). The
+    balance holds to the time step's error (~1e-5 here); integrating sigma d(eps) by the
+    rectangle rule instead of the trapezoid is off by ~1e-4."""
+    k, ref = references["force"]
+    assert abs(ref.W - (ref.U_end + ref.E_r + ref.D)) < 2e-5 * ref.W  # the model itself balances
+    assert abs(ref.E_s - ref.W) < 3e-6 * ref.W  # and its trapezoid E_s is its RK4 wall work
+    res = _engine(k, small, "force", backend)
+    alive = np.asarray(res.alive)
+    U_end = Model(small, k * alive, VS).energy(np.asarray(res.xy_end), k * alive)
+    balance = U_end + float(res.E_r) + ref.D
+    assert ref.D > 0.5 * balance  # v_s = 2e-2 on 11 x 10: drag is most of the work
+    assert abs(float(res.E_s) - balance) < 2e-5 * balance
+    assert abs(float(res.E_s) - ref.W) < 3e-6 * ref.W
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_E_s_is_the_trapezoid_of_the_curve_recorded_at_every_step(small, backend):
+    """With a curve point at every step (and before and after every cut), H0 W0 times the
+    trapezoid of (eps, sigma) over the recorded curve is E_s to rounding."""
+    k = disorder(small, 0.2, seed=3)
+    d_eps = 2 * VS * 1e-2 / small.W0  # strain per full step
+    res = jf.simulate(k, small, vs=VS, backend=backend, record_every=d_eps / 4, max_strain=0.6)
+    assert res.status_names() == ["disconnected"]
+    eps, sigma = res.curve()
+    assert len(eps) > int(res.n_steps)  # every step, plus the points before the cuts
+    trapezoid = small.H0 * small.W0 * np.sum(0.5 * (sigma[1:] + sigma[:-1]) * np.diff(eps))
+    assert float(res.E_s) == pytest.approx(trapezoid, rel=1e-12)
+
+
+# Scenes where alive springs are compressed past the threshold's magnitude (a rule that cut on
+# |s| would cut them): the C x n = 21 x 20 lattice, v_s = 2e-2, dt = 8e-3.
+COMPRESSION = {"force": dict(r=0.1, k=50.0, threshold=1.0), "energy": dict(r=0.3, k=10.0, threshold=0.05)}
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("criterion", list(COMPRESSION))
+def test_no_spring_is_cut_in_compression(criterion, backend):
+    """The positions at the instant of every cut (a snapshot at each break's strain) give each
+    cut spring's criterion quantity: >= the threshold (tension), never its negative, although
+    other springs are compressed past it."""
+    L = jf.Lattice(21, 20)
+    p = COMPRESSION[criterion]
+    k = disorder(L, p["r"], k=p["k"], seed=0)
+    kw = dict(vs=VS, dt=8e-3, criterion=criterion, threshold=p["threshold"], backend=backend)
+    first = jf.simulate(k, L, **kw)
+    n = int(first.n_cut)
+    at = np.unique(np.asarray(first.break_eps)[:n])
+    res = jf.simulate(k, L, snapshot_strains=tuple(at), **kw)
+    assert np.array_equal(np.asarray(res.break_spring), np.asarray(first.break_spring))
+    assert np.array_equal(np.asarray(res.snap_eps), at)  # each snapshot at the instant of a cut
+    model = Model(L, k, VS, threshold=p["threshold"], criterion=criterion)
+    xy, alive = np.asarray(res.snap_xy), np.asarray(res.snap_alive)
+    s = np.stack([model.quantity(xy[q], model.k) for q in range(len(at))])  # (cuts, springs)
+    which = np.searchsorted(at, np.asarray(first.break_eps)[:n])
+    s_cut = s[which, np.asarray(first.break_spring)[:n]]
+    assert n > 30 and res.status_names() == ["disconnected"]
+    # every cut in tension, at the threshold (the linear crossing time misses by < 1% at k = 50)
+    assert s_cut.min() > 0.98 * p["threshold"]
+    assert (s * alive).min() < -1.05 * p["threshold"]  # while others are compressed past it
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_an_exact_tie_goes_to_the_lowest_index(backend):
+    """A uniform lattice at rest, pulled: in the first step the diagonal springs along a wall
+    that are far from the top and bottom see the same arithmetic, so their criterion values tie
+    exactly. With the energy criterion (s grows as t^2, so the linear crossing time falls a
+    little early) the redone step leaves the tied partners just below threshold: only the
+    target is cut, and it must be the lowest index of the tie (MODEL.md)."""
+    L = jf.Lattice(21, 20)
+    k = np.full(L.n_springs, 10.0)
+    thr = 1e-10  # ~1/4 of the energy a wall spring reaches in the first step
+    kw = dict(criterion="energy", threshold=thr, backend=backend, max_breaks=1)
+    lattice, opts, solver, be, dtype, k_max, spec, rec = _run._prepare(k, L, False, kw)
+    B = _options.lanes_for(1, be)
+    par = _options.lane_params(opts, B, dtype)
+    on = np.ones(B, bool)
+    st = init_lanes(spec, rec, par, _run._grid_lanes(L, k[None], B, dtype), on)  # at rest, crack cut
+    trial = _step.trial_step(spec.step, st.u, st.v, st.k, par.dt, par.vs, par.threshold, on)
+    s1 = L.grid_to_springs(np.asarray(_step.evaluate(spec.step, trial.u, st.k, par.vs, on).s)[..., 0])
+    tied = np.flatnonzero(s1 == s1.max())
+    assert s1.max() > thr and len(tied) >= 2  # an exact tie, by construction
+    res = jf.simulate(k, L, check=False, **kw)
+    assert int(np.asarray(res.break_spring)[0]) == tied[0]
+    assert float(res.break_time[0]) < opts.dt  # cut within the first step
+    # the partners were not cut at the same instant: the order is the rule's, not the bookkeeping's
+    later = jf.simulate(k, L, check=False, **{**kw, "max_breaks": 4})
+    t = np.asarray(later.break_time)
+    assert t[1] > t[0]
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("criterion", list(SCENES))
+def test_the_run_stops_at_the_cut_that_disconnects_the_walls(small, criterion, backend):
+    """Graph connectivity (scipy.sparse.csgraph, not the engines' dual forest) of the alive
+    springs: the walls are connected after every cut instant but the last, and disconnected
+    after it; the final alive mask is the initial one less the recorded cuts."""
+    k = disorder(small, 0.2, seed=SCENES[criterion][1] + 4)
+    res = _engine(k, small, criterion, backend)
+    n = int(res.n_cut)
+    cut, t = np.asarray(res.break_spring)[:n], np.asarray(res.break_time)[:n]
+    model = Model(small, k, VS)
+    alive = small.initial_alive.copy()
+    assert model.connected(alive * k)
+    instants = np.unique(t)
+    for i, when in enumerate(instants):
+        alive[cut[t == when]] = False
+        assert model.connected(alive * k) == (i < len(instants) - 1), (i, len(instants))
+    assert np.array_equal(np.asarray(res.alive), alive)
+    assert res.status_names() == ["disconnected"]
