@@ -118,8 +118,11 @@ class Model:
         return label[L] == label[R]
 
     # -- the run
-    def run(self, dt=1e-2, max_strain=2.0) -> Run:
-        """Integrate to disconnection (or max_strain) with the paper's method."""
+    def run(self, dt=1e-2, max_strain=2.0, cuts_after=0) -> Run:
+        """Integrate to disconnection (or max_strain) with the paper's method; with
+        ``cuts_after`` > 0, go on until that many more cut instants (or max_strain) after the
+        walls disconnect (a test can then show that stopping late would change the result)."""
+        late = 0
         x, k = np.array(self.lattice.xy, float), self.k.copy()
         n_full, n_redo, t_part = 0, 0, 0.0
         mean_old = self.sigma(x, k).mean()
@@ -159,12 +162,13 @@ class Model:
                     when.append(t)
                     tension.append(k[c] * (length[c] - 1.0))
                     E_r += 0.5 * k[c] * (length[c] - 1.0) ** 2
+                late += disconnected
                 k[cut] = 0.0
-                disconnected = not self.connected(k)
+                disconnected = disconnected or not self.connected(k)
             x, eps_old = x1, eps
             mean_old = self.sigma(x, k).mean() if target >= 0 else mean_pre
             s0 = self.quantity(x, k) if target >= 0 else s1
-            if disconnected or eps >= max_strain:
+            if (disconnected and late >= cuts_after) or eps >= max_strain:
                 break
         return Run(sigma_max, eps_max, E_s, E_r, W, D, self.energy(x, k), n_full + n_redo,
                    np.array(spring, int), np.array(when), np.array(tension), disconnected, x)

@@ -152,13 +152,18 @@ def test_an_exact_tie_goes_to_the_lowest_index(backend):
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-@pytest.mark.parametrize("criterion", list(SCENES))
-def test_the_run_stops_at_the_cut_that_disconnects_the_walls(small, criterion, backend):
+@pytest.mark.parametrize("criterion,r,vs,seed,more_cuts", [
+    ("force", 0.2, VS, 5, False), ("energy", 0.2, VS, 5, False),
+    ("force", 0.5, 5e-2, 3, True), ("energy", 0.5, 5e-2, 3, True)])
+def test_the_run_stops_at_the_cut_that_disconnects_the_walls(small, criterion, r, vs, seed, more_cuts, backend):
     """Graph connectivity (scipy.sparse.csgraph, not the engines' dual forest) of the alive
     springs: the walls are connected after every cut instant but the last, and disconnected
-    after it; the final alive mask is the initial one less the recorded cuts."""
-    k = disorder(small, 0.2, seed=SCENES[criterion][1] + 4)
-    res = _engine(k, small, criterion, backend)
+    after it; the final alive mask is the initial one less the recorded cuts. In the faster
+    scenes springs go on breaking after the disconnection (the independent model, run on,
+    shows it), so a run that stopped one cut late would show here, not only in its status."""
+    thr = SCENES[criterion][0]
+    k = disorder(small, r, seed=seed)
+    res = jf.simulate(k, small, vs=vs, criterion=criterion, threshold=thr, backend=backend)
     n = int(res.n_cut)
     cut, t = np.asarray(res.break_spring)[:n], np.asarray(res.break_time)[:n]
     model = Model(small, k, VS)
@@ -170,3 +175,7 @@ def test_the_run_stops_at_the_cut_that_disconnects_the_walls(small, criterion, b
         assert model.connected(alive * k) == (i < len(instants) - 1), (i, len(instants))
     assert np.array_equal(np.asarray(res.alive), alive)
     assert res.status_names() == ["disconnected"]
+    if more_cuts:
+        on = Model(small, k, vs, threshold=thr, criterion=criterion).run(max_strain=1.0, cuts_after=1)
+        assert len(on.break_spring) > int(res.n_cut)
+        assert np.array_equal(on.break_spring[: int(res.n_cut)], np.asarray(res.break_spring)[: int(res.n_cut)])
