@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-CRITERIA = ("force", "energy")
-CRITERION_CODE = {"force": 0, "energy": 1}
+from . import _contract
+
+CRITERIA = _contract.CRITERIA
+CRITERION_CODE = {name: _contract.code(CRITERIA, name) for name in CRITERIA}
 
 
 def check_criterion(kind: str) -> str:

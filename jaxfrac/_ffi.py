@@ -3,7 +3,8 @@
 The kernel is compiled on first use with the machine's C++ compiler (``$CXX``, else ``c++``),
 ``-O3 -march=native`` (``$JAXFRAC_MARCH`` overrides the target), against the FFI headers that ship with jaxlib, and cached in
 ``$JAXFRAC_CACHE`` (default ``~/.cache/jaxfrac``) under a name that hashes the source, the
-jaxlib version, the flags and the CPU's feature flags. Without a compiler, jaxfrac falls back to
+generated ``contract.h`` (:mod:`jaxfrac._contract`: the codes and layouts the kernel shares with
+the JAX loop), the jaxlib version, the flags and the CPU's feature flags. Without a compiler, jaxfrac falls back to
 the pure-JAX backend (``backend="xla"``) with a warning.
 """
 
@@ -22,6 +23,8 @@ from pathlib import Path
 
 import jax
 import jaxlib
+
+from . import _contract
 
 _SOURCE = Path(__file__).with_name("csrc") / "kernel.cc"
 def _flags() -> list[str]:
@@ -56,7 +59,7 @@ def library_path() -> Path:
     """Where the compiled kernel for this machine and jaxlib lives (built or not)."""
     cxx = os.environ.get("CXX", "c++")
     h = hashlib.sha256()
-    for part in (_SOURCE.read_bytes(), jaxlib.__version__.encode(), " ".join(_flags()).encode(),
+    for part in (_SOURCE.read_bytes(), _contract.header().encode(), jaxlib.__version__.encode(), " ".join(_flags()).encode(),
                  cxx.encode(), _cpu_signature().encode()):
         h.update(part)
     return _cache_dir() / f"jaxfrac_kernel_{h.hexdigest()[:16]}.so"
@@ -75,7 +78,9 @@ def build(verbose: bool = False) -> Path:
         # The float64 and float32 halves compile in parallel (about half the time on 2 cores),
         # then link into one library.
         objs = [os.path.join(work, f"part{p}.o") for p in (64, 32)]
-        cmds = [[cxx, *_flags(), f"-DJAXFRAC_PART={p}", "-I", jax.ffi.include_dir(), "-c", str(_SOURCE), "-o", o]
+        _contract.write_header(work)
+        cmds = [[cxx, *_flags(), f"-DJAXFRAC_PART={p}", "-I", jax.ffi.include_dir(), "-I", work, "-c",
+                 str(_SOURCE), "-o", o]
                 for p, o in zip((64, 32), objs)]
         tmp = os.path.join(work, "kernel.so")
         link = [cxx, *_flags(), *objs, "-o", tmp]

@@ -3,7 +3,8 @@
 Each solver's ``step(f, y0, f0, h)`` takes the already-known slope ``f0 = f(y0)`` (the previous
 step's last evaluation, "first same as last") and returns y(t0 + h). ``stability_limit`` is the
 length of the stability interval on the negative real axis, |h lambda| <= limit.
-The C kernel implements the same two solvers with the same arithmetic order (``kernel_code``).
+The C kernel implements the same two solvers with the same arithmetic order (``kernel_code``,
+the solver's index in :data:`jaxfrac._contract.SOLVERS`).
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ from typing import Callable, ClassVar
 
 import equinox as eqx
 import jax
+
+from ._contract import SOLVERS as _CODES
 
 
 class Solver(eqx.Module):
@@ -32,7 +35,7 @@ class Euler(Solver):
     order = 1
     stages = 1
     stability_limit = 2.0
-    kernel_code = 0
+    kernel_code = _CODES.index("euler")
 
     def step(self, f, y0, f0, h):
         return jax.tree.map(lambda y, k: y + h * k, y0, f0)
@@ -45,7 +48,7 @@ class RK4(Solver):
     order = 4
     stages = 4
     stability_limit = 2.785293563405282
-    kernel_code = 1
+    kernel_code = _CODES.index("rk4")
 
     def step(self, f, y0, f0, h):
         # Increment accumulated stage by stage, then added to y0 once (the C kernel's order:

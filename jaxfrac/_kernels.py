@@ -22,11 +22,11 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from . import _criteria
+from . import _contract, _criteria
 from ._lattice import LOWER, UPPER, VERTICAL, Lattice
 
-WALLS = ("free", "clamped", "compressible")
-WALL_CODE = {"free": 0, "clamped": 1, "compressible": 2}
+WALLS = _contract.WALLS
+WALL_CODE = {name: _contract.code(WALLS, name) for name in WALLS}
 
 
 def check_walls(walls: str) -> str:

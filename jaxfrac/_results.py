@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _contract
 from ._lattice import Lattice
 from ._simulate import IDLE, RUNNING, STATUS_NAMES, LaneParams, LaneState, RunSpec, strain
 
@@ -105,8 +106,8 @@ def lanes_to_result(spec: RunSpec, st: LaneState, par: LaneParams, k_grid, lanes
     P = spec.max_curve
     pad = jnp.arange(P)[None, :] < n_curve[:, None]
     curve = take(st.curve)  # (S, 3, P)
-    curve = jnp.where(pad[:, None, :], curve, jnp.nan)
-    breaks = take(st.breaks)  # (S, 4, M)
+    curve = dict(zip(_contract.CURVE_ROWS, jnp.moveaxis(jnp.where(pad[:, None, :], curve, jnp.nan), 1, 0)))
+    breaks = dict(zip(_contract.BREAK_ROWS, jnp.moveaxis(take(st.breaks), 1, 0)))  # each (S, M)
     t_end = take(st.time(par))
     vs = take(par.vs)
     grid_xy = jnp.asarray(lat.grid_xy, st.u.dtype)
@@ -121,9 +122,9 @@ def lanes_to_result(spec: RunSpec, st: LaneState, par: LaneParams, k_grid, lanes
         E_s=take(st.E_s), E_r=take(st.E_r), n_steps=take(st.n_full + st.n_redo),
         n_redo=take(st.n_redo), status=take(st.status), t_end=t_end,
         eps_end=strain(t_end, vs, lat), energy_excess=take(st.energy_excess),
-        curve_eps=curve[:, 0], curve_sigma_left=curve[:, 1], curve_sigma_right=curve[:, 2],
-        n_curve=n_curve, break_time=breaks[:, 0], break_eps=breaks[:, 1],
-        break_sigma=breaks[:, 2], break_energy=breaks[:, 3], break_spring=take(st.break_spring),
+        curve_eps=curve["eps"], curve_sigma_left=curve["sigma_left"], curve_sigma_right=curve["sigma_right"],
+        n_curve=n_curve, break_time=breaks["time"], break_eps=breaks["eps"],
+        break_sigma=breaks["sigma"], break_energy=breaks["energy"], break_spring=take(st.break_spring),
         alive=lat.grid_to_springs(take(st.k) > 0), xy_end=lat.grid_to_particles(grid_xy + take(st.u)),
         k_springs=k_springs,
         snap_eps=take(st.snap_at[0]), snap_sigma=take(st.snap_at[1]), snap_taken=take(st.snap_taken),

@@ -28,22 +28,26 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _connectivity
+from . import _connectivity, _contract
 from ._lattice import Lattice
 from ._step import StepSpec, evaluate, trial_step
 
-# Lane status codes.
-RUNNING, DISCONNECTED, MAX_STRAIN, CURVE_FULL, BREAKS_FULL, UNSTABLE, TOO_MANY_CUTS, IDLE = range(8)
-STATUS_NAMES = {
-    RUNNING: "running",
-    DISCONNECTED: "disconnected",
-    MAX_STRAIN: "max_strain",
-    CURVE_FULL: "curve_buffer_full",
-    BREAKS_FULL: "break_buffer_full",
-    UNSTABLE: "unstable",
-    TOO_MANY_CUTS: "too_many_cuts_at_once",
-    IDLE: "idle",
-}
+# Lane status codes (jaxfrac/_contract.py, shared with the C engine).
+STATUS_NAMES = dict(enumerate(_contract.STATUS))
+(RUNNING, DISCONNECTED, MAX_STRAIN, CURVE_FULL, BREAKS_FULL, UNSTABLE, TOO_MANY_CUTS, IDLE) = (
+    _contract.code(_contract.STATUS, name) for name in (
+        "running", "disconnected", "max_strain", "curve_buffer_full", "break_buffer_full", "unstable",
+        "too_many_cuts_at_once", "idle"))
+
+
+def stop_status(**conditions):
+    """The stop rule: the code of the first condition in ``_contract.STOP_ORDER`` that holds
+    (per lane), else RUNNING. Takes one boolean array per name of STOP_ORDER."""
+    if set(conditions) != set(_contract.STOP_ORDER):
+        raise TypeError(f"stop_status needs exactly {_contract.STOP_ORDER}")
+    order = _contract.STOP_ORDER
+    return jnp.select([conditions[name] for name in order],
+                      [_contract.code(_contract.STATUS, name) for name in order], RUNNING)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -142,6 +146,16 @@ def strain(t, vs, lattice: Lattice):
     return 2.0 * vs * t / lattice.W0
 
 
+def _by_name(table: tuple[str, ...], **rows):
+    """Stack per-lane rows in the order of one of ``_contract``'s row tables."""
+    return jnp.stack([rows[name] for name in table])
+
+
+def _curve_point(eps, sigma):
+    """A (CURVE_ROWS, B) curve point from the strain (B,) and the wall stresses (2, B)."""
+    return _by_name(_contract.CURVE_ROWS, eps=eps, sigma_left=sigma[0], sigma_right=sigma[1])
+
+
 def _select(mask, a, b):
     """Per lane: a where mask else b (mask (B,), leaves with the lane axis last)."""
     return jax.tree.map(lambda x, y: jnp.where(mask, x, y), a, b)
@@ -159,7 +173,7 @@ def init_lanes(spec: RunSpec, rec: Recording, params: LaneParams, k_grid, active
     ev = evaluate(spec.step, u, k, params.vs, active)
     zf = lambda *s: jnp.zeros(s + (B,), dtype)  # noqa: E731
     zi = lambda *s: jnp.zeros(s + (B,), jnp.int32)  # noqa: E731
-    curve = zf(3, spec.max_curve).at[1:, 0].set(ev.sigma)
+    curve = zf(len(_contract.CURVE_ROWS), spec.max_curve).at[:, 0].set(_curve_point(zf(), ev.sigma))
     S = spec.n_snapshots
     return LaneState(
         u=u, v=ev.v, k=k, n_full=zi(), n_redo=zi(), t_part=zf(), sigma=ev.sigma, energy=ev.energy,
@@ -170,7 +184,7 @@ def init_lanes(spec: RunSpec, rec: Recording, params: LaneParams, k_grid, active
         parent=jnp.broadcast_to(jnp.asarray(tab["parent"])[:, None], (len(tab["parent"]), B)),
         rank=jnp.broadcast_to(jnp.asarray(tab["rank"])[:, None], (len(tab["rank"]), B)),
         curve=curve, n_curve=jnp.ones((B,), jnp.int32),
-        breaks=jnp.full((4, spec.max_breaks, B), jnp.nan, dtype),
+        breaks=jnp.full((len(_contract.BREAK_ROWS), spec.max_breaks, B), jnp.nan, dtype),
         break_spring=jnp.full((spec.max_breaks, B), -1, jnp.int32),
         snap_u=zf(S, 2, C, n), snap_alive=jnp.zeros((S, 3, C, n, B), bool),
         snap_at=jnp.full((2, S, B), jnp.nan, dtype), snap_taken=jnp.zeros((S, B), bool),
@@ -208,8 +222,8 @@ def _cut(spec: RunSpec, s, k, parent, rank, target, crossed, thr, n_cut, breaks,
     released = jnp.where(valid, released, 0.0)
     X = spec.max_cuts_at_once
     slot = jnp.where(valid, n_cut + jnp.arange(X)[:, None], spec.max_breaks)
-    ev = jnp.stack([jnp.broadcast_to(t, (X, B)), jnp.broadcast_to(eps, (X, B)),
-                    jnp.broadcast_to(sigma_pre, (X, B)), released])
+    ev = _by_name(_contract.BREAK_ROWS, time=jnp.broadcast_to(t, (X, B)), eps=jnp.broadcast_to(eps, (X, B)),
+                  sigma=jnp.broadcast_to(sigma_pre, (X, B)), energy=released)
     breaks = breaks.at[:, slot, lanes].set(ev, mode="drop")
     break_spring = break_spring.at[slot, lanes].set(jnp.asarray(tab["grid_to_canon"])[cut], mode="drop")
     faces = jnp.asarray(tab["grid_faces"])[cut]  # (X, B, 2)
@@ -291,8 +305,8 @@ def step_lanes(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState) ->
     lanes = jnp.arange(crossed.shape[0])
     i_pre = jnp.where(crossed, st.n_curve, spec.max_curve)
     i_post = jnp.where(crossed | mark, st.n_curve + crossed, spec.max_curve)
-    curve = st.curve.at[:, i_pre, lanes].set(jnp.concatenate([eps_new[None], sig_pre]), mode="drop")
-    curve = curve.at[:, i_post, lanes].set(jnp.concatenate([eps_new[None], sig_post]), mode="drop")
+    curve = st.curve.at[:, i_pre, lanes].set(_curve_point(eps_new, sig_pre), mode="drop")
+    curve = curve.at[:, i_post, lanes].set(_curve_point(eps_new, sig_post), mode="drop")
     n_curve = jnp.minimum(st.n_curve + n_pts, spec.max_curve)
 
     # ---- snapshots
@@ -318,9 +332,8 @@ def step_lanes(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState) ->
 
     # ---- stop rules (first matching wins)
     unstable = (out.nonfinite > 0) | (excess > rec.energy_tol)
-    status = jnp.select(
-        [unstable, too_many, overflow, curve_full, disc, eps_new >= par.max_strain],
-        [UNSTABLE, TOO_MANY_CUTS, BREAKS_FULL, CURVE_FULL, DISCONNECTED, MAX_STRAIN], RUNNING)
+    status = stop_status(unstable=unstable, too_many_cuts_at_once=too_many, break_buffer_full=overflow,
+                         curve_buffer_full=curve_full, disconnected=disc, max_strain=eps_new >= par.max_strain)
     status = jnp.where(running, status, st.status).astype(jnp.int32)
     keep = lambda new, old: jnp.where(running, new, old)  # noqa: E731
     return LaneState(
@@ -391,18 +404,24 @@ def run_lanes_c(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState, m
     n = lat.rows
     dtype = st.u.dtype
     suffix = "f64" if dtype == jnp.float64 else "f32"
-    fs = jnp.stack([st.t_part, st.sigma[0], st.sigma[1], st.energy, st.sigma_max, st.eps_max,
-                    st.E_s, st.E_r, st.energy_excess]).astype(dtype)
-    ints = jnp.stack([st.n_full, st.n_redo, st.n_cut, st.next_mark, st.status, st.n_curve]).astype(jnp.int32)
+    c = _contract
+    # the per-lane scalars and constants, packed in the contract's row order (contract.h)
+    fs = _by_name(c.FLOAT_ROWS, t_part=st.t_part, sigma_left=st.sigma[0], sigma_right=st.sigma[1],
+                  energy=st.energy, sigma_max=st.sigma_max, eps_max=st.eps_max, E_s=st.E_s, E_r=st.E_r,
+                  energy_excess=st.energy_excess).astype(dtype)
+    ints = _by_name(c.INT_ROWS, n_full=st.n_full, n_redo=st.n_redo, n_cut=st.n_cut, next_mark=st.next_mark,
+                    status=st.status, n_curve=st.n_curve).astype(jnp.int32)
     fold = lambda x: fold_rows(x, n)  # noqa: E731
     state = (fold(st.u), fold(st.v), fold(st.k), fs, ints, st.parent, st.rank, st.curve, st.breaks,
              st.break_spring, fold(st.snap_u), fold(st.snap_alive), st.snap_at, st.snap_taken)
     consts = (
-        jnp.stack([par.dt, par.vs, par.threshold, par.max_strain]).astype(dtype),
-        jnp.stack([rec.record_every, rec.energy_tol, jnp.asarray(lat.H0), jnp.asarray(lat.W0)]).astype(dtype),
+        _by_name(c.PARAM_ROWS, **{name: getattr(par, name) for name in c.PARAM_ROWS}).astype(dtype),
+        _by_name(c.RECORD_ROWS, record_every=rec.record_every, energy_tol=rec.energy_tol,
+                 H0=jnp.asarray(lat.H0, dtype), W0=jnp.asarray(lat.W0, dtype)).astype(dtype),
         rec.snap_target.astype(dtype), rec.snap_is_stress,
         jnp.asarray(tab["grid_to_canon"]), jnp.asarray(tab["grid_faces"]),
-        jnp.stack([jnp.asarray(max_steps, jnp.int32), jnp.asarray(stop_on_finish, jnp.int32)]),
+        _by_name(c.CONTROL_ROWS, max_steps=jnp.asarray(max_steps, jnp.int32),
+                 stop_on_finish=jnp.asarray(stop_on_finish, jnp.int32)),
     )
     out_types = [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in state]
     out_types.append(jax.ShapeDtypeStruct((), jnp.int32))
@@ -415,10 +434,12 @@ def run_lanes_c(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState, m
     (u, v, k, fs, ints, parent, rank, curve, breaks, break_spring, snap_u, snap_alive, snap_at,
      snap_taken, iters) = res
     unfold = lambda x: unfold_rows(x, n)  # noqa: E731
+    f, i = dict(zip(c.FLOAT_ROWS, fs)), dict(zip(c.INT_ROWS, ints))
     new = LaneState(
-        u=unfold(u), v=unfold(v), k=unfold(k), n_full=ints[0], n_redo=ints[1], t_part=fs[0],
-        sigma=fs[1:3], energy=fs[3], sigma_max=fs[4], eps_max=fs[5], E_s=fs[6], E_r=fs[7],
-        energy_excess=fs[8], n_cut=ints[2], next_mark=ints[3], status=ints[4], parent=parent,
-        rank=rank, curve=curve, n_curve=ints[5], breaks=breaks, break_spring=break_spring,
-        snap_u=unfold(snap_u), snap_alive=unfold(snap_alive), snap_at=snap_at, snap_taken=snap_taken)
+        u=unfold(u), v=unfold(v), k=unfold(k), n_full=i["n_full"], n_redo=i["n_redo"], t_part=f["t_part"],
+        sigma=jnp.stack([f["sigma_left"], f["sigma_right"]]), energy=f["energy"], sigma_max=f["sigma_max"],
+        eps_max=f["eps_max"], E_s=f["E_s"], E_r=f["E_r"], energy_excess=f["energy_excess"], n_cut=i["n_cut"],
+        next_mark=i["next_mark"], status=i["status"], parent=parent, rank=rank, curve=curve,
+        n_curve=i["n_curve"], breaks=breaks, break_spring=break_spring, snap_u=unfold(snap_u),
+        snap_alive=unfold(snap_alive), snap_at=snap_at, snap_taken=snap_taken)
     return new, iters

@@ -157,3 +157,19 @@ def test_float32_runs_close_to_float64(small):
     assert b.sigma_max.dtype == np.float32 and b.status_names() == ["disconnected"]
     assert abs(float(b.sigma_max) / float(a.sigma_max) - 1) < 1e-3
     assert abs(float(b.eps_max) / float(a.eps_max) - 1) < 1e-2
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_simultaneous_stops_follow_the_contract_order(small, backend):
+    """The cut that disconnects the walls also overfills the break buffer: both engines report
+    break_buffer_full (the stop rule of jaxfrac/_contract.py tries it before disconnected), with
+    the walls disconnected and the cuts before it kept."""
+    k = disorder(small, 0.3, seed=6)
+    full = jf.simulate(k, small, vs=1e-2, backend=backend)
+    n = int(full.n_cut)
+    t = np.asarray(full.break_time)[:n]
+    m = int(np.sum(t == t[-1]))  # springs cut at the disconnecting instant
+    res = jf.simulate(k, small, vs=1e-2, backend=backend, max_breaks=n - m, check=False)
+    assert res.status_names() == ["break_buffer_full"]
+    assert not small.connected(np.asarray(res.alive))
+    assert np.array_equal(np.asarray(res.break_spring), np.asarray(full.break_spring)[: n - m])

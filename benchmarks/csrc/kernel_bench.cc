@@ -1,7 +1,8 @@
 // Stand-alone timing of the jaxfrac kernel's group step (no JAX, one thread), in both layouts:
 // lanes (8 samples per group) and fold (one sample spread over the 8 lanes).
-// Build: c++ -O3 -march=native -ffp-contract=off -std=c++17 -DJAXFRAC_NO_FFI \
-//          benchmarks/csrc/kernel_bench.cc -o kernel_bench
+// Build (the kernel includes contract.h, generated from jaxfrac/_contract.py):
+//   python -c "import jaxfrac._contract as c; c.write_header('build')" && c++ -O3 -march=native -ffp-contract=off -std=c++17 \
+//          -DJAXFRAC_NO_FFI -I build benchmarks/csrc/kernel_bench.cc -o build/kernel_bench
 #include <algorithm>
 #include <chrono>
 #include <cstdio>

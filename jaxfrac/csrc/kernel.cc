@@ -23,6 +23,10 @@
 //     step_lanes for every sample (trial step, refined redo, cuts with the dual forest,
 //     observables, stop rules), in place on the state arrays.
 //
+// Every code and layout shared with the JAX loop (status codes and the stop rule's order, the
+// packed rows of the lane state, wall/criterion/solver codes) comes from contract.h, generated
+// from jaxfrac/_contract.py at build time: none is restated here.
+//
 // Compiled at first use by jaxfrac/_ffi.py with -O3 -march=native -ffp-contract=off (so that
 // the same expression always rounds the same way; fused multiply-adds are written explicitly).
 
@@ -219,9 +223,9 @@ struct Geo {
   int even(int s) const { return (s & 1) ? s + 1 : s; }
 };
 
-enum Walls { FREE = 0, CLAMPED = 1, COMPRESSIBLE = 2 };
-enum Criterion { FORCE = 0, ENERGY = 1 };
-enum Solver { EULER = 0, RK4 = 1 };
+// Every code, packed-row layout and the stop rule that the engine shares with the JAX loop:
+// generated from jaxfrac/_contract.py when the kernel is built (never restated here).
+#include "contract.h"
 
 // Spring vector of grid spring (f, c, j) at displacements u. The main sweep below writes the
 // same expressions inline; both must stay identical so that s0 recomputed here for a crossing
@@ -661,12 +665,8 @@ inline bool group_active(const int32_t* active, int g) {
 // the disconnection test), the observables and the stop rules. It mirrors
 // jaxfrac/_simulate.py::step_lanes operation for operation (tests compare the two).
 
-enum Status { RUNNING = 0, DISCONNECTED, MAX_STRAIN, CURVE_FULL, BREAKS_FULL, UNSTABLE, TOO_MANY_CUTS, IDLE };
-
-// Per-lane scalar state, packed (rows of a (NF, B) float and a (NI, B) int array).
-enum FloatRow { F_T_PART = 0, F_SIG_L, F_SIG_R, F_ENERGY, F_SIGMA_MAX, F_EPS_MAX, F_E_S, F_E_R, F_EXCESS, NF };
-enum IntRow { I_N_FULL = 0, I_N_REDO, I_N_CUT, I_NEXT_MARK, I_STATUS, I_N_CURVE, NI };
-enum ParamRow { P_DT = 0, P_VS, P_THR, P_MAX_STRAIN, NP };
+// Per-lane scalar state, packed (rows of a (NF, B) float and a (NI, B) int array; the row
+// enums FloatRow, IntRow, ParamRow, RecordRow, ControlRow, BreakRow, CurveRow are contract.h's).
 
 template <class T>
 struct Engine {
@@ -798,10 +798,10 @@ int run_group(const Engine<T>& E, int g, int budget) {
           T rel = E.criterion == FORCE ? sp * sp / (T(2) * kp) : std::abs(sp);
           int32_t slot = is(I_N_CUT, s) + nvalid;
           if (slot < E.M) {
-            E.breaks[(0 * int64_t(E.M) + slot) * Bs + slot0] = t_new[s];
-            E.breaks[(1 * int64_t(E.M) + slot) * Bs + slot0] = eps_new[s];
-            E.breaks[(2 * int64_t(E.M) + slot) * Bs + slot0] = mean_pre[s];
-            E.breaks[(3 * int64_t(E.M) + slot) * Bs + slot0] = rel;
+            E.breaks[(B_TIME * int64_t(E.M) + slot) * Bs + slot0] = t_new[s];
+            E.breaks[(B_EPS * int64_t(E.M) + slot) * Bs + slot0] = eps_new[s];
+            E.breaks[(B_SIGMA * int64_t(E.M) + slot) * Bs + slot0] = mean_pre[s];
+            E.breaks[(B_ENERGY * int64_t(E.M) + slot) * Bs + slot0] = rel;
             E.break_spring[slot * Bs + slot0] = E.grid_to_canon[p];
           }
           released[s] += rel;
@@ -849,9 +849,9 @@ int run_group(const Engine<T>& E, int g, int budget) {
       int32_t nc = is(I_N_CURVE, s);
       auto put = [&](int32_t i, T e, T sl, T sr) {
         if (i >= E.P) return;
-        E.curve[(0 * int64_t(E.P) + i) * Bs + slot0] = e;
-        E.curve[(1 * int64_t(E.P) + i) * Bs + slot0] = sl;
-        E.curve[(2 * int64_t(E.P) + i) * Bs + slot0] = sr;
+        E.curve[(C_EPS * int64_t(E.P) + i) * Bs + slot0] = e;
+        E.curve[(C_SIG_L * int64_t(E.P) + i) * Bs + slot0] = sl;
+        E.curve[(C_SIG_R * int64_t(E.P) + i) * Bs + slot0] = sr;
       };
       if (crossed[s]) put(nc, eps_new[s], out.sig_l[s], out.sig_r[s]);
       if (crossed[s] || mark) put(nc + (crossed[s] ? 1 : 0), eps_new[s], sig_post_l[s], sig_post_r[s]);
@@ -880,9 +880,8 @@ int run_group(const Engine<T>& E, int g, int budget) {
       fs(F_SIG_L, s) = sig_post_l[s], fs(F_SIG_R, s) = sig_post_r[s], fs(F_ENERGY, s) = energy_post[s];
       fs(F_E_R, s) += released[s];
       bool unstable = out.nonfinite[s] || excess > E.energy_tol;
-      int32_t st = unstable ? UNSTABLE : too_many[s] ? TOO_MANY_CUTS : overflow[s] ? BREAKS_FULL
-                 : curve_full ? CURVE_FULL : disc[s] ? DISCONNECTED
-                 : eps_new[s] >= par(P_MAX_STRAIN, s) ? MAX_STRAIN : RUNNING;
+      int32_t st = stop_status(unstable, too_many[s], overflow[s], curve_full, disc[s],
+                               eps_new[s] >= par(P_MAX_STRAIN, s));
       is(I_STATUS, s) = st;
       if (st != RUNNING && running_at_entry[s]) E.finished->store(true, std::memory_order_relaxed);
     }
@@ -1090,6 +1089,16 @@ ffi::Error Run(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> vb, ffi
     return ffi::Error::InvalidArgument("jaxfrac_run: u must have shape (samples, 2, C, n/8, 8)");
   if (uo->typed_data() != ub.typed_data())
     return ffi::Error::InvalidArgument("jaxfrac_run: the state must be updated in place (aliased)");
+  // the packed rows must have the contract's layout (jaxfrac/_contract.py)
+  const int64_t samples = dims[0];
+  auto rows_ok = [&](auto dims, int64_t rows, int64_t cols) {
+    return dims.size() == 2 && dims[0] == rows && dims[1] == cols;
+  };
+  if (!rows_ok(fsb.dimensions(), NF, samples) || !rows_ok(isb.dimensions(), NI, samples) ||
+      !rows_ok(parb.dimensions(), NP, samples) || recb.dimensions().size() != 1 ||
+      recb.dimensions()[0] != NR || ctlb.dimensions().size() != 1 || ctlb.dimensions()[0] != NCTL ||
+      breaksb.dimensions()[0] != NB || curveb.dimensions()[0] != NC)
+    return ffi::Error::InvalidArgument("jaxfrac_run: packed rows do not match jaxfrac/_contract.py");
   Engine<T> E;
   E.G = Geo{int(dims[2]), int(dims[3]), int(rows)};
   E.B = dims[0];  // samples = groups; per-sample arrays have this many columns
@@ -1101,7 +1110,7 @@ ffi::Error Run(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> vb, ffi
   E.n_faces = int(parentb.dimensions()[0]) - 2;
   E.solver = int(solver), E.walls = int(walls), E.criterion = int(criterion);
   const T* rec = recb.typed_data();
-  E.record_every = rec[0], E.energy_tol = rec[1], E.H0 = rec[2], E.W0 = rec[3];
+  E.record_every = rec[R_RECORD_EVERY], E.energy_tol = rec[R_ENERGY_TOL], E.H0 = rec[R_H0], E.W0 = rec[R_W0];
   E.u = uo->typed_data(), E.v = vo->typed_data(), E.k = ko->typed_data(), E.fs = fso->typed_data();
   E.is = iso->typed_data(), E.parent = parento->typed_data(), E.rank = ranko->typed_data();
   E.curve = curveo->typed_data(), E.breaks = breakso->typed_data(), E.break_spring = bspringo->typed_data();
@@ -1109,8 +1118,8 @@ ffi::Error Run(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> vb, ffi
   E.snap_taken = snapto->typed_data();
   E.par = parb.typed_data(), E.snap_target = snaptargetb.typed_data(), E.snap_is_stress = snapstressb.typed_data();
   E.grid_to_canon = g2cb.typed_data(), E.grid_faces = facesb.typed_data();
-  E.max_steps = ctlb.typed_data()[0];
-  E.stop_on_finish = ctlb.typed_data()[1] != 0;
+  E.max_steps = ctlb.typed_data()[CTL_MAX_STEPS];
+  E.stop_on_finish = ctlb.typed_data()[CTL_STOP_ON_FINISH] != 0;
   std::atomic<bool> finished{false};
   E.finished = &finished;
   // every output must alias its input (checked for u above; XLA honours input_output_aliases)

@@ -1,0 +1,99 @@
+"""The contract between the two engines, said once: codes, packed-row layouts, the stop rule.
+
+The JAX loop (:mod:`jaxfrac._simulate`) and the C engine (``csrc/kernel.cc``) must agree on
+every status code, on the order of the rows in which the lane state crosses the FFI boundary,
+on the wall, criterion and solver codes, and on the order in which the stop rules are tried.
+Each of these is a tuple here. Python reads the tuples; the C kernel includes
+:func:`header`, generated from them at build time (:mod:`jaxfrac._ffi` writes it beside the
+compiled source and hashes it into the library's cache key), so no code is restated by hand.
+"""
+
+from __future__ import annotations
+
+import os
+
+#: Why a lane stopped (index = code). "running" lanes are stepped; "idle" lanes hold no sample.
+STATUS = ("running", "disconnected", "max_strain", "curve_buffer_full", "break_buffer_full",
+          "unstable", "too_many_cuts_at_once", "idle")
+
+#: The stop rule: after a step, the first of these that holds ends the run.
+STOP_ORDER = ("unstable", "too_many_cuts_at_once", "break_buffer_full", "curve_buffer_full",
+              "disconnected", "max_strain")
+
+#: Per-lane scalars packed into a (len, B) float array and a (len, B) int32 array.
+FLOAT_ROWS = ("t_part", "sigma_left", "sigma_right", "energy", "sigma_max", "eps_max", "E_s", "E_r",
+              "energy_excess")
+INT_ROWS = ("n_full", "n_redo", "n_cut", "next_mark", "status", "n_curve")
+#: Per-lane parameters (LaneParams) and the run's shared recording constants.
+PARAM_ROWS = ("dt", "vs", "threshold", "max_strain")
+RECORD_ROWS = ("record_every", "energy_tol", "H0", "W0")
+#: The engine's control words: iteration budget, and whether to return when a lane finishes.
+CONTROL_ROWS = ("max_steps", "stop_on_finish")
+#: Rows of the recorded break events (time, strain, mean stress before the cut, energy released)
+#: and of the stress-strain curve.
+BREAK_ROWS = ("time", "eps", "sigma", "energy")
+CURVE_ROWS = ("eps", "sigma_left", "sigma_right")
+
+#: Codes of the wall models, breaking criteria and fixed-step solvers.
+WALLS = ("free", "clamped", "compressible")
+CRITERIA = ("force", "energy")
+SOLVERS = ("euler", "rk4")
+
+
+def code(table: tuple[str, ...], name: str) -> int:
+    """The code of ``name`` in one of the tables above."""
+    return table.index(name)
+
+
+_C_NAMES = {  # the C identifiers the kernel uses for some entries (short, as C reads)
+    "curve_buffer_full": "CURVE_FULL", "break_buffer_full": "BREAKS_FULL",
+    "too_many_cuts_at_once": "TOO_MANY_CUTS", "sigma_left": "SIG_L", "sigma_right": "SIG_R",
+    "energy_excess": "EXCESS", "threshold": "THR",
+}
+
+
+def _c(name: str, prefix: str = "") -> str:
+    return prefix + _C_NAMES.get(name, name).upper()
+
+
+def _enum(name: str, table: tuple[str, ...], prefix: str = "", count: str | None = None) -> str:
+    items = [f"{_c(x, prefix)} = {i}" for i, x in enumerate(table)]
+    if count:
+        items.append(f"{count} = {len(table)}")
+    return f"enum {name} {{ {', '.join(items)} }};"
+
+
+def header() -> str:
+    """The C header the kernel includes (``contract.h``): every table above as an enum, and
+    the stop rule as one function with its conditions in :data:`STOP_ORDER`."""
+    args = ", ".join(f"bool {x}" for x in STOP_ORDER)
+    chain = " : ".join(f"{x} ? {_c(x)}" for x in STOP_ORDER) + " : RUNNING"
+    lines = [
+        "// Generated from jaxfrac/_contract.py when the kernel is built: do not edit.",
+        "#pragma once",
+        _enum("Walls", WALLS),
+        _enum("Criterion", CRITERIA),
+        _enum("Solver", SOLVERS),
+        _enum("Status", STATUS),
+        _enum("FloatRow", FLOAT_ROWS, "F_", "NF"),
+        _enum("IntRow", INT_ROWS, "I_", "NI"),
+        _enum("ParamRow", PARAM_ROWS, "P_", "NP"),
+        _enum("RecordRow", RECORD_ROWS, "R_", "NR"),
+        _enum("ControlRow", CONTROL_ROWS, "CTL_", "NCTL"),
+        _enum("BreakRow", BREAK_ROWS, "B_", "NB"),
+        _enum("CurveRow", CURVE_ROWS, "C_", "NC"),
+        "// The stop rule: the first condition that holds, in jaxfrac/_contract.py's STOP_ORDER.",
+        f"inline int stop_status({args}) {{ return {chain}; }}",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def write_header(directory) -> str:
+    """Write :func:`header` to ``directory/contract.h`` (for a build); return the path."""
+    os.makedirs(directory, exist_ok=True)
+    path = os.path.join(directory, "contract.h")
+    with open(path, "w") as f:
+        f.write(header())
+    return path
+
