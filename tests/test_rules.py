@@ -124,15 +124,16 @@ def test_no_spring_is_cut_in_compression(criterion, backend):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_an_exact_tie_goes_to_the_lowest_index(backend):
-    """A uniform lattice at rest, pulled: in the first step the diagonal springs along a wall
-    that are far from the top and bottom see the same arithmetic, so their criterion values tie
-    exactly. With the energy criterion (s grows as t^2, so the linear crossing time falls a
-    little early) the redone step leaves the tied partners just below threshold: only the
-    target is cut, and it must be the lowest index of the tie (MODEL.md)."""
+    """A uniform lattice at rest, pulled: in the first step, springs at the walls in the same
+    local situation (displacements from rest, same neighbourhood) see the same arithmetic, so
+    the most stretched of them tie exactly (checked here on the engine's own trial step). With
+    the energy criterion (s grows as t^2, so the linear crossing time falls a little early) the
+    redone step leaves the tied partners just below threshold: only the target is cut, and it
+    must be the lowest index of the tie (MODEL.md)."""
     L = jf.Lattice(21, 20)
     k = np.full(L.n_springs, 10.0)
     thr = 1e-10  # ~1/4 of the energy a wall spring reaches in the first step
-    kw = dict(criterion="energy", threshold=thr, backend=backend, max_breaks=1)
+    kw = dict(criterion="energy", threshold=thr, backend=backend, max_breaks=4)
     lattice, opts, solver, be, dtype, k_max, spec, rec = _run._prepare(k, L, False, kw)
     B = _options.lanes_for(1, be)
     par = _options.lane_params(opts, B, dtype)
@@ -142,12 +143,11 @@ def test_an_exact_tie_goes_to_the_lowest_index(backend):
     s1 = L.grid_to_springs(np.asarray(_step.evaluate(spec.step, trial.u, st.k, par.vs, on).s)[..., 0])
     tied = np.flatnonzero(s1 == s1.max())
     assert s1.max() > thr and len(tied) >= 2  # an exact tie, by construction
-    res = jf.simulate(k, L, check=False, **kw)
+    res = jf.simulate(k, L, check=False, **kw)  # stops when the break buffer overflows
+    t = np.asarray(res.break_time)
     assert int(np.asarray(res.break_spring)[0]) == tied[0]
-    assert float(res.break_time[0]) < opts.dt  # cut within the first step
+    assert t[0] < opts.dt  # cut within the first step
     # the partners were not cut at the same instant: the order is the rule's, not the bookkeeping's
-    later = jf.simulate(k, L, check=False, **{**kw, "max_breaks": 4})
-    t = np.asarray(later.break_time)
     assert t[1] > t[0]
 
 
