@@ -34,10 +34,12 @@ CONTROL_ROWS = ("max_steps", "stop_on_finish")
 BREAK_ROWS = ("time", "eps", "sigma", "energy")
 CURVE_ROWS = ("eps", "sigma_left", "sigma_right")
 
-#: Codes of the wall models, breaking criteria and fixed-step solvers.
+#: Codes of the wall models, breaking criteria and fixed-step solvers (each solver's table of
+#: coefficients is in :mod:`jaxfrac._integrators`; the header carries it to the C kernel).
 WALLS = ("free", "clamped", "compressible")
 CRITERIA = ("force", "energy")
-SOLVERS = ("euler", "rk4")
+SOLVERS = ("euler", "heun", "rk4")
+MAX_STAGES = 4  # the C kernel's wavefront has room for this many stages
 
 
 def code(table: tuple[str, ...], name: str) -> int:
@@ -63,9 +65,31 @@ def _enum(name: str, table: tuple[str, ...], prefix: str = "", count: str | None
     return f"enum {name} {{ {', '.join(items)} }};"
 
 
+def _solver_tables() -> list[str]:
+    """Each fixed-step method's stage table as C arrays of {numerator, denominator}."""
+    from ._integrators import SOLVERS as METHODS  # the tables live with the Python step
+
+    def rows(qs, width):
+        qs = list(qs) + [0] * (width - len(qs))
+        return "{" + ", ".join(f"{{{q.numerator if q else 0}, {q.denominator if q else 1}}}" for q in qs) + "}"
+
+    methods = [METHODS[name] for name in SOLVERS]
+    assert all(m.stages <= MAX_STAGES for m in methods)
+    return [
+        f"constexpr int MAX_STAGES = {MAX_STAGES};",
+        "// Fixed-step methods (jaxfrac/_integrators.py): Y_{j+1} = y0 + h a_j k_j, y1 = y0 + sum h b_j k_j,",
+        "// each coefficient {numerator, denominator}, one row per Solver code.",
+        f"constexpr int SOLVER_STAGES[] = {{{', '.join(str(m.stages) for m in methods)}}};",
+        "constexpr int SOLVER_A[][MAX_STAGES - 1][2] = {"
+        + ", ".join(rows(m.a, MAX_STAGES - 1) for m in methods) + "};",
+        "constexpr int SOLVER_B[][MAX_STAGES][2] = {" + ", ".join(rows(m.b, MAX_STAGES) for m in methods) + "};",
+    ]
+
+
 def header() -> str:
-    """The C header the kernel includes (``contract.h``): every table above as an enum, and
-    the stop rule as one function with its conditions in :data:`STOP_ORDER`."""
+    """The C header the kernel includes (``contract.h``): every table above as an enum, each
+    fixed-step method's coefficients, and the stop rule as one function with its conditions in
+    :data:`STOP_ORDER`."""
     args = ", ".join(f"bool {x}" for x in STOP_ORDER)
     chain = " : ".join(f"{x} ? {_c(x)}" for x in STOP_ORDER) + " : RUNNING"
     lines = [
@@ -74,6 +98,7 @@ def header() -> str:
         _enum("Walls", WALLS),
         _enum("Criterion", CRITERIA),
         _enum("Solver", SOLVERS),
+        *_solver_tables(),
         _enum("Status", STATUS),
         _enum("FloatRow", FLOAT_ROWS, "F_", "NF"),
         _enum("IntRow", INT_ROWS, "I_", "NI"),

@@ -28,7 +28,7 @@ class Options:
     vs: wall speed (each wall, l0 k2 / eta). dt: time step (eta / k2).
     threshold: sigma* (force criterion) or e* (energy criterion); default 1 and 5.
     criterion: "force" | "energy". walls: "free" | "clamped" | "compressible".
-    solver: "rk4" | "euler" (or a Solver). max_strain: stop there if still connected.
+    solver: "rk4" | "heun" | "euler" (or a Solver). max_strain: stop there if still connected.
     record_every: strain interval of the stress-strain curve.
     snapshot_strains / snapshot_stresses: save positions and alive springs at the first step
     whose strain (mean stress) reaches each value.

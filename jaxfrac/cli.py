@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ._contract import SOLVERS
+
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, no usage dump
@@ -46,7 +48,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--threshold", type=_positive("threshold"), default=None,
                    help="breaking threshold (default 1 for force, 5 for energy)")
     r.add_argument("--walls", choices=["free", "clamped", "compressible"], default="free")
-    r.add_argument("--solver", choices=["rk4", "euler"], default="rk4")
+    r.add_argument("--solver", choices=sorted(SOLVERS), default="rk4")
     r.add_argument("--no-crack", action="store_true", help="start without the initial crack")
     r.add_argument("--max-strain", type=_positive("max-strain"), default=2.0)
     r.add_argument("--record-every", type=_positive("record-every"), default=1e-4,

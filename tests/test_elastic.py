@@ -52,7 +52,8 @@ def _final_positions(k, L, dt, solver, T=6.4):
     return np.asarray(res.xy_end)
 
 
-@pytest.mark.parametrize("solver,dts,order", [("rk4", [0.2, 0.1, 0.05], 4), ("euler", [0.02, 0.01, 0.005], 1)])
+@pytest.mark.parametrize("solver,dts,order", [("rk4", [0.2, 0.1, 0.05], 4), ("heun", [0.08, 0.04, 0.02], 2),
+                                              ("euler", [0.02, 0.01, 0.005], 1)])
 def test_convergence_order(solver, dts, order):
     """Error at a fixed time, against a run with dt/8 of the finest: observed order of the
     solver on a short run without breaks (disordered soft lattice, walls moving)."""

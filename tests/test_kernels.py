@@ -69,7 +69,7 @@ def test_energy_criterion_quantity():
 @pytest.mark.skipif("ffi" not in BACKENDS, reason="C kernel unavailable")
 @pytest.mark.parametrize("walls", ["free", "clamped", "compressible"])
 @pytest.mark.parametrize("criterion", ["force", "energy"])
-@pytest.mark.parametrize("solver", [jf.RK4(), jf.Euler()])
+@pytest.mark.parametrize("solver", [jf.RK4(), jf.Heun(), jf.Euler()])
 def test_c_kernel_matches_reference(walls, criterion, solver):
     L = jf.Lattice(11, 10)
     rng = np.random.default_rng(2)

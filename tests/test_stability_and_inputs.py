@@ -20,22 +20,39 @@ def test_dt_past_the_stability_bound_is_refused(small):
     assert np.isclose(jf.stability_bound(10.0, jf.Euler()), 2 / 60)
 
 
-@pytest.mark.parametrize("factor", [1.05, 1.5, 3.0])
-def test_an_unstable_run_stops_with_an_error_not_garbage(small, factor):
+def test_stability_limits_come_from_the_method_tables():
+    """Each method's stability interval is computed from its table's stability polynomial:
+    R(z) = 1 + z (Euler), 1 + z + z^2/2 (Heun), the degree-4 Taylor polynomial (RK4), whose
+    real-axis limit is the known 2.785293563405282."""
+    from fractions import Fraction as F
+
+    from jaxfrac._integrators import stability_polynomial
+
+    assert stability_polynomial(jf.Heun.a, jf.Heun.b) == [1, 1, F(1, 2)]
+    assert stability_polynomial(jf.RK4.a, jf.RK4.b) == [1, 1, F(1, 2), F(1, 6), F(1, 24)]
+    assert jf.Euler.stability_limit == pytest.approx(2.0, abs=1e-12)
+    assert jf.Heun.stability_limit == pytest.approx(2.0, abs=1e-12)
+    assert jf.RK4.stability_limit == pytest.approx(2.785293563405282, abs=1e-12)
+
+
+@pytest.mark.parametrize("solver,factor", [("rk4", 1.05), ("rk4", 1.5), ("rk4", 3.0), ("heun", 1.05), ("euler", 1.05)])
+def test_an_unstable_run_stops_with_an_error_not_garbage(small, solver, factor):
     """Past the bound the run goes unstable; without the a-priori check the energy guard stops
     it (an unstable run breaks springs long before anything turns NaN)."""
     k = np.full(small.n_springs, 10.0)
-    dt = factor * jf.stability_bound(10.0, jf.RK4())
+    dt = factor * jf.stability_bound(10.0, jf._integrators.get_solver(solver))
     with pytest.raises(jf.StabilityError) as e:
-        jf.simulate(k, small, vs=1e-2, dt=dt, check_stability=False)
+        jf.simulate(k, small, vs=1e-2, dt=dt, solver=solver, check_stability=False)
     assert "unstable" in str(e.value) and f"{dt:g}" in str(e.value)
-    res = jf.simulate(k, small, vs=1e-2, dt=dt, check_stability=False, check=False)
+    res = jf.simulate(k, small, vs=1e-2, dt=dt, solver=solver, check_stability=False, check=False)
     assert res.status_names() == ["unstable"] and int(res.n_cut) == 0  # stopped before breaking
 
 
-def test_just_inside_the_bound_runs_cleanly(small):
+@pytest.mark.parametrize("solver", ["rk4", "heun"])
+def test_just_inside_the_bound_runs_cleanly(small, solver):
     k = np.full(small.n_springs, 10.0)
-    res = jf.simulate(k, small, vs=1e-2, dt=0.9 * jf.stability_bound(10.0, jf.RK4()))
+    dt = 0.9 * jf.stability_bound(10.0, jf._integrators.get_solver(solver))
+    res = jf.simulate(k, small, vs=1e-2, dt=dt, solver=solver)
     assert res.status_names() == ["disconnected"] and float(res.energy_excess) < 1e-3
 
 

@@ -54,10 +54,12 @@ double time_steps(int C, int n, int steps, int solver) {
 int main(int argc, char** argv) {
   int C = argc > 1 ? atoi(argv[1]) : 51, n = argc > 2 ? atoi(argv[2]) : 50;
   int steps = argc > 3 ? atoi(argv[3]) : 200;
-  for (int solver : {1, 0}) {
+  // the Solver codes of contract.h (generated from jaxfrac/_contract.py), never literals
+  const std::pair<int, const char*> solvers[] = {{RK4, "rk4"}, {HEUN, "heun"}, {EULER, "euler"}};
+  for (auto [solver, name] : solvers) {
     double lanes = time_steps<false>(C, n, steps, solver), fold = time_steps<true>(C, n, steps, solver);
     printf("%s, %d x %d: lanes %.1f us per group step = %.2f us per sample-step; fold %.1f us per sample-step "
            "(fold / lanes per sample: %.2f)\n",
-           solver ? "rk4" : "euler", C, n, lanes * 1e6, lanes / L * 1e6, fold * 1e6, fold / (lanes / L));
+           name, C, n, lanes * 1e6, lanes / L * 1e6, fold * 1e6, fold / (lanes / L));
   }
 }

@@ -518,19 +518,25 @@ struct GroupOut {  // per-lane results of one group
   bool nonfinite[L] = {};
 };
 
-// One trial step of one group: (u0, v0) -> (u1, v1) and everything measured at u1.
-//   RK4: ys2 = u0 + h/2 k1, ys3 = u0 + h/2 k2, ys4 = u0 + h k3,
-//        inc = h/6 k1 + h/3 k2 + h/3 k3 + h/6 k4 (accumulated in that order), u1 = u0 + inc.
-//   Euler: u1 = u0 + h k1.
-// The stages run as a wavefront: at time tau, stage 2 advances column tau, stage 3 column
-// tau-1, stage 4 tau-2 and the final evaluation at u1 tau-3 (each needs its input one column
-// ahead of what it finalizes), so only a handful of columns are in cache at any time.
+// One trial step of one group: (u0, v0) -> (u1, v1) and everything measured at u1, by the
+// fixed-step method `solver`: the table of jaxfrac/_integrators.py (SOLVER_STAGES, SOLVER_A,
+// SOLVER_B in contract.h), executed as the JAX step executes it:
+//   ys2 = u0 + h a1 k1, ys3 = u0 + h a2 k2, ..., inc = h b1 k1 + h b2 k2 + ... (accumulated in
+//   that order), u1 = u0 + inc; one stage (Euler): u1 = u0 + h b1 k1.
+// Each h q is rounded as (h * numerator) / denominator, as in Python. RK4: a = 1/2, 1/2, 1 and
+// b = 1/6, 1/3, 1/3, 1/6. The stages run as a wavefront: at time tau, stage 2 advances column
+// tau, stage 3 column tau-1, ..., and the final evaluation at u1 column tau-(S-1) (each needs
+// its input one column ahead of what it finalizes), so only a handful of columns are in cache.
 template <class T, bool FOLD = false>
 void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0,
                 const Field<const T>& k, const Field<T>& u1, const Field<T>& v1, V<T> h, V<T> vs,
                 V<T> thr, int solver, int walls, int criterion, GroupOut<T>& out) {
   const int C = G.C, n = G.n;
-  const V<T> half = h * T(0.5), third = h / T(3), sixth = h / T(6);
+  const int S = SOLVER_STAGES[solver];
+  auto scaled = [&](const int* q) { return q[0] == 1 ? h / T(q[1]) : (h * T(q[0])) / T(q[1]); };
+  V<T> a[MAX_STAGES - 1] = {}, b[MAX_STAGES] = {};
+  for (int j = 0; j < S - 1; j++) a[j] = scaled(SOLVER_A[solver][j]);
+  for (int j = 0; j < S; j++) b[j] = scaled(SOLVER_B[solver][j]);
   // Stage positions and the increment live for at most four consecutive columns of the
   // wavefront: ring buffers of four columns (Ring::col wraps c mod 4) keep them in L1/L2.
   const int64_t rplane = int64_t(RING) * n * L;
@@ -542,14 +548,14 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
   const int64_t s0 = u0.stride;
 
   auto none = [](int) {};
-  auto prep2 = [&](int c) {  // ys2 = u0 + h/2 k1, inc = h/6 k1
+  auto prep2 = [&](int c) {  // ys2 = u0 + h a1 k1, inc = h b1 k1
     for (int p = 0; p < 2; p++) {
-      const T *a = u0.col(p, c), *b = v0.col(p, c);
+      const T *y0 = u0.col(p, c), *k1 = v0.col(p, c);
       T *y = ys2.col(p, c), *w = inc.col(p, c);
       for (int j = 0; j < n; j++) {
-        V<T> kk = load(b + j * v0.stride);
-        store(y + j * L, load(a + j * s0) + half * kk);
-        store(w + j * L, sixth * kk);
+        V<T> kk = load(k1 + j * v0.stride);
+        store(y + j * L, load(y0 + j * s0) + a[0] * kk);
+        store(w + j * L, b[0] * kk);
       }
     }
   };
@@ -557,29 +563,30 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
     return [&, next, step, weight](int c, V<T>* Fx, V<T>* Fy) {
       V<T>* Fp[2] = {Fx, Fy};
       for (int p = 0; p < 2; p++) {
-        const T* a = u0.col(p, c);
+        const T* y0 = u0.col(p, c);
         T* w = inc.col(p, c);
         T* y = next ? next->col(p, c) : nullptr;
         for (int j = 0; j < n; j++) {
           V<T> kk = Fp[p][j];
           store(w + j * L, load(w + j * L) + weight * kk);
-          if (next) store(y + j * L, load(a + j * s0) + step * kk);
+          if (next) store(y + j * L, load(y0 + j * s0) + step * kk);
         }
       }
     };
   };
-  auto fin2 = stage_fin(&ys3, half, third);
-  auto fin3 = stage_fin(&ys4, h, third);
-  auto fin4 = stage_fin(nullptr, h, sixth);
-  auto prep5 = [&](int c) {  // u1 = u0 + inc (RK4) or u0 + h v0 (Euler)
+  // stage j (2..S) finalizes k_j: inc += h b_j k_j, and the next stage's input u0 + h a_j k_j
+  auto fin2 = stage_fin(S > 2 ? &ys3 : nullptr, a[1], b[1]);
+  auto fin3 = stage_fin(S > 3 ? &ys4 : nullptr, a[2], b[2]);
+  auto fin4 = stage_fin(nullptr, V<T>{}, b[3]);
+  auto prep5 = [&](int c) {  // u1 = u0 + inc, or u0 + h b1 v0 for a one-stage method
     for (int p = 0; p < 2; p++) {
-      const T* a = u0.col(p, c);
-      const T* w = solver == RK4 ? inc.col(p, c) : v0.col(p, c);
-      const int64_t ws = solver == RK4 ? L : v0.stride;
+      const T* y0 = u0.col(p, c);
+      const T* w = S > 1 ? inc.col(p, c) : v0.col(p, c);
+      const int64_t ws = S > 1 ? L : v0.stride;
       T* y = u1.col(p, c);
       for (int j = 0; j < n; j++) {
         V<T> d = load(w + j * ws);
-        store(y + j * u1.stride, load(a + j * s0) + (solver == RK4 ? d : h * d));
+        store(y + j * u1.stride, load(y0 + j * s0) + (S > 1 ? d : b[0] * d));
       }
     }
   };
@@ -597,18 +604,15 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
   Field<const T> u1c{u1.base, u1.stride, u1.pstride, n};
   auto s5 = make_sweep<T, true, FOLD>(G, u1c, k, vs, walls, &full, F + 12 * n, prep5, fin5);
   s5.direct = direct;
-  if (solver == RK4) {
-    auto s2 = make_sweep<T, false, FOLD>(G, c2, k, vs, walls, nullptr, F, prep2, fin2);
-    auto s3 = make_sweep<T, false, FOLD>(G, c3, k, vs, walls, nullptr, F + 4 * n, none, fin3);
-    auto s4 = make_sweep<T, false, FOLD>(G, c4, k, vs, walls, nullptr, F + 8 * n, none, fin4);
-    for (int tau = 0; tau <= C + 3; tau++) {
-      if (tau <= C) s2.advance(tau);
-      if (tau >= 1 && tau - 1 <= C) s3.advance(tau - 1);
-      if (tau >= 2 && tau - 2 <= C) s4.advance(tau - 2);
-      if (tau >= 3) s5.advance(tau - 3);
-    }
-  } else {
-    for (int c = 0; c <= C; c++) s5.advance(c);
+  auto s2 = make_sweep<T, false, FOLD>(G, c2, k, vs, walls, nullptr, F, prep2, fin2);
+  auto s3 = make_sweep<T, false, FOLD>(G, c3, k, vs, walls, nullptr, F + 4 * n, none, fin3);
+  auto s4 = make_sweep<T, false, FOLD>(G, c4, k, vs, walls, nullptr, F + 8 * n, none, fin4);
+  const int lag = S - 1;  // the final evaluation trails the first stage sweep by S - 1 columns
+  for (int tau = 0; tau <= C + lag; tau++) {
+    if (S > 1 && tau <= C) s2.advance(tau);
+    if (S > 2 && tau >= 1 && tau - 1 <= C) s3.advance(tau - 1);
+    if (S > 3 && tau >= 2 && tau - 2 <= C) s4.advance(tau - 2);
+    if (tau >= lag) s5.advance(tau - lag);
   }
   out.sig_l = full.sig_l, out.sig_r = full.sig_r, out.energy = full.energy;
   // A non-finite position anywhere makes its springs', hence the whole energy, non-finite.
