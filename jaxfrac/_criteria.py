@@ -1,11 +1,21 @@
 """Breaking rules: the quantity s compared with the threshold, and the energy a cut releases.
 
 * ``"force"`` (default): s = k (l - l0), the tension; compression (s < 0) never breaks a spring.
-* ``"energy"``: s = sign(l - l0) k (l - l0)^2 / 2, the elastic energy signed by tension, so that
+* ``"energy"``: s = sign(l - l0) c k (l - l0)^2, the elastic energy signed by tension, so that
   the crossing-time interpolation is linear through zero and compressed springs never break.
+  The coefficient c is the *reading* of the paper's energy threshold (``energy_reading``):
+
+  - ``"half"`` (default, MODEL.md): c = 1/2, s is the spring's elastic energy
+    k (l - l0)^2 / 2;
+  - ``"full"``: c = 1, s = k (l - l0)^2 (the paper's "e* = 5" read without the 1/2).
 
 A spring breaks when s exceeds the threshold (sigma* = 1 for the force rule in MODEL.md's units,
-e* for the energy rule; the paper uses e* = 5). Lengths in units of l0 = 1.
+e* for the energy rule; the paper uses e* = 5). The energy a cut releases is counted in the
+criterion's own units: |s| at the cut under the energy rule (so E_r = sum of c k (l - l0)^2), and
+the elastic energy k (l - l0)^2 / 2 = s^2 / 2k under the force rule. Lengths in units of l0 = 1.
+
+This module is the one statement of the rule: the C kernel receives the criterion's code and the
+coefficient c from here and computes s = (k (l - 1) c) |l - 1| with the same operations.
 """
 
 from __future__ import annotations
@@ -14,6 +24,10 @@ import jax.numpy as jnp
 
 CRITERIA = ("force", "energy")
 CRITERION_CODE = {"force": 0, "energy": 1}
+ENERGY_READINGS = ("half", "full")
+#: c in s = c k (l - 1) |l - 1| for each reading (exact powers of two: the two readings' s differ
+#: by exactly a factor of two in floating point).
+ENERGY_COEFFICIENT = {"half": 0.5, "full": 1.0}
 
 
 def check_criterion(kind: str) -> str:
@@ -22,15 +36,30 @@ def check_criterion(kind: str) -> str:
     return kind
 
 
-def quantity(kind: str, k, length):
+def energy_coefficient(reading: str) -> float:
+    if reading not in ENERGY_READINGS:
+        raise ValueError(f"unknown energy reading {reading!r}; choose one of {', '.join(ENERGY_READINGS)}")
+    return ENERGY_COEFFICIENT[reading]
+
+
+def quantity(kind: str, k, length, reading: str = "half"):
     """The criterion's quantity s for springs of constant ``k`` and current ``length``."""
     stretch = length - 1.0
     tension = k * stretch
     if kind == "force":
         return tension
-    return 0.5 * tension * jnp.abs(stretch)
+    return energy_coefficient(reading) * tension * jnp.abs(stretch)
+
+
+def released(kind: str, s, k):
+    """Energy released by cutting a spring whose criterion quantity is ``s``, in the criterion's
+    units: s^2 / 2k (the elastic energy) for the force rule, |s| for the energy rule."""
+    if kind == "force":
+        return s**2 / (2 * k)
+    return jnp.abs(s)
 
 
 def released_energy(k, length):
-    """Elastic energy k (l - 1)^2 / 2 of a spring, released when it is cut."""
+    """Elastic energy k (l - 1)^2 / 2 of a spring (the lattice's energy; what a cut releases
+    under the force rule and the energy rule's "half" reading)."""
     return 0.5 * k * (length - 1.0) ** 2

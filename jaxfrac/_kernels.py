@@ -107,6 +107,7 @@ def grid_eval(
     lattice: Lattice,
     walls: str = "free",
     criterion: str = "force",
+    energy_reading: str = "half",
 ) -> Eval:
     """Evaluate forces, velocities, criterion quantities, wall stress and energy at u."""
     d = spring_vectors(u, lattice)
@@ -116,7 +117,7 @@ def grid_eval(
     C = lattice.cols
     wall_x = jnp.abs(d[0, LOWER:]) * g[LOWER:]  # diagonals only: wall verticals have dx = 0
     sigma = jnp.stack([wall_x[:, 0].sum(), wall_x[:, C - 2].sum()]) / lattice.H0
-    s = _criteria.quantity(criterion, k, length)
+    s = _criteria.quantity(criterion, k, length, energy_reading)
     energy = jnp.sum(_criteria.released_energy(k, length))
     return Eval(wall_velocity(F, vs, walls, lattice), s, sigma, energy)
 

@@ -27,7 +27,11 @@ class Options:
 
     vs: wall speed (each wall, l0 k2 / eta). dt: time step (eta / k2).
     threshold: sigma* (force criterion) or e* (energy criterion); default 1 and 5.
-    criterion: "force" | "energy". walls: "free" | "clamped" | "compressible".
+    criterion: "force" | "energy".
+    energy_reading: the energy criterion's quantity: "half" (default, MODEL.md): a spring breaks
+    when k (l - l0)^2 / 2 > e*; "full": when k (l - l0)^2 > e* (the paper's e* read without the
+    1/2). E_r and break_energy are in the criterion's units (sums of k (l - l0)^2 under "full").
+    walls: "free" | "clamped" | "compressible".
     solver: "rk4" | "euler" (or a Solver). max_strain: stop there if still connected.
     record_every: strain interval of the stress-strain curve.
     snapshot_strains / snapshot_stresses: save positions and alive springs at the first step
@@ -44,6 +48,7 @@ class Options:
     dt: float = 1e-2
     threshold: float | None = None
     criterion: str = "force"
+    energy_reading: str = "half"
     walls: str = "free"
     solver: str | Solver = "rk4"
     max_strain: float = 2.0
@@ -109,6 +114,12 @@ def validate(opts: Options) -> tuple[Solver, str]:
     """Check every option that does not depend on the spring constants; resolve solver/backend."""
     if opts.criterion not in _criteria.CRITERIA:
         raise InputError(f"unknown criterion {opts.criterion!r}; choose force or energy")
+    if opts.energy_reading not in _criteria.ENERGY_READINGS:
+        raise InputError(f"unknown energy_reading {opts.energy_reading!r}; choose one of "
+                         f"{', '.join(_criteria.ENERGY_READINGS)}")
+    if opts.energy_reading != "half" and opts.criterion != "energy":
+        raise InputError(f"energy_reading={opts.energy_reading!r} applies to the energy criterion only "
+                         f"(criterion is {opts.criterion!r})")
     if opts.walls not in _kernels.WALLS:
         raise InputError(f"unknown wall model {opts.walls!r}; choose one of {', '.join(_kernels.WALLS)}")
     try:
@@ -183,7 +194,7 @@ def build(opts: Options, lattice: Lattice, solver: Solver, backend: str,
           traced: bool = False) -> tuple[RunSpec, Recording]:
     """The static spec and the recording settings. The C engine runs the loop for concrete
     (not traced) runs on the C backend; traced runs (jvp, grad, jit) use the JAX loop."""
-    step = StepSpec(lattice, solver, opts.walls, opts.criterion, backend)
+    step = StepSpec(lattice, solver, opts.walls, opts.criterion, backend, opts.energy_reading)
     snaps = [(t, kind == "stress") for t, kind in snapshot_order(opts)]
     engine = "c" if backend == "ffi" and not traced else "jax"
     spec = RunSpec(step, opts.curve_points, int(opts.max_breaks), len(snaps), int(opts.max_cuts_at_once), engine)

@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _connectivity
+from . import _connectivity, _criteria
 from ._lattice import Lattice
 from ._step import StepSpec, evaluate, trial_step
 
@@ -201,11 +201,7 @@ def _cut(spec: RunSpec, s, k, parent, rank, target, crossed, thr, n_cut, breaks,
         valids.append(ok)
     cut, valid = jnp.stack(cuts), jnp.stack(valids)  # (X, B)
     kc, sc = k2[cut, lanes], s2[cut, lanes]
-    if spec.step.criterion == "force":
-        released = sc**2 / (2 * jnp.where(valid, kc, 1.0))
-    else:
-        released = jnp.abs(sc)
-    released = jnp.where(valid, released, 0.0)
+    released = jnp.where(valid, _criteria.released(spec.step.criterion, sc, jnp.where(valid, kc, 1.0)), 0.0)
     X = spec.max_cuts_at_once
     slot = jnp.where(valid, n_cut + jnp.arange(X)[:, None], spec.max_breaks)
     ev = jnp.stack([jnp.broadcast_to(t, (X, B)), jnp.broadcast_to(eps, (X, B)),
@@ -383,7 +379,7 @@ def run_lanes_c(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState, m
     lanes cost nothing, and the 2 threads share out the samples. Forward mode only.
     """
     from . import _ffi
-    from ._criteria import CRITERION_CODE
+    from ._step import _criterion_attrs
     from ._kernels import WALL_CODE
 
     _ffi.load()
@@ -410,7 +406,7 @@ def run_lanes_c(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState, m
                             input_output_aliases={i: i for i in range(len(state))})
     res = call(*state, *consts, solver=np.int64(spec.step.solver.kernel_code),
                walls=np.int64(WALL_CODE[spec.step.walls]),
-               criterion=np.int64(CRITERION_CODE[spec.step.criterion]),
+               **_criterion_attrs(spec.step),
                max_cuts=np.int64(spec.max_cuts_at_once), rows=np.int64(n))
     (u, v, k, fs, ints, parent, rank, curve, breaks, break_spring, snap_u, snap_alive, snap_at,
      snap_taken, iters) = res

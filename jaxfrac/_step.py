@@ -39,6 +39,7 @@ class StepSpec:
     walls: str = "free"
     criterion: str = "force"
     backend: str = "xla"
+    energy_reading: str = "half"  # the energy criterion's reading (jaxfrac._criteria)
 
 
 class StepOut(NamedTuple):
@@ -61,7 +62,8 @@ class EvalOut(NamedTuple):
 
 # ------------------------------------------------------------------ reference
 def _eval_one(spec: StepSpec, u, k, vs):
-    return _kernels.grid_eval(u, k, vs, lattice=spec.lattice, walls=spec.walls, criterion=spec.criterion)
+    return _kernels.grid_eval(u, k, vs, lattice=spec.lattice, walls=spec.walls, criterion=spec.criterion,
+                              energy_reading=spec.energy_reading)
 
 
 def _crossing(spec: StepSpec, s0, s1, thr):
@@ -109,6 +111,12 @@ def _suffix(dtype) -> str:
     raise TypeError(f"the ffi kernel supports float32 and float64, not {dtype}")
 
 
+def _criterion_attrs(spec: StepSpec) -> dict:
+    """The criterion as the kernel receives it: its code and the energy rule's coefficient."""
+    return dict(criterion=np.int64(_criteria.CRITERION_CODE[spec.criterion]),
+                energy_coef=np.float64(_criteria.energy_coefficient(spec.energy_reading)))
+
+
 def _ffi_step_primal(spec: StepSpec, u0, v0, k, h, vs, thr, active):
     _ffi.load()
     B = u0.shape[-1]
@@ -119,7 +127,7 @@ def _ffi_step_primal(spec: StepSpec, u0, v0, k, h, vs, thr, active):
     call = jax.ffi.ffi_call("jaxfrac_step_" + _suffix(dt), out, vmap_method="sequential")
     res = call(u0, v0, k, h, vs, thr, active.astype(jnp.int32),
                solver=np.int64(spec.solver.kernel_code), walls=np.int64(_kernels.WALL_CODE[spec.walls]),
-               criterion=np.int64(_criteria.CRITERION_CODE[spec.criterion]))
+               **_criterion_attrs(spec))
     return StepOut(*res)
 
 
@@ -131,7 +139,7 @@ def _ffi_eval_primal(spec: StepSpec, u, k, vs, active):
     out = (f(u.shape, dt), f(k.shape, dt), f((2, B), dt), f((B,), dt))
     call = jax.ffi.ffi_call("jaxfrac_eval_" + _suffix(dt), out, vmap_method="sequential")
     res = call(u, k, vs, active.astype(jnp.int32), walls=np.int64(_kernels.WALL_CODE[spec.walls]),
-               criterion=np.int64(_criteria.CRITERION_CODE[spec.criterion]))
+               **_criterion_attrs(spec))
     return EvalOut(*res)
 
 
@@ -158,7 +166,7 @@ def _ffi_step_jvp(spec, primals, tangents):
             ev = _eval_one(spec, u1, k, vs)
             a = jnp.maximum(arg, 0)
             s0 = _criteria.quantity(spec.criterion, k.ravel()[a],
-                                    _kernels.spring_lengths(u0, spec.lattice).ravel()[a])
+                                    _kernels.spring_lengths(u0, spec.lattice).ravel()[a], spec.energy_reading)
             s1 = ev.s.ravel()[a]
             frac = jnp.where(arg >= 0, jnp.clip((thr - s0) / (s1 - s0), 0.0, 1.0), 1.0)
             return u1, ev.velocity, ev.sigma, ev.energy, frac

@@ -11,7 +11,8 @@
 // Physics (eta = 1, l0 = 1): spring vector d = reference vector + (u_second - u_first),
 // g = k (1 - 1/|d|), force g d on the first endpoint and -g d on the second; wall columns move
 // at -/+ vs in x and, in y, with the mean force (free), not at all (clamped), or per particle
-// (compressible). Criterion quantity s: tension k(|d|-1) or signed energy. Wall stress: sum of
+// (compressible). Criterion quantity s: tension k(|d|-1) or signed energy c k(|d|-1)||d|-1|
+// (c, the energy rule's reading, passed in from jaxfrac/_criteria.py). Wall stress: sum of
 // g |d_x| over the diagonals at a wall, divided by H0 = n - 1.
 //
 // Handlers, each for float32 and float64:
@@ -220,7 +221,13 @@ struct Geo {
 };
 
 enum Walls { FREE = 0, CLAMPED = 1, COMPRESSIBLE = 2 };
-enum Criterion { FORCE = 0, ENERGY = 1 };
+enum CriterionKind { FORCE = 0, ENERGY = 1 };
+// The breaking rule, as jaxfrac/_criteria.py states it: kind (its CRITERION_CODE) and, for the
+// energy rule, the coefficient c of s = c k (l - 1) |l - 1| (the reading: 1/2 or 1).
+struct Crit {
+  int kind;
+  double coef;
+};
 enum Solver { EULER = 0, RK4 = 1 };
 
 // Spring vector of grid spring (f, c, j) at displacements u. The main sweep below writes the
@@ -250,15 +257,16 @@ inline void spring_vector(const Geo& G, const Field<const T>& u, int f, int c, i
 }
 
 template <class W>
-inline W quantity(W len, W k, int criterion) {
+inline W quantity(W len, W k, Crit criterion) {
+  using T = std::remove_cv_t<std::remove_reference_t<decltype(len[0])>>;
   W stretch = len - 1;
   W t = k * stretch;
-  return criterion == FORCE ? t : W(t * 0.5) * vabs(stretch);
+  return criterion.kind == FORCE ? t : W(t * T(criterion.coef)) * vabs(stretch);
 }
 
 template <class T, bool FOLD>
 inline V<T> spring_quantity(const Geo& G, const Field<const T>& u, const Field<const T>& k, int f,
-                            int c, int j, int criterion) {
+                            int c, int j, Crit criterion) {
   V<T> dx, dy;
   spring_vector<T, FOLD>(G, u, f, c, j, dx, dy);
   V<T> q = sq_length<T>(dx, dy);
@@ -278,7 +286,7 @@ struct Crossing {
 
 template <class T>
 struct Full {  // inputs and results of a full sweep, besides the velocity
-  int criterion = FORCE;
+  Crit criterion = {FORCE, 0.0};
   const Field<const T>* u0 = nullptr;  // if set: detect crossings of thr relative to u0
   V<T> thr = {};
   Crossing<T>* cross = nullptr;
@@ -328,7 +336,7 @@ struct Sweep {
   // its energy added to e (a local of the caller: a member would be reloaded after every
   // store to the force buffer, which has the same type).
   V<T> spring(int f, int c, int j, V<T> dx, V<T> dy, V<T> kk, V<T>& fx, V<T>& fy, V<T>& e,
-              int criterion, T* s_out) {
+              Crit criterion, T* s_out) {
     V<T> q = sq_length<T>(dx, dy);
     V<T> r = inv_sqrt(q);
     V<T> g = fnmadd(kk, r, kk);  // tension / length = k (1 - 1/l)
@@ -345,7 +353,7 @@ struct Sweep {
     return V<T>{};
   }
   T* s_base() const { return FULL && full->s_out ? full->s_out->base : nullptr; }
-  int crit() const { return FULL ? full->criterion : FORCE; }
+  Crit crit() const { return FULL ? full->criterion : Crit{FORCE, 0.0}; }
 
   // A row had a lane above threshold: find its springs and interpolate their crossing times.
   void check_row(int f, int c, int jmax) {
@@ -376,7 +384,7 @@ struct Sweep {
     V<T>*Fx = col(c, 0), *Fy = col(c, 1);
     const V<T> zero = {}, thr = FULL && full->u0 ? full->thr : zero;
     V<T> prevx = zero, prevy = zero, e = zero;
-    const int criterion = crit();
+    const Crit criterion = crit();
     T* so = s_base();
     auto over = zero < zero;
     const int jmax = FOLD ? n : nc - 1;  // fold: every local row (unused springs have k = 0)
@@ -409,7 +417,7 @@ struct Sweep {
     const V<T> zero = {}, thr = FULL && full->u0 ? full->thr : zero;
     V<T> upx = zero, upy = zero;  // upper-diagonal force of the previous row, due at (e, j)
     V<T> wall = zero, en = zero, en2 = zero;  // two energy chains: the adds do not wait on each other
-    const int criterion = crit();
+    const Crit criterion = crit();
     T* so = s_base();
     auto over_lo = zero < zero, over_up = zero < zero;
     const int jmax = FOLD ? n : n - 1;
@@ -524,7 +532,7 @@ struct GroupOut {  // per-lane results of one group
 template <class T, bool FOLD = false>
 void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0,
                 const Field<const T>& k, const Field<T>& u1, const Field<T>& v1, V<T> h, V<T> vs,
-                V<T> thr, int solver, int walls, int criterion, GroupOut<T>& out) {
+                V<T> thr, int solver, int walls, Crit criterion, GroupOut<T>& out) {
   const int C = G.C, n = G.n;
   const V<T> half = h * T(0.5), third = h / T(3), sixth = h / T(6);
   // Stage positions and the increment live for at most four consecutive columns of the
@@ -615,7 +623,7 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
 // Full evaluation of one group: velocity, s of every spring (unused entries 0), stress, energy.
 template <class T, bool FOLD = false>
 void eval_group(const Geo& G, const Field<const T>& u, const Field<const T>& k, const Field<T>& v,
-                const Field<T>& s, V<T> vs, int walls, int criterion, GroupOut<T>& out) {
+                const Field<T>& s, V<T> vs, int walls, Crit criterion, GroupOut<T>& out) {
   for (int p = 0; p < 3; p++)
     for (int c = 0; c < G.C; c++)
       for (int j = 0; j < G.n; j++) store(s.at(p, c, j), V<T>{});
@@ -673,7 +681,8 @@ struct Engine {
   Geo G;
   int64_t B;
   int P, M, S, X, depth, n_faces;
-  int solver, walls, criterion;
+  int solver, walls;
+  Crit criterion;
   T H0, W0, record_every, energy_tol;
   T *u, *v, *k, *fs, *curve, *breaks, *snap_u, *snap_at;
   int32_t *is, *parent, *rank, *break_spring;
@@ -795,7 +804,7 @@ int run_group(const Engine<T>& E, int g, int budget) {
           if (!((sp > thr_[s] && kp > T(0)) || p == target[s])) continue;
           count++;
           if (nvalid >= E.X) continue;
-          T rel = E.criterion == FORCE ? sp * sp / (T(2) * kp) : std::abs(sp);
+          T rel = E.criterion.kind == FORCE ? sp * sp / (T(2) * kp) : std::abs(sp);  // _criteria.released
           int32_t slot = is(I_N_CUT, s) + nvalid;
           if (slot < E.M) {
             E.breaks[(0 * int64_t(E.M) + slot) * Bs + slot0] = t_new[s];
@@ -984,7 +993,7 @@ template <ffi::DataType DT>
 ffi::Error Step(ffi::ThreadPool pool, ffi::Buffer<DT> u0b, ffi::Buffer<DT> v0b, ffi::Buffer<DT> kb,
                 ffi::Buffer<DT> hb, ffi::Buffer<DT> vsb, ffi::Buffer<DT> thrb,
                 ffi::Buffer<ffi::S32> activeb, int64_t solver, int64_t walls, int64_t criterion,
-                ffi::ResultBuffer<DT> u1b, ffi::ResultBuffer<DT> v1b, ffi::ResultBuffer<DT> sigb,
+                double energy_coef, ffi::ResultBuffer<DT> u1b, ffi::ResultBuffer<DT> v1b, ffi::ResultBuffer<DT> sigb,
                 ffi::ResultBuffer<DT> energyb, ffi::ResultBuffer<ffi::S32> ncrossb,
                 ffi::ResultBuffer<DT> fracb, ffi::ResultBuffer<ffi::S32> argb,
                 ffi::ResultBuffer<ffi::S32> flagsb) {
@@ -1010,7 +1019,7 @@ ffi::Error Step(ffi::ThreadPool pool, ffi::Buffer<DT> u0b, ffi::Buffer<DT> v0b, 
     bool act = group_active(active, g);
     if (act) {
       step_group<T>(G, u0, v0, k, u1, v1, load(hp + g * L), load(vsp + g * L), load(thrp + g * L),
-                    int(solver), int(walls), int(criterion), out);
+                    int(solver), int(walls), Crit{int(criterion), energy_coef}, out);
     } else {  // nobody reads these lanes: pass the state through
       copy_group<T>(u0, u1, 2, G);
       copy_group<T>(v0, v1, 2, G);
@@ -1031,7 +1040,7 @@ ffi::Error Step(ffi::ThreadPool pool, ffi::Buffer<DT> u0b, ffi::Buffer<DT> v0b, 
 
 template <ffi::DataType DT>
 ffi::Error Eval(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> kb, ffi::Buffer<DT> vsb,
-                ffi::Buffer<ffi::S32> activeb, int64_t walls, int64_t criterion,
+                ffi::Buffer<ffi::S32> activeb, int64_t walls, int64_t criterion, double energy_coef,
                 ffi::ResultBuffer<DT> vb, ffi::ResultBuffer<DT> sb, ffi::ResultBuffer<DT> sigb,
                 ffi::ResultBuffer<DT> energyb) {
   using T = ffi::NativeType<DT>;
@@ -1053,7 +1062,7 @@ ffi::Error Eval(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> kb, ff
     GroupOut<T> out{};
     bool act = group_active(active, g);
     if (act) {
-      eval_group<T>(G, u, k, v, s, load(vsp + g * L), int(walls), int(criterion), out);
+      eval_group<T>(G, u, k, v, s, load(vsp + g * L), int(walls), Crit{int(criterion), energy_coef}, out);
     } else {
       copy_group<T>(k, s, 3, G);  // placeholders nobody reads
       copy_group<T>(u, v, 2, G);
@@ -1076,7 +1085,7 @@ ffi::Error Run(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> vb, ffi
                ffi::Buffer<DT> snapatb, ffi::Buffer<ffi::PRED> snaptb, ffi::Buffer<DT> parb,
                ffi::Buffer<DT> recb, ffi::Buffer<DT> snaptargetb, ffi::Buffer<ffi::PRED> snapstressb,
                ffi::Buffer<ffi::S32> g2cb, ffi::Buffer<ffi::S32> facesb, ffi::Buffer<ffi::S32> ctlb,
-               int64_t solver, int64_t walls, int64_t criterion, int64_t max_cuts,
+               int64_t solver, int64_t walls, int64_t criterion, double energy_coef, int64_t max_cuts,
                int64_t rows, ffi::ResultBuffer<DT> uo, ffi::ResultBuffer<DT> vo, ffi::ResultBuffer<DT> ko,
                ffi::ResultBuffer<DT> fso, ffi::ResultBuffer<ffi::S32> iso,
                ffi::ResultBuffer<ffi::S32> parento, ffi::ResultBuffer<ffi::S32> ranko,
@@ -1099,7 +1108,7 @@ ffi::Error Run(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> vb, ffi
   E.S = int(snaptargetb.dimensions()[0]);
   E.X = int(max_cuts);
   E.n_faces = int(parentb.dimensions()[0]) - 2;
-  E.solver = int(solver), E.walls = int(walls), E.criterion = int(criterion);
+  E.solver = int(solver), E.walls = int(walls), E.criterion = Crit{int(criterion), energy_coef};
   const T* rec = recb.typed_data();
   E.record_every = rec[0], E.energy_tol = rec[1], E.H0 = rec[2], E.W0 = rec[3];
   E.u = uo->typed_data(), E.v = vo->typed_data(), E.k = ko->typed_data(), E.fs = fso->typed_data();
@@ -1143,6 +1152,7 @@ ffi::Error Run(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> vb, ffi
                                     .Attr<int64_t>("solver")                           \
                                     .Attr<int64_t>("walls")                            \
                                     .Attr<int64_t>("criterion")                        \
+                                    .Attr<double>("energy_coef")                       \
                                     .Ret<ffi::Buffer<DT>>()                            \
                                     .Ret<ffi::Buffer<DT>>()                            \
                                     .Ret<ffi::Buffer<DT>>()                            \
@@ -1162,6 +1172,7 @@ ffi::Error Run(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> vb, ffi
                                     .Arg<ffi::Buffer<ffi::S32>>()                      \
                                     .Attr<int64_t>("walls")                            \
                                     .Attr<int64_t>("criterion")                        \
+                                    .Attr<double>("energy_coef")                       \
                                     .Ret<ffi::Buffer<DT>>()                            \
                                     .Ret<ffi::Buffer<DT>>()                            \
                                     .Ret<ffi::Buffer<DT>>()                            \
@@ -1195,6 +1206,7 @@ ffi::Error Run(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> vb, ffi
                                     .Attr<int64_t>("solver")                           \
                                     .Attr<int64_t>("walls")                            \
                                     .Attr<int64_t>("criterion")                        \
+                                    .Attr<double>("energy_coef")                       \
                                     .Attr<int64_t>("max_cuts")                         \
                                     .Attr<int64_t>("rows")                             \
                                     .Ret<ffi::Buffer<DT>>()                            \
