@@ -43,6 +43,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--cols", type=int, default=51, help="columns C (default 51)")
     r.add_argument("--rows", type=int, default=50, help="rows n (default 50)")
     r.add_argument("--criterion", choices=["force", "energy"], default="force")
+    r.add_argument("--energy-reading", choices=["half", "full"], default="half",
+                   help="energy criterion: break when k (l - l0)^2 / 2 > e* ('half', MODEL.md, default) "
+                        "or when k (l - l0)^2 > e* ('full'); E_r is counted in the same units")
     r.add_argument("--threshold", type=_positive("threshold"), default=None,
                    help="breaking threshold (default 1 for force, 5 for energy)")
     r.add_argument("--walls", choices=["free", "clamped", "compressible"], default="free")
@@ -82,6 +85,8 @@ def _validate_run(a):
         raise SystemExit(f"jaxfrac: error: --samples must be >= 1, got {a.samples}")
     if a.cols < 6 or a.rows < 4:
         raise SystemExit(f"jaxfrac: error: the lattice needs --cols >= 6 and --rows >= 4, got {a.cols} x {a.rows}")
+    if a.energy_reading != "half" and a.criterion != "energy":
+        raise SystemExit("jaxfrac: error: --energy-reading applies to --criterion energy only")
     if a.lanes < 1 or a.max_breaks < 1:
         raise SystemExit("jaxfrac: error: --lanes and --max-breaks must be >= 1")
 
@@ -133,13 +138,15 @@ def cmd_run(a) -> int:
         S = 30 if a.samples is None else a.samples
         k = jf.ensemble_spring_constants(a.seed, lattice, a.r, a.k, S, exact=a.exact_count)
         source = f"r = {a.r}, k = {a.k}, seed {a.seed}"
-    options = dict(vs=a.vs, dt=a.dt, threshold=a.threshold, criterion=a.criterion, walls=a.walls,
-                   solver=a.solver, max_strain=a.max_strain, record_every=a.record_every,
+    options = dict(vs=a.vs, dt=a.dt, threshold=a.threshold, criterion=a.criterion,
+                   energy_reading=a.energy_reading, walls=a.walls, solver=a.solver,
+                   max_strain=a.max_strain, record_every=a.record_every,
                    snapshot_strains=tuple(a.snapshot_strain), snapshot_stresses=tuple(a.snapshot_stress),
                    max_breaks=a.max_breaks, dtype="float32" if a.float32 else "float64", backend=a.backend)
     out = Path(a.out or f"results/run_r{a.r:g}_k{a.k:g}.h5")
     attrs = dict(r=a.r if not a.k_file else "k-file", k=a.k if not a.k_file else "k-file", k1=a.k, k2=1.0,
-                 seed=a.seed, exact_count=a.exact_count, criterion=a.criterion, walls=a.walls,
+                 seed=a.seed, exact_count=a.exact_count, criterion=a.criterion,
+                 energy_reading=a.energy_reading, walls=a.walls,
                  solver=a.solver, dtype=options["dtype"], record_every=a.record_every,
                  max_strain=a.max_strain, command="jaxfrac " + " ".join(sys.argv[1:]), complete=True)
     from jaxfrac._options import make_options, snapshot_order
@@ -149,7 +156,8 @@ def cmd_run(a) -> int:
     snap_target, snap_kind = [t for t, _ in order], [kd for _, kd in order]
     print(f"jaxfrac {jf.__version__}: {len(k)} samples on a {lattice.cols} x {lattice.rows} lattice "
           f"({lattice.n_particles} particles, {lattice.n_springs} springs), {source}, "
-          f"v_s = {a.vs:g}, dt = {a.dt:g}, {a.criterion} criterion, {a.walls} walls")
+          f"v_s = {a.vs:g}, dt = {a.dt:g}, {a.criterion} criterion"
+          f"{' (' + a.energy_reading + ' reading)' if a.criterion == 'energy' else ''}, {a.walls} walls")
     t0 = time.perf_counter()
     try:
         res = run_ensemble(k, lattice, lanes=a.lanes, progress=not a.quiet, **options)

@@ -5,9 +5,13 @@ Layout (format version 1; axis 0 of every per-sample dataset is the sample):
 Root attributes: ``format`` ("jaxfrac-results"), ``format_version``, ``jaxfrac_version``,
 ``created`` (UTC ISO time), the lattice (``cols``, ``rows``, ``crack``, ``crack_length``
 (-1: the default round(0.4 n)), ``n_crack``,
-``n_particles``, ``n_springs``, ``H0``, ``W0``), the run options (``criterion``, ``walls``,
-``solver``, ``backend``, ``dtype``, ``record_every``, ``max_strain``, ...), and whatever the
-caller adds (``r``, ``k``, ``seed``, ``command``...). ``status_names``: JSON of the codes.
+``n_particles``, ``n_springs``, ``H0``, ``W0``), the run options (``criterion``,
+``energy_reading``, ``walls``, ``solver``, ``backend``, ``dtype``, ``record_every``,
+``max_strain``, ...), and whatever the caller adds (``r``, ``k``, ``seed``, ``command``...).
+``status_names``: JSON of the codes. ``energy_reading`` ("half" or "full"; files without it are
+"half") fixes the units of ``E_r``, ``break_energy`` and ``threshold`` under the energy
+criterion: "half", the elastic energy k (l - 1)^2 / 2 of the spring at its cut; "full",
+k (l - 1)^2.
 
 Per-sample datasets: ``sigma_max``, ``eps_max``, ``n_cut``, ``E_s``, ``E_r``, ``n_steps``,
 ``n_redo``, ``status``, ``t_end``, ``eps_end``, ``energy_excess``, ``dt``, ``vs``,
