@@ -68,7 +68,7 @@ def test_energy_criterion_quantity():
 
 @pytest.mark.skipif("ffi" not in BACKENDS, reason="C kernel unavailable")
 @pytest.mark.parametrize("walls", ["free", "clamped", "compressible"])
-@pytest.mark.parametrize("criterion", ["force", "energy"])
+@pytest.mark.parametrize("criterion", ["force", "energy", "energy-full"])
 @pytest.mark.parametrize("solver", [jf.RK4(), jf.Euler()])
 def test_c_kernel_matches_reference(walls, criterion, solver):
     L = jf.Lattice(11, 10)
@@ -79,7 +79,8 @@ def test_c_kernel_matches_reference(walls, criterion, solver):
     u, k = _random_state(L, rng, B, amp=0.004)
     u[0] = 0.02 * L.grid_xy[0][..., None] * L.particle_valid[..., None]  # stretched, rigid walls
     vs, h, act = np.full(B, 2.0), np.full(B, 0.01), np.ones(B, bool)  # fast walls: springs cross
-    sx, sf = (StepSpec(L, solver, walls, criterion, b) for b in ("xla", "ffi"))
+    criterion, _, reading = criterion.partition("-")
+    sx, sf = (StepSpec(L, solver, walls, criterion, b, reading or "half") for b in ("xla", "ffi"))
     ex, ef = evaluate(sx, u, k, vs, act), evaluate(sf, u, k, vs, act)
     # As in a run, every alive spring starts below threshold; some cross during the step.
     s0 = np.asarray(ex.s).reshape(-1, B)

@@ -44,6 +44,8 @@ BAD = [
     (dict(criterion="stress"), "criterion"), (dict(walls="sticky"), "wall"), (dict(solver="rk45"), "solver"),
     (dict(max_strain=0.0), "max_strain"), (dict(backend="gpu"), "backend"), (dict(colour="red"), "unknown option"),
     (dict(max_breaks=0), "max_breaks"), (dict(dtype="float16"), "dtype"),
+    (dict(criterion="energy", energy_reading="third"), "energy_reading"),
+    (dict(energy_reading="full"), "energy criterion only"),
 ]
 
 
@@ -80,6 +82,7 @@ def test_float64_default_needs_x64_enabled_explicitly():
     (["--r", "1.5"], "--r"), (["--k", "0.5"], "--k"), (["--dt", "-1"], "--dt"), (["--vs", "0"], "--vs"),
     (["--cols", "3"], "cols"), (["--criterion", "stress"], "criterion"), (["--bogus"], "unrecognized"),
     (["--samples", "0"], "--samples"), (["--k-file", "/nonexistent.npy"], "k-file"),
+    (["--energy-reading", "full"], "--energy-reading"), (["--criterion", "energy", "--energy-reading", "x"], "energy-reading"),
 ])
 def test_cli_bad_input_one_line_no_traceback(args, word, tmp_path):
     out = subprocess.run([sys.executable, "-m", "jaxfrac.cli", "run", "--out", str(tmp_path / "x.h5"), *args],
