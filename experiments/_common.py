@@ -40,6 +40,7 @@ class Point:
     scale: Scale
     criterion: str = "force"
     threshold: float | None = None
+    energy_reading: str = "half"  # the energy criterion's reading (jaxfrac.Options)
     walls: str = "free"
     crack: bool = True
     dt: float = 1e-2
@@ -49,6 +50,12 @@ class Point:
     snapshot_strains: tuple = ()
     cols: int | None = None  # default: scale.cols
     rows: int | None = None
+    vs: float | None = None  # default: scale.vs
+    k_jitter: float = 0.0  # multiply every spring constant by 1 + k_jitter * U(-1, 1) (tie-breaking)
+
+    @property
+    def wall_speed(self) -> float:
+        return self.vs or self.scale.vs
 
     @property
     def n_samples(self) -> int:
@@ -63,6 +70,14 @@ class Point:
         t = f"r{self.r:g}_k{self.k:g}"
         if self.criterion != "force":
             t += f"_{self.criterion}{self.threshold:g}"
+        if self.energy_reading != "half":
+            t += f"_{self.energy_reading}"
+        if self.walls != "free":
+            t += f"_{self.walls}"
+        if self.vs:
+            t += f"_vs{self.vs:g}"
+        if self.k_jitter:
+            t += f"_jitter{self.k_jitter:g}"
         if self.dt != 1e-2:
             t += f"_dt{self.dt:g}"
         if self.cols or self.rows:
@@ -87,7 +102,11 @@ def point_path(out: Path, p: Point) -> Path:
 def spring_constants(p: Point, lattice):
     import jaxfrac as jf
 
-    return jf.ensemble_spring_constants(p.seed, lattice, p.r, p.k, p.n_samples)
+    k = jf.ensemble_spring_constants(p.seed, lattice, p.r, p.k, p.n_samples)
+    if p.k_jitter:
+        u = np.random.default_rng(p.seed).uniform(-1.0, 1.0, np.shape(k))
+        k = np.asarray(k) * (1.0 + p.k_jitter * u)
+    return k
 
 
 def run_point(p: Point, out: Path, progress=True):
@@ -102,11 +121,12 @@ def run_point(p: Point, out: Path, progress=True):
     lattice = jf.Lattice(*p.shape, crack=p.crack)
     k = spring_constants(p, lattice)
     t0 = time.perf_counter()
-    res = jf.run_ensemble(k, lattice, vs=p.scale.vs, dt=p.dt, criterion=p.criterion, threshold=p.threshold,
-                          walls=p.walls, max_strain=p.max_strain, snapshot_stresses=p.snapshot_stresses,
+    res = jf.run_ensemble(k, lattice, vs=p.wall_speed, dt=p.dt, criterion=p.criterion, threshold=p.threshold,
+                          energy_reading=p.energy_reading, walls=p.walls, max_strain=p.max_strain, snapshot_stresses=p.snapshot_stresses,
                           snapshot_strains=p.snapshot_strains, progress=progress)
     attrs = dict(r=p.r, k=p.k, k1=p.k, k2=1.0, seed=p.seed, sweep=p.sweep, scale=p.scale.name,
-                 criterion=p.criterion, walls=p.walls, dt_option=p.dt, max_strain=p.max_strain,
+                 criterion=p.criterion, energy_reading=p.energy_reading, walls=p.walls,
+                 k_jitter=p.k_jitter, dt_option=p.dt, max_strain=p.max_strain,
                  wall_seconds=time.perf_counter() - t0, complete=True)
     order = snapshot_order(make_options(snapshot_strains=p.snapshot_strains, snapshot_stresses=p.snapshot_stresses))
     io.write_results(path, res, lattice, attrs, [t for t, _ in order], [kd for _, kd in order])

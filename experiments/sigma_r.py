@@ -26,15 +26,16 @@ def points(scale):
     return pts
 
 
-def energy_budget(rf):
+def energy_budget(rf, released_scale=1.0):
     """Per sample: U_end (elastic energy left at the end), the viscous dissipation
     E_s - E_r - U_end, and the drag estimate N v_s^2 t_end / 3 (the work of dragging the lattice
     at a linear velocity profile, eta = 1): the rest is dissipated as the lattice relaxes after
-    the cuts."""
+    the cuts. ``released_scale`` converts E_r to elastic energy (1/2 for the energy criterion's
+    "full" reading, whose E_r sums k (l - l0)^2)."""
     ij = rf["spring_ij"]
     d = rf["xy_end"][:, ij[:, 1]] - rf["xy_end"][:, ij[:, 0]]
     u_end = (0.5 * rf["k_springs"] * (np.linalg.norm(d, axis=-1) - 1.0) ** 2 * rf["alive"]).sum(1)
-    diss = rf["E_s"] - rf["E_r"] - u_end
+    diss = rf["E_s"] - released_scale * rf["E_r"] - u_end
     drag = rf.lattice.n_particles * np.asarray(rf["vs"]) ** 2 * rf["t_end"] / 3.0
     return u_end, diss, drag
 
