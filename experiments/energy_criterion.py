@@ -53,15 +53,16 @@ def energy_checks(rf):
     H0 W0 times the trapezoid integral of the recorded S-S curve (an independent route to the
     same number); the same integral up to the last cut before the end (the run ends at the cut
     that disconnects the walls); the work injected before sigma_max and after the first cut; the
-    stress at the end (the viscous drag of the two halves) and the strain one would have to
-    integrate that drag over, past disconnection, to reach the paper's E_s; and the energy
+    strain over which one would have to go on pulling the two disconnected halves (the drag
+    stress N_half eta v_s / H0 of MODEL.md) to reach the paper's E_s; and the energy
     budget (elastic energy left, viscous dissipation, drag estimate; experiments.sigma_r), with
     E_r converted to elastic energy (k (l - l0)^2 / 2) under the "full" reading."""
     lat = rf.lattice
     hw = lat.H0 * lat.W0
     half_units = 0.5 if rf.attrs.get("energy_reading", "half") == "full" else 1.0
     paper = PAPER.get(float(rf.attrs["r"]), {}).get("E_s", np.nan)
-    curve, before_peak, after_first_cut, to_last_cut, sigma_end, strain_to_paper = [], [], [], [], [], []
+    curve, before_peak, after_first_cut, to_last_cut, strain_to_paper = [], [], [], [], []
+    drag_stress = 0.5 * lat.n_particles * np.asarray(rf["vs"]) / lat.H0  # eta = 1
     for i in range(rf.n_samples):
         e, s = rf.curve(i)
         curve.append(hw * np.trapezoid(s, e))
@@ -73,12 +74,11 @@ def energy_checks(rf):
         after_first_cut.append(hw * np.trapezoid(s[j:], e[j:]))
         last = np.searchsorted(e, eb.max(), side="right")
         to_last_cut.append(hw * np.trapezoid(s[:last], e[:last]))
-        sigma_end.append(s[-1])
-        strain_to_paper.append((paper - rf["E_s"][i]) / (hw * s[-1]))
+        strain_to_paper.append((paper - rf["E_s"][i]) / (hw * drag_stress[i]))
     u_end, diss, drag = energy_budget(rf, released_scale=half_units)
     return dict(E_s_from_curve=np.array(curve), E_s_to_last_cut=np.array(to_last_cut),
                 work_before_peak=np.array(before_peak), work_after_first_cut=np.array(after_first_cut),
-                sigma_end=np.array(sigma_end), drag_strain_to_paper=np.array(strain_to_paper),
+                drag_stress=drag_stress, drag_strain_to_paper=np.array(strain_to_paper),
                 E_r_elastic=rf["E_r"] * half_units, U_end=u_end, dissipated=diss, drag=drag)
 
 

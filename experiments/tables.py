@@ -83,21 +83,40 @@ def main(argv=None):
             print()
     e = load("energy")
     if e:
-        print("### Energy criterion e* = 5, k = 10\n")
-        print(table(e, [("r", lambda r: f"{r['r']:g}"), ("samples", lambda r: str(r["samples"])),
+        print("### Energy criterion e* = 5, k = 10, both readings\n")
+        print('"half" (MODEL.md): a spring breaks when k (l - l0)^2 / 2 > e*, E_r sums k (l - l0)^2 / 2; '
+              '"full": k (l - l0)^2 > e*, E_r sums k (l - l0)^2 (the criterion\'s units, as the paper\'s E_r = N_cut e*)\n')
+        print(table(e, [("reading", lambda r: r.get("reading", "half")), ("r", lambda r: f"{r['r']:g}"),
+                        ("samples", lambda r: str(r["samples"])),
                         ("<sigma_max>", lambda r: fmt(r["sigma_max"])), ("<E_s>", lambda r: fmt(r["E_s"])),
-                        ("paper E_s", lambda r: str(r["paper"]["E_s"])), ("<E_r>", lambda r: fmt(r["E_r"])),
-                        ("paper E_r", lambda r: str(r["paper"]["E_r"])), ("<N_cut>", lambda r: fmt(r["n_cut"])),
-                        ("sigma_max above r = 0", lambda r: f"{r['frac_sigma_max_above_uniform']:.0%}" if "work_before_peak" in r else "")]))
+                        ("paper E_s", lambda r: str(r["paper"]["E_s"])),
+                        ("<E_s> / paper", lambda r: f"{r['E_s'][0] / r['paper']['E_s']:.3f}"),
+                        ("<E_r>", lambda r: fmt(r["E_r"])), ("paper E_r", lambda r: str(r["paper"]["E_r"])),
+                        ("<N_cut>", lambda r: fmt(r["n_cut"])),
+                        ("sigma_max above r = 0", lambda r: f"{r['frac_sigma_max_above_uniform']:.0%}" if r["r"] else "-")]))
         print()
-        print("Where E_s goes (means; E_s from the curve: H0 W0 times the trapezoid integral of the recorded S-S curve)\n")
-        print(table([r for r in e if "work_before_peak" in r],
-                    [("r", lambda r: f"{r['r']:g}"), ("<E_s>", lambda r: f"{r['E_s'][0]:.1f}"),
-                     ("E_s from curve (max rel. diff.)", lambda r: f"{r['E_s_from_curve'][0]:.1f} ({r['E_s_curve_rel_diff_max']:.1e})"),
-                     ("work before sigma_max", lambda r: f"{r['work_before_peak'][0]:.1f}"),
-                     ("work after the first cut", lambda r: f"{r['work_after_first_cut'][0]:.1f}"),
-                     ("E_r", lambda r: f"{r['E_r'][0]:.1f}"), ("elastic energy left", lambda r: f"{r['U_end'][0]:.1f}"),
-                     ("viscous dissipation", lambda r: f"{r['dissipated'][0]:.1f}"), ("of which drag", lambda r: f"{r['drag'][0]:.1f}")]))
+        print("Where E_s goes (means; E_s from the curve: H0 W0 times the trapezoid integral of the recorded S-S curve; "
+              "E_r here in elastic energy, k (l - l0)^2 / 2, for both readings)\n")
+        print(table(e, [("reading", lambda r: r.get("reading", "half")), ("r", lambda r: f"{r['r']:g}"),
+                        ("<E_s>", lambda r: f"{r['E_s'][0]:.1f}"),
+                        ("E_s from curve (max rel. diff.)", lambda r: f"{r['E_s_from_curve'][0]:.1f} ({r['E_s_curve_rel_diff_max']:.1e})"),
+                        ("E_s to the last cut", lambda r: f"{r['E_s_to_last_cut'][0]:.1f}"),
+                        ("work before sigma_max", lambda r: f"{r['work_before_peak'][0]:.1f}"),
+                        ("work after the first cut", lambda r: f"{r['work_after_first_cut'][0]:.1f}"),
+                        ("E_r (elastic)", lambda r: f"{r['E_r_elastic'][0]:.1f}"), ("elastic energy left", lambda r: f"{r['U_end'][0]:.1f}"),
+                        ("viscous dissipation", lambda r: f"{r['dissipated'][0]:.1f}"), ("of which drag", lambda r: f"{r['drag'][0]:.1f}"),
+                        ("drag stress", lambda r: f"{r['drag_stress'][0]:.4f}"),
+                        ("drag strain to the paper's E_s", lambda r: f"{r['drag_strain_to_paper'][0]:.2f}")]))
+        print()
+    c = load("energy_checks")
+    if c:
+        print('### Energy criterion, r = 0, "full" reading: what moves E_s\n')
+        print(table(c, [("check", lambda r: r["check"]), ("samples", lambda r: str(r["samples"])),
+                        ("dt", lambda r: f"{r['dt']:g}"), ("v_s", lambda r: f"{r['vs']:g}"), ("walls", lambda r: r["walls"]),
+                        ("<E_s>", lambda r: fmt(r["E_s"], 5)), ("E_s change", lambda r: f"{r['E_s_change']:+.2e}"),
+                        ("<E_r>", lambda r: fmt(r["E_r"], 5)), ("<N_cut>", lambda r: fmt(r["n_cut"])),
+                        ("<sigma_max>", lambda r: fmt(r["sigma_max"], 5)),
+                        ("same cuts in the same order", lambda r: f"{r['same_break_order']} of {r['samples']}")]))
         print()
     z = load("size")
     if z:

@@ -49,7 +49,7 @@ def test_quick_reproduction(tmp_path):
                and x["same_break_order"] == x["samples"] for x in check)
     tables = subprocess.run([sys.executable, "-m", "experiments.tables", "--quick", "--data", str(tmp_path / "data")],
                             capture_output=True, text=True, cwd=ROOT, timeout=300)
-    assert tables.returncode == 0 and tables.stdout.count("### ") == 7, tables.stderr
+    assert tables.returncode == 0 and tables.stdout.count("### ") == 8, tables.stderr
     # --finished-only summarises the points on disk and runs none
     big = sorted((data / "size").glob("r0.5_*"))
     assert len(big) == 1
