@@ -72,8 +72,8 @@ class Point:
             t += f"_{self.criterion}{self.threshold:g}"
         if self.energy_reading != "half":
             t += f"_{self.energy_reading}"
-        if self.walls != "free":
-            t += f"_{self.walls}"
+        if self.walls == "clamped":  # a variant of a fracture sweep (the youngs sweep's
+            t += f"_{self.walls}"     # compressible walls are the whole sweep: not in its names)
         if self.vs:
             t += f"_vs{self.vs:g}"
         if self.k_jitter:
