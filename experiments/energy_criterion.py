@@ -38,14 +38,21 @@ def points(scale):
     return [_point(scale, r, reading) for reading in READINGS for r in (0.0, 0.1)]
 
 
+CHECK_SAMPLES_R01 = 10  # the r = 0.1 check: the first samples of the main point (same disorder)
+
+
 def check_points(scale):
-    """The r = 0 variations under the "full" reading: (label, point)."""
+    """The variations under the "full" reading, mostly at r = 0: (label, point). The last one
+    asks whether the wall speed that would lift r = 0 to the paper's E_s keeps r = 0.1 there."""
     vs = scale.vs
     return [("dt / 2", _point(scale, 0.0, "full", dt=5e-3)),
             ("v_s / 2", _point(scale, 0.0, "full", vs=vs / 2)),
             ("v_s x 2", _point(scale, 0.0, "full", vs=vs * 2)),
+            ("v_s x 4", _point(scale, 0.0, "full", vs=vs * 4)),
             ("clamped walls", _point(scale, 0.0, "full", walls="clamped")),
-            ("k jittered 1e-9 (ties broken at random)", _point(scale, 0.0, "full", k_jitter=1e-9, samples=4))]
+            ("k jittered 1e-9 (ties broken at random)", _point(scale, 0.0, "full", k_jitter=1e-9, samples=4)),
+            ("r = 0.1, v_s x 4", _point(scale, 0.1, "full", vs=vs * 4,
+                                        samples=min(CHECK_SAMPLES_R01, scale.samples)))]
 
 
 def energy_checks(rf):
@@ -104,14 +111,18 @@ def run(scale, out, figdir=None, progress=True):
         sel = [(p, rf) for p, rf in zip(pts, main) if p.energy_reading == reading]
         uniform = float(next(rf for p, rf in sel if p.r == 0.0)["sigma_max"].max())
         rows += [_row(p, rf, uniform) for p, rf in sel]
-    base = next(rf for p, rf in zip(pts, main) if p.energy_reading == "full" and p.r == 0.0)
+    bases = {p.r: rf for p, rf in zip(pts, main) if p.energy_reading == "full"}
     check_rows = []
     for (label, p), rf in zip(checks, extra):
-        row = dict(check=label, **_row(p, rf, float(base["sigma_max"].max())))
-        row["E_s_change"] = float(np.mean(rf["E_s"]) / base["E_s"][0] - 1)
+        base = bases[p.r]
+        row = dict(check=label, **_row(p, rf, float(bases[0.0]["sigma_max"].max())))
+        # against the same samples of the main point (the uniform lattice: its one sample)
+        ref = [min(i, base.n_samples - 1) for i in range(rf.n_samples)]
+        row["E_s_base"] = mean_se(base["E_s"][ref]) if p.r else mean_se(base["E_s"][:1])
+        row["E_s_change"] = float(np.mean(rf["E_s"]) / np.mean(base["E_s"][ref]) - 1)
         row["same_break_order"] = int(sum(np.array_equal(rf["break_spring"][i][:int(rf["n_cut"][i])],
-                                                         base["break_spring"][0][:int(base["n_cut"][0])])
-                                          for i in range(rf.n_samples)))
+                                                         base["break_spring"][j][:int(base["n_cut"][j])])
+                                          for i, j in enumerate(ref)))
         check_rows.append(row)
     (data_dir(out, scale) / "summary_energy.json").write_text(json.dumps(rows, indent=1))
     (data_dir(out, scale) / "summary_energy_checks.json").write_text(json.dumps(check_rows, indent=1))

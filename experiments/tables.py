@@ -110,10 +110,13 @@ def main(argv=None):
         print()
     c = load("energy_checks")
     if c:
-        print('### Energy criterion, r = 0, "full" reading: what moves E_s\n')
+        print('### Energy criterion, "full" reading: what moves E_s (r = 0 unless marked; changes against the '
+              'same samples of the main runs)\n')
         print(table(c, [("check", lambda r: r["check"]), ("samples", lambda r: str(r["samples"])),
                         ("dt", lambda r: f"{r['dt']:g}"), ("v_s", lambda r: f"{r['vs']:g}"), ("walls", lambda r: r["walls"]),
-                        ("<E_s>", lambda r: fmt(r["E_s"], 5)), ("E_s change", lambda r: f"{r['E_s_change']:+.2e}"),
+                        ("<E_s>", lambda r: fmt(r["E_s"], 5)),
+                        ("<E_s> of the main run", lambda r: fmt(r["E_s_base"], 5) if "E_s_base" in r else ""),
+                        ("E_s change", lambda r: f"{r['E_s_change']:+.2e}"),
                         ("<E_r>", lambda r: fmt(r["E_r"], 5)), ("<N_cut>", lambda r: fmt(r["n_cut"])),
                         ("<sigma_max>", lambda r: fmt(r["sigma_max"], 5)),
                         ("same cuts in the same order", lambda r: f"{r['same_break_order']} of {r['samples']}")]))
