@@ -41,7 +41,7 @@ double time_steps(int C, int n, int steps, int solver) {
   for (int rep = 0; rep < 9; rep++) {
     auto t0 = std::chrono::steady_clock::now();
     for (int s = 0; s < steps; s++) {
-      step_group<double, FOLD>(G, fu0, fv0, fk, fu1, fv1, h, vs, thr, solver, 0, 0, out);
+      step_group<double, FOLD>(G, fu0, fv0, fk, fu1, fv1, h, vs, thr, solver, FREE, Crit{FORCE, 0.0}, out);
       std::swap(u0, u1), std::swap(v0, v1);
       fu0.base = data(u0), fv0.base = data(v0), fu1.base = data(u1), fv1.base = data(v1);
     }
