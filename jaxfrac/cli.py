@@ -86,6 +86,25 @@ def _validate_run(a):
         raise SystemExit("jaxfrac: error: --lanes and --max-breaks must be >= 1")
 
 
+def _check_early(a, options: dict, out: Path) -> None:
+    """Refuse, before anything runs, the options and outputs that would otherwise fail only
+    at the end: invalid run options, a time step past the stability bound, an output (or its
+    figure) that cannot be written."""
+    import jaxfrac as jf
+    from jaxfrac import _options, io
+
+    try:
+        opts = _options.make_options(**options)
+        solver, _ = _options.validate(opts)
+        if not a.k_file:
+            _options.check_stability(opts, solver, max(a.k, 1.0))
+        io.check_writable(out)
+        if not a.no_plot:
+            io.check_writable(out.with_suffix(".png"))
+    except jf.JaxfracError as e:
+        raise SystemExit(f"jaxfrac: error: {e}") from None
+
+
 def _summary(res, lattice, stream=sys.stdout):
     def row(name, x):
         x = np.asarray(x, float)
@@ -115,6 +134,12 @@ def cmd_run(a) -> int:
         lattice = jf.Lattice(a.cols, a.rows, crack=not a.no_crack)
     except (ValueError, TypeError) as e:
         raise SystemExit(f"jaxfrac: error: {e}") from None
+    options = dict(vs=a.vs, dt=a.dt, threshold=a.threshold, criterion=a.criterion, walls=a.walls,
+                   solver=a.solver, max_strain=a.max_strain, record_every=a.record_every,
+                   snapshot_strains=tuple(a.snapshot_strain), snapshot_stresses=tuple(a.snapshot_stress),
+                   max_breaks=a.max_breaks, dtype="float32" if a.float32 else "float64", backend=a.backend)
+    out = Path(a.out or f"results/run_r{a.r:g}_k{a.k:g}.h5")
+    _check_early(a, options, out)
     if a.k_file:
         try:
             k = np.load(a.k_file)
@@ -133,11 +158,6 @@ def cmd_run(a) -> int:
         S = 30 if a.samples is None else a.samples
         k = jf.ensemble_spring_constants(a.seed, lattice, a.r, a.k, S, exact=a.exact_count)
         source = f"r = {a.r}, k = {a.k}, seed {a.seed}"
-    options = dict(vs=a.vs, dt=a.dt, threshold=a.threshold, criterion=a.criterion, walls=a.walls,
-                   solver=a.solver, max_strain=a.max_strain, record_every=a.record_every,
-                   snapshot_strains=tuple(a.snapshot_strain), snapshot_stresses=tuple(a.snapshot_stress),
-                   max_breaks=a.max_breaks, dtype="float32" if a.float32 else "float64", backend=a.backend)
-    out = Path(a.out or f"results/run_r{a.r:g}_k{a.k:g}.h5")
     attrs = dict(r=a.r if not a.k_file else "k-file", k=a.k if not a.k_file else "k-file", k1=a.k, k2=1.0,
                  seed=a.seed, exact_count=a.exact_count, criterion=a.criterion, walls=a.walls,
                  solver=a.solver, dtype=options["dtype"], record_every=a.record_every,

@@ -28,7 +28,8 @@ Lattice tables (shared): ``spring_xy`` (springs x 4: initial x1, y1, x2, y2), ``
 :class:`jaxfrac.Lattice`.
 
 Files are written to a temporary file in the same directory and renamed into place, so a
-file is either complete or absent.
+file is either complete or absent. They are created with the permissions the umask gives any
+new file (0644 under umask 022), not those of a private temporary file.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ from __future__ import annotations
 import datetime
 import json
 import os
-import tempfile
+import secrets
 from pathlib import Path
 
 import h5py
@@ -64,14 +65,58 @@ def _batched(res: Result) -> Result:
     return jax.tree.map(np.asarray, res)
 
 
+#: Temporary files being written now (removed by a hard exit on a second signal, see cli).
+_PENDING: set = set()
+
+
+def new_temporary(path: Path, suffix: str = ".tmp") -> Path:
+    """Create an empty, uniquely named file next to ``path`` with the mode the umask gives a
+    new file (``open(..., 0o666)``), for writing and then renaming onto ``path``."""
+    path = Path(path)
+    while True:
+        tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}{suffix}")
+        try:
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+        except FileExistsError:
+            continue
+        os.close(fd)
+        _PENDING.add(str(tmp))
+        return tmp
+
+
+def discard_temporary(tmp) -> None:
+    """Remove a temporary file of :func:`new_temporary` (if still there)."""
+    _PENDING.discard(str(tmp))
+    try:
+        os.unlink(tmp)
+    except FileNotFoundError:
+        pass
+
+
+def check_writable(path) -> None:
+    """Raise InputError unless a file can be created (or replaced) at ``path``: it must not be
+    a directory, and its nearest existing parent must be a writable directory."""
+    from ._errors import InputError
+
+    path = Path(path)
+    if path.is_dir():
+        raise InputError(f"output {path} is a directory")
+    parent = path.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise InputError(f"cannot write {path}: {parent} is not a directory")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"cannot write {path}: no write permission in {parent}")
+
+
 def write_results(path, res: Result, lattice: Lattice, attrs: dict | None = None,
                   snap_target=(), snap_kind=()) -> Path:
     """Write an ensemble (or single) Result to ``path`` atomically; returns the path."""
     res = _batched(res)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=".h5.tmp", dir=path.parent)
-    os.close(fd)
+    tmp = new_temporary(path, ".h5.tmp")
     try:
         with h5py.File(tmp, "w") as f:
             f.attrs["format"] = FORMAT
@@ -116,9 +161,9 @@ def write_results(path, res: Result, lattice: Lattice, attrs: dict | None = None
                 f.create_dataset("snap_alive", data=res.snap_alive.astype(bool), **gz)
                 f.create_dataset("snap_tension", data=res.snap_tension, **gz)
         os.replace(tmp, path)
+        _PENDING.discard(str(tmp))
     except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        discard_temporary(tmp)
         raise
     return path
 

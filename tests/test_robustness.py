@@ -1,0 +1,61 @@
+"""Long runs that lose nothing: file modes, outputs refused before a run, progress lines,
+signals, checkpoints."""
+
+import os
+import stat
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import jaxfrac as jf
+from jaxfrac import io
+
+from conftest import disorder
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _cli(*args, **kw):
+    env = {**os.environ, "MPLBACKEND": "Agg", "PYTHONPATH": str(ROOT)}
+    return subprocess.run([sys.executable, "-m", "jaxfrac.cli", *args], capture_output=True, text=True,
+                          timeout=kw.pop("timeout", 300), env=env, **kw)
+
+
+@pytest.mark.parametrize("umask,mode", [(0o022, 0o644), (0o077, 0o600)])
+def test_results_file_mode_follows_the_umask(small, tmp_path, umask, mode):
+    res = jf.simulate(disorder(small, 0.3), small, vs=1e-2)
+    old = os.umask(umask)
+    try:
+        path = io.write_results(tmp_path / "a.h5", res, small)
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(path.stat().st_mode) == mode
+    assert [p.name for p in tmp_path.iterdir()] == ["a.h5"]
+
+
+def test_unwritable_output_is_refused_before_the_run(tmp_path):
+    (tmp_path / "dir.h5").mkdir()
+    (tmp_path / "file").write_text("")
+    cases = [(tmp_path / "dir.h5", "is a directory"), (tmp_path / "file" / "x.h5", "not a directory")]
+    (tmp_path / "fig.png").mkdir()
+    cases.append((tmp_path / "fig.h5", "is a directory"))  # the figure's path
+    if os.geteuid() != 0:  # root writes anywhere
+        (tmp_path / "ro").mkdir(mode=0o555)
+        cases.append((tmp_path / "ro" / "x.h5", "no write permission"))
+    for out, word in cases:
+        t = time.perf_counter()
+        p = _cli("run", "--cols", "8", "--rows", "6", "--samples", "1", "--out", str(out))
+        lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+        assert p.returncode == 1 and len(lines) == 1 and word in lines[0], p.stderr
+        assert "samples on a" not in p.stdout  # refused before the run started
+        assert time.perf_counter() - t < 30
+    assert not (tmp_path / "fig.h5").exists()
+
+
+def test_stability_bound_is_refused_before_the_run(tmp_path):
+    p = _cli("run", "--dt", "0.1", "--out", str(tmp_path / "x.h5"))
+    assert p.returncode == 1 and "stability bound" in p.stderr and "samples on a" not in p.stdout
