@@ -54,28 +54,71 @@ def _gather(spec: RunSpec, st: LaneState, par: LaneParams, k_grid, lanes: tuple)
 
 
 class Progress:
-    """A one-line progress display on stderr (or any callable taking the info dict)."""
+    """The progress display on stderr (or ``stream``), fed the info dict of :func:`run_ensemble`.
 
-    def __init__(self, total: int, stream=sys.stderr):
-        self.total, self.stream, self.t0 = total, stream, time.perf_counter()
-        self.last = 0.0
+    On a terminal: one line rewritten in place twice a second. Otherwise (a log file, a batch
+    job): one plain line every ``every`` seconds (default 30), and a last one at the end.
+    The time left is ``elapsed * (1 - f) / f`` with ``f`` the estimated fraction of the work
+    done (``info["fraction"]``, see :func:`work_fraction`); "<" marks an upper bound.
+    """
+
+    def __init__(self, total: int, stream=None, every: float | None = None):
+        self.total, self.stream, self.t0 = total, stream or sys.stderr, time.perf_counter()
+        isatty = getattr(self.stream, "isatty", None)
+        self.tty = bool(isatty and isatty())
+        self.every = 0.5 if self.tty else (30.0 if every is None else float(every))
+        self.last = self.t0
 
     def __call__(self, info: dict) -> None:
         now = time.perf_counter()
-        if now - self.last < 0.5 and info["done"] < self.total:
+        final = info["done"] >= self.total
+        if now - self.last < self.every and not final:
             return
         self.last = now
         el = now - self.t0
         eta = "?"
-        if info["done"] > 0:
-            eta = f"{el / info['done'] * (self.total - info['done']):.0f}s"
-        self.stream.write(
-            f"\r  samples {info['done']}/{self.total} | running {info['running']} | "
-            f"strain {info['eps_min']:.4f}-{info['eps_max']:.4f} | cut {info['n_cut']} | "
-            f"{el:.0f}s elapsed, ~{eta} left   ")
-        if info["done"] == self.total:
-            self.stream.write("\n")
+        f = info.get("fraction")
+        if final:
+            eta = "0s"
+        elif f is not None and f > 0:
+            eta = f"{'<' if info.get('bound') else '~'}{el * (1 - f) / f:.0f}s"
+        line = (f"  samples {info['done']}/{self.total} | running {info['running']} | "
+                f"strain {info['eps_min']:.4f}-{info['eps_max']:.4f} | cut {info['n_cut']} | "
+                f"{el:.0f}s elapsed, {eta} left")
+        if self.tty:
+            self.stream.write("\r" + line + "   " + ("\n" if final else ""))
+        else:
+            self.stream.write(line + "\n")
         self.stream.flush()
+
+
+#: Final strain over the strain of the stress peak, for the time left before any sample
+#: finishes (measured 2.2-3.6 at r = 0.1, k = 10 on 31 x 30; a rough guide only).
+END_OVER_PEAK = 2.5
+
+
+def work_fraction(n_samples: int, eps_finished, eps_running, eps_peak, sigma_now, sigma_peak, max_strain):
+    """Estimated fraction of an ensemble's work done, from the strain reached.
+
+    A finished sample counts 1, a pending one 0, a running one ``min(eps / eps_f, 0.95)``,
+    with ``eps_f`` the expected final strain: the mean final strain of the finished samples;
+    before any finishes, ``END_OVER_PEAK`` times the mean peak strain of the running samples
+    past their stress peak (stress below 90% of its maximum); before that, ``max_strain``
+    (then the time left is an upper bound). Returns (fraction, is_upper_bound), or
+    (None, False) when nothing can be said.
+    """
+    eps_running = np.asarray(eps_running, float)
+    past = (np.asarray(sigma_now) < 0.9 * np.asarray(sigma_peak)) & (np.asarray(sigma_peak) > 0)
+    if len(eps_finished):
+        eps_f, bound = float(np.mean(eps_finished)), False
+    elif past.any():
+        eps_f, bound = END_OVER_PEAK * float(np.asarray(eps_peak)[past].mean()), False
+    else:
+        eps_f, bound = float(max_strain), True
+    if not eps_f > 0:
+        return None, False
+    done = len(eps_finished) + float(np.minimum(eps_running / eps_f, 0.95).sum())
+    return done / n_samples, bound
 
 
 class EnsembleInterrupted(KeyboardInterrupt):
@@ -101,8 +144,10 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
 
     ``dt``, ``vs``, ``threshold`` may be per-sample arrays (else the options' scalars), so one
     call can mix (r, k) points with different time steps. ``lanes``: batch width (rounded to a
-    multiple of 8 on the C kernel). ``progress``: True for a progress line on stderr, or a
-    callable receiving a dict (done, running, eps_min, eps_max, n_cut, elapsed).
+    multiple of 8 on the C kernel). ``progress``: True for the :class:`Progress` display on
+    stderr, or a callable receiving a dict (done, running, eps_min, eps_max, n_cut, elapsed,
+    fraction: the estimated fraction of the work done or None, bound: whether the time left it
+    implies is an upper bound; see :func:`work_fraction`).
     Returns a :class:`Result` with one entry per sample, in input order.
     """
     lattice = lattice or Lattice()
@@ -180,11 +225,15 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
                 run_lanes_ = lane_sample >= 0
                 t_now = np.asarray(st.n_full) * p_lanes[0] + np.asarray(st.t_part)
                 eps = np.asarray(strain(t_now, p_lanes[1], lattice))[run_lanes_]
+                frac, bound = work_fraction(
+                    S, [float(r.eps_end) for r in results if r is not None], eps,
+                    np.asarray(st.eps_max)[run_lanes_], np.asarray(st.sigma).mean(0)[run_lanes_], np.asarray(st.sigma_max)[run_lanes_],
+                    opts.max_strain)
                 report(dict(done=done, running=int(run_lanes_.sum()),
                             eps_min=float(eps.min()) if eps.size else 0.0,
                             eps_max=float(eps.max()) if eps.size else 0.0,
                             n_cut=int(np.asarray(st.n_cut)[run_lanes_].sum()),
-                            elapsed=time.perf_counter() - t0))
+                            elapsed=time.perf_counter() - t0, fraction=frac, bound=bound))
     except KeyboardInterrupt:
         idx = [i for i, r in enumerate(results) if r is not None]
         part = jax.tree.map(lambda *xs: np.stack(xs), *[results[i] for i in idx]) if idx else None

@@ -65,6 +65,8 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--out", type=str, default=None, help="HDF5 output (default results/run_r{r}_k{k}.h5)")
     r.add_argument("--no-plot", action="store_true", help="do not write the PNG figure")
     r.add_argument("--quiet", action="store_true", help="no progress display")
+    r.add_argument("--progress-every", type=_positive("progress-every"), default=30.0,
+                   help="when stderr is not a terminal: seconds between progress lines (default 30)")
     pl = sub.add_parser("plot", help="stress-strain curves and the crack pattern of a results file")
     pl.add_argument("file")
     pl.add_argument("--sample", type=int, default=0)
@@ -126,7 +128,7 @@ def cmd_run(a) -> int:
     _validate_run(a)
     import jaxfrac as jf
     from jaxfrac import io, plot
-    from jaxfrac._ensemble import EnsembleInterrupted, run_ensemble
+    from jaxfrac._ensemble import EnsembleInterrupted, Progress, run_ensemble
 
     if not a.float32:
         jf.enable_x64()
@@ -172,7 +174,8 @@ def cmd_run(a) -> int:
           f"v_s = {a.vs:g}, dt = {a.dt:g}, {a.criterion} criterion, {a.walls} walls")
     t0 = time.perf_counter()
     try:
-        res = run_ensemble(k, lattice, lanes=a.lanes, progress=not a.quiet, **options)
+        progress = False if a.quiet else Progress(len(k), every=a.progress_every)
+        res = run_ensemble(k, lattice, lanes=a.lanes, progress=progress, **options)
     except EnsembleInterrupted as e:
         if e.done is not None:
             attrs.update(complete=False, samples_done=np.asarray(e.indices))

@@ -59,3 +59,36 @@ def test_unwritable_output_is_refused_before_the_run(tmp_path):
 def test_stability_bound_is_refused_before_the_run(tmp_path):
     p = _cli("run", "--dt", "0.1", "--out", str(tmp_path / "x.h5"))
     assert p.returncode == 1 and "stability bound" in p.stderr and "samples on a" not in p.stdout
+
+
+def test_progress_off_a_terminal_is_plain_lines_with_a_time_left(small):
+    import io as _io
+
+    from jaxfrac._ensemble import Progress
+
+    ks = np.stack([disorder(small, 0.2, seed=s) for s in range(3)])
+    buf = _io.StringIO()
+    jf.run_ensemble(ks, small, vs=1e-2, lanes=2, chunk_seconds=0.01, progress=Progress(3, stream=buf, every=0.0))
+    text = buf.getvalue()
+    lines = text.splitlines()
+    assert "\r" not in text and text.endswith("\n") and len(lines) > 3
+    assert lines[-1].startswith("  samples 3/3")
+    before = [ln for ln in lines if ln.startswith("  samples 0/3")]
+    assert before and all("? left" not in ln for ln in before)  # estimated before any sample ends
+    buf = _io.StringIO()  # every 30 s: a short run prints its last line only
+    jf.run_ensemble(ks[:1], small, vs=1e-2, progress=Progress(1, stream=buf))
+    assert buf.getvalue().count("\n") == 1 and "samples 1/1" in buf.getvalue()
+
+
+def test_work_fraction_from_the_strain_reached():
+    from jaxfrac._ensemble import END_OVER_PEAK, work_fraction
+
+    # nothing finished, nobody past the peak: bounded by max_strain
+    f, bound = work_fraction(4, [], [0.1, 0.1], [0.1, 0.1], [1.0, 1.0], [1.0, 1.0], 2.0)
+    assert bound and np.isclose(f, 0.2 / 2.0 / 4)
+    # one lane past its peak (stress at half its maximum)
+    f, bound = work_fraction(2, [], [0.1, 0.1], [0.08, 0.05], [0.5, 1.0], [1.0, 1.0], 2.0)
+    assert not bound and np.isclose(f, 2 * 0.1 / (END_OVER_PEAK * 0.08) / 2)
+    # finished samples fix the final strain; a running lane never counts as done
+    f, bound = work_fraction(3, [0.2, 0.2], [0.3], [0.1], [0.5], [1.0], 2.0)
+    assert not bound and np.isclose(f, (2 + 0.95) / 3)
