@@ -20,6 +20,7 @@ from __future__ import annotations
 import functools
 import sys
 import time
+from pathlib import Path
 from typing import Callable
 
 import jax
@@ -123,11 +124,12 @@ def work_fraction(n_samples: int, eps_finished, eps_running, eps_peak, sigma_now
 
 class EnsembleInterrupted(KeyboardInterrupt):
     """Raised when an ensemble is interrupted; ``done`` holds the finished samples' Result
-    (or None) and ``indices`` their sample indices."""
+    (or None), ``indices`` their sample indices, ``checkpoint`` the path of the checkpoint
+    written (or None)."""
 
-    def __init__(self, done, indices):
+    def __init__(self, done, indices, checkpoint=None):
         super().__init__(f"interrupted after {len(indices)} finished samples")
-        self.done, self.indices = done, indices
+        self.done, self.indices, self.checkpoint = done, indices, checkpoint
 
 
 def _param_array(x, S, name):
@@ -139,7 +141,9 @@ def _param_array(x, S, name):
 
 def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
                  dt=None, vs=None, threshold=None, progress: bool | Callable = False,
-                 chunk_seconds: float = 1.0, check: bool = True, **options) -> Result:
+                 chunk_seconds: float = 1.0, check: bool = True, checkpoint=None,
+                 checkpoint_every: float = 60.0, keep_checkpoint: bool = False,
+                 stop: Callable[[], bool] | None = None, **options) -> Result:
     """Run every sample of ``k_springs`` (samples, n_springs) to completion, load-balanced.
 
     ``dt``, ``vs``, ``threshold`` may be per-sample arrays (else the options' scalars), so one
@@ -149,6 +153,16 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
     fraction: the estimated fraction of the work done or None, bound: whether the time left it
     implies is an upper bound; see :func:`work_fraction`).
     Returns a :class:`Result` with one entry per sample, in input order.
+
+    ``checkpoint``: a path. If the file exists, the run resumes from it (it must be a
+    checkpoint of this very run: same spring constants, options, lanes, backend, version; else
+    InputError); the whole in-flight state is written there atomically every
+    ``checkpoint_every`` seconds and on ``stop``, and the file is removed when the run
+    completes (unless ``keep_checkpoint``). A resumed run returns the same Result, to the bit
+    on the same backend, as an uninterrupted one: every sample continues from its exact state.
+    Format: :mod:`jaxfrac._checkpoint`.
+    ``stop``: polled between chunks; when it returns True the run writes its checkpoint (if
+    any) and raises :class:`EnsembleInterrupted` with the finished samples.
     """
     lattice = lattice or Lattice()
     opts = _options.make_options(**options)
@@ -189,15 +203,47 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
     kg = _grid_lanes(lattice, k_lanes, B, dtype)
     par = to_params()
     st = _init(spec, rec, par, kg, jnp.asarray(lane_sample >= 0))
+    head = None
+    if checkpoint is not None:
+        from . import _checkpoint
+
+        head = _checkpoint.header(opts, lattice, backend, dtype, B, k_all, np.stack([dts, vss, thrs]))
+        if Path(checkpoint).exists():
+            ck = _checkpoint.load(checkpoint, head, st)
+            st = LaneState(**{name: jnp.asarray(x) for name, x in ck["state"].items()})
+            lane_sample[:] = ck["lane_sample"]
+            queue[:] = ck["queue"]
+            k_lanes[:] = ck["k_lanes"]
+            p_lanes[:] = ck["p_lanes"]
+            for j, i in enumerate(ck["done"]):
+                results[i] = ck["results"].sample(j)
+            kg = _grid_lanes(lattice, k_lanes, B, dtype)
+            par = to_params()
+
+    def save_checkpoint():
+        idx = [i for i, r in enumerate(results) if r is not None]
+        part = jax.tree.map(lambda *xs: np.stack(xs), *[results[i] for i in idx]) if idx else None
+        _checkpoint.save(checkpoint, head, jax.tree.map(np.asarray, st), lane_sample, queue, k_lanes, p_lanes,
+                         idx, part)
+
     report = Progress(S) if progress is True else (progress or None)
-    t0 = time.perf_counter()
+    t0 = last_checkpoint = time.perf_counter()
     steps_per_chunk = 200
-    done = 0
+    done = sum(r is not None for r in results)
     try:
         while True:
             running = np.asarray(st.status) == RUNNING
             if not running.any() and not queue:
                 break
+            if stop is not None and stop():
+                if checkpoint is not None:
+                    save_checkpoint()
+                idx = [i for i, r in enumerate(results) if r is not None]
+                part = jax.tree.map(lambda *xs: np.stack(xs), *[results[i] for i in idx]) if idx else None
+                raise EnsembleInterrupted(part, idx, checkpoint)
+            if checkpoint is not None and time.perf_counter() - last_checkpoint >= checkpoint_every:
+                save_checkpoint()
+                last_checkpoint = time.perf_counter()
             tc = time.perf_counter()
             st, iters = _advance(spec, rec, par, st, steps_per_chunk, bool(queue))
             status = np.asarray(st.status)
@@ -234,11 +280,15 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
                             eps_max=float(eps.max()) if eps.size else 0.0,
                             n_cut=int(np.asarray(st.n_cut)[run_lanes_].sum()),
                             elapsed=time.perf_counter() - t0, fraction=frac, bound=bound))
-    except KeyboardInterrupt:
+    except EnsembleInterrupted:
+        raise
+    except KeyboardInterrupt:  # the last periodic checkpoint (if any) stays as it is
         idx = [i for i, r in enumerate(results) if r is not None]
         part = jax.tree.map(lambda *xs: np.stack(xs), *[results[i] for i in idx]) if idx else None
-        raise EnsembleInterrupted(part, idx) from None
+        raise EnsembleInterrupted(part, idx, checkpoint if checkpoint and Path(checkpoint).exists() else None) from None
     out = jax.tree.map(lambda *xs: np.stack(xs), *results)
+    if checkpoint is not None and not keep_checkpoint:
+        _checkpoint.remove(checkpoint)
     if check:
         check_result(out, opts, solver, k_max, dt=dts)
     return out

@@ -92,3 +92,68 @@ def test_work_fraction_from_the_strain_reached():
     # finished samples fix the final strain; a running lane never counts as done
     f, bound = work_fraction(3, [0.2, 0.2], [0.3], [0.1], [0.5], [1.0], 2.0)
     assert not bound and np.isclose(f, (2 + 0.95) / 3)
+
+
+def _equal_results(a, b):
+    import dataclasses
+
+    for f in dataclasses.fields(a):
+        x, y = np.asarray(getattr(a, f.name)), np.asarray(getattr(b, f.name))
+        assert x.shape == y.shape and x.dtype == y.dtype, f.name
+        assert np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), f.name
+
+
+@pytest.mark.parametrize("backend", ["xla", "ffi"])
+def test_run_ensemble_resumes_from_its_checkpoint_to_the_bit(small, tmp_path, backend):
+    """Stopped twice (mid-sample, with some samples finished and some queued), resumed from
+    the checkpoint each time: the same Result, every field to the bit, as without a stop."""
+    if backend == "ffi" and not jf._ffi.available():
+        pytest.skip("no C kernel")
+    from jaxfrac._ensemble import EnsembleInterrupted
+
+    ks = np.stack([disorder(small, 0.3, seed=s) for s in range(5)])
+    kw = dict(vs=1e-2, lanes=2, backend=backend, chunk_seconds=0.005)
+    ref = jf.run_ensemble(ks, small, **kw)
+    ck = tmp_path / "run.ckpt"
+    seen, polls = {}, []
+    rules = [lambda: polls.append(1) or len(polls) == 3,  # early: every sample in flight or queued
+             lambda: seen.get("done", 0) >= 2]  # later: two finished, others in flight
+    done = []
+    for rule in rules:
+        with pytest.raises(EnsembleInterrupted) as e:
+            jf.run_ensemble(ks, small, checkpoint=ck, stop=rule, progress=seen.update, **kw)
+        assert e.value.checkpoint == ck and ck.exists()
+        done.append(len(e.value.indices))
+    assert done[0] == 0 and 2 <= done[1] < 5, done
+    res = jf.run_ensemble(ks, small, checkpoint=ck, **kw)
+    assert not ck.exists()  # removed once the run completed
+    _equal_results(res, ref)
+
+
+def test_a_mismatched_or_corrupt_checkpoint_is_refused_and_kept(small, tmp_path):
+    from jaxfrac._ensemble import EnsembleInterrupted
+
+    ks = np.stack([disorder(small, 0.3, seed=s) for s in range(3)])
+    ck = tmp_path / "run.ckpt"
+    with pytest.raises(EnsembleInterrupted):
+        jf.run_ensemble(ks, small, vs=1e-2, lanes=2, checkpoint=ck, stop=lambda: True)
+    before = ck.read_bytes()
+    cases = [(dict(vs=1e-2, max_strain=1.0), "options"), (dict(vs=2e-2), "v_s"),
+             (dict(vs=1e-2, k=ks * 1.5), "spring constants")]
+    if jf._ffi.available():
+        cases.append((dict(vs=1e-2, backend="xla"), "backend"))
+    for kw, word in cases:
+        with pytest.raises(jf.InputError, match=word) as e:
+            jf.run_ensemble(kw.pop("k", ks), small, checkpoint=ck, **{"lanes": 2, **kw})
+        assert "remove it" in str(e.value)
+        assert ck.read_bytes() == before  # never overwritten
+    import h5py
+
+    with h5py.File(ck, "r+") as f:
+        f.attrs["jaxfrac_version"] = "0.0.1"
+    with pytest.raises(jf.InputError, match="0.0.1"):
+        jf.run_ensemble(ks, small, vs=1e-2, lanes=2, checkpoint=ck)
+    ck.write_bytes(before[: len(before) // 2])
+    with pytest.raises(jf.InputError, match="cannot be read"):
+        jf.run_ensemble(ks, small, vs=1e-2, lanes=2, checkpoint=ck)
+    assert ck.stat().st_size == len(before) // 2
