@@ -4,6 +4,7 @@ HDF5 with a figure) and ``jaxfrac plot FILE.h5``."""
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 from pathlib import Path
@@ -63,6 +64,8 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--backend", choices=["auto", "ffi", "xla"], default="auto")
     r.add_argument("--lanes", type=int, default=32, help="samples computed side by side (default 32)")
     r.add_argument("--out", type=str, default=None, help="HDF5 output (default results/run_r{r}_k{k}.h5)")
+    r.add_argument("--checkpoint-every", type=_positive("checkpoint-every"), default=60.0,
+                   help="seconds between checkpoints (OUT.ckpt; the same command resumes from it; default 60)")
     r.add_argument("--no-plot", action="store_true", help="do not write the PNG figure")
     r.add_argument("--quiet", action="store_true", help="no progress display")
     r.add_argument("--progress-every", type=_positive("progress-every"), default=30.0,
@@ -172,23 +175,36 @@ def cmd_run(a) -> int:
     print(f"jaxfrac {jf.__version__}: {len(k)} samples on a {lattice.cols} x {lattice.rows} lattice "
           f"({lattice.n_particles} particles, {lattice.n_springs} springs), {source}, "
           f"v_s = {a.vs:g}, dt = {a.dt:g}, {a.criterion} criterion, {a.walls} walls")
+    from jaxfrac import _checkpoint
+    from jaxfrac._signals import GracefulStop
+
+    ckpt = Path(str(out) + ".ckpt")
+    if ckpt.exists():
+        print(f"resuming from the checkpoint {ckpt}")
     t0 = time.perf_counter()
-    try:
-        progress = False if a.quiet else Progress(len(k), every=a.progress_every)
-        res = run_ensemble(k, lattice, lanes=a.lanes, progress=progress, **options)
-    except EnsembleInterrupted as e:
-        if e.done is not None:
-            attrs.update(complete=False, samples_done=np.asarray(e.indices))
-            io.write_results(out, e.done, lattice, attrs, snap_target, snap_kind)
-            print(f"\ninterrupted: {len(e.indices)} finished samples written to {out}", file=sys.stderr)
-        else:
-            print("\ninterrupted before any sample finished; nothing written", file=sys.stderr)
-        return 130
-    except jf.JaxfracError as e:
-        raise SystemExit(f"jaxfrac: error: {e}") from None
+    with GracefulStop() as stop:
+        try:
+            progress = False if a.quiet else Progress(len(k), every=a.progress_every)
+            res = run_ensemble(k, lattice, lanes=a.lanes, progress=progress, checkpoint=ckpt,
+                               checkpoint_every=a.checkpoint_every, keep_checkpoint=True, stop=stop, **options)
+        except EnsembleInterrupted as e:
+            why = "interrupted" if stop.signum is None else signal.Signals(stop.signum).name
+            if e.done is not None:
+                attrs.update(complete=False, samples_done=np.asarray(e.indices))
+                io.write_results(out, e.done, lattice, attrs, snap_target, snap_kind)
+                print(f"\n{why}: {len(e.indices)} finished samples written to {out}", file=sys.stderr)
+            else:
+                print(f"\n{why}: no sample had finished; no results written", file=sys.stderr)
+            if e.checkpoint is not None:
+                print(f"checkpoint in {e.checkpoint}: rerun the same command to resume", file=sys.stderr)
+            return 130 if stop.signum is None else stop.exit_status
+        except jf.JaxfracError as e:
+            raise SystemExit(f"jaxfrac: error: {e}") from None
     wall = time.perf_counter() - t0
     attrs["wall_seconds"] = wall
-    io.write_results(out, res, lattice, attrs, snap_target, snap_kind)
+    with GracefulStop():  # a signal now waits for the file (a second one exits at once)
+        io.write_results(out, res, lattice, attrs, snap_target, snap_kind)
+        _checkpoint.remove(ckpt)
     print(f"done in {wall:.1f} s; results in {out}")
     _summary(res, lattice)
     if not a.no_plot:

@@ -157,3 +157,91 @@ def test_a_mismatched_or_corrupt_checkpoint_is_refused_and_kept(small, tmp_path)
     with pytest.raises(jf.InputError, match="cannot be read"):
         jf.run_ensemble(ks, small, vs=1e-2, lanes=2, checkpoint=ck)
     assert ck.stat().st_size == len(before) // 2
+
+
+RUN = ["run", "--cols", "11", "--rows", "10", "--samples", "8", "--vs", "2e-3", "--no-plot", "--progress-every", "0.2",
+       "--checkpoint-every", "0.5"]
+
+
+def _datasets(path):
+    import h5py
+
+    with h5py.File(path, "r") as f:
+        return {k: f[k][()] for k in f.keys()}
+
+
+def _start(out, *extra):
+    env = {**os.environ, "MPLBACKEND": "Agg", "PYTHONPATH": str(ROOT)}
+    return subprocess.Popen([sys.executable, "-m", "jaxfrac.cli", *RUN, "--out", str(out), *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+
+
+def _wait_for(p, n_done, timeout=120):
+    """Read the run's progress lines on stderr until at least ``n_done`` samples are done."""
+    import re
+
+    t, seen = time.perf_counter(), []
+    while time.perf_counter() - t < timeout:
+        line = p.stderr.readline()
+        if not line:
+            break
+        seen.append(line)
+        m = re.search(r"samples (\d+)/", line)
+        if m and int(m.group(1)) >= n_done:
+            return "".join(seen)
+    raise AssertionError(f"never saw {n_done} samples done:\n" + "".join(seen))
+
+
+@pytest.fixture(scope="module")
+def reference_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ref") / "ref.h5"
+    p = _cli(*RUN, "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    return _datasets(out)
+
+
+@pytest.mark.parametrize("sig", [signal_name for signal_name in ("SIGTERM", "SIGINT")])
+def test_cli_signal_checkpoints_and_the_rerun_equals_an_uninterrupted_run(tmp_path, reference_run, sig):
+    import signal
+
+    out = tmp_path / "run.h5"
+    ckpt = Path(str(out) + ".ckpt")
+    p = _start(out)
+    _wait_for(p, 2)  # some finished, others in flight
+    p.send_signal(getattr(signal, sig))
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 128 + getattr(signal, sig), err
+    assert sig in err and "finished samples written" in err and "rerun the same command" in err
+    assert ckpt.exists() and out.exists()
+    part = _datasets(out)
+    assert 2 <= len(part["sigma_max"]) < 8
+    q = _cli(*RUN, "--out", str(out))  # the same command resumes
+    assert q.returncode == 0 and "resuming from the checkpoint" in q.stdout, q.stderr
+    assert not ckpt.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["run.h5"]
+    final = _datasets(out)
+    assert final.keys() == reference_run.keys()
+    for name, x in reference_run.items():  # every observable and every break, to the bit
+        assert np.array_equal(final[name], x, equal_nan=x.dtype.kind == "f"), name
+
+
+def test_cli_second_signal_exits_at_once_leaving_complete_files(tmp_path):
+    """A second SIGTERM exits with 143 at once; the files left are whole (never a temporary
+    or half-written one). Whether it lands during a write depends on timing."""
+    import signal
+
+    out = tmp_path / "run.h5"
+    p = _start(out, "--checkpoint-every", "0.05")
+    _wait_for(p, 1)
+    p.send_signal(signal.SIGTERM)
+    while "send it again" not in p.stderr.readline():
+        pass
+    p.send_signal(signal.SIGTERM)  # while it checkpoints and writes (or just after)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 143, err
+    names = sorted(f.name for f in tmp_path.iterdir())
+    assert all(not n.startswith(".") for n in names), names  # no temporary file left
+    for f in tmp_path.iterdir():  # whatever is there is complete
+        import h5py
+
+        with h5py.File(f, "r") as h:
+            assert h.attrs["format"] in ("jaxfrac-results", "jaxfrac-checkpoint")
