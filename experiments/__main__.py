@@ -5,8 +5,9 @@
     python -m experiments size --finished-only   # summarise the finished points, run none
 
 Data: one HDF5 file per (r, k) point under DIR/<scale>/<sweep>/ (default results/experiments);
-a rerun skips the points already written, so an interrupted sweep loses at most the point in
-flight. Figures: docs/figures/ (quick mode: docs/figures/quick/, or --figures). Summaries of
+a rerun skips the points already written, and the point in flight resumes from its
+checkpoint (``<point>.h5.ckpt``, written every minute and on SIGINT/SIGTERM), so an interrupted
+sweep loses nothing. Figures: docs/figures/ (quick mode: docs/figures/quick/, or --figures). Summaries of
 the numbers: DIR/<scale>/summary_*.json. --quick: an 11 x 10 lattice, 3 samples, v_s = 1e-2
 (exercises every script in seconds; the tests run it).
 """
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
 import time
 from pathlib import Path
@@ -50,14 +52,29 @@ def main(argv=None) -> int:
     if a.finished_only and names != ["size"]:
         ap.error("--finished-only is supported for 'size' only")
     extra = dict(finished_only=True) if a.finished_only else {}
+    from jaxfrac._ensemble import EnsembleInterrupted
+    from jaxfrac._signals import GracefulStop
+
+    from . import _common
+
     t0 = time.perf_counter()
-    for name in names:
-        mod = importlib.import_module(f"experiments.{SCRIPTS[name]}")
-        t = time.perf_counter()
-        figs, _ = mod.run(scale, Path(a.data), a.figures, progress=not a.quiet, **extra)
-        for f in figs.values():
-            print(f"{name}: {f}")
-        print(f"{name}: {time.perf_counter() - t:.1f} s")
+    with GracefulStop() as stop:
+        _common.STOP = stop
+        try:
+            for name in names:
+                mod = importlib.import_module(f"experiments.{SCRIPTS[name]}")
+                t = time.perf_counter()
+                figs, _ = mod.run(scale, Path(a.data), a.figures, progress=not a.quiet, **extra)
+                for f in figs.values():
+                    print(f"{name}: {f}")
+                print(f"{name}: {time.perf_counter() - t:.1f} s")
+        except EnsembleInterrupted as e:
+            why = "interrupted" if stop.signum is None else signal.Signals(stop.signum).name
+            print(f"\n{why}: the point in flight is checkpointed in {e.checkpoint}; rerun the same "
+                  "command to resume", file=sys.stderr)
+            return 130 if stop.signum is None else stop.exit_status
+        finally:
+            _common.STOP = None
     print(f"done in {time.perf_counter() - t0:.1f} s")
     return 0
 

@@ -90,8 +90,21 @@ def spring_constants(p: Point, lattice):
     return jf.ensemble_spring_constants(p.seed, lattice, p.r, p.k, p.n_samples)
 
 
+#: Polled between chunks of every point's run (set by ``python -m experiments`` to its
+#: signal handler): when it returns True the point checkpoints and stops.
+STOP = None
+
+
+def checkpoint_path(path: Path) -> Path:
+    """The checkpoint of a point's run, next to its results file."""
+    return Path(str(path) + ".ckpt")
+
+
 def run_point(p: Point, out: Path, progress=True):
-    """Run one point unless its file exists; returns the results file (read back)."""
+    """Run one point unless its file exists; returns the results file (read back).
+
+    The run checkpoints to ``<file>.ckpt`` every minute (and on a stop request), so an
+    interrupted point resumes where it was, with the same results to the bit."""
     import jaxfrac as jf
     from jaxfrac import io
     from jaxfrac._options import make_options, snapshot_order
@@ -104,12 +117,14 @@ def run_point(p: Point, out: Path, progress=True):
     t0 = time.perf_counter()
     res = jf.run_ensemble(k, lattice, vs=p.scale.vs, dt=p.dt, criterion=p.criterion, threshold=p.threshold,
                           walls=p.walls, max_strain=p.max_strain, snapshot_stresses=p.snapshot_stresses,
-                          snapshot_strains=p.snapshot_strains, progress=progress)
+                          snapshot_strains=p.snapshot_strains, progress=progress,
+                          checkpoint=checkpoint_path(path), keep_checkpoint=True, stop=STOP)
     attrs = dict(r=p.r, k=p.k, k1=p.k, k2=1.0, seed=p.seed, sweep=p.sweep, scale=p.scale.name,
                  criterion=p.criterion, walls=p.walls, dt_option=p.dt, max_strain=p.max_strain,
                  wall_seconds=time.perf_counter() - t0, complete=True)
     order = snapshot_order(make_options(snapshot_strains=p.snapshot_strains, snapshot_stresses=p.snapshot_stresses))
     io.write_results(path, res, lattice, attrs, [t for t, _ in order], [kd for _, kd in order])
+    checkpoint_path(path).unlink(missing_ok=True)
     return io.read_results(path)
 
 

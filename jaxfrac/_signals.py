@@ -38,8 +38,8 @@ class GracefulStop:
         name = signal.Signals(signum).name
         if self.signum is None:
             self.signum = signum
-            stream.write(f"\njaxfrac: {name}: stopping after the current chunk (checkpoint, finished "
-                         f"samples written); send it again to exit at once\n")
+            stream.write(f"\njaxfrac: {name}: stopping at the end of the current chunk (checkpoint and "
+                         f"finished samples written); send it again to exit at once\n")
             stream.flush()
             return
         from . import io

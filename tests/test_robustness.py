@@ -245,3 +245,23 @@ def test_cli_second_signal_exits_at_once_leaving_complete_files(tmp_path):
 
         with h5py.File(f, "r") as h:
             assert h.attrs["format"] in ("jaxfrac-results", "jaxfrac-checkpoint")
+
+
+def test_an_experiment_point_resumes_mid_point(tmp_path, monkeypatch):
+    sys.path.insert(0, str(ROOT))
+    from experiments import _common
+    from jaxfrac._ensemble import EnsembleInterrupted
+
+    p = _common.Point("sigma_r", 0.3, 10.0, _common.QUICK)
+    ref = _common.run_point(p, tmp_path / "ref", progress=False)
+    polls = []
+    monkeypatch.setattr(_common, "STOP", lambda: polls.append(1) or len(polls) == 2)  # after 200 steps
+    with pytest.raises(EnsembleInterrupted):
+        _common.run_point(p, tmp_path / "run", progress=False)
+    path = _common.point_path(tmp_path / "run", p)
+    assert _common.checkpoint_path(path).exists() and not path.exists()
+    monkeypatch.setattr(_common, "STOP", None)
+    got = _common.run_point(p, tmp_path / "run", progress=False)
+    assert not _common.checkpoint_path(path).exists()
+    for name, x in ref.data.items():
+        assert np.array_equal(got[name], x, equal_nan=x.dtype.kind == "f"), name
