@@ -63,7 +63,11 @@ def library_path() -> Path:
 
 
 def build(verbose: bool = False) -> Path:
-    """Compile the kernel if it is not cached yet; return the library's path."""
+    """Compile the kernel if it is not cached yet; return the library's path.
+
+    Safe for concurrent first builds on a shared cache (several workers of a cluster starting
+    at once): builders take an exclusive lock on ``<library>.lock``; the first compiles, the
+    others wait and then load its library. The library is renamed into place whole."""
     out = library_path()
     if out.exists():
         return out
@@ -71,6 +75,20 @@ def build(verbose: bool = False) -> Path:
     if shutil.which(cxx) is None:
         raise KernelUnavailable(f"no C++ compiler ({cxx!r}) found to build the jaxfrac kernel")
     out.parent.mkdir(parents=True, exist_ok=True)
+    with open(out.with_suffix(".lock"), "a") as lock:
+        try:
+            import fcntl
+
+            fcntl.flock(lock, fcntl.LOCK_EX)
+        except (ImportError, OSError):  # no POSIX locks (or a file system without them)
+            pass
+        if out.exists():
+            return out
+        _compile(cxx, out, verbose)
+    return out
+
+
+def _compile(cxx: str, out: Path, verbose: bool) -> None:
     with tempfile.TemporaryDirectory(dir=out.parent) as work:
         # The float64 and float32 halves compile in parallel (about half the time on 2 cores),
         # then link into one library.
@@ -90,7 +108,6 @@ def build(verbose: bool = False) -> Path:
         if not ok:
             raise KernelUnavailable("building the jaxfrac kernel failed:\n" + "".join(errs)[-4000:])
         os.replace(tmp, out)  # atomic: concurrent builders never see a partial library
-    return out
 
 
 def load() -> None:

@@ -30,12 +30,8 @@ def _positive(name):
     return f
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="jaxfrac", description="Fracture of disordered spring lattices (Urabe & Takesue).")
-    sub = p.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
-    r = sub.add_parser("run", help="run an ensemble of disorder samples at one (r, k) point")
-    r.add_argument("--r", type=float, default=0.1, help="fraction of soft springs (default 0.1)")
-    r.add_argument("--k", type=float, default=10.0, help="hard/soft spring constant ratio k >= 1 (default 10)")
+def _run_flags(r) -> None:
+    """The flags that fix the runs of a point (shared by run and sweep)."""
     r.add_argument("--samples", type=int, default=None, help="disorder samples (default 30)")
     r.add_argument("--seed", type=int, default=0, help="PRNG seed; sample i uses fold_in(PRNGKey(seed), i)")
     r.add_argument("--exact-count", action="store_true", help="exactly round(r N) soft springs per sample")
@@ -58,11 +54,20 @@ def _parser() -> argparse.ArgumentParser:
                    help="save positions when the stress first reaches this value (repeatable)")
     r.add_argument("--max-breaks", type=int, default=2048)
     r.add_argument("--float32", action="store_true", help="compute in float32 (default float64)")
+    r.add_argument("--backend", choices=["auto", "ffi", "xla"], default="auto")
+    r.add_argument("--lanes", type=int, default=32, help="samples computed side by side (default 32)")
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="jaxfrac", description="Fracture of disordered spring lattices (Urabe & Takesue).")
+    sub = p.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
+    r = sub.add_parser("run", help="run an ensemble of disorder samples at one (r, k) point")
+    r.add_argument("--r", type=float, default=0.1, help="fraction of soft springs (default 0.1)")
+    r.add_argument("--k", type=float, default=10.0, help="hard/soft spring constant ratio k >= 1 (default 10)")
+    _run_flags(r)
     r.add_argument("--k-file", type=str, default=None,
                    help=".npy of spring constants: one row per sample, or one row (one sample), "
                         "in the spring order of the HDF5 spring table")
-    r.add_argument("--backend", choices=["auto", "ffi", "xla"], default="auto")
-    r.add_argument("--lanes", type=int, default=32, help="samples computed side by side (default 32)")
     r.add_argument("--out", type=str, default=None, help="HDF5 output (default results/run_r{r}_k{k}.h5)")
     r.add_argument("--checkpoint-every", type=_positive("checkpoint-every"), default=60.0,
                    help="seconds between checkpoints (OUT.ckpt; the same command resumes from it; default 60)")
@@ -70,6 +75,18 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--quiet", action="store_true", help="no progress display")
     r.add_argument("--progress-every", type=_positive("progress-every"), default=30.0,
                    help="when stderr is not a terminal: seconds between progress lines (default 30)")
+    w = sub.add_parser("sweep", help="run a grid of (r, k) points on dask.distributed (local or a cluster)")
+    w.add_argument("--r", type=str, default="0.1", help="fractions of soft springs, comma-separated (default 0.1)")
+    w.add_argument("--k", type=str, default="10", help="k values, comma-separated (default 10)")
+    _run_flags(w)
+    w.add_argument("--out", type=str, default="results",
+                   help="directory of the points' files, named as jaxfrac run names them (default results)")
+    w.add_argument("--scheduler", type=str, default=None,
+                   help="address of a running dask scheduler (default: a local cluster on this machine)")
+    w.add_argument("--workers", type=int, default=None,
+                   help="workers of the local cluster (default: one per core)")
+    w.add_argument("--block", type=int, default=8, help="samples per unit of work (default 8)")
+    w.add_argument("--quiet", action="store_true", help="no progress lines")
     pl = sub.add_parser("plot", help="stress-strain curves and the crack pattern of a results file")
     pl.add_argument("file")
     pl.add_argument("--sample", type=int, default=0)
@@ -89,6 +106,22 @@ def _validate_run(a):
         raise SystemExit(f"jaxfrac: error: the lattice needs --cols >= 6 and --rows >= 4, got {a.cols} x {a.rows}")
     if a.lanes < 1 or a.max_breaks < 1:
         raise SystemExit("jaxfrac: error: --lanes and --max-breaks must be >= 1")
+
+
+def _run_options(a) -> dict:
+    """The run_ensemble keywords of a run or sweep command line."""
+    return dict(vs=a.vs, dt=a.dt, threshold=a.threshold, criterion=a.criterion, walls=a.walls,
+                solver=a.solver, max_strain=a.max_strain, record_every=a.record_every,
+                snapshot_strains=tuple(a.snapshot_strain), snapshot_stresses=tuple(a.snapshot_stress),
+                max_breaks=a.max_breaks, dtype="float32" if a.float32 else "float64", backend=a.backend)
+
+
+def _attrs(a, r, k, k1) -> dict:
+    """The attributes of a point's results file (run and sweep write the same)."""
+    return dict(r=r, k=k, k1=k1, k2=1.0, seed=a.seed, exact_count=a.exact_count, criterion=a.criterion,
+                walls=a.walls, solver=a.solver, dtype="float32" if a.float32 else "float64",
+                record_every=a.record_every, max_strain=a.max_strain,
+                command="jaxfrac " + " ".join(sys.argv[1:]), complete=True)
 
 
 def _check_early(a, options: dict, out: Path) -> None:
@@ -139,10 +172,7 @@ def cmd_run(a) -> int:
         lattice = jf.Lattice(a.cols, a.rows, crack=not a.no_crack)
     except (ValueError, TypeError) as e:
         raise SystemExit(f"jaxfrac: error: {e}") from None
-    options = dict(vs=a.vs, dt=a.dt, threshold=a.threshold, criterion=a.criterion, walls=a.walls,
-                   solver=a.solver, max_strain=a.max_strain, record_every=a.record_every,
-                   snapshot_strains=tuple(a.snapshot_strain), snapshot_stresses=tuple(a.snapshot_stress),
-                   max_breaks=a.max_breaks, dtype="float32" if a.float32 else "float64", backend=a.backend)
+    options = _run_options(a)
     out = Path(a.out or f"results/run_r{a.r:g}_k{a.k:g}.h5")
     _check_early(a, options, out)
     if a.k_file:
@@ -163,10 +193,7 @@ def cmd_run(a) -> int:
         S = 30 if a.samples is None else a.samples
         k = jf.ensemble_spring_constants(a.seed, lattice, a.r, a.k, S, exact=a.exact_count)
         source = f"r = {a.r}, k = {a.k}, seed {a.seed}"
-    attrs = dict(r=a.r if not a.k_file else "k-file", k=a.k if not a.k_file else "k-file", k1=a.k, k2=1.0,
-                 seed=a.seed, exact_count=a.exact_count, criterion=a.criterion, walls=a.walls,
-                 solver=a.solver, dtype=options["dtype"], record_every=a.record_every,
-                 max_strain=a.max_strain, command="jaxfrac " + " ".join(sys.argv[1:]), complete=True)
+    attrs = _attrs(a, a.r if not a.k_file else "k-file", a.k if not a.k_file else "k-file", a.k)
     from jaxfrac._options import make_options, snapshot_order
 
     order = snapshot_order(make_options(snapshot_strains=options["snapshot_strains"],
@@ -214,6 +241,67 @@ def cmd_run(a) -> int:
     return 0
 
 
+def cmd_sweep(a) -> int:
+    import jaxfrac as jf
+    from jaxfrac import io
+
+    try:
+        from jaxfrac import sweep
+    except ImportError as e:
+        raise SystemExit(f"jaxfrac: error: jaxfrac sweep needs dask.distributed ({e}); "
+                         "pip install 'jaxfrac[cluster]'") from None
+    try:
+        rs, ks = sweep.parse_list(a.r, "--r"), sweep.parse_list(a.k, "--k")
+    except jf.InputError as e:
+        raise SystemExit(f"jaxfrac: error: {e}") from None
+    for r in rs:
+        _validate_run(argparse.Namespace(**{**vars(a), "r": r, "k": ks[0]}))
+    for k in ks:
+        _validate_run(argparse.Namespace(**{**vars(a), "r": rs[0], "k": k}))
+    if a.block < 1 or (a.workers is not None and a.workers < 1):
+        raise SystemExit("jaxfrac: error: --block and --workers must be >= 1")
+    if not a.float32:
+        jf.enable_x64()
+    options = _run_options(a)
+    out_dir = Path(a.out)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise SystemExit(f"jaxfrac: error: --out {out_dir} is not a directory")
+    check = argparse.Namespace(**{**vars(a), "k": max(ks), "k_file": None, "no_plot": True})
+    _check_early(check, options, out_dir / "run_r0_k1.h5")
+    samples = 30 if a.samples is None else a.samples
+    points = [sweep.SweepPoint(r, k, samples, a.seed, a.exact_count, a.cols, a.rows, not a.no_crack,
+                               tuple(sorted(options.items())), a.lanes) for r in rs for k in ks]
+    from dask.distributed import Client
+
+    t0 = time.perf_counter()
+    try:
+        client = Client(a.scheduler, timeout="20s") if a.scheduler else sweep.local_client(a.workers)
+    except (OSError, TimeoutError, ValueError) as e:
+        raise SystemExit(f"jaxfrac: error: cannot reach the dask scheduler {a.scheduler}: {e}") from None
+    n_workers = len(client.scheduler_info()["workers"])
+    print(f"jaxfrac {jf.__version__}: sweep of {len(points)} points x {samples} samples on a {a.cols} x {a.rows} "
+          f"lattice, blocks of {a.block}, {n_workers} workers "
+          f"({'scheduler ' + a.scheduler if a.scheduler else 'local cluster'}); files in {out_dir}/")
+    try:
+        with client:
+            paths = sweep.run_sweep(points, out_dir, client, block=a.block, progress=not a.quiet,
+                                    attrs=lambda p: _attrs(a, p.r, p.k, p.k))
+            if not a.scheduler:
+                client.cluster.close()
+    except KeyboardInterrupt:
+        print("\ninterrupted: the points written so far are kept; rerun the same command for the rest",
+              file=sys.stderr)
+        return 130
+    except jf.JaxfracError as e:
+        raise SystemExit(f"jaxfrac: error: {e}") from None
+    print(f"done in {time.perf_counter() - t0:.1f} s")
+    for p in points:
+        rf = io.read_results(paths[p])
+        print(f"  r = {p.r:<6g} k = {p.k:<6g} sigma_max = {np.mean(rf['sigma_max']):.5g}  "
+              f"N_cut = {np.mean(rf['n_cut']):.5g}  {paths[p]}")
+    return 0
+
+
 def cmd_plot(a) -> int:
     from jaxfrac import io, plot
 
@@ -233,6 +321,8 @@ def main(argv=None) -> int:
     a = _parser().parse_args(argv)
     if a.cmd == "run":
         return cmd_run(a)
+    if a.cmd == "sweep":
+        return cmd_sweep(a)
     return cmd_plot(a)
 
 

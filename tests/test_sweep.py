@@ -1,0 +1,81 @@
+"""jaxfrac sweep on a real dask LocalCluster: a worker killed mid-sweep loses nothing, and every
+point's file equals a local run of the same seeds."""
+
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+import jaxfrac as jf
+from jaxfrac import io
+
+distributed = pytest.importorskip("distributed")
+from jaxfrac import sweep  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+OPTS = tuple(sorted(dict(vs=2e-3).items()))
+
+
+def _datasets(path):
+    with h5py.File(path, "r") as f:
+        return {k: f[k][()] for k in f.keys()}
+
+
+def test_sweep_with_a_worker_killed_mid_block_equals_a_local_run(tmp_path):
+    points = [sweep.SweepPoint(r, 10.0, 4, seed=3, cols=11, rows=10, options=OPTS) for r in (0.0, 0.1, 0.3)]
+    client = sweep.local_client(2)
+    killed = []
+
+    def kill_a_busy_worker(p, a, b):
+        if killed:
+            return
+        busy = [w for w, keys in client.processing().items() if keys]
+        if busy:
+            pid = client.run(os.getpid, workers=[busy[0]])[busy[0]]
+            os.kill(pid, signal.SIGKILL)
+            killed.append((busy[0], client.processing()[busy[0]]))
+
+    try:
+        paths = sweep.run_sweep(points, tmp_path, client, block=2, progress=False, on_block=kill_a_busy_worker)
+        assert killed, "no worker was busy when the first block came back"
+        received = []
+        again = sweep.run_sweep(points, tmp_path, client, block=2, progress=False,
+                                on_block=lambda *x: received.append(x))
+        assert again == paths and received == []  # the points on disk are skipped
+    finally:
+        client.close()
+        client.cluster.close()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run_r0.1_k10.h5", "run_r0.3_k10.h5", "run_r0_k10.h5"]
+    for p in points:  # the same seeds run here, in one process, write the same file
+        local = jf.run_ensemble(sweep.spring_constants(p, 0, p.samples), jf.Lattice(11, 10), **dict(p.options))
+        ref = io.write_results(tmp_path / "local" / p.filename(), local, jf.Lattice(11, 10))
+        got, want = _datasets(paths[p]), _datasets(ref)
+        assert got.keys() == want.keys() and len(got["sigma_max"]) == 4
+        for name, x in want.items():
+            assert np.array_equal(got[name], x, equal_nan=x.dtype.kind == "f"), (p, name)
+
+
+def test_sweep_command_names_files_like_run_and_refuses_bad_lists(tmp_path):
+    env = {**os.environ, "MPLBACKEND": "Agg", "PYTHONPATH": str(ROOT)}
+    common = ["--samples", "2", "--cols", "8", "--rows", "6", "--vs", "2e-2", "--seed", "5"]
+    bad = subprocess.run([sys.executable, "-m", "jaxfrac.cli", "sweep", "--r", "0,x", "--out", str(tmp_path)],
+                         capture_output=True, text=True, timeout=120, env=env)
+    assert bad.returncode == 1 and bad.stderr.strip().count("\n") == 0 and "--r" in bad.stderr, bad.stderr
+    bad = subprocess.run([sys.executable, "-m", "jaxfrac.cli", "sweep", "--r", "0,1.5", "--out", str(tmp_path)],
+                         capture_output=True, text=True, timeout=120, env=env)
+    assert bad.returncode == 1 and "[0, 1]" in bad.stderr and "Traceback" not in bad.stderr
+    p = subprocess.run([sys.executable, "-m", "jaxfrac.cli", "sweep", "--r", "0.1,0.2", "--k", "10", "--workers", "1",
+                        "--out", str(tmp_path / "sw"), *common], capture_output=True, text=True, timeout=300, env=env)
+    assert p.returncode == 0, p.stderr[-3000:]
+    q = subprocess.run([sys.executable, "-m", "jaxfrac.cli", "run", "--r", "0.2", "--k", "10", "--no-plot", "--quiet",
+                        "--out", str(tmp_path / "run.h5"), *common], capture_output=True, text=True, timeout=300, env=env)
+    assert q.returncode == 0, q.stderr
+    got, want = _datasets(tmp_path / "sw" / "run_r0.2_k10.h5"), _datasets(tmp_path / "run.h5")
+    for name, x in want.items():
+        assert np.array_equal(got[name], x, equal_nan=x.dtype.kind == "f"), name
+    assert io.read_results(tmp_path / "sw" / "run_r0.1_k10.h5").attrs["seed"] == 5
