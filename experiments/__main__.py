@@ -3,6 +3,7 @@
     python -m experiments all [--quick] [--data DIR] [--figures DIR]
     python -m experiments sigma_r | forces | youngs | k | energy | size | setup
     python -m experiments size --finished-only   # summarise the finished points, run none
+    python -m experiments all --scheduler ADDRESS   # the sweeps' points on a dask cluster ('local': here)
 
 Data: one HDF5 file per (r, k) point under DIR/<scale>/<sweep>/ (default results/experiments);
 a rerun skips the points already written, and the point in flight resumes from its
@@ -43,6 +44,8 @@ def main(argv=None) -> int:
     ap.add_argument("--quiet", action="store_true")
     ap.add_argument("--finished-only", action="store_true",
                     help="run nothing: summarise and plot the points already written (size only)")
+    ap.add_argument("--scheduler", default=None,
+                    help="run the sweeps' points on this dask scheduler ('local': a cluster on this machine)")
     a = ap.parse_args(argv)
     import jaxfrac as jf
 
@@ -58,6 +61,15 @@ def main(argv=None) -> int:
     from . import _common
 
     t0 = time.perf_counter()
+    if a.scheduler:
+        from jaxfrac import sweep
+
+        if a.scheduler == "local":
+            _common.CLIENT = sweep.local_client()
+        else:
+            from dask.distributed import Client
+
+            _common.CLIENT = Client(a.scheduler, timeout="20s")
     with GracefulStop() as stop:
         _common.STOP = stop
         try:
@@ -75,6 +87,12 @@ def main(argv=None) -> int:
             return 130 if stop.signum is None else stop.exit_status
         finally:
             _common.STOP = None
+            if _common.CLIENT is not None:
+                cluster = _common.CLIENT.cluster if a.scheduler == "local" else None
+                _common.CLIENT.close()
+                if cluster is not None:
+                    cluster.close()
+                _common.CLIENT = None
     print(f"done in {time.perf_counter() - t0:.1f} s")
     return 0
 

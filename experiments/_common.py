@@ -119,23 +119,60 @@ def run_point(p: Point, out: Path, progress=True):
                           walls=p.walls, max_strain=p.max_strain, snapshot_stresses=p.snapshot_stresses,
                           snapshot_strains=p.snapshot_strains, progress=progress,
                           checkpoint=checkpoint_path(path), keep_checkpoint=True, stop=STOP)
-    attrs = dict(r=p.r, k=p.k, k1=p.k, k2=1.0, seed=p.seed, sweep=p.sweep, scale=p.scale.name,
-                 criterion=p.criterion, walls=p.walls, dt_option=p.dt, max_strain=p.max_strain,
-                 wall_seconds=time.perf_counter() - t0, complete=True)
+    attrs = dict(point_attrs(p), wall_seconds=time.perf_counter() - t0)
     order = snapshot_order(make_options(snapshot_strains=p.snapshot_strains, snapshot_stresses=p.snapshot_stresses))
     io.write_results(path, res, lattice, attrs, [t for t, _ in order], [kd for _, kd in order])
     checkpoint_path(path).unlink(missing_ok=True)
     return io.read_results(path)
 
 
+#: A dask.distributed Client (set by ``python -m experiments --scheduler``): sweeps then run
+#: their unfinished points on its cluster, in blocks of samples (see :mod:`jaxfrac.sweep`).
+CLIENT = None
+
+
+def point_attrs(p: Point) -> dict:
+    """The attributes of a point's results file."""
+    return dict(r=p.r, k=p.k, k1=p.k, k2=1.0, seed=p.seed, sweep=p.sweep, scale=p.scale.name,
+                criterion=p.criterion, walls=p.walls, dt_option=p.dt, max_strain=p.max_strain, complete=True)
+
+
+def _run_on_cluster(points, out: Path, progress: bool) -> None:
+    """Run the points (none on disk) on CLIENT's cluster; each file is written as run_point writes it."""
+    import jaxfrac as jf
+    from jaxfrac import io, sweep
+    from jaxfrac._options import make_options, snapshot_order
+
+    by = {}
+    for p in points:
+        opts = dict(vs=p.scale.vs, dt=p.dt, criterion=p.criterion, threshold=p.threshold, walls=p.walls,
+                    max_strain=p.max_strain, snapshot_stresses=p.snapshot_stresses,
+                    snapshot_strains=p.snapshot_strains)
+        sp = sweep.SweepPoint(p.r, p.k, p.n_samples, seed=p.seed, cols=p.shape[0], rows=p.shape[1], crack=p.crack,
+                              options=tuple(sorted(opts.items())))
+        by[sp] = p
+
+    def write(sp, res):
+        p = by[sp]
+        order = snapshot_order(make_options(snapshot_strains=p.snapshot_strains, snapshot_stresses=p.snapshot_stresses))
+        io.write_results(point_path(out, p), res, jf.Lattice(*p.shape, crack=p.crack), point_attrs(p),
+                         [t for t, _ in order], [kd for _, kd in order])
+
+    sweep.run_sweep(list(by), out, CLIENT, progress=progress, write=write,
+                    paths={sp: point_path(out, p) for sp, p in by.items()})
+
+
 def run_sweep(points, out: Path, progress=True, finished_only=False):
-    """Run every point (skipping finished ones), reporting points done and time left.
+    """Run every point (skipping finished ones), reporting points done and time left; on
+    CLIENT's cluster if one is set.
 
     With ``finished_only``, run nothing: return the results of the points already written
     and None for the others (to summarise a long sweep while it is incomplete)."""
     points = list(points)
     if finished_only:
         return [run_point(p, out) if point_path(out, p).exists() else None for p in points]
+    if CLIENT is not None:
+        _run_on_cluster([p for p in points if not point_path(out, p).exists()], out, progress)
     t0, ran, results = time.perf_counter(), 0, []
     for i, p in enumerate(points):
         todo = [q for q in points[i:] if not point_path(out, q).exists()]

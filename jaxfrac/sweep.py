@@ -138,18 +138,21 @@ def local_client(n_workers: int | None = None):
 
 
 def run_sweep(points, out_dir, client, *, block: int = 8, attrs=None, progress=True, on_block=None,
-              write=None) -> dict:
+              write=None, paths: dict | None = None) -> dict:
     """Run every point not yet on disk through ``client`` (a dask.distributed Client) in
     blocks of ``block`` samples; write each point's HDF5 file under ``out_dir`` when its last
     block arrives. ``attrs(point)`` gives the file's attributes; ``on_block(point, start, stop)``
-    is called after each block is received (tests use it). Returns {point: path} for every
-    point, including the skipped ones."""
+    is called after each block is received (tests use it); ``write(point, result)`` and
+    ``paths`` ({point: file}) replace the default writer and file names (the experiments use
+    their own). Returns {point: path} for every point, including the skipped ones."""
     from dask.distributed import as_completed
 
     from . import io
 
     out_dir = Path(out_dir)
-    paths = {p: out_dir / p.filename() for p in points}
+    paths = dict(paths) if paths is not None else {p: out_dir / p.filename() for p in points}
+    if len(set(paths.values())) < len(paths):
+        raise InputError("two points of the sweep would write the same file")
     todo = [p for p in points if not paths[p].exists()]
     if progress:
         for p in points:
@@ -169,13 +172,14 @@ def run_sweep(points, out_dir, client, *, block: int = 8, attrs=None, progress=T
 
     parts: dict = {p: {} for p in todo}
     n_blocks = {p: len(blocks(p.samples, block)) for p in todo}
-    futures = []
+    futures, owner = [], {}
     tag = f"{os.getpid()}-{time.time_ns()}"
-    for p in todo:
+    for i, p in enumerate(todo):
         for a, b in blocks(p.samples, block):
-            futures.append(client.submit(run_block, p, a, b, key=f"jaxfrac-block-{p.tag}-{a}-{b}-{tag}", pure=False))
+            fut = client.submit(run_block, p, a, b, key=f"jaxfrac-block-{i}-{p.tag}-{a}-{b}-{tag}", pure=False)
+            futures.append(fut)
+            owner[fut.key] = p
     t0, written = time.perf_counter(), 0
-    owner = {f.key: p for f, p in zip(futures, [p for p in todo for _ in blocks(p.samples, block)])}
     try:
         for fut in as_completed(futures):
             p = owner[fut.key]

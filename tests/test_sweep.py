@@ -79,3 +79,24 @@ def test_sweep_command_names_files_like_run_and_refuses_bad_lists(tmp_path):
     for name, x in want.items():
         assert np.array_equal(got[name], x, equal_nan=x.dtype.kind == "f"), name
     assert io.read_results(tmp_path / "sw" / "run_r0.1_k10.h5").attrs["seed"] == 5
+
+
+def test_experiments_sweep_on_a_cluster_writes_what_a_local_run_writes(tmp_path, monkeypatch):
+    sys.path.insert(0, str(ROOT))
+    from experiments import _common
+
+    pts = [_common.Point("k", 0.1, 10.0, _common.QUICK), _common.Point("k", 0.1, 10.0, _common.QUICK, dt=5e-3)]
+    for p in pts:
+        _common.run_point(p, tmp_path / "local", progress=False)
+    client = sweep.local_client(2)
+    try:
+        monkeypatch.setattr(_common, "CLIENT", client)
+        got = _common.run_sweep(pts, tmp_path / "cluster", progress=False)
+    finally:
+        client.close()
+        client.cluster.close()
+    for p, rf in zip(pts, got):
+        want = io.read_results(_common.point_path(tmp_path / "local", p))
+        assert rf.path == _common.point_path(tmp_path / "cluster", p)
+        for name, x in want.data.items():
+            assert np.array_equal(rf[name], x, equal_nan=x.dtype.kind == "f"), (p.tag, name)
