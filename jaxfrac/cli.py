@@ -282,18 +282,29 @@ def cmd_sweep(a) -> int:
     print(f"jaxfrac {jf.__version__}: sweep of {len(points)} points x {samples} samples on a {a.cols} x {a.rows} "
           f"lattice, blocks of {a.block}, {n_workers} workers "
           f"({'scheduler ' + a.scheduler if a.scheduler else 'local cluster'}); files in {out_dir}/")
+    got = []
+
+    def on_term(signum, frame):  # SIGTERM as Ctrl-C: close the cluster on the way out
+        got.append(signum)
+        raise KeyboardInterrupt
+
+    old_term = signal.signal(signal.SIGTERM, on_term)
     try:
         with client:
-            paths = sweep.run_sweep(points, out_dir, client, block=a.block, progress=not a.quiet,
-                                    attrs=lambda p: _attrs(a, p.r, p.k, p.k))
-            if not a.scheduler:
-                client.cluster.close()
+            try:
+                paths = sweep.run_sweep(points, out_dir, client, block=a.block, progress=not a.quiet,
+                                        attrs=lambda p: _attrs(a, p.r, p.k, p.k))
+            finally:
+                if not a.scheduler:
+                    client.cluster.close()
     except KeyboardInterrupt:
-        print("\ninterrupted: the points written so far are kept; rerun the same command for the rest",
-              file=sys.stderr)
-        return 130
+        print(f"\n{'SIGTERM' if got else 'interrupted'}: the points written so far are kept; rerun the same "
+              "command for the rest", file=sys.stderr)
+        return 143 if got else 130
     except jf.JaxfracError as e:
         raise SystemExit(f"jaxfrac: error: {e}") from None
+    finally:
+        signal.signal(signal.SIGTERM, old_term)
     print(f"done in {time.perf_counter() - t0:.1f} s")
     for p in points:
         rf = io.read_results(paths[p])
