@@ -196,21 +196,28 @@ def test_cut_spring_with_coinciding_ends_exerts_no_force(backend, family):
 
 def test_concurrent_first_builds_on_a_shared_cache_compile_once(tmp_path):
     """Two processes (two workers of a cluster) building the kernel at once into one empty
-    cache: one compiles, the other waits on the lock and loads that library."""
+    cache: one compiles, the other waits on the lock and takes that library. (A stand-in
+    compiler that logs its calls, sleeps and writes its output keeps this fast.)"""
     import os
     import subprocess
     import sys
 
-    code = ("import jaxfrac._ffi as f, ctypes\n"
-            "p = f.build(verbose=True); ctypes.CDLL(str(p)).jaxfrac_run_f64; print('library', p)\n")
-    env = {**os.environ, "JAXFRAC_MARCH": "x86-64-v2", "JAXFRAC_CACHE": str(tmp_path)}
+    fake = tmp_path / "fake-c++"
+    log = tmp_path / "calls.log"
+    fake.write_text("#!/bin/sh\n"
+                    f"echo \"$$ $*\" >> {log}\n"
+                    "sleep 1\n"
+                    "while [ $# -gt 0 ]; do if [ \"$1\" = -o ]; then echo built > \"$2\"; fi; shift; done\n")
+    fake.chmod(0o755)
+    cache = tmp_path / "cache"
+    code = "import jaxfrac._ffi as f; print(f.build())\n"
+    env = {**os.environ, "CXX": str(fake), "JAXFRAC_CACHE": str(cache)}
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     procs = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                               text=True, env=env, cwd=root) for _ in range(2)]
-    outs = [p.communicate(timeout=600) for p in procs]
+    outs = [p.communicate(timeout=300) for p in procs]
     assert all(p.returncode == 0 for p in procs), [e[-2000:] for _, e in outs]
-    compiled = [o for o, _ in outs if "-DJAXFRAC_PART=64" in o]
-    assert len(compiled) == 1  # the second builder found the first one's library
-    libs = {o.strip().splitlines()[-1] for o, _ in outs}
-    assert len(libs) == 1 and sorted(p.name for p in tmp_path.iterdir() if p.suffix == ".so") == [
-        os.path.basename(libs.pop().split()[-1])]
+    calls = log.read_text().splitlines()
+    assert len(calls) == 3, calls  # two halves and one link: a single build
+    libs = {o.strip() for o, _ in outs}
+    assert len(libs) == 1 and [p.name for p in cache.glob("*.so")] == [os.path.basename(libs.pop())]

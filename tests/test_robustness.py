@@ -35,6 +35,16 @@ def test_results_file_mode_follows_the_umask(small, tmp_path, umask, mode):
         os.umask(old)
     assert stat.S_IMODE(path.stat().st_mode) == mode
     assert [p.name for p in tmp_path.iterdir()] == ["a.h5"]
+    from jaxfrac._ensemble import EnsembleInterrupted
+
+    old = os.umask(umask)
+    try:  # a checkpoint too
+        with pytest.raises(EnsembleInterrupted):
+            jf.run_ensemble(disorder(small, 0.3)[None], small, vs=1e-2, checkpoint=tmp_path / "c.ckpt",
+                            stop=lambda: True)
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "c.ckpt").stat().st_mode) == mode
 
 
 def test_unwritable_output_is_refused_before_the_run(tmp_path):
@@ -215,6 +225,12 @@ def test_cli_signal_checkpoints_and_the_rerun_equals_an_uninterrupted_run(tmp_pa
     assert ckpt.exists() and out.exists()
     part = _datasets(out)
     assert 2 <= len(part["sigma_max"]) < 8
+    if sig == "SIGTERM":  # another run's command is refused, the checkpoint kept as it is
+        before = ckpt.read_bytes()
+        other = _cli(*RUN, "--out", str(out), "--seed", "1")
+        lines = [ln for ln in other.stderr.splitlines() if ln.strip()]
+        assert other.returncode == 1 and len(lines) == 1 and "spring constants" in lines[0], other.stderr
+        assert ckpt.read_bytes() == before
     q = _cli(*RUN, "--out", str(out))  # the same command resumes
     assert q.returncode == 0 and "resuming from the checkpoint" in q.stdout, q.stderr
     assert not ckpt.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["run.h5"]
