@@ -59,8 +59,9 @@ class Progress:
 
     On a terminal: one line rewritten in place twice a second. Otherwise (a log file, a batch
     job): one plain line every ``every`` seconds (default 30), and a last one at the end.
-    The time left is ``elapsed * (1 - f) / f`` with ``f`` the estimated fraction of the work
-    done (``info["fraction"]``, see :func:`work_fraction`); "<" marks an upper bound.
+    The time left is ``elapsed * (1 - f) / (f - f0)`` with ``f`` the estimated fraction of the
+    work done (``info["fraction"]``, see :func:`work_fraction`) and ``f0`` the samples already
+    finished when it started (a resumed run); "<" marks an upper bound.
     """
 
     def __init__(self, total: int, stream=None, every: float | None = None):
@@ -69,9 +70,12 @@ class Progress:
         self.tty = bool(isatty and isatty())
         self.every = 0.5 if self.tty else (30.0 if every is None else float(every))
         self.last = self.t0
+        self.f0 = None
 
     def __call__(self, info: dict) -> None:
         now = time.perf_counter()
+        if self.f0 is None:  # samples finished before this process started (a resumed run)
+            self.f0 = info["done"] / self.total
         final = info["done"] >= self.total
         if now - self.last < self.every and not final:
             return
@@ -81,8 +85,8 @@ class Progress:
         f = info.get("fraction")
         if final:
             eta = "0s"
-        elif f is not None and f > 0:
-            eta = f"{'<' if info.get('bound') else '~'}{el * (1 - f) / f:.0f}s"
+        elif f is not None and f > self.f0:
+            eta = f"{'<' if info.get('bound') else '~'}{el * (1 - f) / (f - self.f0):.0f}s"
         line = (f"  samples {info['done']}/{self.total} | running {info['running']} | "
                 f"strain {info['eps_min']:.4f}-{info['eps_max']:.4f} | cut {info['n_cut']} | "
                 f"{el:.0f}s elapsed, {eta} left")
