@@ -5,7 +5,7 @@
 Three points (r = 0, 0.1, 0.2; k = 10; v_s = 2e-3), every sample run to complete fracture:
 
 * local: run_ensemble point after point in this process (the C engine on every core), after
-  a warm-up that compiles;
+  a warm-up that compiles; measured before and after the sweeps, and averaged;
 * sweep on an embedded LocalCluster of 2 and of 1 single-threaded worker(s) pinned to a core
   each: from submitting the blocks to the last file written (workers started and warmed up
   beforehand: the steady-state cost), and the cluster's start-up and warm-up separately.
@@ -53,12 +53,16 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         jf.run_ensemble(sweep.spring_constants(warm, 0, 1), lattice, **dict(warm.options))  # compile
-        t = time.perf_counter()
-        for p in points:
-            res = jf.run_ensemble(sweep.spring_constants(p, 0, p.samples), lattice, **dict(p.options))
-            io.write_results(tmp / "local" / p.filename(), res, lattice)
-        out["local_s"] = time.perf_counter() - t
-        print(f"local (this process, all cores): {out['local_s']:.1f} s", flush=True)
+
+        def local(name):
+            t = time.perf_counter()
+            for p in points:
+                res = jf.run_ensemble(sweep.spring_constants(p, 0, p.samples), lattice, **dict(p.options))
+                io.write_results(tmp / "local" / p.filename(), res, lattice)
+            out[name] = time.perf_counter() - t
+            print(f"local (this process, all cores): {out[name]:.1f} s", flush=True)
+
+        local("local_before_s")
         for n in (2, 1):
             t = time.perf_counter()
             client = sweep.local_client(n)
@@ -77,6 +81,8 @@ def main(argv=None) -> int:
                 with h5py.File(tmp / "local" / p.filename()) as f, h5py.File(tmp / f"sweep{n}" / p.filename()) as g:
                     same = all(np.array_equal(f[k][()], g[k][()], equal_nan=f[k].dtype.kind == "f") for k in f)
                 assert same, f"{p.tag}: sweep with {n} workers differs from the local run"
+        local("local_after_s")  # before and after the sweeps: a drift of the machine's load shows
+    out["local_s"] = (out["local_before_s"] + out["local_after_s"]) / 2
     out["overhead"] = out["sweep2_s"] / out["local_s"] - 1
     out["overhead_with_startup"] = (out["sweep2_s"] + out["sweep2_startup_s"]) / out["local_s"] - 1
     out["scaling_2_over_1"] = out["sweep1_s"] / out["sweep2_s"]
