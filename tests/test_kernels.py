@@ -193,3 +193,32 @@ def test_cut_spring_with_coinciding_ends_exerts_no_force(backend, family):
     assert np.isfinite(np.asarray(ev.energy)).all()
     out = trial_step(spec, u, ev.v, k, np.full(B, 0.01), vs, np.full(B, 1.0), act)
     assert np.isfinite(np.asarray(out.u)).all() and not np.asarray(out.nonfinite).any()
+
+
+def test_concurrent_first_builds_on_a_shared_cache_compile_once(tmp_path):
+    """Two processes (two workers of a cluster) building the kernel at once into one empty
+    cache: one compiles, the other waits on the lock and takes that library. (A stand-in
+    compiler that logs its calls, sleeps and writes its output keeps this fast.)"""
+    import os
+    import subprocess
+    import sys
+
+    fake = tmp_path / "fake-c++"
+    log = tmp_path / "calls.log"
+    fake.write_text("#!/bin/sh\n"
+                    f"echo \"$$ $*\" >> {log}\n"
+                    "sleep 1\n"
+                    "while [ $# -gt 0 ]; do if [ \"$1\" = -o ]; then echo built > \"$2\"; fi; shift; done\n")
+    fake.chmod(0o755)
+    cache = tmp_path / "cache"
+    code = "import jaxfrac._ffi as f; print(f.build())\n"
+    env = {**os.environ, "CXX": str(fake), "JAXFRAC_CACHE": str(cache)}
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    procs = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True, env=env, cwd=root) for _ in range(2)]
+    outs = [p.communicate(timeout=300) for p in procs]
+    assert all(p.returncode == 0 for p in procs), [e[-2000:] for _, e in outs]
+    calls = log.read_text().splitlines()
+    assert len(calls) == 3, calls  # two halves and one link: a single build
+    libs = {o.strip() for o, _ in outs}
+    assert len(libs) == 1 and [p.name for p in cache.glob("*.so")] == [os.path.basename(libs.pop())]
