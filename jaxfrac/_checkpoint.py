@@ -26,7 +26,6 @@ refused with :class:`jaxfrac.InputError` and left as it is.
 from __future__ import annotations
 
 import dataclasses
-import datetime
 import hashlib
 import os
 from pathlib import Path
@@ -64,33 +63,20 @@ def save(path, head: dict, state, lane_sample, queue, k_lanes, p_lanes, done, re
     None)."""
     from . import io
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = io.new_temporary(path, ".tmp")
-    try:
-        with h5py.File(tmp, "w") as f:
-            f.attrs["format"] = FORMAT
-            f.attrs["format_version"] = FORMAT_VERSION
-            f.attrs["jaxfrac_version"] = __version__
-            f.attrs["created"] = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
-            for k, v in head.items():
-                f.attrs[k] = v
-            for name, a in _fields(state).items():
-                f.create_dataset(f"state/{name}", data=a)
-            f.create_dataset("lane_sample", data=np.asarray(lane_sample, np.int64))
-            f.create_dataset("queue", data=np.asarray(queue, np.int64))
-            f.create_dataset("k_lanes", data=np.asarray(k_lanes))
-            f.create_dataset("p_lanes", data=np.asarray(p_lanes))
-            f.create_dataset("done", data=np.asarray(done, np.int64))
-            f.create_group("results")
-            if results is not None:
-                for name, a in _fields(results).items():
-                    f.create_dataset(f"results/{name}", data=a)
-        os.replace(tmp, path)
-        io._PENDING.discard(str(tmp))
-    except BaseException:
-        io.discard_temporary(tmp)
-        raise
+    with io.atomic_h5(path, FORMAT, FORMAT_VERSION, ".tmp") as f:
+        for k, v in head.items():
+            f.attrs[k] = v
+        for name, a in _fields(state).items():
+            f.create_dataset(f"state/{name}", data=a)
+        f.create_dataset("lane_sample", data=np.asarray(lane_sample, np.int64))
+        f.create_dataset("queue", data=np.asarray(queue, np.int64))
+        f.create_dataset("k_lanes", data=np.asarray(k_lanes))
+        f.create_dataset("p_lanes", data=np.asarray(p_lanes))
+        f.create_dataset("done", data=np.asarray(done, np.int64))
+        f.create_group("results")
+        if results is not None:
+            for name, a in _fields(results).items():
+                f.create_dataset(f"results/{name}", data=a)
 
 
 def load(path, head: dict, state_template):
@@ -100,7 +86,7 @@ def load(path, head: dict, state_template):
     from ._results import Result
 
     path = Path(path)
-    keep = f"; it is left as it is: remove it to start afresh"
+    keep = "; it is left as it is: remove it to start afresh"
     try:
         with h5py.File(path, "r") as f:
             a = dict(f.attrs)

@@ -38,6 +38,7 @@ new file (0644 under umask 022), not those of a private temporary file.
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import json
 import os
@@ -88,6 +89,29 @@ def new_temporary(path: Path, suffix: str = ".tmp") -> Path:
         return tmp
 
 
+@contextlib.contextmanager
+def atomic_h5(path, fmt: str, fmt_version, suffix: str = ".h5.tmp"):
+    """An HDF5 file written whole or not at all: yields the open file (its ``format``,
+    ``format_version``, ``jaxfrac_version`` and ``created`` attributes set), written to a
+    temporary file beside ``path`` (mode from the umask) and renamed onto ``path`` on success;
+    on any failure (or signal) the temporary file is removed and ``path`` is left as it was."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = new_temporary(path, suffix)
+    try:
+        with h5py.File(tmp, "w") as f:
+            f.attrs["format"] = fmt
+            f.attrs["format_version"] = fmt_version
+            f.attrs["jaxfrac_version"] = __version__
+            f.attrs["created"] = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+            yield f
+        os.replace(tmp, path)
+        _PENDING.discard(str(tmp))
+    except BaseException:
+        discard_temporary(tmp)
+        raise
+
+
 def discard_temporary(tmp) -> None:
     """Remove a temporary file of :func:`new_temporary` (if still there)."""
     _PENDING.discard(str(tmp))
@@ -119,56 +143,44 @@ def write_results(path, res: Result, lattice: Lattice, attrs: dict | None = None
     """Write an ensemble (or single) Result to ``path`` atomically; returns the path."""
     res = _batched(res)
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = new_temporary(path, ".h5.tmp")
-    try:
-        with h5py.File(tmp, "w") as f:
-            f.attrs["format"] = FORMAT
-            f.attrs["format_version"] = FORMAT_VERSION
-            f.attrs["jaxfrac_version"] = __version__
-            f.attrs["created"] = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
-            f.attrs["status_names"] = json.dumps({str(k): v for k, v in STATUS_NAMES.items()})
-            for k, v in dict(cols=lattice.cols, rows=lattice.rows, crack=lattice.crack,
-                             crack_length=-1 if lattice.crack_length is None else lattice.crack_length,
-                             n_crack=lattice.n_crack, n_particles=lattice.n_particles,
-                             n_springs=lattice.n_springs, H0=lattice.H0, W0=lattice.W0).items():
-                f.attrs[k] = v
-            for k, v in (attrs or {}).items():
-                f.attrs[k] = v if v is not None else "none"
-            gz = dict(compression="gzip", compression_opts=4, shuffle=True)
-            for name in _SCALARS:
-                f.create_dataset(name, data=np.asarray(getattr(res, name)))
-            n_curve = np.asarray(res.n_curve)
-            P = max(int(n_curve.max()), 1)
-            f.create_dataset("n_curve", data=n_curve)
-            f.create_dataset("eps", data=res.curve_eps[:, :P], **gz)
-            f.create_dataset("sigma", data=np.asarray(res.curve_sigma)[:, :P], **gz)
-            f.create_dataset("sigma_left", data=res.curve_sigma_left[:, :P], **gz)
-            f.create_dataset("sigma_right", data=res.curve_sigma_right[:, :P], **gz)
-            M = max(int(np.asarray(res.n_cut).max()), 1)
-            for name, field in _BREAKS.items():
-                f.create_dataset(name, data=getattr(res, field)[:, :M], **gz)
-            f.create_dataset("break_spring", data=res.break_spring[:, :M].astype(np.int32), **gz)
-            f.create_dataset("alive", data=res.alive.astype(bool), **gz)
-            f.create_dataset("xy_end", data=res.xy_end, **gz)
-            f.create_dataset("k_springs", data=res.k_springs, **gz)
-            f.create_dataset("spring_xy", data=lattice.spring_xy)
-            f.create_dataset("spring_ij", data=lattice.spring_ij.astype(np.int32))
-            f.create_dataset("spring_family", data=lattice.spring_family.astype(np.int8))
-            f.create_dataset("particle_xy", data=lattice.xy)
-            if np.shape(res.snap_eps)[-1]:
-                f.create_dataset("snap_target", data=np.asarray(snap_target, float))
-                f.create_dataset("snap_kind", data=np.asarray(snap_kind, dtype="S6"))
-                for name in ("snap_eps", "snap_sigma", "snap_taken"):
-                    f.create_dataset(name, data=getattr(res, name))
-                f.create_dataset("snap_xy", data=res.snap_xy, **gz)
-                f.create_dataset("snap_alive", data=res.snap_alive.astype(bool), **gz)
-                f.create_dataset("snap_tension", data=res.snap_tension, **gz)
-        os.replace(tmp, path)
-        _PENDING.discard(str(tmp))
-    except BaseException:
-        discard_temporary(tmp)
-        raise
+    with atomic_h5(path, FORMAT, FORMAT_VERSION) as f:
+        f.attrs["status_names"] = json.dumps({str(k): v for k, v in STATUS_NAMES.items()})
+        for k, v in dict(cols=lattice.cols, rows=lattice.rows, crack=lattice.crack,
+                         crack_length=-1 if lattice.crack_length is None else lattice.crack_length,
+                         n_crack=lattice.n_crack, n_particles=lattice.n_particles,
+                         n_springs=lattice.n_springs, H0=lattice.H0, W0=lattice.W0).items():
+            f.attrs[k] = v
+        for k, v in (attrs or {}).items():
+            f.attrs[k] = v if v is not None else "none"
+        gz = dict(compression="gzip", compression_opts=4, shuffle=True)
+        for name in _SCALARS:
+            f.create_dataset(name, data=np.asarray(getattr(res, name)))
+        n_curve = np.asarray(res.n_curve)
+        P = max(int(n_curve.max()), 1)
+        f.create_dataset("n_curve", data=n_curve)
+        f.create_dataset("eps", data=res.curve_eps[:, :P], **gz)
+        f.create_dataset("sigma", data=np.asarray(res.curve_sigma)[:, :P], **gz)
+        f.create_dataset("sigma_left", data=res.curve_sigma_left[:, :P], **gz)
+        f.create_dataset("sigma_right", data=res.curve_sigma_right[:, :P], **gz)
+        M = max(int(np.asarray(res.n_cut).max()), 1)
+        for name, field in _BREAKS.items():
+            f.create_dataset(name, data=getattr(res, field)[:, :M], **gz)
+        f.create_dataset("break_spring", data=res.break_spring[:, :M].astype(np.int32), **gz)
+        f.create_dataset("alive", data=res.alive.astype(bool), **gz)
+        f.create_dataset("xy_end", data=res.xy_end, **gz)
+        f.create_dataset("k_springs", data=res.k_springs, **gz)
+        f.create_dataset("spring_xy", data=lattice.spring_xy)
+        f.create_dataset("spring_ij", data=lattice.spring_ij.astype(np.int32))
+        f.create_dataset("spring_family", data=lattice.spring_family.astype(np.int8))
+        f.create_dataset("particle_xy", data=lattice.xy)
+        if np.shape(res.snap_eps)[-1]:
+            f.create_dataset("snap_target", data=np.asarray(snap_target, float))
+            f.create_dataset("snap_kind", data=np.asarray(snap_kind, dtype="S6"))
+            for name in ("snap_eps", "snap_sigma", "snap_taken"):
+                f.create_dataset(name, data=getattr(res, name))
+            f.create_dataset("snap_xy", data=res.snap_xy, **gz)
+            f.create_dataset("snap_alive", data=res.snap_alive.astype(bool), **gz)
+            f.create_dataset("snap_tension", data=res.snap_tension, **gz)
     return path
 
 
