@@ -1,4 +1,4 @@
-"""Accuracy against cost: RK4 and forward Euler at several dt, against a converged reference.
+"""Accuracy against cost: RK4, Heun and forward Euler at several dt, against a converged reference.
 
     python benchmarks/bench_accuracy.py [--cols 21 --rows 20 --samples 8 --vs 1e-2]
 
@@ -50,8 +50,10 @@ def main(argv=None):
     ref, _ = run("rk4", 1.25e-3)
     order = [list(ref.break_spring[i, : ref.n_cut[i]]) for i in range(args.samples)]
     rows, data = [], []
-    bounds = {s: jf.stability_bound(10.0, jf._integrators.get_solver(s)) for s in ("rk4", "euler")}
-    for solver, dts in (("rk4", [0.045, 0.04, 0.02, 0.01, 0.005, 0.0025]), ("euler", [0.03, 0.02, 0.01, 0.005, 0.0025, 0.00125])):
+    bounds = {s: jf.stability_bound(10.0, jf._integrators.get_solver(s)) for s in ("rk4", "heun", "euler")}
+    sweeps = (("rk4", [0.045, 0.04, 0.02, 0.01, 0.005, 0.0025]), ("heun", [0.035, 0.03, 0.02, 0.01, 0.005, 0.0025]),
+              ("euler", [0.03, 0.02, 0.01, 0.005, 0.0025, 0.00125]))
+    for solver, dts in sweeps:
         for dt in dts:
             res, wall = run(solver, dt)
             if res is None:
@@ -70,7 +72,7 @@ def main(argv=None):
             data.append(dict(solver=solver, dt=dt, stable=True, sigma_max_rel_error=e_sig, E_s_rel_error=e_es,
                              same_break_order=same, max_tension_deviation=dev, wall_seconds=wall))
     print(f"{args.samples} samples, {args.cols} x {args.rows}, r = 0.1, k = 10, v_s = {args.vs}; reference RK4 dt = 1.25e-3; "
-          f"stability bounds (k_max = 10): rk4 {bounds['rk4']:.4f}, euler {bounds['euler']:.4f}")
+          f"stability bounds (k_max = 10): " + ", ".join(f"{s} {b:.4f}" for s, b in bounds.items()))
     print(table(rows, ["solver", "dt", "err sigma_max", "err E_s", "same order", "max|t/s*-1|", "wall s"]))
     write_json("bench_accuracy", dict(machine=machine(), lattice=[args.cols, args.rows], samples=args.samples,
                                       vs=args.vs, stability_bounds=bounds, runs=data))
@@ -81,7 +83,7 @@ def main(argv=None):
         import matplotlib.pyplot as plt
 
         fig, ax = plt.subplots(figsize=(5.5, 3.8))
-        for solver, m in (("rk4", "o"), ("euler", "s")):
+        for solver, m in (("rk4", "o"), ("heun", "^"), ("euler", "s")):
             pts = [d for d in data if d["solver"] == solver and d["stable"]]
             ax.loglog([d["wall_seconds"] for d in pts], [max(d["sigma_max_rel_error"], 1e-16) for d in pts], m + "-",
                       label=f"{solver} (dt {pts[0]['dt']:g} ... {pts[-1]['dt']:g})")
