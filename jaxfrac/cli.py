@@ -210,7 +210,7 @@ def cmd_run(a) -> int:
     snap_target, snap_kind = [t for t, _ in order], [kd for _, kd in order]
     print(f"jaxfrac {jf.__version__}: {len(k)} samples on a {lattice.cols} x {lattice.rows} lattice "
           f"({lattice.n_particles} particles, {lattice.n_springs} springs), {source}, "
-          f"v_s = {a.vs:g}, dt = {a.dt:g}, {a.criterion} criterion"
+          f"v_s = {a.vs:g}, {a.solver} dt = {a.dt:g}, {a.criterion} criterion"
           f"{' (' + a.energy_reading + ' reading)' if a.criterion == 'energy' else ''}, {a.walls} walls")
     from jaxfrac import _checkpoint
     from jaxfrac._signals import GracefulStop
