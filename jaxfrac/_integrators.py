@@ -1,6 +1,6 @@
 """Explicit one-step integrators for dy/dt = f(y), each one table of coefficients.
 
-Every fixed-step method here is an explicit Runge-Kutta method whose stage j + 1 needs only
+Euler, Heun and RK4 are explicit Runge-Kutta methods whose stage j + 1 needs only
 the slope of stage j (a Butcher matrix with only its first subdiagonal): from y0 and the
 already known slope k_1 = f(y0) (the previous step's last evaluation, "first same as last"),
 
@@ -15,6 +15,9 @@ method, and RK4 gives today's results bit for bit.
 
 ``stability_limit`` (the stability interval on the negative real axis, |h lambda| <= limit) is
 computed from the table's stability polynomial R(z) = 1 + sum_m z^m b^T A^(m-1) 1, not stated.
+
+:class:`RKC2` (second-order Runge-Kutta-Chebyshev, s stages, stability interval ~0.65 s^2) is
+a three-term recurrence instead; it runs in the pure-JAX engine only for now.
 """
 
 from __future__ import annotations
@@ -137,9 +140,89 @@ SOLVERS = {cls.name: cls for cls in (Euler, Heun, RK4)}
 assert set(SOLVERS) == set(_CODES), "jaxfrac/_contract.py SOLVERS names every fixed-step method"
 
 
+def _chebyshev(s: int, x: float):
+    """T_j(x), T_j'(x), T_j''(x) for j = 0..s (first kind)."""
+    T, dT, ddT = [1.0, x], [0.0, 1.0], [0.0, 0.0]
+    for j in range(2, s + 1):
+        T.append(2 * x * T[j - 1] - T[j - 2])
+        dT.append(2 * T[j - 1] + 2 * x * dT[j - 1] - dT[j - 2])
+        ddT.append(4 * dT[j - 1] + 2 * x * ddT[j - 1] - ddT[j - 2])
+    return np.array(T), np.array(dT), np.array(ddT)
+
+
+class RKC2(Solver):
+    """Second-order Runge-Kutta-Chebyshev (Sommeijer, Shampine & Verwer 1998), fixed step.
+
+    A stabilised explicit method for stiff-but-dissipative problems like this one: with s
+    stages its stability interval on the negative real axis grows like s^2 (about 0.65 s^2
+    with the damping eps = 2/13), so s evaluations buy a step ~0.65 s^2 / lambda_max where RK4
+    needs 4 evaluations per 2.785 / lambda_max. The stages follow the three-term recurrence
+
+        Y_0 = y0, Y_1 = y0 + mu~_1 h f0,
+        Y_j = (1 - mu_j - nu_j) y0 + mu_j Y_{j-1} + nu_j Y_{j-2} + mu~_j h f(Y_{j-1}) + gamma~_j h f0,
+
+    and y1 = Y_s; the coefficients (damped shifted Chebyshev polynomials) are computed here.
+    It runs in the pure-JAX engine (``backend="xla"``); the C kernel's table has no three-term
+    recurrence yet.
+    """
+
+    name: ClassVar[str] = "rkc2"
+    order: ClassVar[int] = 2
+    kernel_code: ClassVar = None
+    stages: int = eqx.field(static=True, default=4)
+    damping: float = eqx.field(static=True, default=2.0 / 13.0)
+
+    def __check_init__(self):
+        if not (isinstance(self.stages, int) and self.stages >= 2):
+            raise ValueError(f"RKC2 needs an integer number of stages >= 2, got {self.stages!r}")
+
+    @property
+    def _coefficients(self):
+        s, eps = self.stages, self.damping
+        w0 = 1.0 + eps / s**2
+        T, dT, ddT = _chebyshev(s, w0)
+        w1 = dT[s] / ddT[s]
+        b = np.empty(s + 1)
+        b[2:] = ddT[2:] / dT[2:] ** 2
+        b[0] = b[1] = b[2]
+        a = 1.0 - b * T
+        mu_t1 = b[1] * w1
+        rows = []
+        for j in range(2, s + 1):
+            mu, nu = 2 * b[j] * w0 / b[j - 1], -b[j] / b[j - 2]
+            mu_t = 2 * b[j] * w1 / b[j - 1]
+            rows.append((1.0 - mu - nu, mu, nu, mu_t, -a[j - 1] * mu_t))
+        return mu_t1, rows, (1.0 + w0) / w1
+
+    @property
+    def stability_limit(self) -> float:
+        """(1 + w0) / w1: where w0 + w1 z leaves [-1, w0] (about 0.65 s^2)."""
+        return float(self._coefficients[2])
+
+    @classmethod
+    def for_bound(cls, k_max: float, dt: float, margin: float = 1.1, eta: float = 1.0) -> "RKC2":
+        """The fewest stages whose interval covers margin x dt lambda_max (lambda_max <= 6 k_max / eta)."""
+        need = margin * dt * 6.0 * k_max / eta
+        s = 2
+        while cls(stages=s).stability_limit < need:
+            s += 1
+        return cls(stages=s)
+
+    def step(self, f, y0, f0, h):
+        mu_t1, rows, _ = self._coefficients
+        lin = lambda *pairs: jax.tree.map(lambda *xs: sum(c * x for c, x in zip(pairs[::2], xs)), *pairs[1::2])  # noqa: E731
+        y_prev2, y_prev = y0, lin(1.0, y0, mu_t1 * h, f0)
+        for c0, mu, nu, mu_t, gamma_t in rows:
+            fy = f(y_prev)
+            y_new = lin(c0, y0, mu, y_prev, nu, y_prev2, mu_t * h, fy, gamma_t * h, f0)
+            y_prev2, y_prev = y_prev, y_new
+        return y_prev
+
+
 def get_solver(solver) -> Solver:
     if isinstance(solver, Solver):
         return solver
     if solver in SOLVERS:
         return SOLVERS[solver]()
-    raise ValueError(f"unknown solver {solver!r}; choose one of {', '.join(SOLVERS)}")
+    raise ValueError(f"unknown solver {solver!r}; choose one of {', '.join(SOLVERS)} "
+                     "(or pass a Solver, e.g. jaxfrac.RKC2(stages))")

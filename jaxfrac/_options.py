@@ -141,6 +141,11 @@ def validate(opts: Options) -> tuple[Solver, str]:
         if np.any(~np.isfinite(vals)):
             raise InputError(f"{name} must be finite numbers")
     resolve_dtype(opts.dtype)
+    if solver.kernel_code is None:  # a method the C kernel does not execute (yet): the JAX engine
+        if opts.backend == "ffi":
+            raise InputError(f"solver {solver.name!r} runs on the pure-JAX engine only: use backend='xla' "
+                             "(or 'auto')")
+        return solver, "xla"
     try:
         backend = _ffi.resolve_backend(opts.backend)
     except ValueError as e:

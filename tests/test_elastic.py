@@ -53,7 +53,8 @@ def _final_positions(k, L, dt, solver, T=6.4):
 
 
 @pytest.mark.parametrize("solver,dts,order", [("rk4", [0.2, 0.1, 0.05], 4), ("heun", [0.08, 0.04, 0.02], 2),
-                                              ("euler", [0.02, 0.01, 0.005], 1)])
+                                              ("euler", [0.02, 0.01, 0.005], 1),
+                                              (jf.RKC2(stages=4), [0.2, 0.1, 0.05], 2)])
 def test_convergence_order(solver, dts, order):
     """Error at a fixed time, against a run with dt/8 of the finest: observed order of the
     solver on a short run without breaks (disordered soft lattice, walls moving)."""

@@ -138,6 +138,19 @@ def test_c_engine_equals_the_jax_loop(small):
         assert np.allclose(getattr(a, name), getattr(b, name), rtol=1e-11, atol=1e-12, equal_nan=True), name
 
 
+def test_rkc2_fracture_run_agrees_with_a_converged_reference(small):
+    """The stabilised RKC2 (3 stages, h = 0.02, twice the paper's dt) through the same break
+    loop: the same cuts in the same order as RK4 at dt = 2.5e-3, observables to ~1e-4."""
+    k = disorder(small, 0.2, seed=1)
+    ref = jf.simulate(k, small, vs=2e-2, dt=2.5e-3)
+    res = jf.simulate(k, small, vs=2e-2, dt=0.02, solver=jf.RKC2(stages=3))
+    n = int(ref.n_cut)
+    assert res.status_names() == ["disconnected"] and int(res.n_cut) == n
+    assert np.array_equal(np.asarray(res.break_spring)[:n], np.asarray(ref.break_spring)[:n])
+    assert abs(float(res.sigma_max) / float(ref.sigma_max) - 1) < 1e-4
+    assert abs(float(res.E_s) / float(ref.E_s) - 1) < 1e-3
+
+
 def test_full_buffers_stop_the_run_with_an_error(small):
     k = disorder(small, 0.3, seed=6)
     with pytest.raises(jf.BufferOverflowError, match="max_breaks"):

@@ -35,6 +35,30 @@ def test_stability_limits_come_from_the_method_tables():
     assert jf.RK4.stability_limit == pytest.approx(2.785293563405282, abs=1e-12)
 
 
+@pytest.mark.parametrize("stages", [2, 3, 5, 9])
+def test_rkc2_stability_interval_and_order_from_its_own_step(stages):
+    """The RKC2 step applied to y' = lambda y gives its stability function R(h lambda): |R| <= 1
+    on the whole interval [-stability_limit, 0] (which grows like 0.65 s^2); the damping leaves
+    a margin, so the true edge lies up to 20% further (the stated limit is safe and close); and
+    R(z) = 1 + z + z^2/2 + O(z^3) (second order)."""
+    sol = jf.RKC2(stages=stages)
+    R = lambda z: float(sol.step(lambda y: z * y, 1.0, z, 1.0))  # noqa: E731  (h = 1, lambda = z)
+    beta = sol.stability_limit
+    assert 0.49 * stages**2 < beta < 0.66 * stages**2
+    assert max(abs(R(-t)) for t in np.linspace(0.0, beta, 400)) <= 1.0 + 1e-12
+    assert abs(R(-1.2 * beta)) > 1.0
+    for z in (-1e-2, -2e-2):
+        assert abs(R(z) - (1 + z + z * z / 2)) < 2 * abs(z) ** 3
+
+
+def test_rkc2_stage_count_for_a_bound_and_backend():
+    sol = jf.RKC2.for_bound(10.0, 0.1)  # needs 1.1 x 0.1 x 60 = 6.6
+    assert sol.stability_limit >= 6.6 > jf.RKC2(stages=sol.stages - 1).stability_limit
+    k = np.full(jf.Lattice(11, 10).n_springs, 10.0)
+    with pytest.raises(jf.InputError, match="pure-JAX"):
+        jf.simulate(k, jf.Lattice(11, 10), solver=sol, backend="ffi")
+
+
 @pytest.mark.parametrize("solver,factor", [("rk4", 1.05), ("rk4", 1.5), ("rk4", 3.0), ("heun", 1.05), ("euler", 1.05)])
 def test_an_unstable_run_stops_with_an_error_not_garbage(small, solver, factor):
     """Past the bound the run goes unstable; without the a-priori check the energy guard stops
