@@ -9,7 +9,7 @@ Uncracked lattice, compressible walls (MODEL.md). Two ways:
   term), and nu = -d eps_yy / d eps_xx of the middle column between the snapshot at EPS_FIT[0]
   and the end. The slope over the transient window EPS_EARLY is kept in the summary to show the
   effect (Y_early);
-* the slow limit v_s -> 0 exactly: one sparse linear solve per sample (jaxfrac._static), the
+* the slow limit v_s -> 0 exactly: one sparse linear solve per sample (jaxfrac.static_response), the
   cheaper model for that scene than a run at v_s = 1e-7.
 """
 
@@ -57,7 +57,6 @@ def dynamic_moduli(rf):
 
 def run(scale, out, figdir=None, progress=True):
     import jaxfrac as jf
-    from jaxfrac._static import static_response
 
     pts = points(scale)
     results = run_sweep(pts, out, progress)
@@ -65,10 +64,10 @@ def run(scale, out, figdir=None, progress=True):
     for p, rf in zip(pts, results):
         Yd, nud, Ye = dynamic_moduli(rf)
         k = spring_constants(p, rf.lattice)
-        st = [static_response(rf.lattice, k[i]) for i in range(min(len(k), 10))]
+        st = [jf.static_response(k[i], rf.lattice) for i in range(min(len(k), 10))]
         rows.append(dict(r=p.r, Y_dynamic=mean_se(Yd), nu_dynamic=mean_se(nud), Y_early=mean_se(Ye),
-                         Y_static=mean_se([s.youngs_modulus for s in st]),
-                         nu_static=mean_se([s.poisson_ratio for s in st]),
+                         Y_static=mean_se([float(s.youngs_modulus) for s in st]),
+                         nu_static=mean_se([float(s.poisson_ratio) for s in st]),
                          Y_emt=float(jf.emt_youngs_modulus(p.r, 10.0))))
     (data_dir(out, scale) / "summary_youngs.json").write_text(json.dumps(rows, indent=1))
     plt = mpl()

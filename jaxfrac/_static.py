@@ -1,92 +1,272 @@
-"""The quasi-static (v_s -> 0) linear response of the uncracked or cracked lattice.
+"""The quasi-static (v_s -> 0) linear response, as a differentiable JAX function of the springs.
 
 In the limit of slow walls the overdamped dynamics follow the static equilibrium, and for
-small strain that is a linear problem K u = 0 with the walls' displacements prescribed:
-one sparse solve gives the Young's modulus exactly where a dynamic run would need v_s ~ 1e-7
-and ~1e9 steps. This is the cheaper model for that scene (MODEL.md's definition of Y is the
-initial slope d sigma / d eps).
+small strain that is a linear problem K u = 0 with the walls' displacements prescribed: one
+sparse solve gives the Young's modulus exactly where a dynamic run would need v_s ~ 1e-7 and
+~1e9 steps (MODEL.md's definition of Y is the initial slope d sigma / d eps).
 
-Linearised spring (reference direction e, constant k): force on i = k e e^T (u_j - u_i).
-The sparse direct solve is SciPy's (``scipy.sparse.linalg.spsolve``, SuperLU): a well-kept,
-exact solver, better than a hand-written iterative one for a one-off 5000-unknown system.
+Linearised spring i (reference direction e_i, constant k_i, endpoints a -> b): its extension is
+s_i = e_i . (u_b - u_a), the force on a is k_i s_i e_i. With G the (springs x free dofs)
+compatibility matrix and s_c the extensions that the prescribed wall displacements alone cause
+(walls at -/+ W0/2 in x: unit strain), s = G u + s_c and equilibrium of the free dofs reads
+
+    K(k) u = -G^T (k s_c),   K(k) = G^T diag(k) G.
+
+Everything downstream is a sum over springs: the walls' mean stress is
+sigma = sum_i k_i s_c,i s_i / (H0 W0) (the horizontal forces on the wall particles), and, the
+energy being stationary in the free dofs, sigma = 2 U / (H0 W0) with U = sum_i k_i s_i^2 / 2.
+
+The solve is ``jax.lax.custom_linear_solve``: its matvec G^T (k * G u) is JAX (so forward and
+reverse derivatives with respect to k and the right-hand side follow by implicit
+differentiation), its solve a sparse LU factorisation (SuperLU, through SciPy) on the host via
+``jax.pure_callback``. K is symmetric, so the adjoint solve is a back-substitution with the same
+factors: the factors of the last few k are kept (keyed by the bytes of k), so ``jax.grad`` of a
+response costs one factorisation and two triangular solves. (Dense Cholesky of the ~5000 dofs
+of a 51 x 50 lattice took 7.7 s on the project machine, SuperLU 14 ms; see benchmarks/NOTES.md.)
 """
 
 from __future__ import annotations
 
+import collections
+import functools
+import hashlib
+import threading
 from typing import NamedTuple
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
+from ._errors import InputError
 from ._lattice import Lattice
+
+WALL_MODELS = ("compressible", "clamped", "free")
 
 
 class StaticResponse(NamedTuple):
-    youngs_modulus: float  # d sigma / d eps (mean of the two walls), units k2
-    poisson_ratio: float  # -eps_yy / eps_xx, from the middle (even) column
-    displacement: np.ndarray  # (n_particles, 2) per unit strain
+    """The linear response to a unit strain (a pytree of JAX arrays)."""
+
+    youngs_modulus: jax.Array  # d sigma / d eps (mean of the two walls), units k2
+    poisson_ratio: jax.Array  # -eps_yy / eps_xx, from the middle (even) column
+    displacement: jax.Array  # (n_particles, 2) per unit strain
 
 
-def stiffness_matrix(lattice: Lattice, k_springs, alive=None):
-    """Sparse (2N x 2N) linear stiffness matrix of the alive springs at the reference state."""
-    import scipy.sparse as sp
+class _Structure:
+    """Everything about the reduced problem that depends on the lattice and walls only (NumPy)."""
 
-    k = np.asarray(k_springs, float) * (lattice.initial_alive if alive is None else np.asarray(alive))
-    ij = lattice.spring_ij
-    d = lattice.xy[ij[:, 1]] - lattice.xy[ij[:, 0]]
-    e = d / np.linalg.norm(d, axis=1)[:, None]
-    rows, cols, vals = [], [], []
-    for a in range(2):
-        for b in range(2):
-            w = k * e[:, a] * e[:, b]
-            for p, q, sgn in ((0, 0, 1.0), (1, 1, 1.0), (0, 1, -1.0), (1, 0, -1.0)):
-                rows.append(2 * ij[:, p] + a)
-                cols.append(2 * ij[:, q] + b)
-                vals.append(sgn * w)
-    N = 2 * lattice.n_particles
-    return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(N, N))
+    def __init__(self, lattice: Lattice, walls: str):
+        N = lattice.n_particles
+        ij = lattice.spring_ij
+        d = lattice.xy[ij[:, 1]] - lattice.xy[ij[:, 0]]
+        e = d / np.linalg.norm(d, axis=1)[:, None]
+        wl, wr = np.flatnonzero(lattice.wall == -1), np.flatnonzero(lattice.wall == 1)
+        # Map each full dof (2 p + a) to a reduced unknown, or -1 where it is prescribed.
+        fixed = np.zeros(2 * N, bool)
+        fixed[2 * wl] = fixed[2 * wr] = True
+        if walls == "clamped":
+            fixed[2 * wl + 1] = fixed[2 * wr + 1] = True
+        elif walls == "compressible":
+            fixed[2 * wl[0] + 1] = True  # removes the rigid vertical translation
+        else:  # free: each wall's y dofs are one unknown; the left wall's is held (translation)
+            fixed[2 * wl + 1] = True
+        owner = np.arange(2 * N)
+        if walls == "free":
+            owner[2 * wr + 1] = 2 * wr[0] + 1
+        unknown = np.flatnonzero(~fixed & (owner == np.arange(2 * N)))
+        slot = np.full(2 * N, -1)
+        slot[unknown] = np.arange(unknown.size)
+        dof_map = np.where(fixed, -1, slot[owner])
+        # Prescribed displacement (unit strain) and the extensions it alone causes.
+        u_c = np.zeros(2 * N)
+        u_c[2 * wl], u_c[2 * wr] = -0.5 * lattice.W0, 0.5 * lattice.W0
+        dofs = np.stack([2 * ij[:, 0], 2 * ij[:, 0] + 1, 2 * ij[:, 1], 2 * ij[:, 1] + 1], axis=1)
+        coef = np.concatenate([-e, e], axis=1)  # s_i = coef_i . u[dofs_i]
+        self.s_c = (coef * u_c[dofs]).sum(1)
+        # G as COO, duplicates merged (a free wall's internal vertical springs cancel to zero).
+        red = dof_map[dofs]
+        spring = np.repeat(np.arange(len(ij)), 4)
+        m = red.ravel() >= 0
+        key, inv = np.unique(spring[m] * unknown.size + red.ravel()[m], return_inverse=True)
+        val = np.bincount(inv, weights=coef.ravel()[m])
+        nz = val != 0
+        self.g_spring, self.g_dof, self.g_val = key[nz] // unknown.size, key[nz] % unknown.size, val[nz]
+        # K = G^T diag(k) G in CSC form: every pair of G entries of a spring adds k g_a g_b.
+        order = np.argsort(self.g_spring, kind="stable")
+        gs, gd, gv = self.g_spring[order], self.g_dof[order], self.g_val[order]
+        start = np.searchsorted(gs, np.arange(len(ij)))
+        count = np.bincount(gs, minlength=len(ij))
+        pa = [], [], []
+        for s in range(count.max()):
+            for t in range(count.max()):
+                have = (count > s) & (count > t)
+                a, b = start[have] + s, start[have] + t
+                pa[0].append(gs[a]), pa[1].append(gd[a] * unknown.size + gd[b]), pa[2].append(gv[a] * gv[b])
+        k_spring, flat, k_coef = (np.concatenate(x) for x in pa)
+        n = unknown.size
+        col_row = (flat % n) * n + flat // n  # column-major order
+        cr, self._k_pos = np.unique(col_row, return_inverse=True)
+        self._k_indices = (cr % n).astype(np.int32)
+        self._k_indptr = np.concatenate([[0], np.cumsum(np.bincount(cr // n, minlength=n))]).astype(np.int32)
+        self._k_spring, self._k_coef = k_spring, k_coef
+        self.n_unknowns = n
+        self.dof_map = dof_map
+        self.u_c = u_c
+        self.H0, self.W0 = lattice.H0, lattice.W0
+        self.n_particles, self.n_springs = N, len(ij)
+        self.alive = lattice.initial_alive.astype(float)
+        c_mid = lattice.cols // 2 - (lattice.cols // 2) % 2
+        self.mid = np.flatnonzero(lattice.particle_cr[:, 0] == c_mid)
+        y = lattice.xy[self.mid, 1] - lattice.xy[self.mid, 1].mean()
+        self.slope = y / (y @ y)  # least-squares slope of the middle column's u_y against y
+        self.key = (lattice, walls)
+
+    def matrix(self, k: np.ndarray):
+        """The reduced stiffness K(k) as a SciPy CSC matrix."""
+        import scipy.sparse as sp
+
+        data = np.bincount(self._k_pos, weights=k[self._k_spring] * self._k_coef, minlength=len(self._k_indices))
+        n = self.n_unknowns
+        return sp.csc_matrix((data, self._k_indices, self._k_indptr), shape=(n, n))
 
 
-def static_response(lattice: Lattice, k_springs, walls: str = "compressible") -> StaticResponse:
-    """Linear quasi-static response to a unit strain (walls at -/+ W0/2 in x).
+@functools.lru_cache(maxsize=16)
+def _structure(lattice: Lattice, walls: str) -> _Structure:
+    return _Structure(lattice, walls)
 
-    ``walls``: "compressible" (each wall particle free in y; MODEL.md's Young's-modulus set-up),
-    "clamped" (wall particles fixed in y) or "free" (each wall rigid, free to slide in y).
+
+class _FactorCache:
+    """SuperLU factors of the last few K(k), keyed by the lattice, walls and the bytes of k.
+
+    A pure memo (a miss refactorises): it lets the adjoint solve of ``jax.grad`` reuse the
+    forward factorisation. Bounded in entries and in stored nonzeros (12 bytes each)."""
+
+    def __init__(self, max_entries: int = 32, max_nonzeros: int = 10_000_000):
+        self.max_entries, self.max_nonzeros = max_entries, max_nonzeros
+        self._items: collections.OrderedDict = collections.OrderedDict()
+        self._nnz = 0
+        self._lock = threading.Lock()
+        self.hits = self.misses = 0
+
+    def clear(self) -> None:
+        with self._lock:
+            self._items.clear()
+            self._nnz = 0
+
+    def factor(self, struct: _Structure, k: np.ndarray):
+        import scipy.sparse.linalg as spl
+
+        key = (struct.key, hashlib.blake2b(k.tobytes(), digest_size=16).digest())
+        with self._lock:
+            if key in self._items:
+                self._items.move_to_end(key)
+                self.hits += 1
+                return self._items[key][0]
+        lu = spl.splu(struct.matrix(k), permc_spec="MMD_AT_PLUS_A", options=dict(SymmetricMode=True))
+        nnz = lu.L.nnz + lu.U.nnz
+        with self._lock:
+            self.misses += 1
+            if key not in self._items:
+                self._items[key] = (lu, nnz)
+                self._nnz += nnz
+            while self._items and (len(self._items) > self.max_entries or self._nnz > self.max_nonzeros):
+                self._nnz -= self._items.popitem(last=False)[1][1]
+        return lu
+
+
+_factors = _FactorCache()
+
+
+def clear_factor_cache() -> None:
+    """Drop the kept factorisations (they are a memo only; results do not depend on them)."""
+    _factors.clear()
+
+
+def _host_solve(struct: _Structure, k, b):
+    k = np.ascontiguousarray(k, np.float64)
+    b = np.asarray(b, np.float64)
+    return _factors.factor(struct, k).solve(b)
+
+
+def _G(st: _Structure, u):
+    """Free dofs -> spring extensions (the compatibility matrix G)."""
+    return jnp.zeros(st.n_springs, u.dtype).at[st.g_spring].add(st.g_val * u[st.g_dof])
+
+
+def _GT(st: _Structure, t):
+    """Spring tensions -> forces on the free dofs (G^T)."""
+    return jnp.zeros(st.n_unknowns, t.dtype).at[st.g_dof].add(st.g_val * t[st.g_spring])
+
+
+def _solve(st: _Structure, k, b):
+    """x = K(k)^{-1} b, differentiable in k and b (implicit differentiation)."""
+
+    def matvec(u):
+        return _GT(st, k * _G(st, u))
+
+    def solve(_, rhs):
+        out = jax.ShapeDtypeStruct(rhs.shape, rhs.dtype)
+        return jax.pure_callback(functools.partial(_host_solve, st), out, k, rhs, vmap_method="sequential")
+
+    return jax.lax.custom_linear_solve(matvec, b, solve, symmetric=True)
+
+
+def _extensions(st: _Structure, k_springs):
+    """The effective constants (cut crack springs zero) and every spring's extension."""
+    k = jnp.asarray(k_springs, jnp.float64) * st.alive
+    u = _solve(st, k, -_GT(st, k * st.s_c))
+    return k, u, _G(st, u) + st.s_c
+
+
+def _check(k_springs, lattice, walls):
+    from ._options import check_k
+
+    if isinstance(k_springs, Lattice):
+        raise InputError("static_response takes (k_springs, lattice): spring constants first")
+    if not isinstance(lattice, Lattice):
+        raise InputError(f"lattice must be a jaxfrac.Lattice, got {type(lattice).__name__}")
+    if walls not in WALL_MODELS:
+        raise InputError(f"unknown wall model {walls!r}; choose one of {', '.join(WALL_MODELS)}")
+    if not jax.config.jax_enable_x64:
+        raise InputError("static_response is float64 and needs 64-bit JAX: call jaxfrac.enable_x64() "
+                         "(or jax.config.update('jax_enable_x64', True)) first")
+    check_k(k_springs, lattice, batched=False)
+
+
+def static_response(k_springs, lattice: Lattice, walls: str = "compressible") -> StaticResponse:
+    """Linear quasi-static response of ``lattice`` to a unit strain (walls at -/+ W0/2 in x).
+
+    Args:
+        k_springs: (n_springs,) spring constants, > 0, in the canonical spring order (the springs
+            of the initial crack, if the lattice has one, are cut whatever their value).
+        lattice: the lattice.
+        walls: "compressible" (each wall particle free in y; MODEL.md's Young's-modulus scene,
+            the default), "clamped" (wall particles fixed in y) or "free" (each wall rigid, free
+            to slide in y).
+
+    Returns a :class:`StaticResponse` (youngs_modulus, poisson_ratio, displacement per unit
+    strain), float64. Differentiable in ``k_springs`` (``jax.grad``, ``jax.jvp``), and composes
+    with ``jax.jit`` and ``jax.vmap`` (a batch of k is solved sample by sample on the host).
     """
-    import scipy.sparse as sp
-    import scipy.sparse.linalg as spl
+    _check(k_springs, lattice, walls)
+    return _response(_structure(lattice, walls), jnp.asarray(k_springs, jnp.float64))
 
-    K = stiffness_matrix(lattice, k_springs)
-    N = lattice.n_particles
-    wl, wr = np.flatnonzero(lattice.wall == -1), np.flatnonzero(lattice.wall == 1)
-    u = np.zeros(2 * N)
-    u[2 * wl] = -0.5 * lattice.W0
-    u[2 * wr] = 0.5 * lattice.W0
-    fixed = np.zeros(2 * N, bool)
-    fixed[2 * wl] = fixed[2 * wr] = True
-    if walls == "clamped":
-        fixed[2 * wl + 1] = fixed[2 * wr + 1] = True
-    # Free rigid walls: the y dofs of a wall move together (a reduction T: reduced -> full).
-    n_dof = 2 * N
-    Tcols = np.arange(n_dof)
-    if walls == "free":
-        Tcols = Tcols.copy()
-        Tcols[2 * wl + 1] = 2 * wl[0] + 1
-        Tcols[2 * wr + 1] = 2 * wr[0] + 1
-    elif walls not in ("compressible", "clamped"):
-        raise ValueError(f"unknown wall model {walls!r}")
-    free = ~fixed
-    if walls != "clamped":  # remove the rigid vertical translation
-        free[2 * wl[0] + 1] = False
-    T = sp.csr_matrix((np.ones(n_dof), (np.arange(n_dof), Tcols)), shape=(n_dof, n_dof))
-    keep = np.flatnonzero(free & (Tcols == np.arange(n_dof)))
-    Kr = T.T @ K @ T
-    rhs = -(T.T @ (K @ u))
-    u_red = np.zeros(n_dof)
-    u_red[keep] = spl.spsolve(Kr[keep][:, keep].tocsc(), rhs[keep])
-    u_full = T @ u_red + u * fixed
-    f = K @ u_full
-    sigma = 0.5 * (f[2 * wr].sum() - f[2 * wl].sum()) / lattice.H0
-    c_mid = lattice.cols // 2 - (lattice.cols // 2) % 2
-    mid = np.flatnonzero(lattice.particle_cr[:, 0] == c_mid)
-    eyy = np.polyfit(lattice.xy[mid, 1], u_full[2 * mid + 1], 1)[0]
-    return StaticResponse(float(sigma), float(-eyy), u_full.reshape(N, 2))
+
+@functools.partial(jax.jit, static_argnums=0)
+def _response(st: _Structure, k_springs) -> StaticResponse:
+    k, u, s = _extensions(st, k_springs)
+    sigma = jnp.sum(k * st.s_c * s) / (st.H0 * st.W0)
+    u_full = st.u_c + jnp.where(st.dof_map >= 0, u[np.maximum(st.dof_map, 0)], 0.0)
+    disp = u_full.reshape(st.n_particles, 2)
+    nu = -(disp[st.mid, 1] @ st.slope)
+    return StaticResponse(sigma, nu, disp)
+
+
+def spring_extensions(k_springs, lattice: Lattice, walls: str = "compressible") -> jax.Array:
+    """(n_springs,) linearised extension e_i . (u_b - u_a) of every spring per unit strain."""
+    _check(k_springs, lattice, walls)
+    return _spring_extensions(_structure(lattice, walls), jnp.asarray(k_springs, jnp.float64))
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _spring_extensions(st: _Structure, k_springs):
+    return _extensions(st, k_springs)[2]

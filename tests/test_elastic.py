@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 
 import jaxfrac as jf
-from jaxfrac._static import static_response
 
 from conftest import disorder
 
@@ -15,7 +14,7 @@ def test_static_limit_approaches_bulk_values(shape, tol_Y, tol_nu):
     """Uniform lattice: Y -> 2k/sqrt(3) and nu -> 1/3 up to O(1/n) edge corrections."""
     L = jf.Lattice(*shape, crack=False)
     k = 10.0
-    st = static_response(L, np.full(L.n_springs, k))
+    st = jf.static_response(np.full(L.n_springs, k), L)
     assert abs(st.youngs_modulus / (2 * k / np.sqrt(3)) - 1) < tol_Y
     assert abs(st.poisson_ratio - 1 / 3) < tol_nu
 
@@ -32,7 +31,7 @@ def test_dynamic_youngs_modulus_and_poisson_ratio(r):
     solution (an independent sparse solve) to 1e-3 in Y and 0.01 in nu."""
     L = jf.Lattice(21, 20, crack=False)
     k = np.full(L.n_springs, 10.0) if r == 0 else disorder(L, r, seed=4)
-    st = static_response(L, k)
+    st = jf.static_response(k, L)
     res = jf.simulate(k, L, vs=1e-4, walls="compressible", max_strain=0.006)
     assert res.status_names() == ["max_strain"] and int(res.n_cut) == 0
     assert abs(_initial_modulus(res) / st.youngs_modulus - 1) < 1e-3
