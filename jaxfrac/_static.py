@@ -21,8 +21,9 @@ reverse derivatives with respect to k and the right-hand side follow by implicit
 differentiation), its solve a sparse LU factorisation (SuperLU, through SciPy) on the host via
 ``jax.pure_callback``. K is symmetric, so the adjoint solve is a back-substitution with the same
 factors: the factors of the last few k are kept (keyed by the bytes of k), so ``jax.grad`` of a
-response costs one factorisation and two triangular solves. (Dense Cholesky of the ~5000 dofs
-of a 51 x 50 lattice took 7.7 s on the project machine, SuperLU 14 ms; see benchmarks/NOTES.md.)
+response costs one factorisation and two back-substitutions. (On the 4949 unknowns of a 51 x 50
+lattice: SuperLU 12 ms, a matrix-free CG to 1e-12 ~90 ms, dense Cholesky ~6 s; benchmarks/NOTES.md,
+entry 25.)
 """
 
 from __future__ import annotations
@@ -90,18 +91,16 @@ class _Structure:
         val = np.bincount(inv, weights=coef.ravel()[m])
         nz = val != 0
         self.g_spring, self.g_dof, self.g_val = key[nz] // unknown.size, key[nz] % unknown.size, val[nz]
-        # K = G^T diag(k) G in CSC form: every pair of G entries of a spring adds k g_a g_b.
-        order = np.argsort(self.g_spring, kind="stable")
-        gs, gd, gv = self.g_spring[order], self.g_dof[order], self.g_val[order]
-        start = np.searchsorted(gs, np.arange(len(ij)))
-        count = np.bincount(gs, minlength=len(ij))
-        pa = [], [], []
-        for s in range(count.max()):
-            for t in range(count.max()):
-                have = (count > s) & (count > t)
-                a, b = start[have] + s, start[have] + t
-                pa[0].append(gs[a]), pa[1].append(gd[a] * unknown.size + gd[b]), pa[2].append(gv[a] * gv[b])
-        k_spring, flat, k_coef = (np.concatenate(x) for x in pa)
+        # K = G^T diag(k) G in CSC form: every pair (a, b) of a spring's dofs adds k c_a c_b
+        # (pairs through a merged dof sum to the merged coefficient's square).
+        ks, kf, kc = [], [], []
+        for p in range(4):
+            for q in range(4):
+                both = (red[:, p] >= 0) & (red[:, q] >= 0)
+                ks.append(np.flatnonzero(both))
+                kf.append(red[both, p] * unknown.size + red[both, q])
+                kc.append(coef[both, p] * coef[both, q])
+        k_spring, flat, k_coef = np.concatenate(ks), np.concatenate(kf), np.concatenate(kc)
         n = unknown.size
         col_row = (flat % n) * n + flat // n  # column-major order
         cr, self._k_pos = np.unique(col_row, return_inverse=True)

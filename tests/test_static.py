@@ -62,7 +62,9 @@ def test_gradient_is_the_energy_identity_spring_by_spring(shape, crack, r, walls
     Y, g = jax.value_and_grad(_Y(L, walls))(jnp.asarray(k))
     g = np.asarray(g)
     ref = reference_response(L, k, walls=walls)
-    identity = L.initial_alive * _extensions(L, ref.displacement) ** 2 / (L.H0 * L.W0)
+    s_ref = _extensions(L, ref.displacement)
+    assert np.abs(np.asarray(_static.spring_extensions(k, L, walls=walls)) - s_ref).max() < 1e-12 * np.abs(s_ref).max()
+    identity = L.initial_alive * s_ref ** 2 / (L.H0 * L.W0)
     assert np.all(g >= -1e-15)
     assert np.abs(g - identity).max() < 1e-13 * identity.max()
     if crack:
