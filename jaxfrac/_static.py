@@ -91,15 +91,20 @@ class _Structure:
         val = np.bincount(inv, weights=coef.ravel()[m])
         nz = val != 0
         self.g_spring, self.g_dof, self.g_val = key[nz] // unknown.size, key[nz] % unknown.size, val[nz]
-        # K = G^T diag(k) G in CSC form: every pair (a, b) of a spring's dofs adds k c_a c_b
-        # (pairs through a merged dof sum to the merged coefficient's square).
+        # K = G^T diag(k) G in CSC form: every pair (p, q) of a spring's G entries adds
+        # k g_p g_q. From the merged, nonzero entries only: a structural zero (the x dofs of a
+        # vertical spring) would cost the factorisation fill.
+        n_s = len(ij)
+        pos = np.arange(self.g_spring.size) - np.searchsorted(self.g_spring, np.arange(n_s))[self.g_spring]
+        R, Cf = np.full((n_s, 4), -1), np.zeros((n_s, 4))
+        R[self.g_spring, pos], Cf[self.g_spring, pos] = self.g_dof, self.g_val
         ks, kf, kc = [], [], []
         for p in range(4):
             for q in range(4):
-                both = (red[:, p] >= 0) & (red[:, q] >= 0)
+                both = (R[:, p] >= 0) & (R[:, q] >= 0)
                 ks.append(np.flatnonzero(both))
-                kf.append(red[both, p] * unknown.size + red[both, q])
-                kc.append(coef[both, p] * coef[both, q])
+                kf.append(R[both, p] * unknown.size + R[both, q])
+                kc.append(Cf[both, p] * Cf[both, q])
         k_spring, flat, k_coef = np.concatenate(ks), np.concatenate(kf), np.concatenate(kc)
         n = unknown.size
         col_row = (flat % n) * n + flat // n  # column-major order
