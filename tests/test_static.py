@@ -131,6 +131,18 @@ def test_gradient_reuses_the_forward_factorisation():
     assert (_static._factors.misses - misses, _static._factors.hits - hits) == (1, 1)
 
 
+@pytest.mark.parametrize("walls", ["compressible", "free"])
+def test_stiffness_has_no_structural_zeros(walls):
+    """K's pattern holds only the pairs of nonzero G entries: a structural zero (the x dofs of
+    a vertical spring) costs the factorisation fill (about 30% of its time on 51 x 50). With
+    random k every stored entry is nonzero; and K is symmetric."""
+    L = jf.Lattice(11, 10, crack=False)
+    st = _static._structure(L, walls)
+    K = st.matrix(1.0 + np.random.default_rng(2).random(L.n_springs))
+    assert np.all(K.data != 0)
+    assert abs(K - K.T).max() == 0
+
+
 def test_bad_input():
     L = jf.Lattice(11, 10, crack=False)
     k = np.full(L.n_springs, 2.0)
