@@ -169,8 +169,10 @@ def test_a_mismatched_or_corrupt_checkpoint_is_refused_and_kept(small, tmp_path)
     assert ck.stat().st_size == len(before) // 2
 
 
-RUN = ["run", "--cols", "11", "--rows", "10", "--samples", "8", "--vs", "2e-3", "--no-plot", "--progress-every", "0.2",
-       "--checkpoint-every", "0.5"]
+# 16 samples through 8 lanes: the queued half cannot start before a chunk boundary, where the
+# signal is seen, so a signalled run can never complete within the chunk it was signalled in.
+RUN = ["run", "--cols", "11", "--rows", "10", "--samples", "16", "--lanes", "8", "--vs", "2e-3", "--no-plot",
+       "--progress-every", "0.2", "--checkpoint-every", "0.5"]
 
 
 def _datasets(path):
@@ -224,7 +226,7 @@ def test_cli_signal_checkpoints_and_the_rerun_equals_an_uninterrupted_run(tmp_pa
     assert sig in err and "finished samples written" in err and "rerun the same command" in err
     assert ckpt.exists() and out.exists()
     part = _datasets(out)
-    assert 2 <= len(part["sigma_max"]) < 8
+    assert 2 <= len(part["sigma_max"]) < 16
     if sig == "SIGTERM":  # another run's command is refused, the checkpoint kept as it is
         before = ckpt.read_bytes()
         other = _cli(*RUN, "--out", str(out), "--seed", "1")
