@@ -126,7 +126,7 @@ def run_point(p: Point, out: Path, progress=True):
     interrupted point resumes where it was, with the same results to the bit."""
     import jaxfrac as jf
     from jaxfrac import io
-    from jaxfrac._options import make_options, snapshot_order
+    from jaxfrac._options import snapshot_targets
 
     path = point_path(out, p)
     if path.exists():
@@ -134,13 +134,10 @@ def run_point(p: Point, out: Path, progress=True):
     lattice = jf.Lattice(*p.shape, crack=p.crack)
     k = spring_constants(p, lattice)
     t0 = time.perf_counter()
-    res = jf.run_ensemble(k, lattice, vs=p.wall_speed, dt=p.dt, criterion=p.criterion, threshold=p.threshold,
-                          energy_reading=p.energy_reading, walls=p.walls, max_strain=p.max_strain, snapshot_stresses=p.snapshot_stresses,
-                          snapshot_strains=p.snapshot_strains, progress=progress,
-                          checkpoint=checkpoint_path(path), keep_checkpoint=True, stop=STOP)
+    res = jf.run_ensemble(k, lattice, progress=progress, checkpoint=checkpoint_path(path), keep_checkpoint=True,
+                          stop=STOP, **point_options(p))
     attrs = dict(point_attrs(p), wall_seconds=time.perf_counter() - t0)
-    order = snapshot_order(make_options(snapshot_strains=p.snapshot_strains, snapshot_stresses=p.snapshot_stresses))
-    io.write_results(path, res, lattice, attrs, [t for t, _ in order], [kd for _, kd in order])
+    io.write_results(path, res, lattice, attrs, *snapshot_targets(p.snapshot_strains, p.snapshot_stresses))
     checkpoint_path(path).unlink(missing_ok=True)
     return io.read_results(path)
 
@@ -148,6 +145,13 @@ def run_point(p: Point, out: Path, progress=True):
 #: A dask.distributed Client (set by ``python -m experiments --scheduler``): sweeps then run
 #: their unfinished points on its cluster, in blocks of samples (see :mod:`jaxfrac.sweep`).
 CLIENT = None
+
+
+def point_options(p: Point) -> dict:
+    """The run options of a point (jaxfrac.run_ensemble keywords), locally and on a cluster."""
+    return dict(vs=p.wall_speed, dt=p.dt, criterion=p.criterion, threshold=p.threshold,
+                energy_reading=p.energy_reading, walls=p.walls, max_strain=p.max_strain,
+                snapshot_stresses=p.snapshot_stresses, snapshot_strains=p.snapshot_strains)
 
 
 def point_attrs(p: Point) -> dict:
@@ -161,25 +165,20 @@ def _run_on_cluster(points, out: Path, progress: bool) -> None:
     """Run the points (none on disk) on CLIENT's cluster; each file is written as run_point writes it."""
     import jaxfrac as jf
     from jaxfrac import io, sweep
-    from jaxfrac._options import make_options, snapshot_order
+    from jaxfrac._options import snapshot_targets
 
     by = {}
     for p in points:
         if p.k_jitter:  # the cluster draws plain disorder; jittered checks run locally after it
             continue
-        opts = dict(vs=p.wall_speed, dt=p.dt, criterion=p.criterion, threshold=p.threshold,
-                    energy_reading=p.energy_reading, walls=p.walls,
-                    max_strain=p.max_strain, snapshot_stresses=p.snapshot_stresses,
-                    snapshot_strains=p.snapshot_strains)
         sp = sweep.SweepPoint(p.r, p.k, p.n_samples, seed=p.seed, cols=p.shape[0], rows=p.shape[1], crack=p.crack,
-                              options=tuple(sorted(opts.items())))
+                              options=tuple(sorted(point_options(p).items())))
         by[sp] = p
 
     def write(sp, res):
         p = by[sp]
-        order = snapshot_order(make_options(snapshot_strains=p.snapshot_strains, snapshot_stresses=p.snapshot_stresses))
         io.write_results(point_path(out, p), res, jf.Lattice(*p.shape, crack=p.crack), point_attrs(p),
-                         [t for t, _ in order], [kd for _, kd in order])
+                         *snapshot_targets(p.snapshot_strains, p.snapshot_stresses))
 
     sweep.run_sweep(list(by), out, CLIENT, progress=progress, write=write,
                     paths={sp: point_path(out, p) for sp, p in by.items()})

@@ -26,10 +26,10 @@ from . import _contract
 
 CRITERIA = _contract.CRITERIA
 CRITERION_CODE = {name: _contract.code(CRITERIA, name) for name in CRITERIA}
-ENERGY_READINGS = ("half", "full")
 #: c in s = c k (l - 1) |l - 1| for each reading (exact powers of two: the two readings' s differ
 #: by exactly a factor of two in floating point).
 ENERGY_COEFFICIENT = {"half": 0.5, "full": 1.0}
+ENERGY_READINGS = tuple(ENERGY_COEFFICIENT)
 
 
 def check_criterion(kind: str) -> str:

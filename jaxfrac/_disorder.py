@@ -39,15 +39,16 @@ def draw_soft(key, lattice: Lattice, r: float, *, exact: bool = False) -> Bool[A
 
 
 def ensemble_spring_constants(seed: int, lattice: Lattice, r: float, k: float, samples: int, *,
-                              exact: bool = False, k2: float = 1.0) -> np.ndarray:
-    """Spring constants of ``samples`` disorder samples, (samples, n_springs) NumPy.
+                              exact: bool = False, k2: float = 1.0, start: int = 0) -> np.ndarray:
+    """Spring constants of disorder samples start .. start + samples - 1, (samples, n_springs) NumPy.
 
     Sample i is soft/hard by ``draw_soft(fold_in(PRNGKey(seed), i), ...)``: the convention of
-    ``jaxfrac run --seed`` and of the experiments, so a sample is reproducible on its own.
+    ``jaxfrac run --seed``, of the sweeps' blocks and of the experiments, so a sample is
+    reproducible on its own.
     """
     key = jax.random.PRNGKey(seed)
     soft = np.stack([np.asarray(draw_soft(jax.random.fold_in(key, i), lattice, r, exact=exact))
-                     for i in range(samples)])
+                     for i in range(start, start + samples)])
     return np.where(soft, k2, float(k))
 
 

@@ -136,6 +136,11 @@ class EnsembleInterrupted(KeyboardInterrupt):
         self.done, self.indices, self.checkpoint = done, indices, checkpoint
 
 
+def _stack(results: list[Result]) -> Result:
+    """One Result with a leading sample axis from per-sample Results."""
+    return jax.tree.map(lambda *xs: np.stack(xs), *results)
+
+
 def _param_array(x, S, name):
     a = np.broadcast_to(np.asarray(x, float), (S,)).copy()
     if np.any(~np.isfinite(a)) or np.any(a <= 0):
@@ -224,11 +229,14 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
             kg = _grid_lanes(lattice, k_lanes, B, dtype)
             par = to_params()
 
-    def save_checkpoint():
+    def samples_done():
+        """(indices, their Results stacked, or None) of the samples done so far."""
         idx = [i for i, r in enumerate(results) if r is not None]
-        part = jax.tree.map(lambda *xs: np.stack(xs), *[results[i] for i in idx]) if idx else None
+        return idx, (_stack([results[i] for i in idx]) if idx else None)
+
+    def save_checkpoint():
         _checkpoint.save(checkpoint, head, jax.tree.map(np.asarray, st), lane_sample, queue, k_lanes, p_lanes,
-                         idx, part)
+                         *samples_done())
 
     report = Progress(S) if progress is True else (progress or None)
     t0 = last_checkpoint = time.perf_counter()
@@ -242,8 +250,7 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
             if stop is not None and stop():
                 if checkpoint is not None:
                     save_checkpoint()
-                idx = [i for i, r in enumerate(results) if r is not None]
-                part = jax.tree.map(lambda *xs: np.stack(xs), *[results[i] for i in idx]) if idx else None
+                idx, part = samples_done()
                 raise EnsembleInterrupted(part, idx, checkpoint)
             if checkpoint is not None and time.perf_counter() - last_checkpoint >= checkpoint_every:
                 save_checkpoint()
@@ -287,10 +294,9 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
     except EnsembleInterrupted:
         raise
     except KeyboardInterrupt:  # the last periodic checkpoint (if any) stays as it is
-        idx = [i for i, r in enumerate(results) if r is not None]
-        part = jax.tree.map(lambda *xs: np.stack(xs), *[results[i] for i in idx]) if idx else None
+        idx, part = samples_done()
         raise EnsembleInterrupted(part, idx, checkpoint if checkpoint and Path(checkpoint).exists() else None) from None
-    out = jax.tree.map(lambda *xs: np.stack(xs), *results)
+    out = _stack(results)
     if checkpoint is not None and not keep_checkpoint:
         _checkpoint.remove(checkpoint)
     if check:

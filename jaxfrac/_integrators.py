@@ -57,6 +57,8 @@ def real_stability_limit(coeffs: list[Fraction]) -> float:
     p = np.polynomial.Polynomial([float(c) for c in coeffs])
     t = np.linspace(0.0, 10.0, 100001)
     bad = np.abs(p(-t)) > 1.0 + 1e-12
+    if not bad[1:].any():
+        raise ValueError("stability interval longer than 10: widen the search")
     hi = t[np.argmax(bad)]  # first grid point past the interval
     lo = hi - (t[1] - t[0])
     for _ in range(80):  # bisection on |R(-t)| - 1
@@ -89,7 +91,7 @@ class ExplicitRK(Solver):
         assert len(cls.a) == len(cls.b) - 1 and sum(cls.b) == 1
         cls.stages = len(cls.b)
         cls.kernel_code = _CODES.index(cls.name)
-        cls.stability_limit = _limit(cls.a, cls.b)
+        cls.stability_limit = real_stability_limit(stability_polynomial(cls.a, cls.b))
 
     def step(self, f, y0, f0, h):
         add = lambda x, k, c: jax.tree.map(lambda y, d: y + c * d, x, k)  # noqa: E731
@@ -99,11 +101,6 @@ class ExplicitRK(Solver):
             k = f(add(y0, k, scaled(h, self.a[j - 1])))
             inc = add(inc, k, scaled(h, self.b[j]))
         return jax.tree.map(lambda y, d: y + d, y0, inc)
-
-
-@functools.lru_cache(maxsize=None)
-def _limit(a, b) -> float:
-    return real_stability_limit(stability_polynomial(a, b))
 
 
 F = Fraction
@@ -150,6 +147,31 @@ def _chebyshev(s: int, x: float):
     return np.array(T), np.array(dT), np.array(ddT)
 
 
+@functools.lru_cache(maxsize=None)
+def _rkc2_coefficients(s: int, eps: float):
+    """(mu~_1, rows (1 - mu_j - nu_j, mu_j, nu_j, mu~_j, gamma~_j) for j = 2..s, stability limit)
+    of the s-stage RKC2 with damping eps (Sommeijer, Shampine & Verwer 1998)."""
+    w0 = 1.0 + eps / s**2
+    T, dT, ddT = _chebyshev(s, w0)
+    w1 = dT[s] / ddT[s]
+    b = np.empty(s + 1)
+    b[2:] = ddT[2:] / dT[2:] ** 2
+    b[0] = b[1] = b[2]
+    a = 1.0 - b * T
+    rows = []
+    for j in range(2, s + 1):
+        mu, nu = 2 * b[j] * w0 / b[j - 1], -b[j] / b[j - 2]
+        mu_t = 2 * b[j] * w1 / b[j - 1]
+        rows.append((1.0 - mu - nu, mu, nu, mu_t, -a[j - 1] * mu_t))
+    return b[1] * w1, tuple(rows), (1.0 + w0) / w1
+
+
+def _combination(*terms):
+    """sum_i c_i y_i over (c_i, pytree y_i) pairs, leaf by leaf."""
+    coeffs, trees = zip(*terms)
+    return jax.tree.map(lambda *leaves: sum(c * x for c, x in zip(coeffs, leaves)), *trees)
+
+
 class RKC2(Solver):
     """Second-order Runge-Kutta-Chebyshev (Sommeijer, Shampine & Verwer 1998), fixed step.
 
@@ -177,44 +199,26 @@ class RKC2(Solver):
             raise ValueError(f"RKC2 needs an integer number of stages >= 2, got {self.stages!r}")
 
     @property
-    def _coefficients(self):
-        s, eps = self.stages, self.damping
-        w0 = 1.0 + eps / s**2
-        T, dT, ddT = _chebyshev(s, w0)
-        w1 = dT[s] / ddT[s]
-        b = np.empty(s + 1)
-        b[2:] = ddT[2:] / dT[2:] ** 2
-        b[0] = b[1] = b[2]
-        a = 1.0 - b * T
-        mu_t1 = b[1] * w1
-        rows = []
-        for j in range(2, s + 1):
-            mu, nu = 2 * b[j] * w0 / b[j - 1], -b[j] / b[j - 2]
-            mu_t = 2 * b[j] * w1 / b[j - 1]
-            rows.append((1.0 - mu - nu, mu, nu, mu_t, -a[j - 1] * mu_t))
-        return mu_t1, rows, (1.0 + w0) / w1
-
-    @property
     def stability_limit(self) -> float:
         """(1 + w0) / w1: where w0 + w1 z leaves [-1, w0] (about 0.65 s^2)."""
-        return float(self._coefficients[2])
+        return float(_rkc2_coefficients(self.stages, self.damping)[2])
 
     @classmethod
     def for_bound(cls, k_max: float, dt: float, margin: float = 1.1, eta: float = 1.0) -> "RKC2":
-        """The fewest stages whose interval covers margin x dt lambda_max (lambda_max <= 6 k_max / eta)."""
-        need = margin * dt * 6.0 * k_max / eta
+        """The fewest stages whose stability bound (:func:`jaxfrac.stability_bound`) is at least
+        margin x dt."""
+        from ._options import stability_bound
+
         s = 2
-        while cls(stages=s).stability_limit < need:
+        while stability_bound(k_max, cls(stages=s), eta) < margin * dt:
             s += 1
         return cls(stages=s)
 
     def step(self, f, y0, f0, h):
-        mu_t1, rows, _ = self._coefficients
-        lin = lambda *pairs: jax.tree.map(lambda *xs: sum(c * x for c, x in zip(pairs[::2], xs)), *pairs[1::2])  # noqa: E731
-        y_prev2, y_prev = y0, lin(1.0, y0, mu_t1 * h, f0)
+        mu_t1, rows, _ = _rkc2_coefficients(self.stages, self.damping)
+        y_prev2, y_prev = y0, _combination((1.0, y0), (mu_t1 * h, f0))
         for c0, mu, nu, mu_t, gamma_t in rows:
-            fy = f(y_prev)
-            y_new = lin(c0, y0, mu, y_prev, nu, y_prev2, mu_t * h, fy, gamma_t * h, f0)
+            y_new = _combination((c0, y0), (mu, y_prev), (nu, y_prev2), (mu_t * h, f(y_prev)), (gamma_t * h, f0))
             y_prev2, y_prev = y_prev, y_new
         return y_prev
 

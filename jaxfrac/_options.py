@@ -213,6 +213,13 @@ def build(opts: Options, lattice: Lattice, solver: Solver, backend: str,
     return spec, rec
 
 
+def snapshot_targets(snapshot_strains=(), snapshot_stresses=()) -> tuple[list[float], list[str]]:
+    """The snapshot targets and kinds ("strain" | "stress") in the order of the snap_* arrays,
+    as :func:`jaxfrac.io.write_results` records them."""
+    order = snapshot_order(make_options(snapshot_strains=snapshot_strains, snapshot_stresses=snapshot_stresses))
+    return [t for t, _ in order], [kind for _, kind in order]
+
+
 def snapshot_order(opts: Options) -> list[tuple[float, str]]:
     """The snapshots' (target, "strain" | "stress") in the order of the snap_* arrays."""
     return ([(float(x), "strain") for x in np.ravel(opts.snapshot_strains)]

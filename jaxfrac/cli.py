@@ -203,11 +203,9 @@ def cmd_run(a) -> int:
         k = jf.ensemble_spring_constants(a.seed, lattice, a.r, a.k, S, exact=a.exact_count)
         source = f"r = {a.r}, k = {a.k}, seed {a.seed}"
     attrs = _attrs(a, a.r if not a.k_file else "k-file", a.k if not a.k_file else "k-file", a.k)
-    from jaxfrac._options import make_options, snapshot_order
+    from jaxfrac._options import snapshot_targets
 
-    order = snapshot_order(make_options(snapshot_strains=options["snapshot_strains"],
-                                        snapshot_stresses=options["snapshot_stresses"]))
-    snap_target, snap_kind = [t for t, _ in order], [kd for _, kd in order]
+    snap_target, snap_kind = snapshot_targets(options["snapshot_strains"], options["snapshot_stresses"])
     print(f"jaxfrac {jf.__version__}: {len(k)} samples on a {lattice.cols} x {lattice.rows} lattice "
           f"({lattice.n_particles} particles, {lattice.n_springs} springs), {source}, "
           f"v_s = {a.vs:g}, {a.solver} dt = {a.dt:g}, {a.criterion} criterion"

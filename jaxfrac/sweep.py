@@ -79,15 +79,9 @@ def _lattice(p: SweepPoint):
 
 def spring_constants(p: SweepPoint, start: int, stop: int) -> np.ndarray:
     """Spring constants of samples start..stop-1 of a point (the convention of ``jaxfrac run``)."""
-    import jax
+    from ._disorder import ensemble_spring_constants
 
-    from ._disorder import draw_soft
-
-    lattice = _lattice(p)
-    key = jax.random.PRNGKey(p.seed)
-    soft = np.stack([np.asarray(draw_soft(jax.random.fold_in(key, i), lattice, p.r, exact=p.exact))
-                     for i in range(start, stop)])
-    return np.where(soft, 1.0, float(p.k))
+    return ensemble_spring_constants(p.seed, _lattice(p), p.r, p.k, stop - start, exact=p.exact, start=start)
 
 
 def run_block(p: SweepPoint, start: int, stop: int):
@@ -161,14 +155,12 @@ def run_sweep(points, out_dir, client, *, block: int = 8, attrs=None, progress=T
     if not todo:
         return paths
     if write is None:
-        from jaxfrac._options import make_options, snapshot_order
+        from ._options import snapshot_targets
 
         def write(p, res):
             o = dict(p.options)
-            order = snapshot_order(make_options(snapshot_strains=o.get("snapshot_strains", ()),
-                                                snapshot_stresses=o.get("snapshot_stresses", ())))
-            io.write_results(paths[p], res, _lattice(p), attrs(p) if attrs else {},
-                             [t for t, _ in order], [kd for _, kd in order])
+            targets = snapshot_targets(o.get("snapshot_strains", ()), o.get("snapshot_stresses", ()))
+            io.write_results(paths[p], res, _lattice(p), attrs(p) if attrs else {}, *targets)
 
     parts: dict = {p: {} for p in todo}
     n_blocks = {p: len(blocks(p.samples, block)) for p in todo}

@@ -224,9 +224,7 @@ struct Geo {
   int even(int s) const { return (s & 1) ? s + 1 : s; }
 };
 
-// Every code, packed-row layout and the stop rule that the engine shares with the JAX loop:
-// generated from jaxfrac/_contract.py when the kernel is built (never restated here).
-#include "contract.h"
+#include "contract.h"  // the codes, row layouts, method tables and stop rule (see the top)
 // The breaking rule, as jaxfrac/_criteria.py states it: kind (a Criterion code of contract.h) and, for the
 // energy rule, the coefficient c of s = c k (l - 1) |l - 1| (the reading: 1/2 or 1).
 struct Crit {
@@ -676,9 +674,6 @@ inline bool group_active(const int32_t* active, int g) {
 // redo for lanes whose springs crossed the threshold, cuts (with events, the dual forest and
 // the disconnection test), the observables and the stop rules. It mirrors
 // jaxfrac/_simulate.py::step_lanes operation for operation (tests compare the two).
-
-// Per-lane scalar state, packed (rows of a (NF, B) float and a (NI, B) int array; the row
-// enums FloatRow, IntRow, ParamRow, RecordRow, ControlRow, BreakRow, CurveRow are contract.h's).
 
 template <class T>
 struct Engine {
