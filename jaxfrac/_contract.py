@@ -14,21 +14,26 @@ import os
 
 #: Why a lane stopped (index = code). "running" lanes are stepped; "idle" lanes hold no sample.
 STATUS = ("running", "disconnected", "max_strain", "curve_buffer_full", "break_buffer_full",
-          "unstable", "too_many_cuts_at_once", "idle")
+          "unstable", "too_many_cuts_at_once", "idle", "step_collapsed")
 
 #: The stop rule: after a step, the first of these that holds ends the run.
-STOP_ORDER = ("unstable", "too_many_cuts_at_once", "break_buffer_full", "curve_buffer_full",
+STOP_ORDER = ("unstable", "step_collapsed", "too_many_cuts_at_once", "break_buffer_full", "curve_buffer_full",
               "disconnected", "max_strain")
 
 #: Per-lane scalars packed into a (len, B) float array and a (len, B) int32 array.
 FLOAT_ROWS = ("t_part", "sigma_left", "sigma_right", "energy", "sigma_max", "eps_max", "E_s", "E_r",
-              "energy_excess")
-INT_ROWS = ("n_full", "n_redo", "n_cut", "next_mark", "status", "n_curve")
+              "energy_excess", "h", "rho")
+INT_ROWS = ("n_full", "n_redo", "n_cut", "next_mark", "status", "n_curve", "n_evals", "n_reject")
 #: Per-lane parameters (LaneParams) and the run's shared recording constants.
 PARAM_ROWS = ("dt", "vs", "threshold", "max_strain")
 RECORD_ROWS = ("record_every", "energy_tol", "H0", "W0")
 #: The engine's control words: iteration budget, and whether to return when a lane finishes.
-CONTROL_ROWS = ("max_steps", "stop_on_finish")
+CONTROL_ROWS = ("max_steps", "stop_on_finish", "crossing", "crossing_iters", "n_particles")
+#: The method's settings (floats): an adaptive method's tolerances, stage margin, growth cap and
+#: collapse limit (fractions of dt), and the located crossing's tolerance (fraction of thr).
+METHOD_ROWS = ("rtol", "atol", "margin", "facmax", "h_collapse", "crossing_tol")
+#: How a crossing is refined (jaxfrac/_simulate.py::_advance).
+CROSSINGS = ("linear", "located")
 #: Rows of the recorded break events (time, strain, mean stress before the cut, energy released)
 #: and of the stress-strain curve.
 BREAK_ROWS = ("time", "eps", "sigma", "energy")
@@ -38,7 +43,7 @@ CURVE_ROWS = ("eps", "sigma_left", "sigma_right")
 #: coefficients is in :mod:`jaxfrac._integrators`; the header carries it to the C kernel).
 WALLS = ("free", "clamped", "compressible")
 CRITERIA = ("force", "energy")
-SOLVERS = ("euler", "heun", "rk4")
+SOLVERS = ("euler", "heun", "rk4", "rkc")
 MAX_STAGES = 4  # the C kernel's wavefront has room for this many stages
 
 
@@ -49,7 +54,7 @@ def code(table: tuple[str, ...], name: str) -> int:
 
 _C_NAMES = {  # the C identifiers the kernel uses for some entries (short, as C reads)
     "curve_buffer_full": "CURVE_FULL", "break_buffer_full": "BREAKS_FULL",
-    "too_many_cuts_at_once": "TOO_MANY_CUTS", "sigma_left": "SIG_L", "sigma_right": "SIG_R",
+    "too_many_cuts_at_once": "TOO_MANY_CUTS", "step_collapsed": "COLLAPSED", "sigma_left": "SIG_L", "sigma_right": "SIG_R",
     "energy_excess": "EXCESS", "threshold": "THR",
 }
 
@@ -67,13 +72,14 @@ def _enum(name: str, table: tuple[str, ...], prefix: str = "", count: str | None
 
 def _solver_tables() -> list[str]:
     """Each fixed-step method's stage table as C arrays of {numerator, denominator}."""
-    from ._integrators import SOLVERS as METHODS  # the tables live with the Python step
+    from ._integrators import FIXED_STEP as METHODS  # the tables live with the Python step
 
     def rows(qs, width):
         qs = list(qs) + [0] * (width - len(qs))
         return "{" + ", ".join(f"{{{q.numerator if q else 0}, {q.denominator if q else 1}}}" for q in qs) + "}"
 
-    methods = [METHODS[name] for name in SOLVERS]
+    methods = [METHODS[name] for name in SOLVERS if name in METHODS]
+    assert [m.name for m in methods] == list(SOLVERS[:len(methods)]), "fixed-step methods come first"
     assert all(m.stages <= MAX_STAGES for m in methods)
     return [
         f"constexpr int MAX_STAGES = {MAX_STAGES};",
@@ -105,6 +111,9 @@ def header() -> str:
         _enum("ParamRow", PARAM_ROWS, "P_", "NP"),
         _enum("RecordRow", RECORD_ROWS, "R_", "NR"),
         _enum("ControlRow", CONTROL_ROWS, "CTL_", "NCTL"),
+        _enum("MethodRow", METHOD_ROWS, "M_", "NM"),
+        _enum("CrossingRule", CROSSINGS, "X_"),
+        f"constexpr int RKC_TABLE_COLS = 5;  // RKC.table(): (mu~_1 | 1 - mu - nu, mu, nu, mu~, gamma~)",
         _enum("BreakRow", BREAK_ROWS, "B_", "NB"),
         _enum("CurveRow", CURVE_ROWS, "C_", "NC"),
         "// The stop rule: the first condition that holds, in jaxfrac/_contract.py's STOP_ORDER.",

@@ -65,3 +65,11 @@ def released_energy(k, length):
     """Elastic energy k (l - 1)^2 / 2 of a spring (the lattice's energy; what a cut releases
     under the force rule and the energy rule's "half" reading)."""
     return 0.5 * k * (length - 1.0) ** 2
+
+
+def max_tension(kind: str, k_max, threshold, reading: str = "half"):
+    """The largest tension k (l - 1) an alive spring of constant <= k_max can hold below the
+    threshold: the threshold itself (force rule), sqrt(k_max threshold / c) (energy rule)."""
+    if kind == "force":
+        return threshold
+    return jnp.sqrt(k_max * threshold / energy_coefficient(reading))

@@ -75,6 +75,7 @@ class Solver(eqx.Module):
     stages: ClassVar[int]
     stability_limit: ClassVar[float]
     kernel_code: ClassVar[int]
+    adaptive: ClassVar[bool] = False  # True: the step size and the stages are chosen per step
 
     def step(self, f: Callable, y0, f0, h):
         raise NotImplementedError
@@ -133,8 +134,7 @@ class RK4(ExplicitRK):
     b = (F(1, 6), F(1, 3), F(1, 3), F(1, 6))
 
 
-SOLVERS = {cls.name: cls for cls in (Euler, Heun, RK4)}
-assert set(SOLVERS) == set(_CODES), "jaxfrac/_contract.py SOLVERS names every fixed-step method"
+FIXED_STEP = {cls.name: cls for cls in (Euler, Heun, RK4)}
 
 
 def _chebyshev(s: int, x: float):
@@ -223,10 +223,104 @@ class RKC2(Solver):
         return y_prev
 
 
+class RKC(Solver):
+    """Adaptive second-order Runge-Kutta-Chebyshev: RKC2 with the step size and the number of
+    stages chosen at every step (Sommeijer, Shampine & Verwer 1998).
+
+    The step h is set by the local error: the standard RKC estimate
+
+        est = 0.8 (y0 - y1) + 0.4 h (f(y0) + f(y1))
+
+    (no extra evaluation: f(y1) is the next step's f0) in the RMS norm over the particles'
+    2 N displacement components with weights atol + rtol max(|y0|, |y1|) (lengths in l0). A
+    step with norm > 1 is rejected; the next h is h min(facmax, max(0.2, 0.8 norm^(-1/3))). The
+    stages are the fewest s in 2 .. ``max_stages`` whose stability interval (about 0.65 s^2)
+    covers ``margin`` h rho, rho the spectral-radius bound of the lane (:func:`spectral_bound`:
+    6 (k_max + tension_max), the lattice's linear stiffness plus the geometric stiffness of a
+    stretched spring); past ``max_stages`` the step is shortened to fit. After every cut the next
+    step is at most the run's ``dt`` (the transient that follows is resolved from there).
+
+    The stage coefficients for every s are one table (:meth:`table`) that both engines read:
+    the pure-JAX loop indexes it, and the C engine receives it as data. The step sizes are
+    decisions, not smooth functions of the parameters: derivatives (``jax.jvp``) hold the
+    sequence of step sizes fixed and differentiate the crossing times.
+    """
+
+    name: ClassVar[str] = "rkc"
+    order: ClassVar[int] = 2
+    adaptive: ClassVar[bool] = True
+    rtol: float = eqx.field(static=True, default=1e-8)
+    atol: float | None = eqx.field(static=True, default=None)  # None: equal to rtol
+    max_stages: int = eqx.field(static=True, default=64)
+    damping: float = eqx.field(static=True, default=2.0 / 13.0)
+    margin: float = eqx.field(static=True, default=1.1)
+    facmax: float = eqx.field(static=True, default=5.0)
+
+    def __check_init__(self):
+        if not (self.rtol > 0 and (self.atol is None or self.atol > 0)):
+            raise ValueError(f"RKC needs rtol > 0 and atol > 0, got rtol={self.rtol!r}, atol={self.atol!r}")
+        if not (isinstance(self.max_stages, int) and 2 <= self.max_stages <= 512):
+            raise ValueError(f"RKC max_stages must be an integer in 2 .. 512, got {self.max_stages!r}")
+        if not (self.margin >= 1 and self.facmax > 1):
+            raise ValueError("RKC needs margin >= 1 and facmax > 1")
+
+    @property
+    def kernel_code(self) -> int:
+        return _CODES.index(self.name)
+
+    @property
+    def stages(self) -> int:
+        return self.max_stages
+
+    @property
+    def stability_limit(self) -> float:
+        """The largest stability interval (of ``max_stages`` stages)."""
+        return float(self.table()[self.max_stages, 0, 2])
+
+    @property
+    def tolerances(self) -> tuple[float, float]:
+        return float(self.rtol), float(self.rtol if self.atol is None else self.atol)
+
+    def table(self) -> np.ndarray:
+        """(max_stages + 1, max_stages + 1, 5) float64: row s is the s-stage method. Entry
+        [s, 0] = (mu~_1, unused, stability interval, 0, 0); [s, j] for j = 2..s =
+        (1 - mu_j - nu_j, mu_j, nu_j, mu~_j, gamma~_j); rows s < 2 are zero."""
+        return _rkc_table(self.max_stages, float(self.damping))
+
+    def step(self, f, y0, f0, h, stages):
+        """One s-stage RKC2 step (``stages`` may be traced: a loop over the table's row)."""
+        tab = jax.numpy.asarray(self.table(), dtype=jax.tree.leaves(y0)[0].dtype)
+        row = tab[stages]
+        y1 = _combination((1.0, y0), (row[0, 0] * h, f0))
+
+        def body(j, carry):
+            y_prev2, y_prev = carry
+            c0, mu, nu, mu_t, gamma_t = row[j]
+            y_new = _combination((c0, y0), (mu, y_prev), (nu, y_prev2), (mu_t * h, f(y_prev)), (gamma_t * h, f0))
+            return y_prev, y_new
+
+        return jax.lax.fori_loop(2, stages + 1, body, (y0, y1))[1]
+
+
+@functools.lru_cache(maxsize=None)
+def _rkc_table(max_stages: int, eps: float) -> np.ndarray:
+    tab = np.zeros((max_stages + 1, max_stages + 1, 5))
+    for s in range(2, max_stages + 1):
+        mu_t1, rows, limit = _rkc2_coefficients(s, eps)
+        tab[s, 0, 0], tab[s, 0, 2] = mu_t1, limit
+        tab[s, 2:s + 1] = rows
+    tab.setflags(write=False)
+    return tab
+
+
+SOLVERS = {**FIXED_STEP, RKC.name: RKC}
+assert tuple(SOLVERS) == _CODES, "jaxfrac/_contract.py SOLVERS names every method in code order"
+
+
 def get_solver(solver) -> Solver:
     if isinstance(solver, Solver):
         return solver
     if solver in SOLVERS:
         return SOLVERS[solver]()
     raise ValueError(f"unknown solver {solver!r}; choose one of {', '.join(SOLVERS)} "
-                     "(or pass a Solver, e.g. jaxfrac.RKC2(stages))")
+                     "(or pass a Solver, e.g. jaxfrac.RKC(rtol=1e-8), jaxfrac.RKC2(stages))")

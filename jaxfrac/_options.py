@@ -13,12 +13,8 @@ from . import _criteria, _ffi, _kernels
 from ._errors import InputError, StabilityError
 from ._integrators import Solver, get_solver
 from ._lattice import Lattice
-from ._simulate import LaneParams, Recording, RunSpec
+from ._simulate import CROSSINGS, LAMBDA_FACTOR, LaneParams, Recording, RunSpec
 from ._step import StepSpec
-
-#: The bound |lambda| <= 6 k_max / eta on the eigenvalues of the linearised dynamics of this
-#: lattice (each particle has at most six springs, whose directions satisfy sum e e^T = 3 I).
-LAMBDA_FACTOR = 6.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -32,7 +28,12 @@ class Options:
     when k (l - l0)^2 / 2 > e*; "full": when k (l - l0)^2 > e* (the paper's e* read without the
     1/2). E_r and break_energy are in the criterion's units (sums of k (l - l0)^2 under "full").
     walls: "free" | "clamped" | "compressible".
-    solver: "rk4" | "heun" | "euler" (or a Solver). max_strain: stop there if still connected.
+    solver: "rk4" | "heun" | "euler" | "rkc" (or a Solver, e.g. jaxfrac.RKC(rtol=1e-9)).
+    "rkc" is adaptive: dt is then its first step and the cap on the step after every cut;
+    rtol / atol (None: the solver's own) set its error tolerances.
+    crossing: "linear" (the paper's one redo step at the linearly interpolated crossing time)
+    or "located" (redo steps until the cut spring's s is within crossing_tol x threshold).
+    max_strain: stop there if still connected.
     record_every: strain interval of the stress-strain curve.
     snapshot_strains / snapshot_stresses: save positions and alive springs at the first step
     whose strain (mean stress) reaches each value.
@@ -51,6 +52,10 @@ class Options:
     energy_reading: str = "half"
     walls: str = "free"
     solver: str | Solver = "rk4"
+    rtol: float | None = None
+    atol: float | None = None
+    crossing: str = "linear"
+    crossing_tol: float = 1e-6
     max_strain: float = 2.0
     record_every: float = 1e-4
     snapshot_strains: tuple = ()
@@ -124,8 +129,18 @@ def validate(opts: Options) -> tuple[Solver, str]:
         raise InputError(f"unknown wall model {opts.walls!r}; choose one of {', '.join(_kernels.WALLS)}")
     try:
         solver = get_solver(opts.solver)
+        if opts.rtol is not None or opts.atol is not None:
+            if not solver.adaptive:
+                raise ValueError(f"rtol / atol apply to adaptive solvers (rkc), not {solver.name!r}")
+            rtol = solver.rtol if opts.rtol is None else float(opts.rtol)
+            atol = (solver.atol if opts.rtol is None else None) if opts.atol is None else float(opts.atol)
+            solver = dataclasses.replace(solver, rtol=rtol, atol=atol)
     except ValueError as e:
         raise InputError(str(e)) from None
+    if opts.crossing not in CROSSINGS:
+        raise InputError(f"unknown crossing {opts.crossing!r}; choose one of {', '.join(CROSSINGS)}")
+    if not (0 < float(opts.crossing_tol) < 1):
+        raise InputError(f"crossing_tol must be in (0, 1), got {opts.crossing_tol!r}")
     for name in ("vs", "dt", "max_strain", "record_every"):
         _positive(name, getattr(opts, name))
     _positive("threshold", opts.threshold_value)
@@ -171,8 +186,8 @@ def stability_message(dt: float, k_max: float, solver: Solver) -> str:
 
 def check_stability(opts: Options, solver: Solver, k_max) -> None:
     dt, km = _concrete(opts.dt), _concrete(k_max)
-    if not opts.check_stability or dt is None or km is None:
-        return
+    if not opts.check_stability or dt is None or km is None or solver.adaptive:
+        return  # an adaptive method chooses its stages for stability at every step
     if dt > stability_bound(km, solver):
         raise StabilityError(stability_message(dt, km, solver) + "; use a smaller dt "
                              "(or check_stability=False to run past the bound anyway)")
@@ -199,10 +214,13 @@ def build(opts: Options, lattice: Lattice, solver: Solver, backend: str,
           traced: bool = False) -> tuple[RunSpec, Recording]:
     """The static spec and the recording settings. The C engine runs the loop for concrete
     (not traced) runs on the C backend; traced runs (jvp, grad, jit) use the JAX loop."""
+    engine = "c" if backend == "ffi" and not traced else "jax"
+    if solver.adaptive and engine == "jax":  # the ffi trial step is fixed-step: the JAX loop steps in JAX
+        backend = "xla"
     step = StepSpec(lattice, solver, opts.walls, opts.criterion, backend, opts.energy_reading)
     snaps = [(t, kind == "stress") for t, kind in snapshot_order(opts)]
-    engine = "c" if backend == "ffi" and not traced else "jax"
-    spec = RunSpec(step, opts.curve_points, int(opts.max_breaks), len(snaps), int(opts.max_cuts_at_once), engine)
+    spec = RunSpec(step, opts.curve_points, int(opts.max_breaks), len(snaps), int(opts.max_cuts_at_once), engine,
+                   opts.crossing, float(opts.crossing_tol))
     dtype = resolve_dtype(opts.dtype)
     rec = Recording(
         record_every=jnp.asarray(opts.record_every, dtype),

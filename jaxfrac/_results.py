@@ -26,7 +26,9 @@ class Result(eqx.Module):
     sigma_max: maximum of the mean wall stress; eps_max: strain there.
     n_cut: springs cut during the run (the initial crack not counted).
     E_s: injected energy H0 W0 int sigma d eps up to the end; E_r: energy released by cuts.
-    n_steps: accepted steps (full + refined); n_redo: refined (shortened) steps among them.
+    n_steps: accepted steps (full + refined); n_redo: refined (shortened) steps among them
+    (every step of an adaptive method). n_evals: force evaluations (sweeps of the lattice),
+    the cost of a run; n_reject: steps an adaptive method rejected.
     status: why the run ended (see :data:`STATUS_NAMES`; ``disconnected`` is the normal end).
     curve_*: the stress-strain curve, (P,), recorded every ``record_every`` of strain and just
     before and after every cut. break_*: one entry per cut spring, in the order cut.
@@ -44,6 +46,8 @@ class Result(eqx.Module):
     E_r: jax.Array
     n_steps: jax.Array
     n_redo: jax.Array
+    n_evals: jax.Array
+    n_reject: jax.Array
     status: jax.Array
     t_end: jax.Array
     eps_end: jax.Array
@@ -120,7 +124,8 @@ def lanes_to_result(spec: RunSpec, st: LaneState, par: LaneParams, k_grid, lanes
     return Result(
         sigma_max=take(st.sigma_max), eps_max=take(st.eps_max), n_cut=take(st.n_cut),
         E_s=take(st.E_s), E_r=take(st.E_r), n_steps=take(st.n_full + st.n_redo),
-        n_redo=take(st.n_redo), status=take(st.status), t_end=t_end,
+        n_redo=take(st.n_redo), n_evals=take(st.n_evals), n_reject=take(st.n_reject),
+        status=take(st.status), t_end=t_end,
         eps_end=strain(t_end, vs, lat), energy_excess=take(st.energy_excess),
         curve_eps=curve["eps"], curve_sigma_left=curve["sigma_left"], curve_sigma_right=curve["sigma_right"],
         n_curve=n_curve, break_time=breaks["time"], break_eps=breaks["eps"],

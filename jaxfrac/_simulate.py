@@ -28,16 +28,37 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _connectivity, _contract, _criteria
+from . import _connectivity, _contract, _criteria, _kernels
 from ._lattice import Lattice
 from ._step import StepSpec, evaluate, trial_step
 
 # Lane status codes (jaxfrac/_contract.py, shared with the C engine).
 STATUS_NAMES = dict(enumerate(_contract.STATUS))
-(RUNNING, DISCONNECTED, MAX_STRAIN, CURVE_FULL, BREAKS_FULL, UNSTABLE, TOO_MANY_CUTS, IDLE) = (
+(RUNNING, DISCONNECTED, MAX_STRAIN, CURVE_FULL, BREAKS_FULL, UNSTABLE, TOO_MANY_CUTS, IDLE,
+ STEP_COLLAPSED) = (
     _contract.code(_contract.STATUS, name) for name in (
         "running", "disconnected", "max_strain", "curve_buffer_full", "break_buffer_full", "unstable",
-        "too_many_cuts_at_once", "idle"))
+        "too_many_cuts_at_once", "idle", "step_collapsed"))
+
+#: The bound |lambda| <= 6 k_max / eta on the eigenvalues of the linearised dynamics of this
+#: lattice at rest (each particle has at most six springs, whose directions satisfy
+#: sum e e^T = 3 I, so the stiffness G^T diag(k) G has lambda_max <= 6 k_max).
+LAMBDA_FACTOR = 6.0
+
+#: An adaptive method stops (status "step_collapsed") when its step falls below this fraction
+#: of the run's dt.
+H_COLLAPSE = 1e-9
+
+CROSSINGS = _contract.CROSSINGS
+
+
+def spectral_bound(k_max, threshold, criterion: str, reading: str = "half"):
+    """rho >= |lambda_max| of the linearised dynamics of a stretched lattice (units k2 / eta):
+    6 (k_max + T_max). A spring's Hessian is k e e^T + (T / l)(1 - e e^T); the first term sums
+    to at most 6 k_max over the lattice, the second (the geometric stiffness of tension T) to at
+    most 6 T_max / l <= 6 T_max, T_max the largest tension below the threshold
+    (:func:`jaxfrac._criteria.max_tension`); compressed springs only lower it."""
+    return LAMBDA_FACTOR * (k_max + _criteria.max_tension(criterion, k_max, threshold, reading))
 
 
 def stop_status(**conditions):
@@ -66,6 +87,9 @@ class RunSpec:
     n_snapshots: int = 0
     max_cuts_at_once: int = 8
     engine: str = "jax"
+    crossing: str = "linear"  # "linear": the paper's one redo; "located": to crossing_tol (see _locate)
+    crossing_tol: float = 1e-6  # located: |s - thr| <= crossing_tol thr for the cut spring
+    crossing_iters: int = 50  # located: at most this many redo steps per crossing
 
     @property
     def lattice(self) -> Lattice:
@@ -113,8 +137,8 @@ class LaneState(eqx.Module):
     u: jax.Array  # (2, C, n, B) displacements from the reference lattice
     v: jax.Array  # (2, C, n, B) velocities at u
     k: jax.Array  # (3, C, n, B) spring constants, 0 for cut springs (alive = k > 0)
-    n_full: jax.Array  # (B,) full steps taken
-    n_redo: jax.Array  # (B,) refined (shortened) steps taken
+    n_full: jax.Array  # (B,) full steps taken (steps of length dt)
+    n_redo: jax.Array  # (B,) other steps: refined (shortened) ones, every step of an adaptive method
     t_part: jax.Array  # (B,) time advanced by refined steps; t = n_full dt + t_part
     sigma: jax.Array  # (2, B) wall stresses now (after any cut)
     energy: jax.Array  # (B,) elastic energy now
@@ -123,6 +147,10 @@ class LaneState(eqx.Module):
     E_s: jax.Array  # (B,)
     E_r: jax.Array  # (B,)
     energy_excess: jax.Array  # (B,) max over steps of (dU - W) / (U + |W|) (see step)
+    h: jax.Array  # (B,) adaptive methods: the next step to try (fixed-step methods: dt)
+    rho: jax.Array  # (B,) spectral-radius bound of the lane (spectral_bound)
+    n_evals: jax.Array  # (B,) force evaluations (lattice sweeps) done
+    n_reject: jax.Array  # (B,) adaptive methods: steps rejected by the error control
     n_cut: jax.Array  # (B,)
     next_mark: jax.Array  # (B,) next curve mark (in units of record_every)
     status: jax.Array  # (B,)
@@ -175,10 +203,13 @@ def init_lanes(spec: RunSpec, rec: Recording, params: LaneParams, k_grid, active
     zi = lambda *s: jnp.zeros(s + (B,), jnp.int32)  # noqa: E731
     curve = zf(len(_contract.CURVE_ROWS), spec.max_curve).at[:, 0].set(_curve_point(zf(), ev.sigma))
     S = spec.n_snapshots
+    k_max = jnp.max(k.reshape(-1, B), axis=0)
+    rho = spectral_bound(k_max, params.threshold, spec.step.criterion, spec.step.energy_reading)
     return LaneState(
         u=u, v=ev.v, k=k, n_full=zi(), n_redo=zi(), t_part=zf(), sigma=ev.sigma, energy=ev.energy,
         sigma_max=jnp.mean(ev.sigma, 0), eps_max=zf(), E_s=zf(), E_r=zf(),
-        energy_excess=jnp.full((B,), -jnp.inf, dtype),
+        energy_excess=jnp.full((B,), -jnp.inf, dtype), h=jnp.asarray(params.dt, dtype) + zf(),
+        rho=rho.astype(dtype), n_evals=zi() + 1, n_reject=zi(),
         n_cut=zi(), next_mark=jnp.ones((B,), jnp.int32),
         status=jnp.where(active, RUNNING, IDLE).astype(jnp.int32),
         parent=jnp.broadcast_to(jnp.asarray(tab["parent"])[:, None], (len(tab["parent"]), B)),
@@ -234,25 +265,149 @@ def _cut(spec: RunSpec, s, k, parent, rank, target, crossed, thr, n_cut, breaks,
             overflow, too_many)
 
 
-def step_lanes(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState) -> LaneState:
-    """Advance every running lane by one (possibly refined) step."""
-    lat = spec.lattice
-    running = st.status == RUNNING
+def stages_for(solver, h, rho):
+    """(stages, h) of an adaptive method's next step: the fewest stages whose stability
+    interval covers margin h rho, h first shortened to what ``max_stages`` stages cover."""
+    limits = jnp.asarray(solver.table()[:, 0, 2], h.dtype)  # limits[s]: s-stage interval (0 for s < 2)
+    h = jnp.minimum(h, limits[-1] / (solver.margin * rho))
+    need = (solver.margin * h) * rho
+    s = jnp.searchsorted(limits[2:], need, side="left").astype(jnp.int32) + 2
+    return jnp.clip(s, 2, solver.max_stages), h
+
+
+def _stepper(spec: RunSpec, st: LaneState, par: LaneParams):
+    """step(h, active) -> (StepOut, evaluations): a solver step of every lane from the state."""
+    sol = spec.step.solver
+
+    def step(h, active):
+        if sol.adaptive:
+            stages, _ = stages_for(sol, jnp.where(active, h, 0.0), st.rho)
+            stages = jnp.where(active, stages, 2)
+            o = trial_step(spec.step, st.u, st.v, st.k, jnp.where(active, h, 0.0), par.vs, par.threshold,
+                           active, stages)
+            return o, stages
+        o = trial_step(spec.step, st.u, st.v, st.k, jnp.where(active, h, 0.0), par.vs, par.threshold, active)
+        return o, jnp.full(h.shape, sol.stages, jnp.int32)
+
+    return step
+
+
+def _target_quantity(spec: RunSpec, u, k, target):
+    """s of spring ``target`` (grid index, (B,)) of each lane at positions u (2, C, n, B)."""
+    B = u.shape[-1]
+    lanes = jnp.arange(B)
+    t = jnp.maximum(target, 0)
+    lengths = jax.vmap(lambda x: _kernels.spring_lengths(x, spec.lattice), -1, -1)(u)
+    length = lengths.reshape(-1, B)[t, lanes]
+    return _criteria.quantity(spec.step.criterion, k.reshape(-1, B)[t, lanes], length, spec.step.energy_reading)
+
+
+def _locate(spec: RunSpec, st: LaneState, par: LaneParams, step, crossed, h_try, trial):
+    """The crossing of each crossed lane located to ``crossing_tol``: regula falsi (Illinois)
+    on g(h) = s_a(h) - thr for the first crossing spring a, by redo steps from the same
+    start; the first iterate is the paper's linear interpolation. If a redo step finds another
+    spring crossing first, it becomes the target and the bracket restarts from [0, h].
+    Returns (StepOut at the located time, its h, the target, evaluations)."""
+    thr = par.threshold
+    tol = spec.crossing_tol * thr
+    g0 = lambda a: _target_quantity(spec, st.u, st.k, a) - thr  # noqa: E731
+    a = trial.arg
+    init = dict(it=jnp.int32(0), a=a, h_lo=jnp.zeros_like(h_try), g_lo=g0(a), h_hi=h_try,
+                g_hi=_target_quantity(spec, trial.u, st.k, a) - thr, side=jnp.zeros_like(a),
+                done=~crossed, out=trial, h=h_try, evals=jnp.zeros_like(a))
+
+    def cond(c):
+        return jnp.any(~c["done"]) & (c["it"] < spec.crossing_iters)
+
+    def body(c):
+        live = ~c["done"]
+        h_lo, g_lo, h_hi, g_hi = c["h_lo"], c["g_lo"], c["h_hi"], c["g_hi"]
+        h = h_lo - g_lo * (h_hi - h_lo) / jnp.where(live, g_hi - g_lo, 1.0)
+        h = jnp.where(live, jnp.clip(h, h_lo, h_hi), c["h"])
+        o, ev = step(h, live)
+        g = _target_quantity(spec, o.u, st.k, c["a"]) - thr
+        switch = live & (o.n_cross > 0) & (o.arg != c["a"])
+        a_new = jnp.where(switch, o.arg, c["a"])
+        g_sw = _target_quantity(spec, o.u, st.k, a_new) - thr
+        hi = live & ~switch & (g > 0)
+        lo = live & ~switch & (g <= 0)
+        # Illinois: a side kept twice in a row has its g halved, so the bracket shrinks from both ends
+        g_lo_n = jnp.where(lo, g, jnp.where(hi & (c["side"] == 1), 0.5 * g_lo, g_lo))
+        g_hi_n = jnp.where(hi, g, jnp.where(lo & (c["side"] == -1), 0.5 * g_hi, g_hi))
+        done = c["done"] | (live & ~switch & (jnp.abs(g) <= tol))
+        return dict(
+            it=c["it"] + 1, a=a_new,
+            h_lo=jnp.where(switch, 0.0, jnp.where(lo, h, h_lo)),
+            g_lo=jnp.where(switch, g0(a_new), g_lo_n),
+            h_hi=jnp.where(switch | hi, h, h_hi),
+            g_hi=jnp.where(switch, g_sw, g_hi_n),
+            side=jnp.where(hi, 1, jnp.where(lo, -1, jnp.where(switch, 0, c["side"]))),
+            done=done, out=_select(live, o, c["out"]), h=h, evals=c["evals"] + jnp.where(live, ev, 0))
+
+    c = jax.lax.while_loop(cond, body, init)
+    return c["out"], c["h"], c["a"], c["evals"]
+
+
+def _advance(spec: RunSpec, par: LaneParams, st: LaneState, running):
+    """The trial step and the location of a crossing: (out, h, crossed, target, accepted,
+    evaluations, next h). ``accepted``: the step advances the lane (always, for fixed steps)."""
+    sol = spec.step.solver
     dt = par.dt
-    h_full = jnp.where(running, dt, 0.0)
-    trial = trial_step(spec.step, st.u, st.v, st.k, h_full, par.vs, par.threshold, running)
-    crossed = running & (trial.n_cross > 0)
-    h = jnp.where(crossed, trial.frac * dt, h_full)
+    step = _stepper(spec, st, par)
+    if sol.adaptive:
+        _, h_try = stages_for(sol, st.h, st.rho)
+        h_full = jnp.where(running, h_try, 0.0)
+    else:
+        h_full = jnp.where(running, dt, 0.0)
+    trial, evals = step(h_full, running)
+    evals = jnp.where(running, evals, 0)
+    if sol.adaptive:
+        finite = (trial.nonfinite == 0) & jnp.isfinite(trial.err)
+        accepted = running & finite & (trial.err <= 1.0)
+        fac = jnp.clip(0.8 * jnp.where(finite, trial.err, 1.0) ** (-1.0 / 3.0), 0.2, sol.facmax)
+        h_next = jax.lax.stop_gradient(h_full * jnp.where(finite, fac, 0.2))
+    else:
+        accepted, h_next = running, st.h
+    crossed = accepted & (trial.n_cross > 0)
+    if spec.crossing == "linear":
+        h = jnp.where(crossed, trial.frac * h_full, h_full)
 
-    def redo(_):
-        o = trial_step(spec.step, st.u, st.v, st.k, jnp.where(crossed, h, 0.0), par.vs, par.threshold, crossed)
-        return _select(crossed, o, trial)
+        def redo(_):
+            o, ev = step(jnp.where(crossed, h, 0.0), crossed)
+            return _select(crossed, o, trial), jnp.where(crossed, ev, 0)
 
-    out = jax.lax.cond(jnp.any(crossed), redo, lambda _: trial, None)
+        out, ev = jax.lax.cond(jnp.any(crossed), redo, lambda _: (trial, jnp.zeros_like(evals)), None)
+        target = trial.arg
+    else:
+        def locate(_):
+            o, hh, a, ev = _locate(spec, st, par, step, crossed, h_full, trial)
+            return o, jnp.where(crossed, hh, h_full), a, ev
 
-    n_full = st.n_full + (running & ~crossed).astype(jnp.int32)
-    n_redo = st.n_redo + crossed.astype(jnp.int32)
-    t_part = st.t_part + jnp.where(crossed, h, 0.0)
+        out, h, target, ev = jax.lax.cond(
+            jnp.any(crossed), locate, lambda _: (trial, h_full, trial.arg, jnp.zeros_like(evals)), None)
+    if sol.adaptive:  # after a cut the next step starts again from at most dt
+        h_next = jnp.where(crossed, jnp.minimum(h_next, dt), h_next)
+    return out, h, crossed, target, accepted, evals + ev, h_next
+
+
+def step_lanes(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState) -> LaneState:
+    """Advance every running lane by one (possibly refined) step; an adaptive method's lane
+    whose trial step is rejected stays where it is, with a shorter next step."""
+    lat = spec.lattice
+    adaptive = spec.step.solver.adaptive
+    running_in = st.status == RUNNING
+    dt = par.dt
+    out, h, crossed, target, accepted, evals, h_next = _advance(spec, par, st, running_in)
+    running = accepted  # the lanes that advance (all running lanes, for a fixed step)
+
+    if adaptive:
+        n_full = st.n_full
+        n_redo = st.n_redo + running.astype(jnp.int32)
+        t_part = st.t_part + jnp.where(running, h, 0.0)
+    else:
+        n_full = st.n_full + (running & ~crossed).astype(jnp.int32)
+        n_redo = st.n_redo + crossed.astype(jnp.int32)
+        t_part = st.t_part + jnp.where(crossed, h, 0.0)
     t_old = st.time(par)
     t_new = n_full * dt + t_part
     eps_old, eps_new = strain(t_old, par.vs, lat), strain(t_new, par.vs, lat)
@@ -262,7 +417,7 @@ def step_lanes(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState) ->
     # ---- cuts (only when some lane crossed)
     def cut_all(_):
         ev = evaluate(spec.step, out.u, st.k, par.vs, crossed)
-        res = _cut(spec, ev.s, st.k, st.parent, st.rank, trial.arg, crossed, par.threshold, st.n_cut,
+        res = _cut(spec, ev.s, st.k, st.parent, st.rank, target, crossed, par.threshold, st.n_cut,
                    st.breaks, st.break_spring, t_new, eps_new, mean_pre)
         k, parent, rank, n_cut, released, breaks, break_spring, disc, overflow, too_many = res
         post = evaluate(spec.step, out.u, k, par.vs, crossed)
@@ -327,16 +482,20 @@ def step_lanes(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState) ->
         snap_u, snap_alive, snap_at, snap_taken = st.snap_u, st.snap_alive, st.snap_at, st.snap_taken
 
     # ---- stop rules (first matching wins)
-    unstable = (out.nonfinite > 0) | (excess > rec.energy_tol)
-    status = stop_status(unstable=unstable, too_many_cuts_at_once=too_many, break_buffer_full=overflow,
-                         curve_buffer_full=curve_full, disconnected=disc, max_strain=eps_new >= par.max_strain)
-    status = jnp.where(running, status, st.status).astype(jnp.int32)
+    unstable = running & ((out.nonfinite > 0) | (excess > rec.energy_tol))
+    collapsed = running_in & (h_next < H_COLLAPSE * dt) if adaptive else jnp.zeros_like(running)
+    status = stop_status(unstable=unstable, step_collapsed=collapsed, too_many_cuts_at_once=too_many,
+                         break_buffer_full=overflow, curve_buffer_full=curve_full, disconnected=disc,
+                         max_strain=running & (eps_new >= par.max_strain))
+    status = jnp.where(running_in, status, st.status).astype(jnp.int32)
     keep = lambda new, old: jnp.where(running, new, old)  # noqa: E731
     return LaneState(
         u=jnp.where(running, out.u, st.u), v=jnp.where(running, v_new, st.v), k=k,
         n_full=n_full, n_redo=n_redo, t_part=t_part, sigma=keep(sig_post, st.sigma),
         energy=keep(energy_post, st.energy), sigma_max=sigma_max, eps_max=eps_max, E_s=E_s,
-        E_r=st.E_r + released, energy_excess=energy_excess, n_cut=n_cut, next_mark=next_mark,
+        E_r=st.E_r + released, energy_excess=energy_excess, h=jnp.where(running_in, h_next, st.h), rho=st.rho,
+        n_evals=st.n_evals + evals + 2 * crossed.astype(jnp.int32),
+        n_reject=st.n_reject + (running_in & ~running).astype(jnp.int32), n_cut=n_cut, next_mark=next_mark,
         status=status, parent=parent, rank=rank, curve=curve, n_curve=n_curve, breaks=breaks,
         break_spring=break_spring, snap_u=snap_u, snap_alive=snap_alive, snap_at=snap_at,
         snap_taken=snap_taken,
@@ -382,6 +541,21 @@ def unfold_rows(x, n: int):
     return x[..., :n, :]
 
 
+def _method_rows(spec: RunSpec, dtype):
+    """The method's settings in the contract's METHOD_ROWS order (placeholders for a fixed step)."""
+    sol = spec.step.solver
+    rtol, atol = sol.tolerances if sol.adaptive else (1.0, 1.0)
+    return _by_name(_contract.METHOD_ROWS, rtol=rtol, atol=atol, margin=getattr(sol, "margin", 1.0),
+                    facmax=getattr(sol, "facmax", 1.0), h_collapse=H_COLLAPSE,
+                    crossing_tol=spec.crossing_tol).astype(dtype)
+
+
+def _method_table(spec: RunSpec):
+    """An adaptive method's stage table for the C engine (a dummy for a fixed step)."""
+    sol = spec.step.solver
+    return sol.table() if sol.adaptive else np.zeros((3, 3, 5))
+
+
 def run_lanes_c(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState, max_steps,
                 stop_on_finish=False):
     """:func:`run_lanes` inside the C kernel, with the same operations as :func:`step_lanes`
@@ -404,9 +578,10 @@ def run_lanes_c(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState, m
     # the per-lane scalars and constants, packed in the contract's row order (contract.h)
     fs = _by_name(c.FLOAT_ROWS, t_part=st.t_part, sigma_left=st.sigma[0], sigma_right=st.sigma[1],
                   energy=st.energy, sigma_max=st.sigma_max, eps_max=st.eps_max, E_s=st.E_s, E_r=st.E_r,
-                  energy_excess=st.energy_excess).astype(dtype)
+                  energy_excess=st.energy_excess, h=st.h, rho=st.rho).astype(dtype)
     ints = _by_name(c.INT_ROWS, n_full=st.n_full, n_redo=st.n_redo, n_cut=st.n_cut, next_mark=st.next_mark,
-                    status=st.status, n_curve=st.n_curve).astype(jnp.int32)
+                    status=st.status, n_curve=st.n_curve, n_evals=st.n_evals,
+                    n_reject=st.n_reject).astype(jnp.int32)
     fold = lambda x: fold_rows(x, n)  # noqa: E731
     state = (fold(st.u), fold(st.v), fold(st.k), fs, ints, st.parent, st.rank, st.curve, st.breaks,
              st.break_spring, fold(st.snap_u), fold(st.snap_alive), st.snap_at, st.snap_taken)
@@ -417,7 +592,10 @@ def run_lanes_c(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState, m
         rec.snap_target.astype(dtype), rec.snap_is_stress,
         jnp.asarray(tab["grid_to_canon"]), jnp.asarray(tab["grid_faces"]),
         _by_name(c.CONTROL_ROWS, max_steps=jnp.asarray(max_steps, jnp.int32),
-                 stop_on_finish=jnp.asarray(stop_on_finish, jnp.int32)),
+                 stop_on_finish=jnp.asarray(stop_on_finish, jnp.int32),
+                 crossing=jnp.int32(_contract.code(c.CROSSINGS, spec.crossing)),
+                 crossing_iters=jnp.int32(spec.crossing_iters), n_particles=jnp.int32(lat.n_particles)),
+        _method_rows(spec, dtype), jnp.asarray(_method_table(spec), dtype),
     )
     out_types = [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in state]
     out_types.append(jax.ShapeDtypeStruct((), jnp.int32))
@@ -434,7 +612,8 @@ def run_lanes_c(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState, m
     new = LaneState(
         u=unfold(u), v=unfold(v), k=unfold(k), n_full=i["n_full"], n_redo=i["n_redo"], t_part=f["t_part"],
         sigma=jnp.stack([f["sigma_left"], f["sigma_right"]]), energy=f["energy"], sigma_max=f["sigma_max"],
-        eps_max=f["eps_max"], E_s=f["E_s"], E_r=f["E_r"], energy_excess=f["energy_excess"], n_cut=i["n_cut"],
+        eps_max=f["eps_max"], E_s=f["E_s"], E_r=f["E_r"], energy_excess=f["energy_excess"], h=f["h"],
+        rho=f["rho"], n_evals=i["n_evals"], n_reject=i["n_reject"], n_cut=i["n_cut"],
         next_mark=i["next_mark"], status=i["status"], parent=parent, rank=rank, curve=curve,
         n_curve=i["n_curve"], breaks=breaks, break_spring=break_spring, snap_u=unfold(snap_u),
         snap_alive=unfold(snap_alive), snap_at=snap_at, snap_taken=snap_taken)

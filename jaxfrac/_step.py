@@ -51,6 +51,7 @@ class StepOut(NamedTuple):
     frac: jax.Array  # (B,) crossing time of the first one, as a fraction of h (1 if none)
     arg: jax.Array  # (B,) int32 its grid index (-1 if none)
     nonfinite: jax.Array  # (B,) int32 1 if u went non-finite
+    err: jax.Array  # (B,) local error estimate in the solver's norm (adaptive methods; else 0)
 
 
 class EvalOut(NamedTuple):
@@ -76,14 +77,28 @@ def _crossing(spec: StepSpec, s0, s1, thr):
     return n, jnp.where(n > 0, frac_all[arg], 1.0), jnp.where(n > 0, arg, -1).astype(jnp.int32)
 
 
-def _ref_step_one(spec: StepSpec, u0, v0, k, h, vs, thr):
+def error_norm(spec: StepSpec, u0, v0, u1, v1, h):
+    """The RKC local error estimate 0.8 (u0 - u1) + 0.4 h (v0 + v1) in the RMS norm over the
+    2 N particle components, weights atol + rtol max(|u0|, |u1|) (lengths in l0). Entries of
+    the grid that hold no particle are zero in u and v, hence in the estimate."""
+    rtol, atol = spec.solver.tolerances
+    est = 0.8 * (u0 - u1) + (0.4 * h) * (v0 + v1)
+    w = atol + rtol * jnp.maximum(jnp.abs(u0), jnp.abs(u1))
+    return jnp.sqrt(jnp.sum((est / w) ** 2) / (2 * spec.lattice.n_particles))
+
+
+def _ref_step_one(spec: StepSpec, u0, v0, k, h, vs, thr, stages=None):
     f = lambda u: _eval_one(spec, u, k, vs).velocity  # noqa: E731
-    u1 = spec.solver.step(f, u0, v0, h)
+    if spec.solver.adaptive:
+        u1 = spec.solver.step(f, u0, v0, h, stages)
+    else:
+        u1 = spec.solver.step(f, u0, v0, h)
     ev = _eval_one(spec, u1, k, vs)
     s0 = _eval_one(spec, u0, k, vs).s
     n, frac, arg = _crossing(spec, s0, ev.s, thr)
     nonfinite = (~jnp.all(jnp.isfinite(u1))).astype(jnp.int32)
-    return StepOut(u1, ev.velocity, ev.sigma, ev.energy, n, frac, arg, nonfinite)
+    err = error_norm(spec, u0, v0, u1, ev.velocity, h) if spec.solver.adaptive else jnp.zeros_like(h)
+    return StepOut(u1, ev.velocity, ev.sigma, ev.energy, n, frac, arg, nonfinite, err)
 
 
 def _lanes(fn):
@@ -91,9 +106,11 @@ def _lanes(fn):
     return jax.vmap(fn, in_axes=-1, out_axes=-1)
 
 
-def _ref_step(spec: StepSpec, u0, v0, k, h, vs, thr, active):
+def _ref_step(spec: StepSpec, u0, v0, k, h, vs, thr, active, stages=None):
     del active
-    return _lanes(functools.partial(_ref_step_one, spec))(u0, v0, k, h, vs, thr)
+    if stages is None:
+        return _lanes(functools.partial(_ref_step_one, spec))(u0, v0, k, h, vs, thr)
+    return _lanes(functools.partial(_ref_step_one, spec))(u0, v0, k, h, vs, thr, stages)
 
 
 def _ref_eval(spec: StepSpec, u, k, vs, active):
@@ -124,11 +141,13 @@ def _ffi_step_primal(spec: StepSpec, u0, v0, k, h, vs, thr, active):
     f = jax.ShapeDtypeStruct
     out = (f(u0.shape, dt), f(u0.shape, dt), f((2, B), dt), f((B,), dt), f((B,), jnp.int32),
            f((B,), dt), f((B,), jnp.int32), f((B,), jnp.int32))
+    if spec.solver.adaptive:
+        raise NotImplementedError("the ffi trial step runs fixed-step methods only (the C engine runs RKC)")
     call = jax.ffi.ffi_call("jaxfrac_step_" + _suffix(dt), out, vmap_method="sequential")
     res = call(u0, v0, k, h, vs, thr, active.astype(jnp.int32),
                solver=np.int64(spec.solver.kernel_code), walls=np.int64(_kernels.WALL_CODE[spec.walls]),
                **_criterion_attrs(spec))
-    return StepOut(*res)
+    return StepOut(*res, jnp.zeros((B,), dt))
 
 
 def _ffi_eval_primal(spec: StepSpec, u, k, vs, active):
@@ -175,7 +194,8 @@ def _ffi_step_jvp(spec, primals, tangents):
 
     _, (du, dv, dsig, den, dfrac) = jax.jvp(smooth, primals[:6], tangents[:6])
     z = _zeros_float0
-    return out, StepOut(du, dv, dsig, den, z(out.n_cross), dfrac, z(out.arg), z(out.nonfinite))
+    return out, StepOut(du, dv, dsig, den, z(out.n_cross), dfrac, z(out.arg), z(out.nonfinite),
+                        jnp.zeros_like(out.err))
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
@@ -191,12 +211,13 @@ def _ffi_eval_jvp(spec, primals, tangents):
 
 
 # --------------------------------------------------------------------- public
-def trial_step(spec: StepSpec, u0, v0, k, h, vs, thr, active) -> StepOut:
+def trial_step(spec: StepSpec, u0, v0, k, h, vs, thr, active, stages=None) -> StepOut:
     """One solver step of every lane from (u0, v0) with step h (lanes where ``active`` is
-    False may be skipped: their outputs are then unspecified)."""
+    False may be skipped: their outputs are then unspecified). ``stages`` (B,) int32: the
+    stages of an adaptive method's step."""
     if spec.backend == "ffi":
         return _ffi_step(spec, u0, v0, k, h, vs, thr, active)
-    return _ref_step(spec, u0, v0, k, h, vs, thr, active)
+    return _ref_step(spec, u0, v0, k, h, vs, thr, active, stages)
 
 
 def evaluate(spec: StepSpec, u, k, vs, active) -> EvalOut:

@@ -522,6 +522,7 @@ struct GroupOut {  // per-lane results of one group
   V<T> sig_l = {}, sig_r = {}, energy = {};
   Crossing<T> cross;
   bool nonfinite[L] = {};
+  T err = 0;  // an adaptive method's local error estimate (its norm)
 };
 
 // One trial step of one group: (u0, v0) -> (u1, v1) and everything measured at u1, by the
@@ -626,6 +627,82 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
   for (int l = 0; l < L; l++) out.nonfinite[l] = FOLD ? any_lane(flag) : flag[l] != 0;
 }
 
+// One s-stage RKC2 step of one group (jaxfrac/_integrators.py::RKC, its table row `row`:
+// row[0] = mu~_1, row[5 j ..] = (1 - mu_j - nu_j, mu_j, nu_j, mu~_j, gamma~_j) for j = 2..s):
+//   Y_1 = u0 + mu~_1 h v0,
+//   Y_j = (1 - mu_j - nu_j) u0 + mu_j Y_{j-1} + nu_j Y_{j-2} + mu~_j h f(Y_{j-1}) + gamma~_j h v0,
+// u1 = Y_s, then the full evaluation at u1 (velocity, stress, energy, threshold crossings
+// relative to u0) and the RKC error estimate 0.8 (u0 - u1) + 0.4 h (v0 + v1) in the RMS norm
+// over the 2 n_particles components with weights atol + rtol max(|u0|, |u1|) (returned).
+// A sample's fields are small (tens of kB), so the stages run one whole sweep after another;
+// Y_j is written over Y_{j-2}, element by element as its column completes (nothing else reads it).
+template <class T, bool FOLD = true>
+T rkc_step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0, const Field<const T>& k,
+                 const Field<T>& u1, const Field<T>& v1, T h, int stages, const T* row, T rtol, T atol,
+                 int n_particles, V<T> vs, V<T> thr, int walls, Crit criterion, GroupOut<T>& out) {
+  const int C = G.C, n = G.n;
+  const int64_t plane = int64_t(C) * n * L;
+  T* buf = scratch<T, 3>(4 * plane);
+  Field<T> ya{buf, L, plane, n}, yb{buf + 2 * plane, L, plane, n};
+  const V<T> hv = splat<T>(h);
+  {  // Y_1 = u0 + mu~_1 h v0 (into yb)
+    const V<T> m1 = splat<T>(row[0] * h);
+    for (int p = 0; p < 2; p++)
+      for (int c = 0; c < C; c++)
+        for (int j = 0; j < n; j++) store(yb.at(p, c, j), load(u0.at(p, c, j)) + m1 * load(v0.at(p, c, j)));
+  }
+  // prev2 = Y_{j-2}, prev = Y_{j-1}. Y_j goes to u1 (last stage), else over Y_{j-2} (never
+  // over u0, the state: the first time into the free scratch buffer ya).
+  Field<const T> prev2 = u0, prev{yb.base, L, plane, n};
+  V<T>* F = rolling<T>(1, n);
+  auto none = [](int) {};
+  for (int jst = 2; jst <= stages; jst++) {
+    const T* c5 = row + RKC_TABLE_COLS * jst;
+    const V<T> c0 = splat<T>(c5[0]), mu = splat<T>(c5[1]), nu = splat<T>(c5[2]);
+    const V<T> mut = splat<T>(c5[3] * h), gat = splat<T>(c5[4] * h);
+    T* dbase = jst == stages ? u1.base : prev2.base == u0.base ? ya.base : const_cast<T*>(prev2.base);
+    const Field<T> dst{dbase, L, plane, n};
+    const Field<const T> p2 = prev2, p1 = prev;
+    auto fin = [&](int c, V<T>* Fx, V<T>* Fy) {
+      V<T>* Fp[2] = {Fx, Fy};
+      for (int p = 0; p < 2; p++)
+        for (int j = 0; j < n; j++)
+          store(dst.at(p, c, j), c0 * load(u0.at(p, c, j)) + mu * load(p1.at(p, c, j)) + nu * load(p2.at(p, c, j)) +
+                                     mut * Fp[p][j] + gat * load(v0.at(p, c, j)));
+    };
+    auto sw = make_sweep<T, false, FOLD>(G, p1, k, vs, walls, nullptr, F, none, fin);
+    for (int c = 0; c <= C; c++) sw.advance(c);
+    prev2 = p1;
+    prev = Field<const T>{dbase, L, plane, n};
+  }
+  out.cross.reset();
+  Full<T> full;
+  full.criterion = criterion, full.u0 = &u0, full.thr = thr, full.cross = &out.cross;
+  Field<const T> u1c{u1.base, u1.stride, u1.pstride, n};
+  auto write_v = [&](int c, V<T>* Fx, V<T>* Fy) {
+    for (int j = 0; j < n; j++) store(v1.at(0, c, j), Fx[j]), store(v1.at(1, c, j), Fy[j]);
+  };
+  auto fs = make_sweep<T, true, FOLD>(G, u1c, k, vs, walls, &full, F, none, write_v);
+  for (int c = 0; c <= C; c++) fs.advance(c);
+  out.sig_l = full.sig_l, out.sig_r = full.sig_r, out.energy = full.energy;
+  auto flag = !(vabs(full.energy) <= T(1e300));
+  for (int l = 0; l < L; l++) out.nonfinite[l] = FOLD ? any_lane(flag) : flag[l] != 0;
+  // the error estimate
+  V<T> acc = {};
+  const V<T> rt = splat<T>(rtol), at = splat<T>(atol);
+  for (int p = 0; p < 2; p++)
+    for (int c = 0; c < C; c++)
+      for (int j = 0; j < n; j++) {
+        V<T> a0 = load(u0.at(p, c, j)), a1 = load(u1.at(p, c, j));
+        V<T> est = T(0.8) * (a0 - a1) + (T(0.4) * hv) * (load(v0.at(p, c, j)) + load(v1.at(p, c, j)));
+        V<T> ab0 = vabs(a0), ab1 = vabs(a1);
+        V<T> mx = ab0 > ab1 ? ab0 : ab1;
+        V<T> q = est / (at + rt * mx);
+        acc += q * q;
+      }
+  return std::sqrt(hsum<T>(acc) / T(2 * n_particles));
+}
+
 // Full evaluation of one group: velocity, s of every spring (unused entries 0), stress, energy.
 template <class T, bool FOLD = false>
 void eval_group(const Geo& G, const Field<const T>& u, const Field<const T>& k, const Field<T>& v,
@@ -689,6 +766,9 @@ struct Engine {
   const T *par, *snap_target;
   const bool* snap_is_stress;
   const int32_t *grid_to_canon, *grid_faces;
+  const T* method;  // METHOD_ROWS
+  const T* rkc;     // RKC.table(): (rkc_stages + 1, rkc_stages + 1, RKC_TABLE_COLS)
+  int rkc_stages, crossing, crossing_iters, n_particles;
   int max_steps;
   bool stop_on_finish;
   std::atomic<bool>* finished;
@@ -749,33 +829,115 @@ int run_group(const Engine<T>& E, int g, int budget) {
   };
   bool running_at_entry[NS];
   for (int s = 0; s < NS; s++) running_at_entry[s] = is(I_STATUS, s) == RUNNING;
+  // RKC (jaxfrac/_simulate.py::stages_for): the fewest stages whose stability interval covers
+  // margin h rho, h first shortened to what the largest covers
+  auto limit = [&](int st) { return E.rkc[(size_t(st) * (E.rkc_stages + 1)) * RKC_TABLE_COLS + 2]; };
+  auto stages_for = [&](T& hh, T rho) -> int {
+    const T margin = E.method[M_MARGIN];
+    hh = std::min(hh, limit(E.rkc_stages) / (margin * rho));
+    const T need = (margin * hh) * rho;
+    int st = 2;
+    while (st < E.rkc_stages && limit(st) < need) st++;
+    return st;
+  };
+  // s of the spring with grid index p (3, C, ng) at positions uu
+  auto quantity_at = [&](const Field<const T>& uu, int64_t p) -> T {
+    const int f = int(p / (int64_t(C) * ng)), c = int((p / ng) % C), jg = int(p % ng);
+    return spring_quantity<T, FOLD>(G, uu, kc, f, c, jg % n, E.criterion)[jg / n];
+  };
   int it = 0;
   for (; it < budget; it++) {
     if (E.stop_on_finish && E.finished->load(std::memory_order_relaxed)) break;
+    // ---- trial step (jaxfrac/_simulate.py::_advance): the method's step from the state; an
+    // adaptive method's error control accepts or rejects it and proposes the next step
+    static_assert(NS == 1, "the step below advances one sample per group");
+    const bool adaptive = E.solver == RKC;
     bool running[NS], any_running = false;
-    T h[NS];
+    T h[NS], h_try[NS], h_next[NS];
     for (int s = 0; s < NS; s++) {
       running[s] = is(I_STATUS, s) == RUNNING;
       any_running |= running[s];
-      h[s] = running[s] ? dt[s] : T(0);
+      h_try[s] = running[s] ? dt[s] : T(0);
+      if (adaptive && running[s]) h_try[s] = fs(F_H, s), stages_for(h_try[s], fs(F_RHO, s));
+      h_next[s] = fs(F_H, s);
     }
     if (!any_running) break;
     Field<const T> u0{cur_u.base, cur_u.stride, cur_u.pstride, n}, v0{cur_v.base, cur_v.stride, cur_v.pstride, n};
+    // one step of the method from (u0, v0) into (nxt_u, nxt_v); returns the evaluations it took
+    auto solve = [&](T hh, GroupOut<T>& o) -> int {
+      if (adaptive) {
+        int stages = stages_for(hh, fs(F_RHO, 0));
+        o.err = rkc_step_group<T, FOLD>(G, u0, v0, kc, nxt_u, nxt_v, hh, stages, E.rkc + size_t(stages) * (E.rkc_stages + 1) * RKC_TABLE_COLS,
+                                        E.method[M_RTOL], E.method[M_ATOL], E.n_particles, vs, thr, E.walls, E.criterion, o);
+        return stages;
+      }
+      T hs[NS] = {hh};
+      step_group<T, FOLD>(G, u0, v0, kc, nxt_u, nxt_v, lanes_of(hs), vs, thr, E.solver, E.walls, E.criterion, o);
+      return SOLVER_STAGES[E.solver];
+    };
     GroupOut<T> out;
-    step_group<T, FOLD>(G, u0, v0, kc, nxt_u, nxt_v, lanes_of(h), vs, thr, E.solver, E.walls, E.criterion, out);
-    bool crossed[NS], any_crossed = false;
+    int evals[NS] = {};
+    evals[0] = running[0] ? solve(h_try[0], out) : 0;
+    bool accepted[NS], crossed[NS], any_crossed = false;
     int64_t target[NS];
     for (int s = 0; s < NS; s++) {
-      crossed[s] = running[s] && out.cross.count[s] > 0;
+      accepted[s] = running[s];
+      if (adaptive && running[s]) {
+        const bool finite = !out.nonfinite[s] && std::isfinite(out.err);
+        accepted[s] = finite && out.err <= T(1);
+        T fac = std::min(std::max(T(0.8) * std::pow(finite ? out.err : T(1), T(-1.0 / 3.0)), T(0.2)), E.method[M_FACMAX]);
+        h_next[s] = h_try[s] * (finite ? fac : T(0.2));
+      }
+      crossed[s] = accepted[s] && out.cross.count[s] > 0;
       any_crossed |= crossed[s];
       target[s] = out.cross.arg[s];
-      if (crossed[s]) h[s] = out.cross.frac[s] * dt[s];
+      h[s] = crossed[s] ? out.cross.frac[s] * h_try[s] : h_try[s];
     }
-    if (any_crossed) {  // redo: crossing samples with the shortened step, the others unchanged
+    // ---- locate the crossing: the paper's one redo at the linear crossing time, or redo
+    // steps (regula falsi, Illinois) until the target's s is within crossing_tol thr
+    if (any_crossed && E.crossing == X_LINEAR) {
       GroupOut<T> redo;
-      step_group<T, FOLD>(G, u0, v0, kc, nxt_u, nxt_v, lanes_of(h), vs, thr, E.solver, E.walls, E.criterion, redo);
+      evals[0] += solve(h[0], redo);
       out.sig_l = redo.sig_l, out.sig_r = redo.sig_r, out.energy = redo.energy;
       for (int l = 0; l < L; l++) out.nonfinite[l] = redo.nonfinite[l];
+    } else if (any_crossed) {
+      const T thr0 = thr_[0], tol = E.method[M_CROSSING_TOL] * thr0;
+      Field<const T> u1c{nxt_u.base, nxt_u.stride, nxt_u.pstride, n};
+      int64_t a = target[0];
+      T lo = 0, glo = quantity_at(u0, a) - thr0, hi = h_try[0], ghi = quantity_at(u1c, a) - thr0, hh = h_try[0];
+      int side = 0;
+      for (int it = 0; it < E.crossing_iters; it++) {
+        hh = std::min(std::max(lo - glo * (hi - lo) / (ghi - glo), lo), hi);
+        GroupOut<T> r;
+        evals[0] += solve(hh, r);
+        out.sig_l = r.sig_l, out.sig_r = r.sig_r, out.energy = r.energy;
+        for (int l = 0; l < L; l++) out.nonfinite[l] = r.nonfinite[l];
+        const T g = quantity_at(u1c, a) - thr0;
+        const bool sw = r.cross.count[0] > 0 && r.cross.arg[0] != a;
+        if (sw) {
+          a = r.cross.arg[0], hi = hh, ghi = quantity_at(u1c, a) - thr0, lo = 0, glo = quantity_at(u0, a) - thr0, side = 0;
+        } else if (g > 0) {
+          if (side == 1) glo *= T(0.5);
+          hi = hh, ghi = g, side = 1;
+        } else {
+          if (side == -1) ghi *= T(0.5);
+          lo = hh, glo = g, side = -1;
+        }
+        if (!sw && std::abs(g) <= tol) break;
+      }
+      h[0] = hh, target[0] = a;
+    }
+    for (int s = 0; s < NS; s++) {
+      if (adaptive && crossed[s]) h_next[s] = std::min(h_next[s], dt[s]);  // restart from at most dt
+      if (running[s]) fs(F_H, s) = h_next[s], is(I_N_EVALS, s) += evals[s] + (crossed[s] ? 2 : 0);
+    }
+    if (running[0] && !accepted[0]) {  // rejected: the lane stays where it is, with a shorter step
+      is(I_N_REJECT, 0) += 1;
+      const bool collapsed = h_next[0] < E.method[M_H_COLLAPSE] * dt[0];
+      int32_t st = stop_status(false, collapsed, false, false, false, false, false);
+      is(I_STATUS, 0) = st;
+      if (st != RUNNING && running_at_entry[0]) E.finished->store(true, std::memory_order_relaxed);
+      continue;
     }
     Field<const T> u1{nxt_u.base, nxt_u.stride, nxt_u.pstride, n};
     // ---- cuts
@@ -784,8 +946,8 @@ int run_group(const Engine<T>& E, int g, int budget) {
     T sig_post_l[NS], sig_post_r[NS], energy_post[NS], t_new[NS], eps_new[NS], mean_pre[NS];
     for (int s = 0; s < NS; s++) {
       sig_post_l[s] = out.sig_l[s], sig_post_r[s] = out.sig_r[s], energy_post[s] = out.energy[s];
-      int32_t nf = is(I_N_FULL, s) + (running[s] && !crossed[s] ? 1 : 0);
-      T tp = fs(F_T_PART, s) + (crossed[s] ? h[s] : T(0));
+      int32_t nf = is(I_N_FULL, s) + (running[s] && !crossed[s] && !adaptive ? 1 : 0);
+      T tp = fs(F_T_PART, s) + (crossed[s] || adaptive ? h[s] : T(0));
       t_new[s] = T(nf) * dt[s] + tp;
       eps_new[s] = T(2) * vs_[s] * t_new[s] / E.W0;
       mean_pre[s] = (out.sig_l[s] + out.sig_r[s]) / T(2);
@@ -841,9 +1003,9 @@ int run_group(const Engine<T>& E, int g, int budget) {
       const int64_t slot0 = g * NS + s;
       T t_old = T(is(I_N_FULL, s)) * dt[s] + fs(F_T_PART, s);
       T eps_old = T(2) * vs_[s] * t_old / E.W0;
-      is(I_N_FULL, s) += crossed[s] ? 0 : 1;
-      is(I_N_REDO, s) += crossed[s] ? 1 : 0;
-      if (crossed[s]) fs(F_T_PART, s) += h[s];
+      is(I_N_FULL, s) += crossed[s] || adaptive ? 0 : 1;  // every adaptive step counts as a redo
+      is(I_N_REDO, s) += crossed[s] || adaptive ? 1 : 0;
+      if (crossed[s] || adaptive) fs(F_T_PART, s) += h[s];
       T mean_old = (fs(F_SIG_L, s) + fs(F_SIG_R, s)) / T(2);
       fs(F_E_S, s) += E.H0 * E.W0 * T(0.5) * (mean_old + mean_pre[s]) * (eps_new[s] - eps_old);
       if (mean_pre[s] > fs(F_SIGMA_MAX, s)) fs(F_SIGMA_MAX, s) = mean_pre[s], fs(F_EPS_MAX, s) = eps_new[s];
@@ -888,7 +1050,8 @@ int run_group(const Engine<T>& E, int g, int budget) {
       fs(F_SIG_L, s) = sig_post_l[s], fs(F_SIG_R, s) = sig_post_r[s], fs(F_ENERGY, s) = energy_post[s];
       fs(F_E_R, s) += released[s];
       bool unstable = out.nonfinite[s] || excess > E.energy_tol;
-      int32_t st = stop_status(unstable, too_many[s], overflow[s], curve_full, disc[s],
+      const bool collapsed = adaptive && h_next[s] < E.method[M_H_COLLAPSE] * dt[s];
+      int32_t st = stop_status(unstable, collapsed, too_many[s], overflow[s], curve_full, disc[s],
                                eps_new[s] >= par(P_MAX_STRAIN, s));
       is(I_STATUS, s) = st;
       if (st != RUNNING && running_at_entry[s]) E.finished->store(true, std::memory_order_relaxed);
@@ -1083,7 +1246,7 @@ ffi::Error Run(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> vb, ffi
                ffi::Buffer<DT> snapatb, ffi::Buffer<ffi::PRED> snaptb, ffi::Buffer<DT> parb,
                ffi::Buffer<DT> recb, ffi::Buffer<DT> snaptargetb, ffi::Buffer<ffi::PRED> snapstressb,
                ffi::Buffer<ffi::S32> g2cb, ffi::Buffer<ffi::S32> facesb, ffi::Buffer<ffi::S32> ctlb,
-               int64_t solver, int64_t walls, int64_t criterion, double energy_coef, int64_t max_cuts,
+               ffi::Buffer<DT> methodb, ffi::Buffer<DT> rkcb, int64_t solver, int64_t walls, int64_t criterion, double energy_coef, int64_t max_cuts,
                int64_t rows, ffi::ResultBuffer<DT> uo, ffi::ResultBuffer<DT> vo, ffi::ResultBuffer<DT> ko,
                ffi::ResultBuffer<DT> fso, ffi::ResultBuffer<ffi::S32> iso,
                ffi::ResultBuffer<ffi::S32> parento, ffi::ResultBuffer<ffi::S32> ranko,
@@ -1105,7 +1268,9 @@ ffi::Error Run(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> vb, ffi
   if (!rows_ok(fsb.dimensions(), NF, samples) || !rows_ok(isb.dimensions(), NI, samples) ||
       !rows_ok(parb.dimensions(), NP, samples) || recb.dimensions().size() != 1 ||
       recb.dimensions()[0] != NR || ctlb.dimensions().size() != 1 || ctlb.dimensions()[0] != NCTL ||
-      breaksb.dimensions()[0] != NB || curveb.dimensions()[0] != NC)
+      breaksb.dimensions()[0] != NB || curveb.dimensions()[0] != NC || methodb.dimensions().size() != 1 ||
+      methodb.dimensions()[0] != NM || rkcb.dimensions().size() != 3 || rkcb.dimensions()[0] != rkcb.dimensions()[1] ||
+      rkcb.dimensions()[2] != RKC_TABLE_COLS || rkcb.dimensions()[0] < 3)
     return ffi::Error::InvalidArgument("jaxfrac_run: packed rows do not match jaxfrac/_contract.py");
   Engine<T> E;
   E.G = Geo{int(dims[2]), int(dims[3]), int(rows)};
@@ -1128,6 +1293,9 @@ ffi::Error Run(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> vb, ffi
   E.grid_to_canon = g2cb.typed_data(), E.grid_faces = facesb.typed_data();
   E.max_steps = ctlb.typed_data()[CTL_MAX_STEPS];
   E.stop_on_finish = ctlb.typed_data()[CTL_STOP_ON_FINISH] != 0;
+  E.crossing = ctlb.typed_data()[CTL_CROSSING], E.crossing_iters = ctlb.typed_data()[CTL_CROSSING_ITERS];
+  E.n_particles = ctlb.typed_data()[CTL_N_PARTICLES];
+  E.method = methodb.typed_data(), E.rkc = rkcb.typed_data(), E.rkc_stages = int(rkcb.dimensions()[0]) - 1;
   std::atomic<bool> finished{false};
   E.finished = &finished;
   // every output must alias its input (checked for u above; XLA honours input_output_aliases)
@@ -1211,6 +1379,8 @@ ffi::Error Run(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> vb, ffi
                                     .Arg<ffi::Buffer<ffi::S32>>()                      \
                                     .Arg<ffi::Buffer<ffi::S32>>()                      \
                                     .Arg<ffi::Buffer<ffi::S32>>()                      \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<DT>>()                            \
                                     .Attr<int64_t>("solver")                           \
                                     .Attr<int64_t>("walls")                            \
                                     .Attr<int64_t>("criterion")                        \
