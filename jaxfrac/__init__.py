@@ -16,7 +16,7 @@ import jax as _jax
 from ._disorder import draw_soft, ensemble_spring_constants, spring_constants
 from ._emt import emt_k_star, emt_youngs_modulus
 from ._errors import BufferOverflowError, InputError, JaxfracError, StabilityError
-from ._integrators import RK4, RKC2, Euler, Heun, Solver
+from ._integrators import RK4, RKC, RKC2, Euler, Heun, Solver
 from ._lattice import Lattice
 from ._options import Options, stability_bound
 from ._results import Result
@@ -34,7 +34,7 @@ def enable_x64(enable: bool = True) -> None:
 __all__ = [
     "Lattice", "draw_soft", "spring_constants", "ensemble_spring_constants", "simulate", "simulate_batch", "run_ensemble",
     "Progress", "elastic_response", "ElasticResponse", "static_response", "StaticResponse", "Result",
-    "Options", "RK4", "RKC2", "Euler", "Heun", "Solver", "stability_bound", "emt_k_star", "emt_youngs_modulus",
+    "Options", "RK4", "RKC", "RKC2", "Euler", "Heun", "Solver", "stability_bound", "emt_k_star", "emt_youngs_modulus",
     "enable_x64", "STATUS_NAMES", "JaxfracError", "InputError", "StabilityError",
     "BufferOverflowError", "__version__",
 ]

@@ -29,9 +29,10 @@ PARAM_ROWS = ("dt", "vs", "threshold", "max_strain")
 RECORD_ROWS = ("record_every", "energy_tol", "H0", "W0")
 #: The engine's control words: iteration budget, and whether to return when a lane finishes.
 CONTROL_ROWS = ("max_steps", "stop_on_finish", "crossing", "crossing_iters", "n_particles")
-#: The method's settings (floats): an adaptive method's tolerances, stage margin, growth cap and
-#: collapse limit (fractions of dt), and the located crossing's tolerance (fraction of thr).
-METHOD_ROWS = ("rtol", "atol", "margin", "facmax", "h_collapse", "crossing_tol")
+#: The method's settings (floats): an adaptive method's tolerances, stage margin, growth cap,
+#: largest step, collapse limit (a fraction of dt), and the located crossing's tolerance
+#: (a fraction of thr).
+METHOD_ROWS = ("rtol", "atol", "margin", "facmax", "h_max", "h_collapse", "crossing_tol")
 #: How a crossing is refined (jaxfrac/_simulate.py::_advance).
 CROSSINGS = ("linear", "located")
 #: Rows of the recorded break events (time, strain, mean stress before the cut, energy released)

@@ -237,7 +237,7 @@ class RKC(Solver):
     stages are the fewest s in 2 .. ``max_stages`` whose stability interval (about 0.65 s^2)
     covers ``margin`` h rho, rho the spectral-radius bound of the lane (:func:`spectral_bound`:
     6 (k_max + tension_max), the lattice's linear stiffness plus the geometric stiffness of a
-    stretched spring); past ``max_stages`` the step is shortened to fit. After every cut the next
+    stretched spring); past ``max_stages`` (or ``h_max``) the step is shortened to fit. After every cut the next
     step is at most the run's ``dt`` (the transient that follows is resolved from there).
 
     The stage coefficients for every s are one table (:meth:`table`) that both engines read:
@@ -255,14 +255,15 @@ class RKC(Solver):
     damping: float = eqx.field(static=True, default=2.0 / 13.0)
     margin: float = eqx.field(static=True, default=1.1)
     facmax: float = eqx.field(static=True, default=5.0)
+    h_max: float = eqx.field(static=True, default=float("inf"))  # the largest step (eta / k2)
 
     def __check_init__(self):
         if not (self.rtol > 0 and (self.atol is None or self.atol > 0)):
             raise ValueError(f"RKC needs rtol > 0 and atol > 0, got rtol={self.rtol!r}, atol={self.atol!r}")
         if not (isinstance(self.max_stages, int) and 2 <= self.max_stages <= 512):
             raise ValueError(f"RKC max_stages must be an integer in 2 .. 512, got {self.max_stages!r}")
-        if not (self.margin >= 1 and self.facmax > 1):
-            raise ValueError("RKC needs margin >= 1 and facmax > 1")
+        if not (self.margin >= 1 and self.facmax > 1 and self.h_max > 0):
+            raise ValueError("RKC needs margin >= 1, facmax > 1 and h_max > 0")
 
     @property
     def kernel_code(self) -> int:
@@ -289,7 +290,7 @@ class RKC(Solver):
 
     def step(self, f, y0, f0, h, stages):
         """One s-stage RKC2 step (``stages`` may be traced: a loop over the table's row)."""
-        tab = jax.numpy.asarray(self.table(), dtype=jax.tree.leaves(y0)[0].dtype)
+        tab = jax.numpy.asarray(self.table(), dtype=jax.numpy.result_type(jax.tree.leaves(y0)[0]))
         row = tab[stages]
         y1 = _combination((1.0, y0), (row[0, 0] * h, f0))
 

@@ -18,8 +18,8 @@ from . import _options
 from ._errors import BufferOverflowError, StabilityError
 from ._lattice import Lattice
 from ._results import Result, lanes_to_result
-from ._simulate import (BREAKS_FULL, CURVE_FULL, TOO_MANY_CUTS, UNSTABLE, LaneParams,
-                        Recording, RunSpec, init_lanes, run_lanes)
+from ._simulate import (BREAKS_FULL, CURVE_FULL, H_COLLAPSE, STEP_COLLAPSED, TOO_MANY_CUTS, UNSTABLE,
+                        LaneParams, Recording, RunSpec, init_lanes, run_lanes)
 
 
 @functools.partial(jax.jit, static_argnums=(0, 6))
@@ -55,6 +55,10 @@ def check_result(res: Result, opts: _options.Options, solver, k_max, dt=None) ->
         if km is not None:
             msg += "; " + _options.stability_message(float(dts[idx].max()), km, solver).replace("is past", "vs")
         raise StabilityError(msg)
+    if len(bad(STEP_COLLAPSED)):
+        raise StabilityError(
+            f"the adaptive step collapsed (below {H_COLLAPSE:g} dt) in sample(s) {bad(STEP_COLLAPSED).tolist()}: "
+            f"the error control rejected every step it tried; loosen rtol / atol (solver {solver.name!r})")
     for code, what, fix in (
         (BREAKS_FULL, "break-event buffer", "max_breaks"),
         (CURVE_FULL, "stress-strain curve buffer", "max_curve (or a larger record_every)"),

@@ -267,9 +267,10 @@ def _cut(spec: RunSpec, s, k, parent, rank, target, crossed, thr, n_cut, breaks,
 
 def stages_for(solver, h, rho):
     """(stages, h) of an adaptive method's next step: the fewest stages whose stability
-    interval covers margin h rho, h first shortened to what ``max_stages`` stages cover."""
+    interval covers margin h rho, h first shortened to h_max and to what ``max_stages`` stages
+    cover."""
     limits = jnp.asarray(solver.table()[:, 0, 2], h.dtype)  # limits[s]: s-stage interval (0 for s < 2)
-    h = jnp.minimum(h, limits[-1] / (solver.margin * rho))
+    h = jnp.minimum(jnp.minimum(h, solver.h_max), limits[-1] / (solver.margin * rho))
     need = (solver.margin * h) * rho
     s = jnp.searchsorted(limits[2:], need, side="left").astype(jnp.int32) + 2
     return jnp.clip(s, 2, solver.max_stages), h
@@ -546,7 +547,7 @@ def _method_rows(spec: RunSpec, dtype):
     sol = spec.step.solver
     rtol, atol = sol.tolerances if sol.adaptive else (1.0, 1.0)
     return _by_name(_contract.METHOD_ROWS, rtol=rtol, atol=atol, margin=getattr(sol, "margin", 1.0),
-                    facmax=getattr(sol, "facmax", 1.0), h_collapse=H_COLLAPSE,
+                    facmax=getattr(sol, "facmax", 1.0), h_max=getattr(sol, "h_max", 1.0), h_collapse=H_COLLAPSE,
                     crossing_tol=spec.crossing_tol).astype(dtype)
 
 

@@ -48,7 +48,17 @@ def _run_flags(r) -> None:
     r.add_argument("--threshold", type=_positive("threshold"), default=None,
                    help="breaking threshold (default 1 for force, 5 for energy)")
     r.add_argument("--walls", choices=list(WALLS), default="free")
-    r.add_argument("--solver", choices=sorted(SOLVERS), default="rk4")
+    r.add_argument("--solver", choices=list(SOLVERS), default="rk4",
+                   help="time integrator: rk4 (the paper's, with --dt), heun, euler, or rkc (adaptive "
+                        "Runge-Kutta-Chebyshev; --dt is then its first step and its step after each cut)")
+    r.add_argument("--rtol", type=_positive("rtol"), default=None,
+                   help="rkc: relative (and, unless --atol, absolute) error tolerance (default 1e-8)")
+    r.add_argument("--atol", type=_positive("atol"), default=None, help="rkc: absolute tolerance (lengths in l0)")
+    r.add_argument("--crossing", choices=["linear", "located"], default="linear",
+                   help="break time: one redo at the linearly interpolated crossing (the paper's, default) "
+                        "or redo steps until the cut spring is within --crossing-tol of the threshold")
+    r.add_argument("--crossing-tol", type=_positive("crossing-tol"), default=1e-6,
+                   help="located crossings: |s - threshold| <= this x threshold (default 1e-6)")
     r.add_argument("--no-crack", action="store_true", help="start without the initial crack")
     r.add_argument("--max-strain", type=_positive("max-strain"), default=2.0)
     r.add_argument("--record-every", type=_positive("record-every"), default=1e-4,
@@ -118,17 +128,32 @@ def _validate_run(a):
 def _run_options(a) -> dict:
     """The run_ensemble keywords of a run or sweep command line."""
     return dict(vs=a.vs, dt=a.dt, threshold=a.threshold, criterion=a.criterion,
-                energy_reading=a.energy_reading, walls=a.walls, solver=a.solver, max_strain=a.max_strain,
+                energy_reading=a.energy_reading, walls=a.walls, solver=a.solver, rtol=a.rtol, atol=a.atol,
+                crossing=a.crossing, crossing_tol=a.crossing_tol, max_strain=a.max_strain,
                 record_every=a.record_every,
                 snapshot_strains=tuple(a.snapshot_strain), snapshot_stresses=tuple(a.snapshot_stress),
                 max_breaks=a.max_breaks, dtype="float32" if a.float32 else "float64", backend=a.backend)
 
 
+def _method_text(a) -> str:
+    """The time integration in words, e.g. 'rk4 dt = 0.01, linear crossings'."""
+    if a.solver == "rkc":
+        from jaxfrac import RKC
+
+        rtol = RKC().rtol if a.rtol is None else a.rtol
+        atol = rtol if a.atol is None else a.atol
+        step = f"rkc rtol = {rtol:g}, atol = {atol:g}, first step {a.dt:g}"
+    else:
+        step = f"{a.solver} dt = {a.dt:g}"
+    tol = f" to {a.crossing_tol:g} thr" if a.crossing == "located" else ""
+    return f"{step}, {a.crossing} crossings{tol}"
+
+
 def _attrs(a, r, k, k1) -> dict:
     """The attributes of a point's results file (run and sweep write the same)."""
     return dict(r=r, k=k, k1=k1, k2=1.0, seed=a.seed, exact_count=a.exact_count, criterion=a.criterion,
-                energy_reading=a.energy_reading, walls=a.walls, solver=a.solver,
-                dtype="float32" if a.float32 else "float64",
+                energy_reading=a.energy_reading, walls=a.walls, solver=a.solver, method=_method_text(a),
+                crossing=a.crossing, crossing_tol=a.crossing_tol, dtype="float32" if a.float32 else "float64",
                 record_every=a.record_every, max_strain=a.max_strain,
                 command="jaxfrac " + " ".join(sys.argv[1:]), complete=True)
 
@@ -208,7 +233,7 @@ def cmd_run(a) -> int:
     snap_target, snap_kind = snapshot_targets(options["snapshot_strains"], options["snapshot_stresses"])
     print(f"jaxfrac {jf.__version__}: {len(k)} samples on a {lattice.cols} x {lattice.rows} lattice "
           f"({lattice.n_particles} particles, {lattice.n_springs} springs), {source}, "
-          f"v_s = {a.vs:g}, {a.solver} dt = {a.dt:g}, {a.criterion} criterion"
+          f"v_s = {a.vs:g}, {_method_text(a)}, {a.criterion} criterion"
           f"{' (' + a.energy_reading + ' reading)' if a.criterion == 'energy' else ''}, {a.walls} walls")
     from jaxfrac import _checkpoint
     from jaxfrac._signals import GracefulStop

@@ -830,11 +830,11 @@ int run_group(const Engine<T>& E, int g, int budget) {
   bool running_at_entry[NS];
   for (int s = 0; s < NS; s++) running_at_entry[s] = is(I_STATUS, s) == RUNNING;
   // RKC (jaxfrac/_simulate.py::stages_for): the fewest stages whose stability interval covers
-  // margin h rho, h first shortened to what the largest covers
+  // margin h rho, h first shortened to h_max and to what the largest covers
   auto limit = [&](int st) { return E.rkc[(size_t(st) * (E.rkc_stages + 1)) * RKC_TABLE_COLS + 2]; };
   auto stages_for = [&](T& hh, T rho) -> int {
     const T margin = E.method[M_MARGIN];
-    hh = std::min(hh, limit(E.rkc_stages) / (margin * rho));
+    hh = std::min(std::min(hh, E.method[M_H_MAX]), limit(E.rkc_stages) / (margin * rho));
     const T need = (margin * hh) * rho;
     int st = 2;
     while (st < E.rkc_stages && limit(st) < need) st++;

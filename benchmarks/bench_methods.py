@@ -1,0 +1,149 @@
+"""Methods charted: cost per sample against each error, per method, against a converged reference.
+
+    python benchmarks/bench_methods.py [--points headline|chart] [--samples 4] [--cols 51 --rows 50]
+
+For each (r, k) point (``headline``: r = 0.1, k = 10; ``chart``: r in {0, 0.1, 0.4} at k = 10
+and k in {2, 50} at r = 0.1) and its first ``--samples`` disorder samples (seed 0, as
+``jaxfrac run``), v_s = 1e-3, to complete fracture on the C engine:
+
+* the reference: RK4 at dt = 5e-3 with crossings located to 1e-10 thr (float64);
+* the paper's method (RK4, dt = 1e-2, one linear redo per crossing), RK4 with located
+  crossings at dt = 1e-2 and 2e-2, and the adaptive RKC at rtol = 1e-7 ... 1e-10 with located
+  crossings (and rtol = 1e-8 with the paper's linear crossings).
+
+Per method: wall time per sample (the batch's wall time / samples, both cores, compile
+excluded), force evaluations per sample (the cost that does not depend on the machine), and
+the largest relative error over the samples of sigma_max, eps_max, E_s, E_r, the largest
+|N_cut - N_cut ref|, the shortest common prefix of the break order and the smallest fraction of
+the cut set shared with the reference. Prints a table, writes benchmarks/results/methods.json
+and the Pareto chart docs/figures/pareto.png (one line per method family over its dt or
+tolerance; the paper's method marked).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from common import machine, table, write_json  # noqa: E402
+
+FIGURE = Path(__file__).resolve().parents[1] / "docs" / "figures" / "pareto.png"
+POINTS = {"headline": [(0.1, 10.0)], "chart": [(0.0, 10.0), (0.1, 10.0), (0.4, 10.0), (0.1, 2.0), (0.1, 50.0)]}
+ERRORS = ("sigma_max", "eps_max", "E_s", "E_r")
+
+
+def methods():
+    """(family, label, options) of every method charted, the paper's first."""
+    out = [("paper", "rk4 dt=0.01 linear", dict(solver="rk4", dt=1e-2))]
+    for dt in (1e-2, 2e-2):
+        out.append(("rk4 located", f"rk4 dt={dt:g} located", dict(solver="rk4", dt=dt, crossing="located")))
+    for rtol in (1e-7, 1e-8, 1e-9, 1e-10):
+        out.append(("rkc located", f"rkc rtol={rtol:g} located", dict(solver="rkc", rtol=rtol, crossing="located")))
+    out.append(("rkc linear", "rkc rtol=1e-08 linear", dict(solver="rkc", rtol=1e-8)))
+    return out
+
+
+def compare(res, ref) -> dict:
+    """Errors of one run against the reference, over the samples."""
+    out = {}
+    for name in ERRORS:
+        a, b = np.asarray(getattr(res, name), float), np.asarray(getattr(ref, name), float)
+        out[name] = float(np.max(np.abs(a / b - 1)))
+    out["n_cut"] = int(np.max(np.abs(np.asarray(res.n_cut) - np.asarray(ref.n_cut))))
+    prefix, shared, same = [], [], 0
+    for i in range(len(np.asarray(ref.n_cut))):
+        x = list(np.asarray(res.break_spring[i])[: int(res.n_cut[i])])
+        y = list(np.asarray(ref.break_spring[i])[: int(ref.n_cut[i])])
+        p = next((j for j, (u, v) in enumerate(zip(x, y)) if u != v), min(len(x), len(y)))
+        prefix.append(p / max(len(y), 1))
+        shared.append(len(set(x) & set(y)) / max(len(set(x) | set(y)), 1))
+        same += set(x) == set(y)
+    out.update(order_prefix=float(min(prefix)), cut_set_shared=float(min(shared)), same_cut_set=int(same))
+    return out
+
+
+def run(jf, K, lattice, opts):
+    jf.simulate_batch(K[:1], lattice, max_steps=20, check=False, vs=1e-3, **opts)  # compile
+    t = time.perf_counter()
+    res = jf.simulate_batch(K, lattice, vs=1e-3, **opts)
+    return res, time.perf_counter() - t
+
+
+def plot(data, path: Path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(ERRORS), figsize=(4.2 * len(ERRORS), 3.8), constrained_layout=True)
+    styles = {"paper": ("k", "*"), "rk4 located": ("C0", "o"), "rkc located": ("C3", "s"), "rkc linear": ("C2", "^")}
+    for ax, err in zip(axes, ERRORS):
+        for point in data["points"]:
+            tag = f"r={point['r']:g}, k={point['k']:g}"
+            for fam, (color, marker) in styles.items():
+                rows = [m for m in point["methods"] if m["family"] == fam]
+                if not rows:
+                    continue
+                x = [m["evals_per_sample"] for m in rows]
+                y = [max(m["errors"][err], 1e-16) for m in rows]
+                ax.loglog(x, y, marker=marker, color=color, ms=9 if fam == "paper" else 5, lw=1,
+                          alpha=0.4 + 0.6 * (point is data["points"][0]),
+                          label=f"{fam} ({tag})" if err == ERRORS[0] else None)
+        ax.set_xlabel("force evaluations per sample")
+        ax.set_ylabel(f"max relative error of {err}")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].legend(fontsize=6)
+    fig.suptitle(f"cost against accuracy, {data['lattice'][0]} x {data['lattice'][1]}, v_s = 1e-3 "
+                 f"(reference: RK4 dt = 5e-3, crossings located to 1e-10)", fontsize=9)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--points", choices=list(POINTS), default="headline")
+    ap.add_argument("--samples", type=int, default=4)
+    ap.add_argument("--cols", type=int, default=51)
+    ap.add_argument("--rows", type=int, default=50)
+    ap.add_argument("--figure", default=str(FIGURE))
+    args = ap.parse_args(argv)
+
+    import jaxfrac as jf
+
+    jf.enable_x64()
+    lattice = jf.Lattice(args.cols, args.rows)
+    data = dict(machine=machine(), lattice=[args.cols, args.rows], vs=1e-3, samples=args.samples, points=[])
+    for r, k in POINTS[args.points]:
+        K = jf.ensemble_spring_constants(0, lattice, r, k, args.samples)
+        ref, t_ref = run(jf, K, lattice, dict(solver="rk4", dt=5e-3, crossing="located", crossing_tol=1e-10))
+        rows, point = [], dict(r=r, k=k, reference_seconds_per_sample=t_ref / args.samples, methods=[])
+        base = None
+        for fam, label, opts in methods():
+            res, w = run(jf, K, lattice, opts)
+            evals = float(np.mean(np.asarray(res.n_evals)))
+            base = base or (w, evals)
+            e = compare(res, ref)
+            point["methods"].append(dict(family=fam, label=label, options=opts, seconds_per_sample=w / args.samples,
+                                         evals_per_sample=evals, speedup_wall=base[0] / w,
+                                         speedup_evals=base[1] / evals, errors=e))
+            rows.append((label, f"{w / args.samples:.2f}", f"{evals:.3g}", f"{base[0] / w:.1f}", f"{base[1] / evals:.1f}",
+                         *(f"{e[n]:.1e}" for n in ERRORS), e["n_cut"], f"{e['order_prefix']:.2f}",
+                         f"{e['same_cut_set']}/{args.samples}"))
+        data["points"].append(point)
+        print(f"\nr = {r:g}, k = {k:g}: {args.samples} samples, {args.cols} x {args.rows}, v_s = 1e-3; "
+              f"reference {t_ref / args.samples:.1f} s per sample")
+        print(table(rows, ["method", "s/sample", "evals", "x wall", "x evals", *(f"err {n}" for n in ERRORS),
+                           "dN_cut", "prefix", "same set"]))
+    write_json("methods", data)
+    plot(data, Path(args.figure))
+    print(f"wrote {args.figure}")
+
+
+if __name__ == "__main__":
+    main()

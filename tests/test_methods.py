@@ -1,0 +1,166 @@
+"""The adaptive RKC method and located crossings: order, stability bound, the two engines,
+agreement with a converged reference, crossings to their tolerance, the collapse guard, jvp."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxfrac as jf
+from jaxfrac._simulate import spectral_bound, stages_for
+
+from conftest import BACKENDS, disorder
+
+
+def test_rkc_step_is_second_order_and_its_estimate_third():
+    """On y' = -y + cos(t)-like smooth linear dynamics (a stiff and a slow mode), the s-stage
+    RKC2 step's global error falls 4x per halving of h, and the error estimate of one step
+    8x (local error O(h^3))."""
+    lam = jnp.array([-50.0, -0.3])
+    f = lambda y: lam * y + jnp.array([0.0, 1.0])  # noqa: E731
+    exact = lambda t: jnp.array([np.exp(-50 * t), (1 - np.exp(-0.3 * t)) / 0.3 + np.exp(-0.3 * t)])  # noqa: E731
+    sol = jf.RKC(rtol=1e-6)
+    errs, ests = [], []
+    s = int(stages_for(sol, jnp.asarray(0.1), jnp.asarray(50.0))[0])  # stable for every h below
+    for h in (0.1, 0.05, 0.025):
+        y = jnp.array([1.0, 1.0])
+        for _ in range(int(round(4.0 / h))):
+            y = sol.step(f, y, f(y), h, s)
+        errs.append(abs(float(y[1] - exact(4.0)[1])))
+        y0 = jnp.array([0.0, 1.0])
+        y1 = sol.step(f, y0, f(y0), h, s)
+        ests.append(float(jnp.abs(0.8 * (y0 - y1) + 0.4 * h * (f(y0) + f(y1)))[1]))
+    assert 3.5 < errs[0] / errs[1] < 4.5 and 3.5 < errs[1] / errs[2] < 4.5, errs
+    assert 7.0 < ests[0] / ests[1] < 9.0 and 7.0 < ests[1] / ests[2] < 9.0, ests
+
+
+def test_stages_cover_the_spectral_bound_and_no_more():
+    """The stages chosen for h rho are stable for every eigenvalue in [-h rho, 0] (|R| <= 1 for
+    the RKC stability polynomial evaluated by running the step on y' = lambda y), and one
+    stage fewer is not."""
+    sol = jf.RKC()
+    for h_rho in (0.5, 3.0, 40.0, 600.0):
+        s, h = stages_for(sol, jnp.asarray(h_rho / 66.0), jnp.asarray(66.0))
+        s = int(s)
+        z = -jnp.linspace(0, sol.margin * h_rho, 2000)
+
+        def amp(stages):  # max |R(z)| over the interval: one step of y' = z y from y = 1, h = 1
+            return float(jnp.abs(sol.step(lambda y: z * y, jnp.ones_like(z), z, 1.0, stages)).max())
+
+        assert amp(s) <= 1.0 + 1e-9, (h_rho, s)
+        if s > 2:
+            assert amp(s - 1) > 1.0, (h_rho, s)
+
+
+def test_spectral_bound_holds_on_a_stretched_disordered_lattice(small):
+    """rho = 6 (k_max + T_max) bounds |lambda| of the Jacobian of the dynamics at a state near
+    the peak (springs close to threshold), and is not loose by more than 2x there."""
+    k = disorder(small, 0.3, k=3.0, seed=4)
+    run = jf.simulate(k, small, vs=1e-2, backend="xla")
+    target = 0.95 * float(run.sigma_max)
+    res = jf.simulate(k, small, vs=1e-2, snapshot_stresses=(target,), backend="xla")
+    from jaxfrac import _kernels
+
+    xy = np.asarray(res.snap_xy[0])
+    alive = np.asarray(res.snap_alive[0])
+    u = jnp.asarray(small.particles_to_grid(xy) - small.grid_xy)
+    kg = jnp.asarray(small.springs_to_grid(k * alive))
+    f = lambda uu: _kernels.grid_eval(uu, kg, 0.0, lattice=small, walls="free", criterion="force").velocity  # noqa: E731
+    J = jax.jacfwd(lambda x: f(x.reshape(u.shape)).ravel())(u.ravel())
+    lam = np.abs(np.linalg.eigvals(np.asarray(J))).max()
+    rho = float(spectral_bound(k.max(), 1.0, "force"))
+    assert lam <= rho and lam > 0.5 * rho, (lam, rho)
+
+
+@pytest.mark.skipif("ffi" not in BACKENDS, reason="C kernel unavailable")
+@pytest.mark.parametrize("crossing", ["linear", "located"])
+def test_engines_agree_for_rkc(small, crossing):
+    """The C engine and the JAX loop take the same adaptive steps (accepted, rejected, stages)
+    and cut the same springs, with values equal to rounding."""
+    K = np.stack([disorder(small, 0.1, seed=s) for s in (1, 2)])
+    runs = [jf.simulate_batch(K, small, vs=1e-2, solver="rkc", rtol=1e-8, crossing=crossing, backend=b)
+            for b in ("xla", "ffi")]
+    a, b = runs
+    for name in ("n_steps", "n_evals", "n_reject", "n_cut", "status"):
+        assert np.array_equal(np.asarray(getattr(a, name)), np.asarray(getattr(b, name))), name
+    assert np.array_equal(np.asarray(a.break_spring), np.asarray(b.break_spring))
+    for name in ("sigma_max", "eps_max", "E_s", "E_r", "t_end"):
+        np.testing.assert_allclose(np.asarray(getattr(a, name)), np.asarray(getattr(b, name)), rtol=1e-10)
+    assert int(np.min(a.n_reject)) > 0  # the error control was exercised
+
+
+def test_rkc_matches_the_converged_reference_with_far_fewer_evaluations():
+    """21 x 20, r = 0.1, v_s = 3e-3: RKC at rtol 1e-9 with located crossings against RK4 at
+    dt = 2.5e-3 with crossings located to 1e-10: same cuts in the same order, sigma_max and
+    E_r within 1e-6, E_s and eps_max within 1e-5 (relative), in at least 4x fewer evaluations than the
+    paper's RK4 at dt = 0.01. The paper's linear redo is further off the reference."""
+    L = jf.Lattice(21, 20)
+    k = disorder(L, 0.1, seed=3)
+    backend = BACKENDS[-1]
+    ref = jf.simulate(k, L, vs=3e-3, dt=2.5e-3, crossing="located", crossing_tol=1e-10, backend=backend)
+    rkc = jf.simulate(k, L, vs=3e-3, solver="rkc", rtol=1e-9, crossing="located", backend=backend)
+    paper = jf.simulate(k, L, vs=3e-3, backend=backend)
+    n = int(ref.n_cut)
+    assert n > 20 and int(rkc.n_cut) == n
+    assert np.array_equal(np.asarray(rkc.break_spring)[:n], np.asarray(ref.break_spring)[:n])
+    rel = lambda r, name: abs(float(getattr(r, name)) / float(getattr(ref, name)) - 1)  # noqa: E731
+    # eps_max is where a smooth maximum of sigma is sampled by the steps: resolved to a step's
+    # length (the paper's RK4 at dt = 0.01 is 3e-6 off the reference there; docs)
+    assert rel(rkc, "sigma_max") < 1e-6 and rel(rkc, "eps_max") < 1e-5, (rel(rkc, "sigma_max"), rel(rkc, "eps_max"))
+    assert rel(rkc, "E_s") < 1e-5 and rel(rkc, "E_r") < 1e-6
+    assert rel(paper, "E_r") > 10 * rel(rkc, "E_r")  # the linear redo leaves s off the threshold
+    assert int(paper.n_evals) > 4 * int(rkc.n_evals), (int(paper.n_evals), int(rkc.n_evals))
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_located_crossings_cut_at_the_threshold(small, backend):
+    """Force rule: a cut spring's released energy is s^2 / 2k, so s at every cut instant is
+    known. With located crossings, at every instant one cut spring sits within crossing_tol of
+    the threshold and none below it; with the paper's linear redo they miss by far more."""
+    k = disorder(small, 0.3, seed=5)
+    worst = {}
+    for crossing in ("located", "linear"):
+        r = jf.simulate(k, small, vs=1e-2, crossing=crossing, crossing_tol=1e-7, backend=backend)
+        n = int(r.n_cut)
+        t = np.asarray(r.break_time)[:n]
+        kc = k[np.asarray(r.break_spring)[:n]]
+        s = np.sqrt(2 * kc * np.asarray(r.break_energy)[:n])
+        gaps = []
+        for ti in np.unique(t):
+            si = s[t == ti]
+            gaps.append(np.min(np.abs(si - 1.0)))
+            if crossing == "located":
+                assert si.min() >= 1.0 - 1e-7
+        worst[crossing] = max(gaps)
+    assert worst["located"] <= 1e-7 * 1.0001, worst
+    assert worst["linear"] > 100 * worst["located"], worst
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_collapsing_step_stops_with_its_own_error(small, backend):
+    """A tolerance no step can meet (rtol far below rounding) ends the run with status
+    step_collapsed and a clear StabilityError, in a bounded number of iterations."""
+    k = disorder(small, 0.1)
+    r = jf.simulate(k, small, vs=1e-2, solver=jf.RKC(rtol=1e-22), max_steps=5000, check=False, backend=backend)
+    assert r.status_names() == ["step_collapsed"]
+    assert int(r.n_reject) > 5
+    with pytest.raises(jf.StabilityError, match="collapsed"):
+        jf.simulate(k, small, vs=1e-2, solver=jf.RKC(rtol=1e-22), max_steps=5000, backend=backend)
+
+
+def test_jvp_through_rkc_holds_the_steps_and_matches_finite_differences():
+    """jax.jvp of sigma_max and the first break time through an adaptive RKC run (steps held
+    fixed, crossing times differentiated) against central differences at a tight tolerance."""
+    L = jf.Lattice(8, 6)
+    soft = jf.draw_soft(jax.random.PRNGKey(3), L, 0.25)
+
+    def f(k1):
+        r = jf.simulate(jf.spring_constants(soft, k1, 1.0), L, vs=2e-2, solver=jf.RKC(rtol=1e-11),
+                        crossing="located", crossing_tol=1e-12, backend="xla")
+        return jnp.stack([r.sigma_max, r.break_time[0]])
+
+    _, jv = jax.jvp(f, (10.0,), (1.0,))
+    h = 1e-4
+    fd = (f(10.0 + h) - f(10.0 - h)) / (2 * h)
+    np.testing.assert_allclose(np.asarray(jv), np.asarray(fd), rtol=1e-4)
+    assert np.abs(np.asarray(jv)).min() > 1e-4
