@@ -1,7 +1,7 @@
 """Regenerate the paper's results: ``python -m experiments all`` (or one of the names below).
 
     python -m experiments all [--quick] [--data DIR] [--figures DIR]
-    python -m experiments sigma_r | forces | youngs | k | energy | size | setup
+    python -m experiments sigma_r | forces | youngs | emt_fit | k | energy | size | setup
     python -m experiments size --finished-only   # summarise the finished points, run none
     python -m experiments all --scheduler ADDRESS   # the sweeps' points on a dask cluster ('local': here)
 
@@ -28,6 +28,7 @@ SCRIPTS = {
     "sigma_r": "sigma_r",  # S-S curves, <sigma_max>(r), E_s, E_r, N_cut, E_s/E_r
     "forces": "forces",  # force against distance, force distribution (sigma = 0.38)
     "youngs": "youngs",  # Young's modulus and Poisson ratio against r, EMT
+    "emt_fit": "emt_fit",  # effective-medium fits to the static Y(r, k) by gradient descent; dY/dk1, dY/dk2
     "k": "k_dependence",  # <sigma_max>(k) at r = 0.1
     "energy": "energy_criterion",  # e* = 5
     "size": "size",  # 101 x 100

@@ -11,7 +11,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 FIGURES = ["ss_curves", "sigma_max_vs_r", "energies_vs_r", "ncut_vs_r", "es_over_er_vs_r", "force_vs_distance",
-           "force_distribution", "youngs_modulus_vs_r", "sigma_max_vs_k", "energy_criterion", "size_check", "setup"]
+           "force_distribution", "youngs_modulus_vs_r", "emt_fit", "emt_gradients", "sigma_max_vs_k", "energy_criterion", "size_check", "setup"]
 
 
 def _run(tmp_path):
