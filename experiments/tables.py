@@ -140,14 +140,19 @@ def main(argv=None):
 
 
 def wall_times(d: Path):
-    """Per sweep directory: points, samples, sample-steps and the summed wall time of the runs."""
+    """Per sweep directory: points, samples, sample-steps and the summed wall time of the runs
+    (results files of runs only: the static solves of emt_fit have no steps)."""
     import h5py
+
+    from jaxfrac.io import FORMAT
 
     rows = []
     for sweep in sorted(p for p in d.iterdir() if p.is_dir()) if d.exists() else []:
         row = dict(sweep=sweep.name, points=0, samples=0, sample_steps=0.0, seconds=0.0)
         for f in sorted(sweep.glob("*.h5")):
             with h5py.File(f, "r") as h:
+                if h.attrs.get("format") != FORMAT:
+                    continue
                 row["points"] += 1
                 row["samples"] += int(h["n_steps"].shape[0])
                 row["sample_steps"] += float(h["n_steps"][()].sum())
