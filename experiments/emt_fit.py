@@ -15,12 +15,12 @@ Models. The generalised effective-medium equation (McLachlan's form, with expone
     (1 - r) (x - u1) / (x + a u1) + r (x - u2) / (x + a u2) = 0,   u_i = k_i^(1/t),  k* = x^t,
 
 and Y = f_L 2 k* / sqrt(3). t = 1, a = 2 is the Feng-Thorpe-Garboczi EMT of the central-force
-triangular lattice (``jf.emt_k_star``; a = z/2 - 1 with z = 6), whose rigidity threshold of the
-hard network (k2 -> 0) is the hard fraction p* = a / (1 + a) = 2/3. f_L = Y(uniform, k = 1) /
-(2 / sqrt(3)) is the finite-size factor of the lattice (one exact solve; a uniform lattice's Y is
-linear in k, so f_L is the same for every k and r = 0, r = 1 are matched exactly). The
-quadratic in x is solved in closed form (its positive root, in the cancellation-free form), so
-the fits differentiate through k* exactly.
+triangular lattice (``jf.emt_k_star``; FTG's a = 2d / (z - 2d) with d = 2, z = 6), whose
+rigidity threshold of the hard network (k2 -> 0) is the hard fraction p* = a / (1 + a) = 2d / z
+= 2/3. f_L = Y(uniform, k = 1) / (2 / sqrt(3)) is the finite-size factor of the lattice (one
+exact solve; a uniform lattice's Y is linear in k, so f_L is the same for every k and r = 0,
+r = 1 are matched exactly). The quadratic in x is solved in closed form (its positive root, in
+the cancellation-free form), so the fits differentiate through k* exactly.
 
 * Fit 1 ("emt"): a free (t = 1), per k and jointly over the three k.
 * Fit 2 ("gem"): a and t free. Why this form: EMT ties two things to one number, the threshold
@@ -49,8 +49,13 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import jax
+    from jax.typing import ArrayLike
 
 from ._common import Point, data_dir, figure_path, mean_se, mpl, save_figure, spring_constants
 
@@ -68,7 +73,7 @@ SQRT3 = float(np.sqrt(3.0))
 # The models
 
 
-def gem_k_star(r, k1, k2, a=2.0, t=1.0):
+def gem_k_star(r: ArrayLike, k1: ArrayLike, k2: ArrayLike, a: ArrayLike = 2.0, t: ArrayLike = 1.0) -> jax.Array:
     """Effective spring constant k* (units of k1, k2) of the generalised EMT above.
 
     ``a``: the lattice coefficient (2: the triangular lattice's EMT; hard-network threshold
@@ -83,12 +88,14 @@ def gem_k_star(r, k1, k2, a=2.0, t=1.0):
     return x**t
 
 
-def model_youngs(r, k1, k2, a=2.0, t=1.0, f_L=1.0):
+def model_youngs(r: ArrayLike, k1: ArrayLike, k2: ArrayLike, a: ArrayLike = 2.0, t: ArrayLike = 1.0,
+                 f_L: float = 1.0) -> jax.Array:
     """Y = f_L 2 k* / sqrt(3) (units k2 = 1 when k2 = 1; f_L: the lattice's finite-size factor)."""
     return f_L * 2.0 * gem_k_star(r, k1, k2, a, t) / SQRT3
 
 
-def model_gradients(r, k1, k2=K2, a=2.0, t=1.0, f_L=1.0):
+def model_gradients(r: ArrayLike, k1: float, k2: float = K2, a: float = 2.0, t: float = 1.0,
+                    f_L: float = 1.0) -> tuple[jax.Array, jax.Array, jax.Array]:
     """(Y, dY/dk1, dY/dk2) of the model, by jax.grad of the closed form; any shape of r."""
     import jax
     import jax.numpy as jnp
@@ -107,7 +114,8 @@ def model_gradients(r, k1, k2=K2, a=2.0, t=1.0, f_L=1.0):
 # The data
 
 
-def sample_moduli(k_springs: np.ndarray, soft: np.ndarray, lattice, walls: str = WALLS):
+def sample_moduli(k_springs: np.ndarray, soft: np.ndarray, lattice,
+                  walls: str = WALLS) -> tuple[float, float, float, float]:
     """Y, Poisson ratio, dY/dk1 and dY/dk2 of one sample (k2 units; the derivatives dimensionless).
 
     dY/dk1 (dY/dk2) is the sum of dY/dk_i over the hard (soft) springs, from one reverse pass
@@ -203,7 +211,8 @@ def load(out: Path, scale) -> dict:
 # The fits
 
 
-def fit_batch(form: str, r, k, Y, se, mask, f_L: float, max_iter: int = 300):
+def fit_batch(form: str, r: ArrayLike, k: ArrayLike, Y: ArrayLike, se: ArrayLike, mask: ArrayLike, f_L: float,
+              max_iter: int = 300) -> tuple[jax.Array, ...]:
     """Least-squares fits of one form, vmapped over the leading axis of Y, se and mask.
 
     r, k: (N,) the points; Y, se: (B, N) ensemble means and standard errors; mask: (B, N) 1 for
@@ -374,7 +383,7 @@ def _label(fits: dict, name: str, kk: float) -> str:
     return ""
 
 
-def _curves(data, fits, kk, rr):
+def _curves(data: dict, fits: dict, kk: float, rr: np.ndarray) -> dict:
     m = {"emt_a2": dict(a=2.0, t=1.0, f_L=data["f_L"]),
          "emt_fit": _model_for(fits, "emt", f"k{kk:g}", data["f_L"]),
          "emt_joint": _model_for(fits, "emt", "joint", data["f_L"]),
@@ -382,7 +391,8 @@ def _curves(data, fits, kk, rr):
     return {n: [np.asarray(x) for x in model_gradients(rr, kk, K2, **v)] for n, v in m.items()}
 
 
-def plot_fits(data, fits, rows, path):
+def plot_fits(data: dict, fits: dict, rows: list[dict], path: Path) -> Path:
+    """Y / k1 against r per k (data, EMT a = 2, the fits) and the residuals <Y> / model - 1."""
     plt = mpl()
     K = len(data["k"])
     fig, ax = plt.subplots(2, K, figsize=(4.2 * K, 6.5), sharex=True, gridspec_kw=dict(height_ratios=[2, 1]))
@@ -413,7 +423,7 @@ def plot_fits(data, fits, rows, path):
     return save_figure(fig, path, dpi=110)
 
 
-def plot_gradients(data, fits, rows, path):
+def plot_gradients(data: dict, fits: dict, rows: list[dict], path: Path) -> Path:
     """dY/dk1 (log scale), dY/dk2, and the data's relative difference from EMT a = 2, per k."""
     plt = mpl()
     K = len(data["k"])
@@ -457,7 +467,7 @@ def plot_gradients(data, fits, rows, path):
 # ---------------------------------------------------------------------------------------------
 
 
-def run(scale, out, figdir=None, progress=True):
+def run(scale, out: Path, figdir: Path | None = None, progress: bool = True):
     """Measure (skipping files on disk), fit, tabulate, plot; returns ({name: figure}, summary)."""
     t0 = time.perf_counter()
     for k in K_VALUES:

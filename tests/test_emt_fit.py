@@ -4,7 +4,6 @@ parameters (values and uncertainties), the model's derivatives (homogeneity, fin
 differences), and the simulated dY/dk1, dY/dk2 against finite differences of the static solve."""
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -45,12 +44,16 @@ def test_the_root_solves_the_generalised_condition(a, t):
 def test_model_gradients_are_homogeneous_and_match_differences(a, t):
     """Y = k1 dY/dk1 + k2 dY/dk2 (Euler) for the closed form's jax.grad, which also equals
     central differences of the closed form."""
+
+    def Y(q1, q2):
+        return np.asarray(E.model_youngs(R, q1, q2, a, t, 0.99))
+
     for k1 in (2.0, 10.0, 100.0):
         y, g1, g2 = (np.asarray(v) for v in E.model_gradients(R, k1, 1.0, a, t, 0.99))
         assert np.allclose(k1 * g1 + g2, y, rtol=1e-12, atol=0)
         h = 1e-6 * k1
-        fd1 = (np.asarray(E.model_youngs(R, k1 + h, 1.0, a, t, 0.99)) - np.asarray(E.model_youngs(R, k1 - h, 1.0, a, t, 0.99))) / (2 * h)
-        fd2 = (np.asarray(E.model_youngs(R, k1, 1.0 + 1e-6, a, t, 0.99)) - np.asarray(E.model_youngs(R, k1, 1.0 - 1e-6, a, t, 0.99))) / 2e-6
+        fd1 = (Y(k1 + h, 1.0) - Y(k1 - h, 1.0)) / (2 * h)
+        fd2 = (Y(k1, 1.0 + 1e-6) - Y(k1, 1.0 - 1e-6)) / 2e-6
         tol = dict(rtol=1e-6, atol=1e-8 * y.max())  # rounding of the differences: ~1e-16 Y / 1e-6
         assert np.allclose(g1, fd1, **tol) and np.allclose(g2, fd2, **tol)
         assert abs(g1[-1]) < 1e-12 and abs(g2[0]) < 1e-12  # no hard (soft) springs at r = 1 (0)
