@@ -249,7 +249,7 @@ class RKC(Solver):
     name: ClassVar[str] = "rkc"
     order: ClassVar[int] = 2
     adaptive: ClassVar[bool] = True
-    rtol: float = eqx.field(static=True, default=1e-8)
+    rtol: float = eqx.field(static=True, default=1e-9)
     atol: float | None = eqx.field(static=True, default=None)  # None: equal to rtol
     max_stages: int = eqx.field(static=True, default=64)
     damping: float = eqx.field(static=True, default=2.0 / 13.0)

@@ -48,15 +48,17 @@ def _run_flags(r) -> None:
     r.add_argument("--threshold", type=_positive("threshold"), default=None,
                    help="breaking threshold (default 1 for force, 5 for energy)")
     r.add_argument("--walls", choices=list(WALLS), default="free")
-    r.add_argument("--solver", choices=list(SOLVERS), default="rk4",
-                   help="time integrator: rk4 (the paper's, with --dt), heun, euler, or rkc (adaptive "
-                        "Runge-Kutta-Chebyshev; --dt is then its first step and its step after each cut)")
+    r.add_argument("--solver", choices=list(SOLVERS), default="rkc",
+                   help="time integrator: rkc (default: adaptive Runge-Kutta-Chebyshev, the recommended "
+                        "method; --dt is then its first step and its step after each cut), or rk4 (the "
+                        "paper's method, with --dt), heun, euler")
     r.add_argument("--rtol", type=_positive("rtol"), default=None,
-                   help="rkc: relative (and, unless --atol, absolute) error tolerance (default 1e-8)")
+                   help="rkc: relative (and, unless --atol, absolute) error tolerance (default 1e-9)")
     r.add_argument("--atol", type=_positive("atol"), default=None, help="rkc: absolute tolerance (lengths in l0)")
-    r.add_argument("--crossing", choices=["linear", "located"], default="linear",
-                   help="break time: one redo at the linearly interpolated crossing (the paper's, default) "
-                        "or redo steps until the cut spring is within --crossing-tol of the threshold")
+    r.add_argument("--crossing", choices=["linear", "located"], default=None,
+                   help="break time: one redo at the linearly interpolated crossing (the paper's; default "
+                        "with rk4, heun, euler) or redo steps until the cut spring is within --crossing-tol "
+                        "of the threshold (default with rkc)")
     r.add_argument("--crossing-tol", type=_positive("crossing-tol"), default=1e-6,
                    help="located crossings: |s - threshold| <= this x threshold (default 1e-6)")
     r.add_argument("--no-crack", action="store_true", help="start without the initial crack")
@@ -129,7 +131,7 @@ def _run_options(a) -> dict:
     """The run_ensemble keywords of a run or sweep command line."""
     return dict(vs=a.vs, dt=a.dt, threshold=a.threshold, criterion=a.criterion,
                 energy_reading=a.energy_reading, walls=a.walls, solver=a.solver, rtol=a.rtol, atol=a.atol,
-                crossing=a.crossing, crossing_tol=a.crossing_tol, max_strain=a.max_strain,
+                crossing=_crossing(a), crossing_tol=a.crossing_tol, max_strain=a.max_strain,
                 record_every=a.record_every,
                 snapshot_strains=tuple(a.snapshot_strain), snapshot_stresses=tuple(a.snapshot_stress),
                 max_breaks=a.max_breaks, dtype="float32" if a.float32 else "float64", backend=a.backend)
@@ -145,15 +147,20 @@ def _method_text(a) -> str:
         step = f"rkc rtol = {rtol:g}, atol = {atol:g}, first step {a.dt:g}"
     else:
         step = f"{a.solver} dt = {a.dt:g}"
-    tol = f" to {a.crossing_tol:g} thr" if a.crossing == "located" else ""
-    return f"{step}, {a.crossing} crossings{tol}"
+    tol = f" to {a.crossing_tol:g} thr" if _crossing(a) == "located" else ""
+    return f"{step}, {_crossing(a)} crossings{tol}"
+
+
+def _crossing(a) -> str:
+    """--crossing, or its default: located for the adaptive rkc, the paper's linear redo otherwise."""
+    return a.crossing or ("located" if a.solver == "rkc" else "linear")
 
 
 def _attrs(a, r, k, k1) -> dict:
     """The attributes of a point's results file (run and sweep write the same)."""
     return dict(r=r, k=k, k1=k1, k2=1.0, seed=a.seed, exact_count=a.exact_count, criterion=a.criterion,
                 energy_reading=a.energy_reading, walls=a.walls, solver=a.solver, method=_method_text(a),
-                crossing=a.crossing, crossing_tol=a.crossing_tol, dtype="float32" if a.float32 else "float64",
+                crossing=_crossing(a), crossing_tol=a.crossing_tol, dtype="float32" if a.float32 else "float64",
                 record_every=a.record_every, max_strain=a.max_strain,
                 command="jaxfrac " + " ".join(sys.argv[1:]), complete=True)
 

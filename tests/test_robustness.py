@@ -67,7 +67,7 @@ def test_unwritable_output_is_refused_before_the_run(tmp_path):
 
 
 def test_stability_bound_is_refused_before_the_run(tmp_path):
-    p = _cli("run", "--dt", "0.1", "--out", str(tmp_path / "x.h5"))
+    p = _cli("run", "--solver", "rk4", "--dt", "0.1", "--out", str(tmp_path / "x.h5"))
     assert p.returncode == 1 and "stability bound" in p.stderr and "samples on a" not in p.stdout
 
 
