@@ -1,7 +1,7 @@
 """Checkpoints of :func:`jaxfrac.run_ensemble`: the whole in-flight state of an ensemble in one
 HDF5 file, written atomically, from which the same call resumes.
 
-Layout (format version 1):
+Layout (format version 2: the lane state gained h, rho, n_evals and n_reject):
 
 Root attributes: ``format`` ("jaxfrac-checkpoint"), ``format_version``, ``jaxfrac_version``,
 ``created`` (UTC ISO time), and what a resuming run must match: ``options`` (the repr of the
@@ -37,7 +37,7 @@ from . import __version__
 from ._errors import InputError
 
 FORMAT = "jaxfrac-checkpoint"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 _WHAT = {"backend": "another backend", "dtype": "another precision", "lattice": "another lattice",
          "lanes": "another number of lanes", "n_samples": "another number of samples",

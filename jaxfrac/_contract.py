@@ -132,3 +132,18 @@ def write_header(directory) -> str:
         f.write(header())
     return path
 
+
+
+def write_rkc_table(directory, max_stages: int = 16) -> str:
+    """Write ``rkc_table.h`` (the RKC stage table as a C array) for the stand-alone kernel
+    benchmark, which has no Python to pass it as data."""
+    from ._integrators import RKC
+
+    tab = RKC(max_stages=max_stages).table()
+    os.makedirs(directory, exist_ok=True)
+    path = os.path.join(directory, "rkc_table.h")
+    with open(path, "w") as f:
+        f.write(f"// Generated from jaxfrac.RKC(max_stages={max_stages}).table(): do not edit.\n#pragma once\n")
+        f.write(f"constexpr int RKC_MAX_STAGES = {max_stages};\n")
+        f.write("constexpr double RKC_TABLE[] = {" + ", ".join(repr(float(x)) for x in tab.ravel()) + "};\n")
+    return path

@@ -14,7 +14,9 @@ criterion: "half", the elastic energy k (l - 1)^2 / 2 of the spring at its cut; 
 k (l - 1)^2.
 
 Per-sample datasets: ``sigma_max``, ``eps_max``, ``n_cut``, ``E_s``, ``E_r``, ``n_steps``,
-``n_redo``, ``status``, ``t_end``, ``eps_end``, ``energy_excess``, ``dt``, ``vs``,
+``n_redo`` (steps not of length dt: refined ones, every step of an adaptive method),
+``n_evals`` (force evaluations), ``n_reject`` (steps an adaptive method rejected; files written
+before these two have neither), ``status``, ``t_end``, ``eps_end``, ``energy_excess``, ``dt``, ``vs``,
 ``threshold``; curves ``eps``, ``sigma``, ``sigma_left``, ``sigma_right`` (samples x points,
 NaN-padded, ``n_curve`` valid points); break events ``break_time``, ``break_eps``,
 ``break_sigma`` (mean stress just before the cut), ``break_energy`` (samples x max breaks,
@@ -56,7 +58,7 @@ from ._simulate import STATUS_NAMES
 FORMAT = "jaxfrac-results"
 FORMAT_VERSION = 1
 
-_SCALARS = ("sigma_max", "eps_max", "n_cut", "E_s", "E_r", "n_steps", "n_redo", "status",
+_SCALARS = ("sigma_max", "eps_max", "n_cut", "E_s", "E_r", "n_steps", "n_redo", "n_evals", "n_reject", "status",
             "t_end", "eps_end", "energy_excess", "dt", "vs", "threshold")
 _BREAKS = {"break_time": "break_time", "break_eps": "break_eps", "break_sigma": "break_sigma",
            "break_energy": "break_energy"}

@@ -1,8 +1,9 @@
 // Stand-alone timing of the jaxfrac kernel's group step (no JAX, one thread), in both layouts:
 // lanes (8 samples per group) and fold (one sample spread over the 8 lanes).
 // Build (the kernel includes contract.h, generated from jaxfrac/_contract.py):
-//   python -c "import jaxfrac._contract as c; c.write_header('build')" && c++ -O3 -march=native -ffp-contract=off -std=c++17 \
-//          -DJAXFRAC_NO_FFI -I build benchmarks/csrc/kernel_bench.cc -o build/kernel_bench
+//   python -c "import jaxfrac._contract as c; c.write_header('build'); c.write_rkc_table('build', 16)" && \
+//   c++ -O3 -march=native -ffp-contract=off -std=c++17 -DJAXFRAC_NO_FFI -I build benchmarks/csrc/kernel_bench.cc \
+//          -o build/kernel_bench
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
@@ -10,6 +11,7 @@
 #include <random>
 
 #include "../../jaxfrac/csrc/kernel.cc"
+#include "rkc_table.h"  // RKC_MAX_STAGES and RKC_TABLE: jaxfrac.RKC(max_stages=16).table()
 
 // Storage in whole vectors, 64-byte aligned as the engine's XLA buffers and the kernel's own
 // scratch are (a std::vector<double> is only 16-byte aligned: every 512-bit access would
@@ -17,6 +19,7 @@
 using Buf = std::vector<V<double>>;
 inline double* data(Buf& b) { return reinterpret_cast<double*>(b.data()); }
 
+// solver < 0: RKC with -solver stages (fold layout)
 template <bool FOLD>
 double time_steps(int C, int n, int steps, int solver) {
   const int R = FOLD ? (n + L - 1) / L : n;
@@ -41,7 +44,11 @@ double time_steps(int C, int n, int steps, int solver) {
   for (int rep = 0; rep < 9; rep++) {
     auto t0 = std::chrono::steady_clock::now();
     for (int s = 0; s < steps; s++) {
-      step_group<double, FOLD>(G, fu0, fv0, fk, fu1, fv1, h, vs, thr, solver, FREE, Crit{FORCE, 0.0}, out);
+      if (solver >= 0)
+        step_group<double, FOLD>(G, fu0, fv0, fk, fu1, fv1, h, vs, thr, solver, FREE, Crit{FORCE, 0.0}, out);
+      else
+        rkc_step_group<double, FOLD>(G, fu0, fv0, fk, fu1, fv1, 0.01, -solver, RKC_TABLE + size_t(-solver) * (RKC_MAX_STAGES + 1) * RKC_TABLE_COLS,
+                                     1e-9, 1e-9, 2525, vs, thr, FREE, Crit{FORCE, 0.0}, out);
       std::swap(u0, u1), std::swap(v0, v1);
       fu0.base = data(u0), fv0.base = data(v0), fu1.base = data(u1), fv1.base = data(v1);
     }
@@ -61,5 +68,10 @@ int main(int argc, char** argv) {
     printf("%s, %d x %d: lanes %.1f us per group step = %.2f us per sample-step; fold %.1f us per sample-step "
            "(fold / lanes per sample: %.2f)\n",
            name, C, n, lanes * 1e6, lanes / L * 1e6, fold * 1e6, fold / (lanes / L));
+  }
+  for (int stages : {2, 3, 4, 8, 16}) {
+    double fold = time_steps<true>(C, n, steps, -stages);
+    printf("rkc s = %d, %d x %d: fold %.1f us per sample-step = %.2f us per evaluation\n", stages, C, n, fold * 1e6,
+           fold * 1e6 / stages);
   }
 }

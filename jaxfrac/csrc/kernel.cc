@@ -634,72 +634,109 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
 // u1 = Y_s, then the full evaluation at u1 (velocity, stress, energy, threshold crossings
 // relative to u0) and the RKC error estimate 0.8 (u0 - u1) + 0.4 h (v0 + v1) in the RMS norm
 // over the 2 n_particles components with weights atol + rtol max(|u0|, |u1|) (returned).
-// A sample's fields are small (tens of kB), so the stages run one whole sweep after another;
-// Y_j is written over Y_{j-2}, element by element as its column completes (nothing else reads it).
+// The s - 1 stage sweeps and the final one run as a wavefront, like step_group's: at time tau
+// the sweep of stage j advances column tau - (j - 2) (it needs Y_{j-1} one column ahead of
+// what it finalizes), the final one column tau - (s - 1). Y_j lives in scratch buffer j mod 3
+// (Y_0 is u0, Y_s is u1): stage j writes column c of Y_j over Y_{j-3}, whose readers -- stage
+// j-2 (its positions) and stage j-1 (its nu Y_{j-3} term) -- are at columns >= c + 1 by then.
 template <class T, bool FOLD = true>
 T rkc_step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0, const Field<const T>& k,
                  const Field<T>& u1, const Field<T>& v1, T h, int stages, const T* row, T rtol, T atol,
                  int n_particles, V<T> vs, V<T> thr, int walls, Crit criterion, GroupOut<T>& out) {
   const int C = G.C, n = G.n;
   const int64_t plane = int64_t(C) * n * L;
-  T* buf = scratch<T, 3>(4 * plane);
-  Field<T> ya{buf, L, plane, n}, yb{buf + 2 * plane, L, plane, n};
-  const V<T> hv = splat<T>(h);
-  {  // Y_1 = u0 + mu~_1 h v0 (into yb)
-    const V<T> m1 = splat<T>(row[0] * h);
-    for (int p = 0; p < 2; p++)
-      for (int c = 0; c < C; c++)
-        for (int j = 0; j < n; j++) store(yb.at(p, c, j), load(u0.at(p, c, j)) + m1 * load(v0.at(p, c, j)));
+  T* buf = scratch<T, 3>(6 * plane);
+  // Y_j's field: u0 for j = 0, u1 for j = s, else scratch buffer j mod 3
+  std::vector<Field<const T>> Y(stages + 1);
+  for (int j = 0; j <= stages; j++)
+    Y[j] = j == 0 ? u0 : j == stages ? Field<const T>{u1.base, L, plane, n}
+                                      : Field<const T>{buf + (j % 3) * 2 * plane, L, plane, n};
+  auto out_of = [&](int j) { return Field<T>{const_cast<T*>(Y[j].base), L, plane, n}; };
+  const V<T> m1 = splat<T>(row[0] * h);
+  struct Stage {
+    int j;
+    V<T> c0, mu, nu, mut, gat;
+  };
+  std::vector<Stage> coef(stages + 1);
+  for (int j = 2; j <= stages; j++) {
+    const T* c5 = row + RKC_TABLE_COLS * j;
+    coef[j] = Stage{j, splat<T>(c5[0]), splat<T>(c5[1]), splat<T>(c5[2]), splat<T>(c5[3] * h), splat<T>(c5[4] * h)};
   }
-  // prev2 = Y_{j-2}, prev = Y_{j-1}. Y_j goes to u1 (last stage), else over Y_{j-2} (never
-  // over u0, the state: the first time into the free scratch buffer ya).
-  Field<const T> prev2 = u0, prev{yb.base, L, plane, n};
-  V<T>* F = rolling<T>(1, n);
-  auto none = [](int) {};
-  for (int jst = 2; jst <= stages; jst++) {
-    const T* c5 = row + RKC_TABLE_COLS * jst;
-    const V<T> c0 = splat<T>(c5[0]), mu = splat<T>(c5[1]), nu = splat<T>(c5[2]);
-    const V<T> mut = splat<T>(c5[3] * h), gat = splat<T>(c5[4] * h);
-    T* dbase = jst == stages ? u1.base : prev2.base == u0.base ? ya.base : const_cast<T*>(prev2.base);
-    const Field<T> dst{dbase, L, plane, n};
-    const Field<const T> p2 = prev2, p1 = prev;
-    auto fin = [&](int c, V<T>* Fx, V<T>* Fy) {
+  // stage j's sweep: prep (stage 2 only) writes Y_1 = u0 + mu~_1 h v0; fin writes Y_j
+  struct Prep {
+    const Field<const T>* u0; const Field<const T>* v0; Field<T> y1; V<T> m1; int n; bool first;
+    void operator()(int c) const {
+      if (!first) return;
+      const V<T> m = m1;
+      for (int p = 0; p < 2; p++) {
+        const T *a0 = u0->col(p, c), *f0 = v0->col(p, c);
+        T* d = y1.col(p, c);
+        for (int j = 0; j < n; j++) store(d + j * L, load(a0 + j * L) + m * load(f0 + j * L));
+      }
+    }
+  };
+  struct Fin {
+    const Field<const T>* u0; const Field<const T>* v0; const Field<const T>* p1; const Field<const T>* p2;
+    Field<T> dst; const Stage* cf; int n;
+    void operator()(int c, V<T>* Fx, V<T>* Fy) const {
+      // locals: a store of vectors could alias the coefficients and fields seen through pointers
+      const V<T> c0 = cf->c0, mu = cf->mu, nu = cf->nu, mut = cf->mut, gat = cf->gat;
       V<T>* Fp[2] = {Fx, Fy};
-      for (int p = 0; p < 2; p++)
+      for (int p = 0; p < 2; p++) {
+        const T *a0 = u0->col(p, c), *a1 = p1->col(p, c), *a2 = p2->col(p, c), *f0 = v0->col(p, c);
+        T* d = dst.col(p, c);
         for (int j = 0; j < n; j++)
-          store(dst.at(p, c, j), c0 * load(u0.at(p, c, j)) + mu * load(p1.at(p, c, j)) + nu * load(p2.at(p, c, j)) +
-                                     mut * Fp[p][j] + gat * load(v0.at(p, c, j)));
-    };
-    auto sw = make_sweep<T, false, FOLD>(G, p1, k, vs, walls, nullptr, F, none, fin);
-    for (int c = 0; c <= C; c++) sw.advance(c);
-    prev2 = p1;
-    prev = Field<const T>{dbase, L, plane, n};
+          store(d + j * L, c0 * load(a0 + j * L) + mu * load(a1 + j * L) + nu * load(a2 + j * L) + mut * Fp[p][j] +
+                               gat * load(f0 + j * L));
+      }
+    }
+  };
+  using StageSweep = Sweep<T, false, FOLD, Prep, Fin>;
+  std::vector<Prep> preps(stages + 1);
+  std::vector<Fin> fins(stages + 1);
+  std::vector<StageSweep> sweeps;
+  sweeps.reserve(stages + 1);
+  V<T>* F = rolling<T>(stages + 1, n);
+  for (int j = 2; j <= stages; j++) {
+    preps[j] = Prep{&u0, &v0, out_of(1), m1, n, j == 2};
+    fins[j] = Fin{&u0, &v0, &Y[j - 1], &Y[j - 2], out_of(j), &coef[j], n};
+    sweeps.push_back(StageSweep{G, Y[j - 1], k, vs, walls, nullptr, F + size_t(4) * n * (j - 2), preps[j], fins[j]});
   }
+  // the final evaluation at u1, with the error estimate of each column as it completes
   out.cross.reset();
   Full<T> full;
   full.criterion = criterion, full.u0 = &u0, full.thr = thr, full.cross = &out.cross;
-  Field<const T> u1c{u1.base, u1.stride, u1.pstride, n};
-  auto write_v = [&](int c, V<T>* Fx, V<T>* Fy) {
-    for (int j = 0; j < n; j++) store(v1.at(0, c, j), Fx[j]), store(v1.at(1, c, j), Fy[j]);
+  const Field<T>* direct = v1.stride == L && reinterpret_cast<uintptr_t>(v1.base) % 64 == 0 ? &v1 : nullptr;
+  V<T> acc = {};
+  const V<T> rt = splat<T>(rtol), at = splat<T>(atol), hv = splat<T>(T(0.4) * h);
+  auto none = [](int) {};
+  auto fin_last = [&](int c, V<T>* Fx, V<T>* Fy) {
+    if (!direct)
+      for (int j = 0; j < n; j++) store(v1.at(0, c, j), Fx[j]), store(v1.at(1, c, j), Fy[j]);
+    V<T> sum = acc;
+    for (int p = 0; p < 2; p++) {
+      const T *x0 = u0.col(p, c), *x1 = u1.col(p, c), *f0 = v0.col(p, c), *f1 = v1.col(p, c);
+      for (int j = 0; j < n; j++) {
+        V<T> a0 = load(x0 + j * L), a1 = load(x1 + j * L);
+        V<T> est = T(0.8) * (a0 - a1) + hv * (load(f0 + j * L) + load(f1 + j * L));
+        V<T> b0 = vabs(a0), b1 = vabs(a1);
+        V<T> q = est / (at + rt * (b0 > b1 ? b0 : b1));
+        sum += q * q;
+      }
+    }
+    acc = sum;
   };
-  auto fs = make_sweep<T, true, FOLD>(G, u1c, k, vs, walls, &full, F, none, write_v);
-  for (int c = 0; c <= C; c++) fs.advance(c);
+  auto last = make_sweep<T, true, FOLD>(G, Y[stages], k, vs, walls, &full, F + size_t(4) * n * stages, none, fin_last);
+  last.direct = direct;
+  const int S = int(sweeps.size());  // stage sweeps: stage j = 2 + i
+  for (int tau = 0; tau <= C + S; tau++) {
+    for (int i = 0; i < S; i++)
+      if (tau - i >= 0 && tau - i <= C) sweeps[i].advance(tau - i);
+    if (tau - S >= 0) last.advance(tau - S);
+  }
   out.sig_l = full.sig_l, out.sig_r = full.sig_r, out.energy = full.energy;
   auto flag = !(vabs(full.energy) <= T(1e300));
   for (int l = 0; l < L; l++) out.nonfinite[l] = FOLD ? any_lane(flag) : flag[l] != 0;
-  // the error estimate
-  V<T> acc = {};
-  const V<T> rt = splat<T>(rtol), at = splat<T>(atol);
-  for (int p = 0; p < 2; p++)
-    for (int c = 0; c < C; c++)
-      for (int j = 0; j < n; j++) {
-        V<T> a0 = load(u0.at(p, c, j)), a1 = load(u1.at(p, c, j));
-        V<T> est = T(0.8) * (a0 - a1) + (T(0.4) * hv) * (load(v0.at(p, c, j)) + load(v1.at(p, c, j)));
-        V<T> ab0 = vabs(a0), ab1 = vabs(a1);
-        V<T> mx = ab0 > ab1 ? ab0 : ab1;
-        V<T> q = est / (at + rt * mx);
-        acc += q * q;
-      }
   return std::sqrt(hsum<T>(acc) / T(2 * n_particles));
 }
 
