@@ -14,13 +14,14 @@ e* for the energy rule; the paper uses e* = 5). The energy a cut releases is cou
 criterion's own units: |s| at the cut under the energy rule (so E_r = sum of c k (l - l0)^2), and
 the elastic energy k (l - l0)^2 / 2 = s^2 / 2k under the force rule. Lengths in units of l0 = 1.
 
+The functions use only arithmetic and ``abs``, so they take JAX and NumPy arrays alike (NumPy
+in, NumPy out: the quasi-static model, :mod:`jaxfrac.quasistatic`, calls them on the host).
+
 This module is the one statement of the rule: the C kernel receives the criterion's code and the
 coefficient c from here and computes s = (k (l - 1) c) |l - 1| with the same operations.
 """
 
 from __future__ import annotations
-
-import jax.numpy as jnp
 
 from . import _contract
 
@@ -50,7 +51,7 @@ def quantity(kind: str, k, length, reading: str = "half"):
     tension = k * stretch
     if kind == "force":
         return tension
-    return energy_coefficient(reading) * tension * jnp.abs(stretch)
+    return energy_coefficient(reading) * tension * abs(stretch)
 
 
 def released(kind: str, s, k):
@@ -58,7 +59,7 @@ def released(kind: str, s, k):
     units: s^2 / 2k (the elastic energy) for the force rule, |s| for the energy rule."""
     if kind == "force":
         return s**2 / (2 * k)
-    return jnp.abs(s)
+    return abs(s)
 
 
 def released_energy(k, length):
