@@ -24,6 +24,7 @@ from ._ensemble import Progress, run_ensemble
 from ._run import ElasticResponse, elastic_response, simulate, simulate_batch
 from ._simulate import STATUS_NAMES
 from ._static import StaticResponse, static_response
+from .quasistatic import QuasiStaticResult, quasistatic
 
 
 def enable_x64(enable: bool = True) -> None:
@@ -33,7 +34,7 @@ def enable_x64(enable: bool = True) -> None:
 
 __all__ = [
     "Lattice", "draw_soft", "spring_constants", "ensemble_spring_constants", "simulate", "simulate_batch", "run_ensemble",
-    "Progress", "elastic_response", "ElasticResponse", "static_response", "StaticResponse", "Result",
+    "Progress", "elastic_response", "ElasticResponse", "static_response", "StaticResponse", "quasistatic", "QuasiStaticResult", "Result",
     "Options", "RK4", "RKC2", "Euler", "Heun", "Solver", "stability_bound", "emt_k_star", "emt_youngs_modulus",
     "enable_x64", "STATUS_NAMES", "JaxfracError", "InputError", "StabilityError",
     "BufferOverflowError", "__version__",
