@@ -368,7 +368,7 @@ def equilibrium(k_springs, lattice: Lattice | None = None, *, strain: float, ali
     ``force_tol``: largest net force left on an unknown (k2 l0). Strains are reached by
     continuation in steps of at most 0.01, so the branch followed is the loading path's.
     """
-    lattice = lattice or Lattice()
+    lattice = Lattice() if lattice is None else lattice
     k, _ = _check(k_springs, lattice, walls, criterion, energy_reading, None, 1e-10)
     _positive("force_tol", force_tol)
     max_newton = _positive_int("max_newton", max_newton)
@@ -420,7 +420,7 @@ def quasistatic(k_springs, lattice: Lattice | None = None, *, threshold: float |
     Returns a :class:`QuasiStaticResult`. NumPy/SciPy host code: not differentiable.
     """
     t_start = time.perf_counter()
-    lattice = lattice or Lattice()
+    lattice = Lattice() if lattice is None else lattice
     k, thr = _check(k_springs, lattice, walls, criterion, energy_reading, threshold, tol)
     if cascade not in CASCADE_RULES:
         raise InputError(f"unknown cascade rule {cascade!r}; choose one of {', '.join(CASCADE_RULES)}")

@@ -1,0 +1,150 @@
+"""The quasi-static model (jaxfrac.quasistatic): its linear limit against the static solve, its
+first cut against an independent force balance, the dynamic engine's convergence to it as
+v_s -> 0, and the scaling invariance of the force rule.
+
+The independent checks use tests/reference_model.py (forces, criterion values on an edge list
+of absolute positions), which shares nothing with the model but the lattice tables.
+"""
+
+import jax
+import numpy as np
+import pytest
+
+import jaxfrac as jf
+from jaxfrac.quasistatic import ConvergenceError, equilibrium  # noqa: F401  (public names)
+from reference_model import Model
+
+from conftest import disorder
+
+
+@pytest.fixture(scope="module")
+def lat15():
+    return jf.Lattice(15, 14)
+
+
+@pytest.mark.parametrize("walls", ["free", "compressible"])
+def test_small_strain_slope_is_the_static_youngs_modulus(lat15, walls):
+    """At eps = 1e-6 sigma / eps is the linear static response's Y: the same walls, the same
+    prescribed displacement; the geometric nonlinearity changes it by O(eps)."""
+    k = disorder(lat15, 0.3, seed=4)
+    res = jf.quasistatic(k, lat15, walls=walls, max_strain=1e-6)
+    assert res.status == "max_strain" and res.n_cut == 0
+    eps, sigma = res.curve()
+    Y = float(jf.static_response(k, lat15, walls=walls).youngs_modulus)
+    assert abs(sigma[-1] / eps[-1] / Y - 1) < 1e-5
+    # the two walls carry the same stress at equilibrium
+    assert abs(res.curve_sigma_left[-1] / res.curve_sigma_right[-1] - 1) < 1e-9
+
+
+def test_first_cut_is_at_threshold_and_everything_else_below(lat15):
+    """At the first cut strain the cut spring's tension is the threshold, every other spring is
+    below it, and the state is an equilibrium; just below that strain nothing is at threshold.
+    Checked with the reference model's forces and tensions on the returned positions."""
+    k = disorder(lat15, 0.2, seed=2)
+    res = jf.quasistatic(k, lat15, max_cuts=1, tol=1e-11)
+    c, eps_c = int(res.break_spring[0]), float(res.break_eps[0])
+    ref = Model(lat15, k, vs=0.0)
+    eq = equilibrium(k, lat15, strain=eps_c)
+    v, _, _ = ref.rates(eq.xy, ref.k)  # vs = 0: the velocities are the unbalanced forces
+    assert np.abs(v[ref.inner]).max() < 1e-9
+    assert abs(v[ref.left, 1].mean()) < 1e-9 and abs(v[ref.right, 1].mean()) < 1e-9
+    s = ref.quantity(eq.xy, ref.k)
+    assert abs(s[c] - 1.0) < 1e-8
+    others = np.delete(s, c)
+    assert others.max() < 1.0 - 1e-6
+    below = ref.quantity(equilibrium(k, lat15, strain=eps_c * (1 - 1e-6)).xy, ref.k)
+    assert below.max() < 1.0
+    assert abs(res.break_s[0] - 1.0) < 1e-8 and res.sigma_max == pytest.approx(res.break_sigma[0])
+
+
+@pytest.mark.parametrize("case", ["uniform", "disordered"])
+def test_dynamic_engine_converges_to_it(case, small, lat15):
+    """simulate at v_s = 1e-2, 3e-3, 1e-3: sigma_max, the first cut's strain and E_s approach the
+    quasi-static values from above, each difference shrinking at least 2.5x per step (about
+    linearly in v_s: the viscous stress); the first cut springs agree."""
+    if case == "uniform":
+        L, k = small, np.full(small.n_springs, 10.0)
+    else:
+        L, k = lat15, disorder(lat15, 0.1, seed=0)
+    q = jf.quasistatic(k, L)
+    d_sig, d_eps, d_Es = [], [], []
+    for vs in (1e-2, 3e-3, 1e-3):
+        r = jf.simulate(k, L, vs=vs)
+        assert int(r.break_spring[0]) == int(q.break_spring[0])
+        d_sig.append(float(r.sigma_max) - q.sigma_max)
+        d_eps.append(float(r.break_eps[0]) - q.break_eps[0])
+        d_Es.append(float(r.E_s) - q.E_s)
+    for d in (d_sig, d_eps):
+        assert d[0] > 0 and d[1] > 0 and d[2] > 0
+        assert d[1] < d[0] / 2.5 and d[2] < d[1] / 2.5
+    assert d_sig[2] < 0.01 * q.sigma_max
+    if case == "disordered":  # here the cascades agree too (in the uniform case they do not)
+        assert d_Es[1] < d_Es[0] / 2.5 and 0 < d_Es[2] < d_Es[1] / 2.5
+        assert r.n_cut == q.n_cut
+
+
+def test_scaling_k_and_threshold_scales_stress_at_the_same_strain(lat15):
+    """Force rule: k -> c k, sigma* -> c sigma* leaves the equilibria unchanged and multiplies
+    every force and energy by c: the same cuts at the same strains."""
+    k = disorder(lat15, 0.3, seed=5)
+    c = 3.0
+    a = jf.quasistatic(k, lat15, max_cuts=12)
+    b = jf.quasistatic(c * k, lat15, threshold=c, max_cuts=12)
+    np.testing.assert_array_equal(a.break_spring, b.break_spring)
+    np.testing.assert_allclose(b.break_eps, a.break_eps, rtol=1e-9)
+    np.testing.assert_allclose(b.break_sigma, c * a.break_sigma, rtol=1e-8)
+    for name in ("sigma_max", "E_s", "E_r"):
+        assert getattr(b, name) == pytest.approx(c * getattr(a, name), rel=1e-8)
+
+
+def test_E_s_is_the_area_under_the_curve_and_E_r_the_cut_energies(small):
+    """E_s (the elastic energy gained on the loading segments) equals H0 W0 times the trapezoid
+    of the curve; E_r is the sum of k (l - 1)^2 / 2 = s^2 / 2k of the cut springs."""
+    k = disorder(small, 0.2, seed=1)
+    res = jf.quasistatic(k, small, max_step=2e-4)
+    eps, sigma = res.curve()
+    area = small.H0 * small.W0 * np.sum(0.5 * (sigma[1:] + sigma[:-1]) * np.diff(eps))
+    assert res.status == "disconnected"
+    assert res.E_s == pytest.approx(area, rel=1e-4)
+    kc = k[res.break_spring]
+    assert res.E_r == pytest.approx(np.sum(res.break_s**2 / (2 * kc)), rel=1e-12)
+    assert res.E_s > res.E_r > 0
+    assert not small.connected(res.alive)
+
+
+def test_all_at_once_cascade_and_energy_criterion_run(small):
+    k = disorder(small, 0.2, seed=1)
+    a = jf.quasistatic(k, small, cascade="all")
+    assert a.status == "disconnected" and a.n_cut >= 1
+    e = jf.quasistatic(k, small, criterion="energy", threshold=0.05)
+    assert e.status == "disconnected"
+    assert abs(e.break_s[0] - 0.05) < 1e-10 and e.E_r == pytest.approx(e.break_s.sum())
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    (dict(walls="sticky"), "wall model"),
+    (dict(criterion="strain"), "criterion"),
+    (dict(cascade="some"), "cascade"),
+    (dict(threshold=0.0), "threshold"),
+    (dict(threshold=float("nan")), "threshold"),
+    (dict(tol=0.1), "tol"),
+    (dict(max_cuts=0), "max_cuts"),
+    (dict(max_strain=-1.0), "max_strain"),
+    (dict(energy_reading="full"), "energy_reading"),
+])
+def test_bad_options_are_refused(small, kwargs, match):
+    k = np.full(small.n_springs, 10.0)
+    with pytest.raises(jf.InputError, match=match):
+        jf.quasistatic(k, small, **kwargs)
+
+
+def test_bad_springs_are_refused(small):
+    k = np.full(small.n_springs, 10.0)
+    with pytest.raises(jf.InputError, match="spring constants first"):
+        jf.quasistatic(small, k)
+    with pytest.raises(jf.InputError, match="shape"):
+        jf.quasistatic(k[:-1], small)
+    with pytest.raises(jf.InputError, match="> 0"):
+        jf.quasistatic(np.where(np.arange(k.size) == 3, -1.0, k), small)
+    with pytest.raises(jf.InputError, match="not traceable"):
+        jax.jit(lambda kk: jf.quasistatic(kk, small).sigma_max)(k)
