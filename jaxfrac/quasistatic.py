@@ -22,20 +22,26 @@ directly, with no time and no viscosity:
    bracket is narrower than ``tol`` relative in eps. The spring is cut at the bracket's upper end
    (where it is at, or by less than the bracket's width above, its threshold): the lowest index
    of the springs at the maximum, as the engine breaks a tie (:func:`jaxfrac._simulate._cut`).
-3. **The cascade at fixed walls.** After a cut the lattice is re-equilibrated at the same
-   strain; while some alive spring is above threshold, springs are cut and the lattice
-   re-equilibrated again. Rule ``cascade="one"`` (default) cuts the most-stretched spring above
-   threshold (largest s - threshold; lowest index on a tie) and re-equilibrates before looking
-   again; ``cascade="all"`` cuts every spring above threshold at once. Why "one" is the default:
-   the dynamic engine cuts, at a crossing instant, the crossing spring and the springs *already*
-   above threshold then; in the slow limit the lattice is at equilibrium just before the first
-   cut of a cascade, so only the crossing spring is above threshold, and each later cut happens
-   during the relaxation from the previous one, one crossing at a time. Cutting everything above
-   threshold of the *relaxed* state at once would cut springs that the first cut's relaxation
-   unloads on the way. "one" is the standard quasi-static rule of lattice fracture models; it
-   is not the engine's slow limit exactly: the engine cuts the first spring to *cross during*
-   the relaxation, which can be a spring that is overloaded only transiently, or another spring
-   than the one most stretched after the relaxation (the comparison is in ``benchmarks/``).
+3. **The cascade at fixed walls.** After a cut the strain stays fixed until no alive spring is
+   above threshold. Three rules:
+
+   - ``"relax"`` (default): the overdamped relaxation D dq/dt = -g(q) at fixed walls (D the drag:
+     1 per particle dof, N_w for a free wall's vertical unknown, as in the engine) is followed by
+     backward Euler with an error-controlled step (local error below ``relax_tol`` l0) and the
+     first spring to reach the threshold on the way is located (its criterion within 1e-9 of it)
+     and cut together with every spring then above threshold: the engine's rule at a crossing,
+     in its v_s -> 0 limit, where the walls do not move during a relaxation. Until the
+     relaxation ends in an equilibrium with every spring below threshold.
+   - ``"one"``: re-equilibrate (Newton), cut the most-stretched spring above threshold (largest
+     s - threshold; lowest index on a tie), repeat: the usual quasi-static rule of lattice
+     fracture models, several times cheaper;
+   - ``"all"``: re-equilibrate, cut every spring above threshold at once, repeat.
+
+   Why "relax" is the default: it is the limit of the dynamic engine. The other two decide from
+   the *relaxed* state, but in the engine the next cut is the first spring to *cross during* the
+   relaxation, which need not be the most stretched one after it; measured on a 51 x 50 r = 0.1
+   sample, "one" leaves the engine's sequence at the third cut (another crack branch, sigma_max
+   16% off), "relax" follows the engine's sequence at v_s = 1e-3 and 3e-4 (benchmarks/NOTES.md).
 4. **The end**: the cut that disconnects the walls (the dual union-find of
    :mod:`jaxfrac._connectivity`), ``max_strain``, or ``max_cuts``.
 
@@ -78,7 +84,7 @@ from . import _connectivity, _criteria, _static
 from ._errors import InputError, JaxfracError
 from ._lattice import Lattice
 
-CASCADE_RULES = ("one", "all")
+CASCADE_RULES = ("one", "all", "relax")
 STATUS = ("disconnected", "max_strain", "max_cuts")
 
 #: A Newton step may move no unknown by more than this (l0); beyond it the step is damped.
@@ -206,6 +212,7 @@ class _Solver:
         self.mu_floor = 1e-10 * self.k_max
         self.force_tol, self.max_newton = force_tol, max_newton
         self.n_factor = 0  # LU factorisations so far (the cost unit)
+        self.thr_scale = 1.0  # the threshold (the scale of the crossing tolerance)
 
     def point(self, q: np.ndarray, eps: float) -> _Point:
         d, length = self.mech.springs(q, eps)
@@ -244,6 +251,64 @@ class _Solver:
             return p
         raise ConvergenceError(f"equilibrium at strain {eps:.6g} did not converge in {self.max_newton} "
                                f"Newton iterations (largest force {p.residual:.3g}; tolerance {self.force_tol:.3g})")
+
+    def implicit_step(self, p: _Point, h: float) -> _Point | None:
+        """Backward-Euler step of the overdamped dynamics D dq/dt = -g(q) over time h from p
+        (walls fixed): solves g(q) + D (q - q_p) / h = 0 by Newton (matrix H + D / h).
+        None if Newton fails (the caller shortens h)."""
+        D = self.mech.drag
+        q = p.q - h * p.g / D
+        # the residual's rounding floor: D (q - q_p) / h with q known to ~1e-16 |q|
+        r_tol = max(self.force_tol, 1e-15 * (float(np.abs(p.q).max()) + 1.0) * float(D.max()) / h)
+        for _ in range(30):
+            c = self.point(q, p.eps)
+            r = c.g + D * (q - p.q) / h
+            if np.abs(r).max() <= r_tol:
+                return c
+            dq = -self.factor(c, 1.0 / h).solve(r)
+            if not np.all(np.isfinite(dq)) or np.abs(dq).max() > MAX_MOVE:
+                return None
+            q = q + dq
+        return None
+
+    def relax(self, p: _Point, crit, relax_tol: float) -> _Point:
+        """The overdamped relaxation at fixed walls from p (no spring above threshold there), by
+        backward Euler with the local error (h / 2 times the change of velocity over the step,
+        l0) held below ``relax_tol``: returns the state at the first instant a spring reaches the
+        threshold (its criterion within 1e-9 relative of it), or the equilibrium if none does."""
+        D = self.mech.drag
+        # first step 0.1 / k_max (the stiffest spring's relaxation time is 1 / k): scaling every
+        # k by c then scales time by 1 / c and leaves every iterate as it was
+        h, f, shrink = 0.1 / self.k_max, crit(p), 0
+        for _ in range(100000):
+            if p.residual <= self.force_tol:
+                return p
+            if h > 1e6:  # the rest of the way is Newton's
+                return self.equilibrate(p.q, p.eps)
+            new = self.implicit_step(p, h)
+            if new is None:
+                if h < 1e-12:
+                    raise ConvergenceError(f"the relaxation at strain {p.eps:.6g} failed: no backward-Euler "
+                                           f"step converges")
+                h *= 0.25
+                continue
+            err = 0.5 * float(np.abs(new.q - (p.q - h * p.g / D)).max())
+            if err > relax_tol and h > 1e-8:
+                h *= max(0.2, 0.9 * math.sqrt(relax_tol / err))
+                continue
+            fn = crit(new)
+            top = float(fn.max())
+            if top > 0.0:
+                if top <= 1e-9 * self.thr_scale or shrink > 60 or h < 1e-10:
+                    return new
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    frac = np.where(fn > 0, -f / (fn - f), np.inf)
+                h *= float(np.clip(frac.min(), 1e-3, 1.0)) * (1 + 1e-7)
+                shrink += 1
+                continue
+            p, f, shrink = new, fn, 0
+            h *= min(2.0, 0.9 * math.sqrt(relax_tol / max(err, 1e-300)))
+        raise ConvergenceError("the relaxation at fixed walls did not end")
 
     def tangent(self, p: _Point) -> np.ndarray:
         """dq/d eps along the equilibrium branch through p."""
@@ -396,9 +461,9 @@ def _positions(mech: _Mechanics, p: _Point) -> np.ndarray:
 
 def quasistatic(k_springs, lattice: Lattice | None = None, *, threshold: float | None = None,
                 criterion: str = "force", energy_reading: str = "half", walls: str = "free",
-                cascade: str = "one", max_strain: float = 2.0, max_cuts: int | None = None,
+                cascade: str = "relax", max_strain: float = 2.0, max_cuts: int | None = None,
                 tol: float = 1e-10, max_step: float = 2e-3, force_tol: float = 1e-11,
-                max_newton: int = 200) -> QuasiStaticResult:
+                max_newton: int = 200, relax_tol: float = 1e-3) -> QuasiStaticResult:
     """Fracture of one sample in the quasi-static limit v_s -> 0 (see the module docstring).
 
     Args:
@@ -408,14 +473,16 @@ def quasistatic(k_springs, lattice: Lattice | None = None, *, threshold: float |
         threshold: sigma* (force criterion, default 1) or e* (energy criterion, default 5).
         criterion, energy_reading: the breaking rule, as in :class:`jaxfrac.Options`.
         walls: "free" (default; the engine's fracture walls), "clamped" or "compressible".
-        cascade: "one" (default: most-stretched spring above threshold, then re-equilibrate) or
-            "all" (every spring above threshold at once).
+        cascade: "relax" (default: the overdamped relaxation at fixed walls, first crossing
+            cut), "one" (most-stretched spring above threshold of the equilibrium) or "all"
+            (every spring above threshold of the equilibrium at once).
         max_strain: stop there if the walls are still connected.
         max_cuts: stop after this many cuts (default: no limit).
         tol: relative precision in strain of every cut (the crossing's bracket width / eps).
         max_step: largest strain step of the loading continuation (the curve's resolution).
         force_tol: an equilibrium leaves no unknown a net force above this (k2 l0).
         max_newton: Newton iterations per equilibrium before :class:`ConvergenceError`.
+        relax_tol: largest local error of a relaxation step (l0), cascade "relax".
 
     Returns a :class:`QuasiStaticResult`. NumPy/SciPy host code: not differentiable.
     """
@@ -428,10 +495,12 @@ def quasistatic(k_springs, lattice: Lattice | None = None, *, threshold: float |
     max_step = _positive("max_step", max_step)
     _positive("force_tol", force_tol)
     max_newton = _positive_int("max_newton", max_newton)
+    relax_tol = _positive("relax_tol", relax_tol)
     max_cuts = lattice.n_springs if max_cuts is None else _positive_int("max_cuts", max_cuts)
 
     mech = _mechanics(lattice, walls)
     solver = _Solver(mech, k * lattice.initial_alive, force_tol, max_newton)
+    solver.thr_scale = thr
     parent, rank = _connectivity.initial_forest(lattice)
     faces = lattice.spring_faces
 
@@ -491,7 +560,7 @@ def quasistatic(k_springs, lattice: Lattice | None = None, *, threshold: float |
                 break
             if cascade == "one":
                 cut = [int(np.argmax(f))]  # np.argmax: the lowest index of equal maxima
-            else:
+            else:  # "all"; "relax": at a crossing instant, the engine's rule
                 cut = list(np.flatnonzero(over))
             sig = observe(p)
             sigma_pre = float(sig.mean())
@@ -512,7 +581,10 @@ def quasistatic(k_springs, lattice: Lattice | None = None, *, threshold: float |
             elif len(breaks) >= max_cuts:
                 status = "max_cuts"
             try:
-                p = solver.equilibrate(p.q, p.eps)
+                if cascade == "relax" and status is None:
+                    p = solver.relax(solver.point(p.q, p.eps), crit, relax_tol)
+                else:
+                    p = solver.equilibrate(p.q, p.eps)
             except ConvergenceError:
                 if status is None:
                     raise

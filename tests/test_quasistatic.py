@@ -78,9 +78,25 @@ def test_dynamic_engine_converges_to_it(case, small, lat15):
         assert d[0] > 0 and d[1] > 0 and d[2] > 0
         assert d[1] < d[0] / 2.5 and d[2] < d[1] / 2.5
     assert d_sig[2] < 0.01 * q.sigma_max
-    if case == "disordered":  # here the cascades agree too (in the uniform case they do not)
+    if case == "disordered":  # every cut in the same order: E_s converges too
+        np.testing.assert_array_equal(np.asarray(r.break_spring)[:int(r.n_cut)], q.break_spring)
         assert d_Es[1] < d_Es[0] / 2.5 and 0 < d_Es[2] < d_Es[1] / 2.5
-        assert r.n_cut == q.n_cut
+
+
+def test_relaxation_cascade_follows_the_engine(lat15):
+    """A sample whose cascades depend on the rule: the engine at v_s = 1e-3 cuts 249 second,
+    the spring that crosses first while the lattice relaxes from the first cut; the default
+    cascade ("relax") follows its sequence (until a near-tie after 14 cuts) and its N_cut, while
+    "one" (the most stretched spring of the relaxed state) cuts another spring second."""
+    k = disorder(lat15, 0.1, seed=1)
+    r = jf.simulate(k, lat15, vs=1e-3)
+    eng = np.asarray(r.break_spring)[:int(r.n_cut)]
+    q = jf.quasistatic(k, lat15)
+    np.testing.assert_array_equal(q.break_spring[:14], eng[:14])
+    assert q.n_cut == int(r.n_cut)
+    assert 0 < float(r.sigma_max) / q.sigma_max - 1 < 0.01
+    one = jf.quasistatic(k, lat15, cascade="one", max_cuts=2)
+    assert one.break_spring[0] == eng[0] and one.break_spring[1] != eng[1]
 
 
 def test_scaling_k_and_threshold_scales_stress_at_the_same_strain(lat15):
@@ -112,10 +128,11 @@ def test_E_s_is_the_area_under_the_curve_and_E_r_the_cut_energies(small):
     assert not small.connected(res.alive)
 
 
-def test_all_at_once_cascade_and_energy_criterion_run(small):
+def test_equilibrium_cascades_and_energy_criterion_run(small):
     k = disorder(small, 0.2, seed=1)
-    a = jf.quasistatic(k, small, cascade="all")
-    assert a.status == "disconnected" and a.n_cut >= 1
+    for rule in ("one", "all"):
+        a = jf.quasistatic(k, small, cascade=rule)
+        assert a.status == "disconnected" and a.n_cut >= 1 and not small.connected(a.alive)
     e = jf.quasistatic(k, small, criterion="energy", threshold=0.05)
     assert e.status == "disconnected"
     assert abs(e.break_s[0] - 0.05) < 1e-10 and e.E_r == pytest.approx(e.break_s.sum())
