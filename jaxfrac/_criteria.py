@@ -73,4 +73,4 @@ def max_tension(kind: str, k_max, threshold, reading: str = "half"):
     threshold: the threshold itself (force rule), sqrt(k_max threshold / c) (energy rule)."""
     if kind == "force":
         return threshold
-    return jnp.sqrt(k_max * threshold / energy_coefficient(reading))
+    return (k_max * threshold / energy_coefficient(reading)) ** 0.5
