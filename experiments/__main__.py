@@ -5,7 +5,10 @@
     python -m experiments size --finished-only   # summarise the finished points, run none
     python -m experiments all --scheduler ADDRESS   # the sweeps' points on a dask cluster ('local': here)
 
-Data: one HDF5 file per (r, k) point under DIR/<scale>/<sweep>/ (default results/experiments);
+Every run uses the recommended method (adaptive RKC, rtol 1e-9, located crossings; NOTES 28)
+unless ``--method paper`` (RK4, dt = 0.01, the paper's linear redo).
+Data: one HDF5 file per (r, k) point under DIR/<scale>_recommended/<sweep>/ (the paper's method:
+DIR/<scale>/<sweep>/; default DIR results/experiments);
 a rerun skips the points already written, and the point in flight resumes from its
 checkpoint (``<point>.h5.ckpt``, written every minute and on SIGINT/SIGTERM), so an interrupted
 sweep loses nothing. Figures: docs/figures/ (quick mode: docs/figures/quick/, or --figures). Summaries of
@@ -16,6 +19,7 @@ the numbers: DIR/<scale>/summary_*.json. --quick: an 11 x 10 lattice, 3 samples,
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib
 import signal
 import sys
@@ -45,13 +49,16 @@ def main(argv=None) -> int:
     ap.add_argument("--quiet", action="store_true")
     ap.add_argument("--finished-only", action="store_true",
                     help="run nothing: summarise and plot the points already written (size only)")
+    ap.add_argument("--method", choices=["recommended", "paper"], default="recommended",
+                    help="time integration: the recommended adaptive RKC (default) or the paper's RK4 dt = 0.01 "
+                         "(data under DIR/<scale>_recommended/ and DIR/<scale>/)")
     ap.add_argument("--scheduler", default=None,
                     help="run the sweeps' points on this dask scheduler ('local': a cluster on this machine)")
     a = ap.parse_args(argv)
     import jaxfrac as jf
 
     jf.enable_x64()
-    scale = QUICK if a.quick else FULL
+    scale = dataclasses.replace(QUICK if a.quick else FULL, method=a.method)
     names = list(SCRIPTS) if a.what == "all" else [a.what]
     if a.finished_only and names != ["size"]:
         ap.error("--finished-only is supported for 'size' only")

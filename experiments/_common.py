@@ -15,15 +15,30 @@ ROOT = Path(__file__).resolve().parent.parent
 FIGURES = ROOT / "docs" / "figures"
 
 
+#: The time integration of the experiments' runs: the recommended method (adaptive RKC at
+#: rtol 1e-9, crossings located to 1e-6 thr; NOTES 28: on the headline ensemble 10.8x faster
+#: than the paper's, every sigma_max and E_s within 4e-7 of it, the same cuts) or the paper's
+#: (RK4 at dt = 0.01, one linear redo per crossing).
+METHODS = {"recommended": dict(solver="rkc", rtol=1e-9, crossing="located"), "paper": dict(solver="rk4")}
+
+
 @dataclasses.dataclass(frozen=True)
 class Scale:
-    """Lattice size, samples per point and wall speed of a run of the experiments."""
+    """Lattice size, samples per point, wall speed and time integration of a run of the
+    experiments (``method``: a key of :data:`METHODS`)."""
 
     cols: int = 51
     rows: int = 50
     samples: int = 30
     vs: float = 1e-3
     name: str = "full"
+    method: str = "recommended"
+
+    @property
+    def dir_name(self) -> str:
+        """The data directory's name: the paper's method keeps the plain name (the layout of
+        earlier runs), the recommended one adds its name, so the two never mix."""
+        return self.name if self.method == "paper" else f"{self.name}_{self.method}"
 
 
 FULL = Scale()
@@ -92,7 +107,7 @@ class Point:
 
 
 def data_dir(out: Path, scale: Scale) -> Path:
-    return Path(out) / scale.name
+    return Path(out) / scale.dir_name
 
 
 def point_path(out: Path, p: Point) -> Path:
@@ -151,14 +166,16 @@ def point_options(p: Point) -> dict:
     """The run options of a point (jaxfrac.run_ensemble keywords), locally and on a cluster."""
     return dict(vs=p.wall_speed, dt=p.dt, criterion=p.criterion, threshold=p.threshold,
                 energy_reading=p.energy_reading, walls=p.walls, max_strain=p.max_strain,
-                snapshot_stresses=p.snapshot_stresses, snapshot_strains=p.snapshot_strains)
+                snapshot_stresses=p.snapshot_stresses, snapshot_strains=p.snapshot_strains,
+                **METHODS[p.scale.method])
 
 
 def point_attrs(p: Point) -> dict:
     """The attributes of a point's results file."""
     return dict(r=p.r, k=p.k, k1=p.k, k2=1.0, seed=p.seed, sweep=p.sweep, scale=p.scale.name,
                 criterion=p.criterion, energy_reading=p.energy_reading, walls=p.walls, k_jitter=p.k_jitter,
-                dt_option=p.dt, max_strain=p.max_strain, complete=True)
+                dt_option=p.dt, max_strain=p.max_strain, method=p.scale.method,
+                method_options=repr(METHODS[p.scale.method]), complete=True)
 
 
 def _run_on_cluster(points, out: Path, progress: bool) -> None:

@@ -28,7 +28,7 @@ def test_quick_reproduction(tmp_path):
     for name in FIGURES:
         f = tmp_path / "fig" / f"{name}.png"
         assert f.exists() and f.stat().st_size > 5000, name
-    data = tmp_path / "data" / "quick"
+    data = tmp_path / "data" / "quick_recommended"  # the recommended method (the default)
     files = sorted(data.rglob("*.h5"))
     assert len(files) >= 15
     stamps = {f: f.stat().st_mtime for f in files}
