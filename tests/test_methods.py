@@ -164,3 +164,44 @@ def test_jvp_through_rkc_holds_the_steps_and_matches_finite_differences():
     fd = (f(10.0 + h) - f(10.0 - h)) / (2 * h)
     np.testing.assert_allclose(np.asarray(jv), np.asarray(fd), rtol=1e-4)
     assert np.abs(np.asarray(jv)).min() > 1e-4
+
+
+def _diffrax_case():
+    L = jf.Lattice(11, 10)
+    k = disorder(L, 0.1)
+    ref = jf.simulate(k, L, vs=1e-2, dt=2.5e-3, crossing="located", crossing_tol=1e-10, backend=BACKENDS[-1])
+    return L, k, ref
+
+
+def _check_against_engine(r, ref, sigma_tol):
+    n = int(ref.n_cut)
+    assert r.status == "disconnected" and r.n_cut == n
+    assert np.array_equal(r.break_spring, np.asarray(ref.break_spring)[:n])
+    np.testing.assert_allclose(r.break_time, np.asarray(ref.break_time)[:n], rtol=1e-9)
+    assert abs(r.E_s / float(ref.E_s) - 1) < 1e-7 and abs(r.E_r / float(ref.E_r) - 1) < 1e-9
+    # sigma_max here is a spike in the transient just after a cut (~5e-3 time units wide), which
+    # each integrator samples on its own steps: agreement to the width of that sampling
+    assert abs(r.sigma_max / float(ref.sigma_max) - 1) < sigma_tol
+
+
+def test_diffrax_tsit5_between_break_events_agrees_with_the_engine():
+    """An independent loop (diffrax Tsit5 with a PID controller between cuts, every cut an
+    event located by diffrax's root find, E_s integrated as an ODE component) against the
+    engine's converged RK4: the same cuts in the same order at the same times (1e-9), E_s to
+    1e-7 and E_r to 1e-9."""
+    from jaxfrac._diffrax import simulate_diffrax
+
+    L, k, ref = _diffrax_case()
+    r = simulate_diffrax(k, L, solver="tsit5", rtol=1e-10, vs=1e-2)
+    _check_against_engine(r, ref, 2e-5)
+
+
+@pytest.mark.slow
+def test_diffrax_kvaerno5_agrees_with_the_engine():
+    """The implicit Kvaerno5 (chord Newton, dense LU) in the same event loop: the same history
+    (about 90 s on 2 cores for 11 x 10: where implicit methods stand for this scene)."""
+    from jaxfrac._diffrax import simulate_diffrax
+
+    L, k, ref = _diffrax_case()
+    r = simulate_diffrax(k, L, solver="kvaerno5", rtol=1e-8, vs=1e-2)
+    _check_against_engine(r, ref, 2e-5)
