@@ -13,7 +13,10 @@ run goes to complete fracture with the a-priori check off and is classified:
 * ``ok``: the reference's cuts in its order.
 
 Methods: Euler, Heun and RK4 on the C engine, RKC2 (4 stages) on the JAX engine (k <= 100
-there: it is the slow engine). Prints a table, writes benchmarks/results/bench_stability.json
+there: it is the slow engine), and the adaptive RKC on the C engine over rtol = 1e-4 ... 1e-10
+(its stages cover 1.1 h rho, rho = 6 (k_max + T_max), at every step, so its axis is the
+tolerance; it must never be unstable, and a tolerance it cannot meet must stop with its own
+status, step_collapsed, counted here as unstable). Prints a table, writes benchmarks/results/bench_stability.json
 and the figure (default docs/figures/stability_map.png, linked from the README).
 """
 
@@ -55,7 +58,9 @@ def main(argv=None):
     L = jf.Lattice(args.cols, args.rows)
     ks = [1.0, 10.0, 100.0] if args.quick else [1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1000.0]
     factors = [0.5, 0.95, 1.05, 2.0] if args.quick else [0.25, 0.5, 0.8, 0.95, 1.05, 1.2, 1.5, 2.0]
-    methods = [("euler", "euler", 1e9), ("heun", "heun", 1e9), ("rk4", "rk4", 1e9), ("rkc2 (4 stages)", jf.RKC2(stages=4), 100.0)]
+    methods = [("euler", "euler", 1e9), ("heun", "heun", 1e9), ("rk4", "rk4", 1e9), ("rkc2 (4 stages)", jf.RKC2(stages=4), 100.0),
+               ("rkc (adaptive)", "rkc", 1e9)]
+    rtols = [1e-4, 1e-7, 1e-10] if args.quick else [1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10]
     soft = jf.draw_soft(__import__("jax").random.PRNGKey(0), L, 0.1)
     data, rows = [], []
     t_all = time.perf_counter()
@@ -68,17 +73,19 @@ def main(argv=None):
         for label, solver, k_cap in methods:
             if k > k_cap:
                 continue
+            adaptive = solver == "rkc"
             sol = jf._integrators.get_solver(solver)
             bound = jf.stability_bound(k_max, sol)
-            for f in factors:
-                dt = f * bound
+            for f in (rtols if adaptive else factors):
+                dt = 1e-2 if adaptive else f * bound
+                extra = dict(solver=jf.RKC(rtol=f), crossing="located") if adaptive else dict(solver=sol)
                 t = time.perf_counter()
-                res = jf.simulate(kk, L, vs=args.vs, dt=dt, solver=sol, check_stability=False, check=False,
-                                  max_strain=2.0)
+                res = jf.simulate(kk, L, vs=args.vs, dt=dt, check_stability=False, check=False,
+                                  max_strain=2.0, **extra)
                 wall = time.perf_counter() - t
                 status = res.status_names()[0]
                 cuts = list(np.asarray(res.break_spring)[: int(res.n_cut)])
-                if status == "unstable":
+                if status in ("unstable", "step_collapsed"):
                     cls = "unstable"
                 elif status != "disconnected":
                     cls = "stalled"
@@ -87,10 +94,10 @@ def main(argv=None):
                 err = abs(float(res.sigma_max) / float(ref.sigma_max) - 1)
                 data.append(dict(method=label, k=k, dt=dt, dt_over_bound=f, bound=bound, cls=cls, status=status,
                                  sigma_max_rel_error=err, steps=int(res.n_steps), wall_seconds=wall))
-                rows.append((label, f"{k:g}", f"{f:.2f}", f"{dt:.3g}", cls, f"{err:.1e}", int(res.n_steps)))
+                rows.append((label, f"{k:g}", f"{f:.2g}", f"{dt:.3g}", cls, f"{err:.1e}", int(res.n_steps)))
     total = time.perf_counter() - t_all
     print(f"{args.cols} x {args.rows}, r = 0.1, v_s = {args.vs}; reference RK4 at dt*/10; {total:.0f} s in all")
-    print(table(rows, ["method", "k", "dt/dt*", "dt", "class", "err sigma_max", "steps"]))
+    print(table(rows, ["method", "k", "dt/dt* (rkc: rtol)", "dt", "class", "err sigma_max", "steps"]))
     write_json("bench_stability", dict(machine=machine(), lattice=[args.cols, args.rows], vs=args.vs, runs=data))
     _figure(data, [m[0] for m in methods], args.figure)
 
@@ -101,14 +108,20 @@ def _figure(data, labels, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(labels), figsize=(3.2 * len(labels), 3.4), sharey=True)
+    fig, axes = plt.subplots(1, len(labels), figsize=(3.2 * len(labels), 3.4))
     for ax, label in zip(axes, labels):
+        adaptive = label.startswith("rkc (")
         pts = [d for d in data if d["method"] == label]
         for cls in CLASSES:
             sel = [d for d in pts if d["cls"] == cls]
             ax.semilogx([d["k"] for d in sel], [d["dt_over_bound"] for d in sel], "o", ms=6, color=COLOURS[cls],
                         label=cls)
-        ax.axhline(1.0, color="k", lw=1, label="a-priori bound")
+        if adaptive:
+            ax.set_yscale("log")
+            ax.set_ylabel("rtol (stages cover 1.1 h rho at every step)", fontsize=8)
+        else:
+            ax.axhline(1.0, color="k", lw=1, label="a-priori bound")
+            ax.set_ylim(0.1, 2.2)
         ax.set_title(label, fontsize=10)
         ax.set_xlabel("k = k1 / k2")
     axes[0].set_ylabel("dt / (stability limit / 6 k_max)")
