@@ -391,6 +391,31 @@ def _advance(spec: RunSpec, par: LaneParams, st: LaneState, running):
     return out, h, crossed, target, accepted, evals + ev, h_next
 
 
+def _land_on_snapshots(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState, out, h, crossed,
+                       accepted, evals):
+    """An adaptive step that carries the strain or the mean stress past a pending snapshot
+    target (with no cut in it) is redone once, shortened to the linearly interpolated time of
+    the first target it passes, so that snapshots are taken where asked and not a long step
+    later (exact for strain targets: the strain is linear in time)."""
+    lat = spec.lattice
+    t_old = st.time(par)
+    old = jnp.where(rec.snap_is_stress[:, None], jnp.mean(st.sigma, 0)[None], strain(t_old, par.vs, lat)[None])
+    new = jnp.where(rec.snap_is_stress[:, None], jnp.mean(out.sigma, 0)[None], strain(t_old + h, par.vs, lat)[None])
+    tgt = rec.snap_target[:, None]
+    passed = accepted[None] & ~crossed[None] & ~st.snap_taken & (old < tgt) & (new > tgt)
+    frac = jnp.min(jnp.where(passed, (tgt - old) / jnp.where(passed, new - old, 1.0), 2.0), axis=0)
+    hit = jnp.any(passed, axis=0)
+    h_hit = jnp.where(hit, frac * h, h)
+    step = _stepper(spec, st, par)
+
+    def redo(_):
+        o, ev = step(jnp.where(hit, h_hit, 0.0), hit)
+        return _select(hit, o, out), jnp.where(hit, ev, 0)
+
+    out, ev = jax.lax.cond(jnp.any(hit), redo, lambda _: (out, jnp.zeros_like(evals)), None)
+    return out, h_hit, evals + ev
+
+
 def step_lanes(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState) -> LaneState:
     """Advance every running lane by one (possibly refined) step; an adaptive method's lane
     whose trial step is rejected stays where it is, with a shorter next step."""
@@ -400,6 +425,8 @@ def step_lanes(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState) ->
     dt = par.dt
     out, h, crossed, target, accepted, evals, h_next = _advance(spec, par, st, running_in)
     running = accepted  # the lanes that advance (all running lanes, for a fixed step)
+    if adaptive and spec.n_snapshots:
+        out, h, evals = _land_on_snapshots(spec, rec, par, st, out, h, crossed, running, evals)
 
     if adaptive:
         n_full = st.n_full

@@ -205,3 +205,21 @@ def test_diffrax_kvaerno5_agrees_with_the_engine():
     L, k, ref = _diffrax_case()
     r = simulate_diffrax(k, L, solver="kvaerno5", rtol=1e-8, vs=1e-2)
     _check_against_engine(r, ref, 2e-5)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_adaptive_steps_land_on_snapshot_targets(small, backend):
+    """Adaptive steps grow to many time units between breaks; a snapshot must still be taken
+    where asked: at the strain target exactly, and at the stress target to the accuracy of a
+    linear interpolation over one step (here < 1e-4 relative), not one long step later."""
+    k = disorder(small, 0.1)
+    full = jf.simulate(k, small, vs=1e-3, solver="rkc", backend=backend)
+    s_target = 0.6 * float(full.sigma_max)
+    e_target = 0.5 * float(full.eps_max)
+    r = jf.simulate(k, small, vs=1e-3, solver="rkc", snapshot_strains=(e_target,), snapshot_stresses=(s_target,),
+                    backend=backend)
+    assert np.all(np.asarray(r.snap_taken))
+    assert abs(float(r.snap_eps[0]) - e_target) < 1e-12 * e_target
+    assert abs(float(r.snap_sigma[1]) / s_target - 1) < 1e-4
+    # the steps there are long: without landing, the snapshot would be far past its target
+    assert float(full.eps_end) / int(full.n_steps) > 1e-6 * e_target

@@ -964,6 +964,31 @@ int run_group(const Engine<T>& E, int g, int budget) {
       }
       h[0] = hh, target[0] = a;
     }
+    // ---- an adaptive step that passes a pending snapshot target (no cut in it) is redone once,
+    // to the linearly interpolated time of the first target (jaxfrac/_simulate.py::_land_on_snapshots)
+    if (adaptive && E.S > 0 && accepted[0] && !crossed[0]) {
+      const int64_t slot0 = g * NS;
+      const T t_old = T(is(I_N_FULL, 0)) * dt[0] + fs(F_T_PART, 0);
+      const T eps_old = T(2) * vs_[0] * t_old / E.W0, eps_new = T(2) * vs_[0] * (t_old + h[0]) / E.W0;
+      const T sig_old = (fs(F_SIG_L, 0) + fs(F_SIG_R, 0)) / T(2), sig_new = (out.sig_l[0] + out.sig_r[0]) / T(2);
+      T frac = T(2);
+      bool hit = false;
+      for (int q = 0; q < E.S; q++) {
+        if (E.snap_taken[q * Bs + slot0]) continue;
+        const T o = E.snap_is_stress[q] ? sig_old : eps_old, nw = E.snap_is_stress[q] ? sig_new : eps_new;
+        const T tg = E.snap_target[q];
+        if (!(o < tg && nw > tg)) continue;
+        hit = true;
+        frac = std::min(frac, (tg - o) / (nw - o));
+      }
+      if (hit) {
+        h[0] = frac * h[0];
+        GroupOut<T> r;
+        evals[0] += solve(h[0], r);
+        out.sig_l = r.sig_l, out.sig_r = r.sig_r, out.energy = r.energy;
+        for (int l = 0; l < L; l++) out.nonfinite[l] = r.nonfinite[l];
+      }
+    }
     for (int s = 0; s < NS; s++) {
       if (adaptive && crossed[s]) h_next[s] = std::min(h_next[s], dt[s]);  // restart from at most dt
       if (running[s]) fs(F_H, s) = h_next[s], is(I_N_EVALS, s) += evals[s] + (crossed[s] ? 2 : 0);
