@@ -636,22 +636,25 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
 // over the 2 n_particles components with weights atol + rtol max(|u0|, |u1|) (returned).
 // The s - 1 stage sweeps and the final one run as a wavefront, like step_group's: at time tau
 // the sweep of stage j advances column tau - (j - 2) (it needs Y_{j-1} one column ahead of
-// what it finalizes), the final one column tau - (s - 1). Y_j lives in scratch buffer j mod 3
-// (Y_0 is u0, Y_s is u1): stage j writes column c of Y_j over Y_{j-3}, whose readers -- stage
-// j-2 (its positions) and stage j-1 (its nu Y_{j-3} term) -- are at columns >= c + 1 by then.
+// what it finalizes), the final one column tau - (s - 1). Y_1 .. Y_{s-1} live in rings of RING
+// columns (only a few columns of each are live at once: they stay in L1), Y_0 is u0, Y_s is u1.
 template <class T, bool FOLD = true>
 T rkc_step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0, const Field<const T>& k,
                  const Field<T>& u1, const Field<T>& v1, T h, int stages, const T* row, T rtol, T atol,
                  int n_particles, V<T> vs, V<T> thr, int walls, Crit criterion, GroupOut<T>& out) {
   const int C = G.C, n = G.n;
-  const int64_t plane = int64_t(C) * n * L;
-  T* buf = scratch<T, 3>(6 * plane);
-  // Y_j's field: u0 for j = 0, u1 for j = s, else scratch buffer j mod 3
-  std::vector<Field<const T>> Y(stages + 1);
+  const int64_t plane = int64_t(C) * n * L, rplane = int64_t(RING) * n * L;
+  T* buf = scratch<T, 3>(size_t(2) * rplane * std::max(stages - 1, 1));
+  // Y_j's field: u0 for j = 0, u1 for j = s; in between a ring of RING columns each (Y_j's
+  // column c is last read two wavefront steps after it is written, by stage j + 2)
+  std::vector<Field<T>> Y(stages + 1);
   for (int j = 0; j <= stages; j++)
-    Y[j] = j == 0 ? u0 : j == stages ? Field<const T>{u1.base, L, plane, n}
-                                      : Field<const T>{buf + (j % 3) * 2 * plane, L, plane, n};
-  auto out_of = [&](int j) { return Field<T>{const_cast<T*>(Y[j].base), L, plane, n}; };
+    Y[j] = j == 0 ? Field<T>{const_cast<T*>(u0.base), u0.stride, u0.pstride, n}
+           : j == stages ? Field<T>{u1.base, u1.stride, u1.pstride, n}
+                         : Field<T>{buf + size_t(2) * rplane * (j - 1), L, rplane, n, RING};
+  auto out_of = [&](int j) { return Y[j]; };
+  std::vector<Field<const T>> Yc(stages + 1);
+  for (int j = 0; j <= stages; j++) Yc[j] = Field<const T>{Y[j].base, Y[j].stride, Y[j].pstride, n, Y[j].wrap};
   const V<T> m1 = splat<T>(row[0] * h);
   struct Stage {
     int j;
@@ -699,8 +702,8 @@ T rkc_step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v
   V<T>* F = rolling<T>(stages + 1, n);
   for (int j = 2; j <= stages; j++) {
     preps[j] = Prep{&u0, &v0, out_of(1), m1, n, j == 2};
-    fins[j] = Fin{&u0, &v0, &Y[j - 1], &Y[j - 2], out_of(j), &coef[j], n};
-    sweeps.push_back(StageSweep{G, Y[j - 1], k, vs, walls, nullptr, F + size_t(4) * n * (j - 2), preps[j], fins[j]});
+    fins[j] = Fin{&u0, &v0, &Yc[j - 1], &Yc[j - 2], out_of(j), &coef[j], n};
+    sweeps.push_back(StageSweep{G, Yc[j - 1], k, vs, walls, nullptr, F + size_t(4) * n * (j - 2), preps[j], fins[j]});
   }
   // the final evaluation at u1, with the error estimate of each column as it completes
   out.cross.reset();
@@ -726,7 +729,7 @@ T rkc_step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v
     }
     acc = sum;
   };
-  auto last = make_sweep<T, true, FOLD>(G, Y[stages], k, vs, walls, &full, F + size_t(4) * n * stages, none, fin_last);
+  auto last = make_sweep<T, true, FOLD>(G, Yc[stages], k, vs, walls, &full, F + size_t(4) * n * stages, none, fin_last);
   last.direct = direct;
   const int S = int(sweeps.size());  // stage sweeps: stage j = 2 + i
   for (int tau = 0; tau <= C + S; tau++) {
