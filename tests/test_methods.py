@@ -22,10 +22,11 @@ def test_rkc_step_is_second_order_and_its_estimate_third():
     sol = jf.RKC(rtol=1e-6)
     errs, ests = [], []
     s = int(stages_for(sol, jnp.asarray(0.1), jnp.asarray(50.0))[0])  # stable for every h below
+    step = jax.jit(lambda y, h: sol.step(f, y, f(y), h, s))
     for h in (0.1, 0.05, 0.025):
         y = jnp.array([1.0, 1.0])
         for _ in range(int(round(4.0 / h))):
-            y = sol.step(f, y, f(y), h, s)
+            y = step(y, h)
         errs.append(abs(float(y[1] - exact(4.0)[1])))
         y0 = jnp.array([0.0, 1.0])
         y1 = sol.step(f, y0, f(y0), h, s)
@@ -56,9 +57,9 @@ def test_spectral_bound_holds_on_a_stretched_disordered_lattice(small):
     """rho = 6 (k_max + T_max) bounds |lambda| of the Jacobian of the dynamics at a state near
     the peak (springs close to threshold), and is not loose by more than 2x there."""
     k = disorder(small, 0.3, k=3.0, seed=4)
-    run = jf.simulate(k, small, vs=1e-2, backend="xla")
+    run = jf.simulate(k, small, vs=1e-2)
     target = 0.95 * float(run.sigma_max)
-    res = jf.simulate(k, small, vs=1e-2, snapshot_stresses=(target,), backend="xla")
+    res = jf.simulate(k, small, vs=1e-2, snapshot_stresses=(target,))
     from jaxfrac import _kernels
 
     xy = np.asarray(res.snap_xy[0])
