@@ -6,9 +6,10 @@ For each (r, k) point (``headline``: r = 0.1, k = 10; ``chart``: r in {0, 0.1, 0
 and k in {2, 50} at r = 0.1) and its first ``--samples`` disorder samples (seed 0, as
 ``jaxfrac run``), v_s = 1e-3, to complete fracture on the C engine:
 
-* the reference: RK4 at dt = 5e-3 with crossings located to 1e-10 thr (float64);
-* the paper's method (RK4, dt = 1e-2, one linear redo per crossing), RK4 with located
-  crossings at dt = 1e-2 and 2e-2, and the adaptive RKC at rtol = 1e-7 ... 1e-10 with located
+* the reference: RK4 at dt = 5e-3 (a quarter of its stability bound where that is smaller)
+  with crossings located to 1e-10 thr (float64);
+* the paper's method (RK4, dt = 1e-2 or half its stability bound if smaller, one linear redo
+  per crossing), RK4 with located crossings at that dt and twice it, and the adaptive RKC at rtol = 1e-7 ... 1e-10 with located
   crossings (and rtol = 1e-8 with the paper's linear crossings).
 
 Per method: wall time per sample (the batch's wall time / samples, both cores, compile
@@ -37,11 +38,18 @@ POINTS = {"headline": [(0.1, 10.0)], "chart": [(0.0, 10.0), (0.1, 10.0), (0.4, 1
 ERRORS = ("sigma_max", "eps_max", "E_s", "E_r")
 
 
-def methods():
-    """(family, label, options) of every method charted, the paper's first."""
-    out = [("paper", "rk4 dt=0.01 linear", dict(solver="rk4", dt=1e-2))]
-    for dt in (1e-2, 2e-2):
-        out.append(("rk4 located", f"rk4 dt={dt:g} located", dict(solver="rk4", dt=dt, crossing="located")))
+def methods(k_max: float = 10.0):
+    """(family, label, options) of every method charted, the paper's first. The paper's dt is
+    0.01, or half the RK4 stability bound where that is smaller (k > 10, as the k sweep of the
+    reproduction runs it); RK4 with located crossings at that dt and at twice it (if stable)."""
+    import jaxfrac as jf
+
+    bound = jf.stability_bound(k_max, jf.RK4())
+    dt0 = min(1e-2, 0.5 * bound)
+    out = [("paper", f"rk4 dt={dt0:.3g} linear", dict(solver="rk4", dt=dt0))]
+    for dt in (dt0, 2 * dt0):
+        if dt <= bound:
+            out.append(("rk4 located", f"rk4 dt={dt:.3g} located", dict(solver="rk4", dt=dt, crossing="located")))
     for rtol in (1e-7, 1e-8, 1e-9, 1e-10):
         out.append(("rkc located", f"rkc rtol={rtol:g} located", dict(solver="rkc", rtol=rtol, crossing="located")))
     out.append(("rkc linear", "rkc rtol=1e-08 linear", dict(solver="rkc", rtol=1e-8)))
@@ -121,10 +129,11 @@ def main(argv=None):
     data = dict(machine=machine(), lattice=[args.cols, args.rows], vs=1e-3, samples=args.samples, points=[])
     for r, k in POINTS[args.points]:
         K = jf.ensemble_spring_constants(0, lattice, r, k, args.samples)
-        ref, t_ref = run(jf, K, lattice, dict(solver="rk4", dt=5e-3, crossing="located", crossing_tol=1e-10))
+        dt_ref = min(5e-3, 0.25 * jf.stability_bound(float(np.max(K)), jf.RK4()))
+        ref, t_ref = run(jf, K, lattice, dict(solver="rk4", dt=dt_ref, crossing="located", crossing_tol=1e-10))
         rows, point = [], dict(r=r, k=k, reference_seconds_per_sample=t_ref / args.samples, methods=[])
         base = None
-        for fam, label, opts in methods():
+        for fam, label, opts in methods(float(np.max(K))):
             res, w = run(jf, K, lattice, opts)
             evals = float(np.mean(np.asarray(res.n_evals)))
             base = base or (w, evals)
