@@ -25,25 +25,36 @@ def forest_depth(lattice: Lattice) -> int:
     return int(math.ceil(math.log2(lattice.n_faces + 2))) + 1
 
 
+def host_find(parent: np.ndarray, x: int) -> int:
+    """The root of face x in a host (NumPy) forest."""
+    while parent[x] != x:
+        x = parent[x]
+    return x
+
+
+def host_union(parent: np.ndarray, rank: np.ndarray, a: int, b: int) -> None:
+    """Join the trees of faces a and b of a host forest (union by rank), in place."""
+    a, b = host_find(parent, a), host_find(parent, b)
+    if a == b:
+        return
+    if rank[a] < rank[b]:
+        a, b = b, a
+    parent[b] = a
+    rank[a] += rank[a] == rank[b]
+
+
+def host_walls_disconnected(parent: np.ndarray, lattice: Lattice) -> bool:
+    """Whether the TOP and BOTTOM outer faces are joined: the walls are disconnected."""
+    return host_find(parent, lattice.n_faces) == host_find(parent, lattice.n_faces + 1)
+
+
 def initial_forest(lattice: Lattice) -> tuple[np.ndarray, np.ndarray]:
     """(parent, rank) of the dual forest with the initial crack's springs already cut."""
     m = lattice.n_faces + 2
     parent = np.arange(m, dtype=np.int32)
     rank = np.zeros(m, dtype=np.int32)
-
-    def find(x):
-        while parent[x] != x:
-            x = parent[x]
-        return x
-
     for e in lattice.crack_springs:
-        a, b = (find(f) for f in lattice.spring_faces[e])
-        if a == b:
-            continue
-        if rank[a] < rank[b]:
-            a, b = b, a
-        parent[b] = a
-        rank[a] += rank[a] == rank[b]
+        host_union(parent, rank, *lattice.spring_faces[e])
     return parent, rank
 
 

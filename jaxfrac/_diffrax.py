@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _criteria, _kernels
+from . import _connectivity, _criteria, _kernels
 from ._errors import InputError
 from ._lattice import Lattice
 
@@ -139,9 +139,7 @@ def simulate_diffrax(k_springs, lattice: Lattice | None = None, *, solver: str =
     order, times = [], []
     steps = evals = 0
     per_step = _solver(solver, rtol, atol)[1]
-    parent = np.arange(lattice.n_faces + 2)
-    for e in lattice.crack_springs:
-        _union(parent, *lattice.spring_faces[e])
+    parent, rank = _connectivity.initial_forest(lattice)
     status = "max_strain"
     while True:
         out = _interval(u, jnp.asarray(E_s), jnp.asarray(t), jnp.asarray(t_max), jnp.asarray(dt0), kg(),
@@ -171,8 +169,8 @@ def simulate_diffrax(k_springs, lattice: Lattice | None = None, *, solver: str =
             times.append(t)
             E_r += float(_criteria.released("force", s[e], k[e]))
             alive[e] = False
-            _union(parent, *lattice.spring_faces[e])
-        if _find(parent, lattice.n_faces) == _find(parent, lattice.n_faces + 1):
+            _connectivity.host_union(parent, rank, *lattice.spring_faces[e])
+        if _connectivity.host_walls_disconnected(parent, lattice):
             status = "disconnected"
             break
         if len(order) >= max_cuts:
@@ -180,14 +178,3 @@ def simulate_diffrax(k_springs, lattice: Lattice | None = None, *, solver: str =
     return DiffraxResult(sigma_max, eps_max, len(order), E_s, E_r, np.asarray(order, int), np.asarray(times),
                          status, steps, evals)
 
-
-def _find(parent, x):
-    while parent[x] != x:
-        x = parent[x]
-    return x
-
-
-def _union(parent, a, b):
-    ra, rb = _find(parent, a), _find(parent, b)
-    if ra != rb:
-        parent[rb] = ra

@@ -132,9 +132,11 @@ def validate(opts: Options) -> tuple[Solver, str]:
         if opts.rtol is not None or opts.atol is not None:
             if not solver.adaptive:
                 raise ValueError(f"rtol / atol apply to adaptive solvers (rkc), not {solver.name!r}")
-            rtol = solver.rtol if opts.rtol is None else float(opts.rtol)
-            atol = (solver.atol if opts.rtol is None else None) if opts.atol is None else float(opts.atol)
-            solver = dataclasses.replace(solver, rtol=rtol, atol=atol)
+            # a new rtol also sets atol (atol = None follows rtol) unless atol is given too
+            changes = {} if opts.rtol is None else dict(rtol=float(opts.rtol), atol=None)
+            if opts.atol is not None:
+                changes["atol"] = float(opts.atol)
+            solver = dataclasses.replace(solver, **changes)
     except ValueError as e:
         raise InputError(str(e)) from None
     if opts.crossing not in CROSSINGS:

@@ -293,14 +293,16 @@ def _stepper(spec: RunSpec, st: LaneState, par: LaneParams):
     return step
 
 
-def _target_quantity(spec: RunSpec, u, k, target):
-    """s of spring ``target`` (grid index, (B,)) of each lane at positions u (2, C, n, B)."""
-    B = u.shape[-1]
-    lanes = jnp.arange(B)
-    t = jnp.maximum(target, 0)
+def _quantities(spec: RunSpec, u, k):
+    """s of every spring of every lane at positions u (2, C, n, B), flattened to (3 C n, B)."""
     lengths = jax.vmap(lambda x: _kernels.spring_lengths(x, spec.lattice), -1, -1)(u)
-    length = lengths.reshape(-1, B)[t, lanes]
-    return _criteria.quantity(spec.step.criterion, k.reshape(-1, B)[t, lanes], length, spec.step.energy_reading)
+    B = u.shape[-1]
+    return _criteria.quantity(spec.step.criterion, k, lengths, spec.step.energy_reading).reshape(-1, B)
+
+
+def _pick(s, target):
+    """s[target] per lane (s (G, B), target (B,) grid indices)."""
+    return s[jnp.maximum(target, 0), jnp.arange(s.shape[-1])]
 
 
 def _locate(spec: RunSpec, st: LaneState, par: LaneParams, step, crossed, h_try, trial):
@@ -311,10 +313,10 @@ def _locate(spec: RunSpec, st: LaneState, par: LaneParams, step, crossed, h_try,
     Returns (StepOut at the located time, its h, the target, evaluations)."""
     thr = par.threshold
     tol = spec.crossing_tol * thr
-    g0 = lambda a: _target_quantity(spec, st.u, st.k, a) - thr  # noqa: E731
+    s0 = _quantities(spec, st.u, st.k)  # at the step's start: the same for every redo
     a = trial.arg
-    init = dict(it=jnp.int32(0), a=a, h_lo=jnp.zeros_like(h_try), g_lo=g0(a), h_hi=h_try,
-                g_hi=_target_quantity(spec, trial.u, st.k, a) - thr, side=jnp.zeros_like(a),
+    init = dict(it=jnp.int32(0), a=a, h_lo=jnp.zeros_like(h_try), g_lo=_pick(s0, a) - thr, h_hi=h_try,
+                g_hi=_pick(_quantities(spec, trial.u, st.k), a) - thr, side=jnp.zeros_like(a),
                 done=~crossed, out=trial, h=h_try, evals=jnp.zeros_like(a))
 
     def cond(c):
@@ -326,10 +328,10 @@ def _locate(spec: RunSpec, st: LaneState, par: LaneParams, step, crossed, h_try,
         h = h_lo - g_lo * (h_hi - h_lo) / jnp.where(live, g_hi - g_lo, 1.0)
         h = jnp.where(live, jnp.clip(h, h_lo, h_hi), c["h"])
         o, ev = step(h, live)
-        g = _target_quantity(spec, o.u, st.k, c["a"]) - thr
+        s1 = _quantities(spec, o.u, st.k)
+        g = _pick(s1, c["a"]) - thr
         switch = live & (o.n_cross > 0) & (o.arg != c["a"])
         a_new = jnp.where(switch, o.arg, c["a"])
-        g_sw = _target_quantity(spec, o.u, st.k, a_new) - thr
         hi = live & ~switch & (g > 0)
         lo = live & ~switch & (g <= 0)
         # Illinois: a side kept twice in a row has its g halved, so the bracket shrinks from both ends
@@ -339,14 +341,24 @@ def _locate(spec: RunSpec, st: LaneState, par: LaneParams, step, crossed, h_try,
         return dict(
             it=c["it"] + 1, a=a_new,
             h_lo=jnp.where(switch, 0.0, jnp.where(lo, h, h_lo)),
-            g_lo=jnp.where(switch, g0(a_new), g_lo_n),
+            g_lo=jnp.where(switch, _pick(s0, a_new) - thr, g_lo_n),
             h_hi=jnp.where(switch | hi, h, h_hi),
-            g_hi=jnp.where(switch, g_sw, g_hi_n),
+            g_hi=jnp.where(switch, _pick(s1, a_new) - thr, g_hi_n),
             side=jnp.where(hi, 1, jnp.where(lo, -1, jnp.where(switch, 0, c["side"]))),
             done=done, out=_select(live, o, c["out"]), h=h, evals=c["evals"] + jnp.where(live, ev, 0))
 
     c = jax.lax.while_loop(cond, body, init)
     return c["out"], c["h"], c["a"], c["evals"]
+
+
+def _redo(step, mask, h, out, evals):
+    """Redo, in the lanes of ``mask`` only, the step with the shortened h (one ``lax.cond`` for
+    the batch: steps where no lane needs it pay nothing). Returns (out, evaluations added)."""
+    def redo(_):
+        o, ev = step(jnp.where(mask, h, 0.0), mask)
+        return _select(mask, o, out), jnp.where(mask, ev, 0)
+
+    return jax.lax.cond(jnp.any(mask), redo, lambda _: (out, jnp.zeros_like(evals)), None)
 
 
 def _advance(spec: RunSpec, par: LaneParams, st: LaneState, running):
@@ -372,12 +384,7 @@ def _advance(spec: RunSpec, par: LaneParams, st: LaneState, running):
     crossed = accepted & (trial.n_cross > 0)
     if spec.crossing == "linear":
         h = jnp.where(crossed, trial.frac * h_full, h_full)
-
-        def redo(_):
-            o, ev = step(jnp.where(crossed, h, 0.0), crossed)
-            return _select(crossed, o, trial), jnp.where(crossed, ev, 0)
-
-        out, ev = jax.lax.cond(jnp.any(crossed), redo, lambda _: (trial, jnp.zeros_like(evals)), None)
+        out, ev = _redo(step, crossed, h, trial, evals)
         target = trial.arg
     else:
         def locate(_):
@@ -406,13 +413,7 @@ def _land_on_snapshots(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneS
     frac = jnp.min(jnp.where(passed, (tgt - old) / jnp.where(passed, new - old, 1.0), 2.0), axis=0)
     hit = jnp.any(passed, axis=0)
     h_hit = jnp.where(hit, frac * h, h)
-    step = _stepper(spec, st, par)
-
-    def redo(_):
-        o, ev = step(jnp.where(hit, h_hit, 0.0), hit)
-        return _select(hit, o, out), jnp.where(hit, ev, 0)
-
-    out, ev = jax.lax.cond(jnp.any(hit), redo, lambda _: (out, jnp.zeros_like(evals)), None)
+    out, ev = _redo(_stepper(spec, st, par), hit, h_hit, out, evals)
     return out, h_hit, evals + ev
 
 

@@ -504,11 +504,6 @@ def quasistatic(k_springs, lattice: Lattice | None = None, *, threshold: float |
     parent, rank = _connectivity.initial_forest(lattice)
     faces = lattice.spring_faces
 
-    def find(x):
-        while parent[x] != x:
-            x = parent[x]
-        return x
-
     def crit(p: _Point) -> np.ndarray:
         """Criterion value minus threshold of every spring (-inf for cut ones)."""
         s = _criteria.quantity(criterion, solver.k, p.length, energy_reading)
@@ -570,13 +565,8 @@ def quasistatic(k_springs, lattice: Lattice | None = None, *, threshold: float |
                 E_r += released
                 breaks.append((c, p.eps, sigma_pre, released, s_c))
                 solver.k[c] = 0.0
-                a, b = find(faces[c, 0]), find(faces[c, 1])
-                if a != b:
-                    if rank[a] < rank[b]:
-                        a, b = b, a
-                    parent[b] = a
-                    rank[a] += rank[a] == rank[b]
-            if find(lattice.n_faces) == find(lattice.n_faces + 1):
+                _connectivity.host_union(parent, rank, faces[c, 0], faces[c, 1])
+            if _connectivity.host_walls_disconnected(parent, lattice):
                 status = "disconnected"
             elif len(breaks) >= max_cuts:
                 status = "max_cuts"

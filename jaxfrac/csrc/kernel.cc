@@ -652,18 +652,16 @@ T rkc_step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v
     Y[j] = j == 0 ? Field<T>{const_cast<T*>(u0.base), u0.stride, u0.pstride, n}
            : j == stages ? Field<T>{u1.base, u1.stride, u1.pstride, n}
                          : Field<T>{buf + size_t(2) * rplane * (j - 1), L, rplane, n, RING};
-  auto out_of = [&](int j) { return Y[j]; };
   std::vector<Field<const T>> Yc(stages + 1);
   for (int j = 0; j <= stages; j++) Yc[j] = Field<const T>{Y[j].base, Y[j].stride, Y[j].pstride, n, Y[j].wrap};
   const V<T> m1 = splat<T>(row[0] * h);
   struct Stage {
-    int j;
     V<T> c0, mu, nu, mut, gat;
   };
   std::vector<Stage> coef(stages + 1);
   for (int j = 2; j <= stages; j++) {
     const T* c5 = row + RKC_TABLE_COLS * j;
-    coef[j] = Stage{j, splat<T>(c5[0]), splat<T>(c5[1]), splat<T>(c5[2]), splat<T>(c5[3] * h), splat<T>(c5[4] * h)};
+    coef[j] = Stage{splat<T>(c5[0]), splat<T>(c5[1]), splat<T>(c5[2]), splat<T>(c5[3] * h), splat<T>(c5[4] * h)};
   }
   // stage j's sweep: prep (stage 2 only) writes Y_1 = u0 + mu~_1 h v0; fin writes Y_j
   struct Prep {
@@ -701,8 +699,8 @@ T rkc_step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v
   sweeps.reserve(stages + 1);
   V<T>* F = rolling<T>(stages + 1, n);
   for (int j = 2; j <= stages; j++) {
-    preps[j] = Prep{&u0, &v0, out_of(1), m1, n, j == 2};
-    fins[j] = Fin{&u0, &v0, &Yc[j - 1], &Yc[j - 2], out_of(j), &coef[j], n};
+    preps[j] = Prep{&u0, &v0, Y[1], m1, n, j == 2};
+    fins[j] = Fin{&u0, &v0, &Yc[j - 1], &Yc[j - 2], Y[j], &coef[j], n};
     sweeps.push_back(StageSweep{G, Yc[j - 1], k, vs, walls, nullptr, F + size_t(4) * n * (j - 2), preps[j], fins[j]});
   }
   // the final evaluation at u1, with the error estimate of each column as it completes
@@ -916,6 +914,11 @@ int run_group(const Engine<T>& E, int g, int budget) {
       return SOLVER_STAGES[E.solver];
     };
     GroupOut<T> out;
+    // a redo's measurements at its end replace the trial's (its crossings are read separately)
+    auto adopt = [&](const GroupOut<T>& r) {
+      out.sig_l = r.sig_l, out.sig_r = r.sig_r, out.energy = r.energy;
+      for (int l = 0; l < L; l++) out.nonfinite[l] = r.nonfinite[l];
+    };
     int evals[NS] = {};
     evals[0] = running[0] ? solve(h_try[0], out) : 0;
     bool accepted[NS], crossed[NS], any_crossed = false;
@@ -938,8 +941,7 @@ int run_group(const Engine<T>& E, int g, int budget) {
     if (any_crossed && E.crossing == X_LINEAR) {
       GroupOut<T> redo;
       evals[0] += solve(h[0], redo);
-      out.sig_l = redo.sig_l, out.sig_r = redo.sig_r, out.energy = redo.energy;
-      for (int l = 0; l < L; l++) out.nonfinite[l] = redo.nonfinite[l];
+      adopt(redo);
     } else if (any_crossed) {
       const T thr0 = thr_[0], tol = E.method[M_CROSSING_TOL] * thr0;
       Field<const T> u1c{nxt_u.base, nxt_u.stride, nxt_u.pstride, n};
@@ -950,8 +952,7 @@ int run_group(const Engine<T>& E, int g, int budget) {
         hh = std::min(std::max(lo - glo * (hi - lo) / (ghi - glo), lo), hi);
         GroupOut<T> r;
         evals[0] += solve(hh, r);
-        out.sig_l = r.sig_l, out.sig_r = r.sig_r, out.energy = r.energy;
-        for (int l = 0; l < L; l++) out.nonfinite[l] = r.nonfinite[l];
+        adopt(r);
         const T g = quantity_at(u1c, a) - thr0;
         const bool sw = r.cross.count[0] > 0 && r.cross.arg[0] != a;
         if (sw) {
@@ -988,8 +989,7 @@ int run_group(const Engine<T>& E, int g, int budget) {
         h[0] = frac * h[0];
         GroupOut<T> r;
         evals[0] += solve(h[0], r);
-        out.sig_l = r.sig_l, out.sig_r = r.sig_r, out.energy = r.energy;
-        for (int l = 0; l < L; l++) out.nonfinite[l] = r.nonfinite[l];
+        adopt(r);
       }
     }
     for (int s = 0; s < NS; s++) {
