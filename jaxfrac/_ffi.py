@@ -32,7 +32,7 @@ def _flags() -> list[str]:
     march = os.environ.get("JAXFRAC_MARCH", "native")
     return ["-O3", f"-march={march}", "-ffp-contract=off", "-std=c++17", "-shared", "-fPIC"]
 _TARGETS = ("jaxfrac_step_f64", "jaxfrac_step_f32", "jaxfrac_eval_f64", "jaxfrac_eval_f32",
-            "jaxfrac_run_f64", "jaxfrac_run_f32")
+            "jaxfrac_run_f64", "jaxfrac_run_f32", "jaxfrac_run_tan_f64", "jaxfrac_run_tan_f32")
 _lock = threading.Lock()
 _state: dict = {}
 

@@ -214,9 +214,9 @@ def check_k(k, lattice: Lattice, *, batched: bool):
 
 def build(opts: Options, lattice: Lattice, solver: Solver, backend: str,
           traced: bool = False) -> tuple[RunSpec, Recording]:
-    """The static spec and the recording settings. The C engine runs the loop for concrete
-    (not traced) runs on the C backend; traced runs (jvp, grad, jit) use the JAX loop."""
-    engine = "c" if backend == "ffi" and not traced else "jax"
+    """The static spec and the recording settings. The C engine runs the loop on the C
+    backend, traced or not (its jvp carries tangents); the xla backend runs the JAX loop."""
+    engine = "c" if backend == "ffi" else "jax"
     if solver.adaptive and engine == "jax":  # the ffi trial step is fixed-step: the JAX loop steps in JAX
         backend = "xla"
     step = StepSpec(lattice, solver, opts.walls, opts.criterion, backend, opts.energy_reading)

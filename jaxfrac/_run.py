@@ -75,11 +75,10 @@ def _traced(*xs) -> bool:
 
 def _prepare(k, lattice, batched, kw):
     lattice = lattice or Lattice()
+    # Traced inputs (jvp, jacfwd, jit, vmap) run on the C engine too where it is available: its
+    # jvp carries the tangents in the kernel (jaxfrac/_engine_c.py). backend="xla" runs the
+    # pure-JAX loop (its derivatives are the same, about 20-40x slower).
     traced = _traced(k, kw.get("vs"), kw.get("dt"), kw.get("threshold"))
-    if kw.get("backend", "auto") == "auto" and traced:
-        # Under jit/jvp/grad/vmap the pure-JAX path: derivatives of the C kernel are those of
-        # the same reference anyway, and it runs one sample without padding to 8 lanes.
-        kw = {**kw, "backend": "xla"}
     opts = _options.make_options(**kw)
     solver, backend = _options.validate(opts)
     dtype = _options.resolve_dtype(opts.dtype)

@@ -536,6 +536,8 @@ def run_lanes(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState, max
     """Step until no lane runs, ``max_steps`` iterations passed, or (``stop_on_finish``) a lane
     that was running at entry has finished. Returns (state, iterations)."""
     if spec.engine == "c":
+        from ._engine_c import run_lanes_c
+
         return run_lanes_c(spec, rec, par, st, max_steps, stop_on_finish)
     running0 = st.status == RUNNING
 
@@ -550,100 +552,3 @@ def run_lanes(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState, max
         return step_lanes(spec, rec, par, s), i + 1
 
     return jax.lax.while_loop(cond, body, (st, jnp.int32(0)))
-
-
-def fold_rows(x, n: int):
-    """(..., C, n, S) lane layout -> (S, ..., C, R, 8) fold layout, R = ceil(n / 8): each
-    sample one contiguous block in which lane l holds rows l R .. l R + R - 1 (rows past n
-    are zero: no particle, no spring)."""
-    R = -(-n // 8)
-    x = jnp.pad(x, [(0, 0)] * (x.ndim - 2) + [(0, 8 * R - n), (0, 0)])
-    x = x.reshape(x.shape[:-2] + (8, R, x.shape[-1]))  # (..., C, 8, R, S)
-    return jnp.moveaxis(jnp.moveaxis(x, -3, -1), -2, 0)  # (S, ..., C, R, 8)
-
-
-def unfold_rows(x, n: int):
-    """Inverse of :func:`fold_rows`."""
-    R = x.shape[-2]
-    x = jnp.moveaxis(jnp.moveaxis(x, 0, -1), -2, -3)  # (..., C, 8, R, S)
-    x = x.reshape(x.shape[:-3] + (8 * R, x.shape[-1]))
-    return x[..., :n, :]
-
-
-def _method_rows(spec: RunSpec, dtype):
-    """The method's settings in the contract's METHOD_ROWS order (placeholders for a fixed step)."""
-    sol = spec.step.solver
-    rtol, atol = sol.tolerances if sol.adaptive else (1.0, 1.0)
-    return _by_name(_contract.METHOD_ROWS, rtol=rtol, atol=atol, margin=getattr(sol, "margin", 1.0),
-                    facmax=getattr(sol, "facmax", 1.0), h_max=getattr(sol, "h_max", 1.0), h_collapse=H_COLLAPSE,
-                    crossing_tol=spec.crossing_tol).astype(dtype)
-
-
-def _method_table(spec: RunSpec):
-    """An adaptive method's stage table for the C engine (a dummy for a fixed step)."""
-    sol = spec.step.solver
-    return sol.table() if sol.adaptive else np.zeros((3, 3, 5))
-
-
-def run_lanes_c(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState, max_steps,
-                stop_on_finish=False):
-    """:func:`run_lanes` inside the C kernel, with the same operations as :func:`step_lanes`
-    (lanes are independent, so where the engine stops a sample does not change its result).
-
-    The engine runs each sample as one group spread over the 8 SIMD lanes (the fold layout:
-    rows in blocks per lane), so every sample runs at full speed whatever the others do, idle
-    lanes cost nothing, and the 2 threads share out the samples. Forward mode only.
-    """
-    from . import _ffi
-    from ._step import _criterion_attrs
-    from ._kernels import WALL_CODE
-
-    _ffi.load()
-    lat, tab = spec.lattice, spec._tables
-    n = lat.rows
-    dtype = st.u.dtype
-    suffix = "f64" if dtype == jnp.float64 else "f32"
-    c = _contract
-    # the per-lane scalars and constants, packed in the contract's row order (contract.h)
-    fs = _by_name(c.FLOAT_ROWS, t_part=st.t_part, sigma_left=st.sigma[0], sigma_right=st.sigma[1],
-                  energy=st.energy, sigma_max=st.sigma_max, eps_max=st.eps_max, E_s=st.E_s, E_r=st.E_r,
-                  energy_excess=st.energy_excess, h=st.h, rho=st.rho).astype(dtype)
-    ints = _by_name(c.INT_ROWS, n_full=st.n_full, n_redo=st.n_redo, n_cut=st.n_cut, next_mark=st.next_mark,
-                    status=st.status, n_curve=st.n_curve, n_evals=st.n_evals,
-                    n_reject=st.n_reject).astype(jnp.int32)
-    fold = lambda x: fold_rows(x, n)  # noqa: E731
-    state = (fold(st.u), fold(st.v), fold(st.k), fs, ints, st.parent, st.rank, st.curve, st.breaks,
-             st.break_spring, fold(st.snap_u), fold(st.snap_alive), st.snap_at, st.snap_taken)
-    consts = (
-        _by_name(c.PARAM_ROWS, **{name: getattr(par, name) for name in c.PARAM_ROWS}).astype(dtype),
-        _by_name(c.RECORD_ROWS, record_every=rec.record_every, energy_tol=rec.energy_tol,
-                 H0=jnp.asarray(lat.H0, dtype), W0=jnp.asarray(lat.W0, dtype)).astype(dtype),
-        rec.snap_target.astype(dtype), rec.snap_is_stress,
-        jnp.asarray(tab["grid_to_canon"]), jnp.asarray(tab["grid_faces"]),
-        _by_name(c.CONTROL_ROWS, max_steps=jnp.asarray(max_steps, jnp.int32),
-                 stop_on_finish=jnp.asarray(stop_on_finish, jnp.int32),
-                 crossing=jnp.int32(_contract.code(c.CROSSINGS, spec.crossing)),
-                 crossing_iters=jnp.int32(spec.crossing_iters), n_particles=jnp.int32(lat.n_particles)),
-        _method_rows(spec, dtype), jnp.asarray(_method_table(spec), dtype),
-    )
-    out_types = [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in state]
-    out_types.append(jax.ShapeDtypeStruct((), jnp.int32))
-    call = jax.ffi.ffi_call("jaxfrac_run_" + suffix, out_types,
-                            input_output_aliases={i: i for i in range(len(state))})
-    res = call(*state, *consts, solver=np.int64(spec.step.solver.kernel_code),
-               walls=np.int64(WALL_CODE[spec.step.walls]),
-               **_criterion_attrs(spec.step),
-               max_cuts=np.int64(spec.max_cuts_at_once), rows=np.int64(n))
-    (u, v, k, fs, ints, parent, rank, curve, breaks, break_spring, snap_u, snap_alive, snap_at,
-     snap_taken, iters) = res
-    unfold = lambda x: unfold_rows(x, n)  # noqa: E731
-    f, i = dict(zip(c.FLOAT_ROWS, fs)), dict(zip(c.INT_ROWS, ints))
-    new = LaneState(
-        u=unfold(u), v=unfold(v), k=unfold(k), n_full=i["n_full"], n_redo=i["n_redo"], t_part=f["t_part"],
-        sigma=jnp.stack([f["sigma_left"], f["sigma_right"]]), energy=f["energy"], sigma_max=f["sigma_max"],
-        eps_max=f["eps_max"], E_s=f["E_s"], E_r=f["E_r"], energy_excess=f["energy_excess"], h=f["h"],
-        rho=f["rho"], n_evals=i["n_evals"], n_reject=i["n_reject"], n_cut=i["n_cut"],
-        next_mark=i["next_mark"], status=i["status"], parent=parent, rank=rank, curve=curve,
-        n_curve=i["n_curve"], breaks=breaks, break_spring=break_spring, snap_u=unfold(snap_u),
-        snap_alive=unfold(snap_alive), snap_at=snap_at, snap_taken=snap_taken)
-    return new, iters

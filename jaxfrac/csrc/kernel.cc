@@ -305,6 +305,42 @@ T* scratch(size_t size) {
   return reinterpret_cast<T*>(buf.data());
 }
 
+// Tangents (forward-mode sensitivities) carried through a sweep, for the fold layout: nt <= NTMAX
+// directions, each with tangent positions dpos[t] and spring constants dk[t] and a wall-speed
+// tangent dvs[t]. For a spring with vector d, length l = |d|, r = 1/l and g = k (1 - r):
+//   dl = r (d . dd),  dg = dk (1 - r) + k r^3 (d . dd),  dF = dg d + g dd
+// (dd: the tangent of d), the linearisation of the force g d. Tangent forces accumulate in dF
+// like the forces in F, per direction; finalize applies the walls' constraint to them (x: -/+ dvs,
+// y: the mean (free), zero (clamped) or as is (compressible)). With FULL, the tangents of the
+// wall stresses and the energy.
+constexpr int NTMAX = 4;
+
+template <class T>
+struct TanSweep {
+  int nt = 0;
+  const Field<const T>* dpos = nullptr;  // nt fields
+  const Field<const T>* dk = nullptr;    // nt fields
+  V<T> dvs[NTMAX] = {};
+  V<T>* dF = nullptr;  // nt * 4 n vectors: [t][parity][component][row]
+  V<T> dsig_l[NTMAX] = {}, dsig_r[NTMAX] = {}, denergy[NTMAX] = {};
+  V<T>* col(int t, int c, int comp, int n) const { return dF + size_t((t * 2 + (c & 1)) * 2 + comp) * n; }
+};
+
+// The tangent of one spring's force (fx, fy on its first endpoint) and, for FULL, of twice its
+// energy (added to de); r = 1/l and g = k (1 - r) as the primal computed them.
+template <class T>
+inline void spring_tangent(V<T> dx, V<T> dy, V<T> ddx, V<T> ddy, V<T> kk, V<T> dkk, V<T> r, V<T> g, V<T> len,
+                           V<T>& dfx, V<T>& dfy, V<T>& de, bool full) {
+  V<T> dot = dx * ddx + dy * ddy;
+  V<T> dg = (dkk - dkk * r) + kk * (r * r * r) * dot;
+  dfx = dg * dx + g * ddx;
+  dfy = dg * dy + g * ddy;
+  if (full) {
+    V<T> st = len - T(1);
+    de += dkk * (st * st) + T(2) * kk * st * (r * dot);
+  }
+}
+
 // A sweep over the lattice at positions `pos`, advanced one column at a time so that several
 // sweeps (the stages of a Runge-Kutta step) can run as a wavefront over a few hot columns.
 // Forces accumulate in a two-column rolling buffer (parity-indexed: the strip between columns
@@ -313,8 +349,9 @@ T* scratch(size_t size) {
 // column c-1: the wall constraint is applied and fin(c-1, Fx, Fy) receives its velocities
 // (after which nothing in this sweep reads pos's column c-1 again). advance(C) completes the
 // last column. With FULL: criterion quantities, wall stress, energy, threshold crossings.
-template <class T, bool FULL, bool FOLD, class Prep, class Fin>
+template <class T, bool FULL, bool FOLD, class Prep, class Fin, bool TAN = false>
 struct Sweep {
+  static_assert(!TAN || FOLD, "tangents are carried in the fold layout only");
   const Geo& G;
   const Field<const T>& pos;
   const Field<const T>& k;
@@ -327,6 +364,7 @@ struct Sweep {
   // If set: forces accumulate straight into this (2, C, n) field instead of the rolling
   // buffer (it must hold each column's n vectors contiguously and 64-byte aligned).
   const Field<T>* direct = nullptr;
+  TanSweep<T>* tan = nullptr;  // TAN: the tangent directions
   V<T> sig_l = {}, sig_r = {}, energy = {};
 
   V<T>* col(int c, int comp) const {
@@ -339,13 +377,19 @@ struct Sweep {
   // store to the force buffer, which has the same type).
   V<T> spring(int f, int c, int j, V<T> dx, V<T> dy, V<T> kk, V<T>& fx, V<T>& fy, V<T>& e,
               Crit criterion, T* s_out) {
+    V<T> r, g, len;
+    return spring(f, c, j, dx, dy, kk, fx, fy, e, criterion, s_out, r, g, len);
+  }
+  // the same, also returning 1/l, g and (FULL) l for the tangents
+  V<T> spring(int f, int c, int j, V<T> dx, V<T> dy, V<T> kk, V<T>& fx, V<T>& fy, V<T>& e,
+              Crit criterion, T* s_out, V<T>& r, V<T>& g, V<T>& len) {
     V<T> q = sq_length<T>(dx, dy);
-    V<T> r = inv_sqrt(q);
-    V<T> g = fnmadd(kk, r, kk);  // tension / length = k (1 - 1/l)
+    r = inv_sqrt(q);
+    g = fnmadd(kk, r, kk);  // tension / length = k (1 - 1/l)
     fx = g * dx;
     fy = g * dy;
     if constexpr (FULL) {
-      V<T> len = q * r;
+      len = q * r;
       V<T> stretch = len - T(1);
       e += (kk * stretch) * stretch;  // twice the energy; halved once per sweep
       V<T> s = quantity(len, kk, criterion);
@@ -390,17 +434,38 @@ struct Sweep {
     T* so = s_base();
     auto over = zero < zero;
     const int jmax = FOLD ? n : nc - 1;  // fold: every local row (unused springs have k = 0)
+    const int nt = TAN ? tan->nt : 0;
+    V<T> dprevx[NTMAX] = {}, dprevy[NTMAX] = {}, de[NTMAX] = {};
     for (int j = 0; j < jmax; j++) {
       V<T> dx = row_above<T, FOLD>(px, ps, j, n) - load(px + j * ps);
       V<T> dy = T(1) + (row_above<T, FOLD>(py, ps, j, n) - load(py + j * ps));
-      V<T> fx, fy;
-      V<T> s = spring(0, c, j, dx, dy, load(kc + j * ks), fx, fy, e, criterion, so);
+      V<T> fx, fy, r, g, len;
+      V<T> kk = load(kc + j * ks);
+      V<T> s = spring(0, c, j, dx, dy, kk, fx, fy, e, criterion, so, r, g, len);
       if (detect()) over |= s > thr;
       Fx[j] = fx - prevx, Fy[j] = fy - prevy;
       prevx = fx, prevy = fy;
+      if constexpr (TAN) {
+        for (int t = 0; t < nt; t++) {
+          const Field<const T>& dp = tan->dpos[t];
+          const T *dpx = dp.col(0, c), *dpy = dp.col(1, c);
+          V<T> ddx = row_above<T, FOLD>(dpx, dp.stride, j, n) - load(dpx + j * dp.stride);
+          V<T> ddy = row_above<T, FOLD>(dpy, dp.stride, j, n) - load(dpy + j * dp.stride);
+          V<T> dfx, dfy;
+          spring_tangent<T>(dx, dy, ddx, ddy, kk, load(tan->dk[t].at(0, c, j)), r, g, len, dfx, dfy, de[t], FULL);
+          tan->col(t, c, 0, n)[j] = dfx - dprevx[t], tan->col(t, c, 1, n)[j] = dfy - dprevy[t];
+          dprevx[t] = dfx, dprevy[t] = dfy;
+        }
+      }
     }
     if (FOLD) {  // the top spring of each block pulls on row 0 of the next lane's block
       Fx[0] -= rot_up<T>(prevx), Fy[0] -= rot_up<T>(prevy);
+      if constexpr (TAN) {
+        for (int t = 0; t < nt; t++) {
+          tan->col(t, c, 0, n)[0] -= rot_up<T>(dprevx[t]), tan->col(t, c, 1, n)[0] -= rot_up<T>(dprevy[t]);
+          tan->denergy[t] += de[t];
+        }
+      }
     } else {
       Fx[nc - 1] = zero - prevx, Fy[nc - 1] = zero - prevy;
       if (nc < n) Fx[n - 1] = zero, Fy[n - 1] = zero;  // ghost row
@@ -423,13 +488,16 @@ struct Sweep {
     T* so = s_base();
     auto over_lo = zero < zero, over_up = zero < zero;
     const int jmax = FOLD ? n : n - 1;
+    const int nt = TAN ? tan->nt : 0;
+    V<T> dupx[NTMAX] = {}, dupy[NTMAX] = {}, de[NTMAX] = {}, dwall[NTMAX] = {};
     for (int j = 0; j < jmax; j++) {
       V<T> oxj = load(ox + j * ps), oyj = load(oy + j * ps);
       V<T> dxl = (sx + load(ex + j * ps)) - oxj, dyl = (T(-0.5) + load(ey + j * ps)) - oyj;
       V<T> dxu = (sx + row_above<T, FOLD>(ex, ps, j, n)) - oxj, dyu = (T(0.5) + row_above<T, FOLD>(ey, ps, j, n)) - oyj;
-      V<T> flx, fly, fux, fuy;
-      V<T> s_lo = spring(1, s, j, dxl, dyl, load(klo + j * ks), flx, fly, en, criterion, so);
-      V<T> s_up = spring(2, s, j, dxu, dyu, load(kup + j * ks), fux, fuy, en2, criterion, so);
+      V<T> flx, fly, fux, fuy, rl, gl, ll, ru, gu, lu;
+      V<T> kl = load(klo + j * ks), ku = load(kup + j * ks);
+      V<T> s_lo = spring(1, s, j, dxl, dyl, kl, flx, fly, en, criterion, so, rl, gl, ll);
+      V<T> s_up = spring(2, s, j, dxu, dyu, ku, fux, fuy, en2, criterion, so, ru, gu, lu);
       if (detect()) over_lo |= s_lo > thr, over_up |= s_up > thr;
       if (FULL && (s == 0 || s == G.C - 2)) {
         // g |dx| = (g dx) sign(dx): the horizontal component of the tension (signed).
@@ -438,9 +506,35 @@ struct Sweep {
       Fox[j] += flx + fux, Foy[j] += fly + fuy;
       Fex[j] -= flx + upx, Fey[j] -= fly + upy;
       upx = fux, upy = fuy;
+      if constexpr (TAN) {
+        for (int t = 0; t < nt; t++) {
+          const Field<const T>& dp = tan->dpos[t];
+          const T *dox = dp.col(0, o), *doy = dp.col(1, o), *dex = dp.col(0, e), *dey = dp.col(1, e);
+          V<T> doxj = load(dox + j * dp.stride), doyj = load(doy + j * dp.stride);
+          V<T> ddxl = load(dex + j * dp.stride) - doxj, ddyl = load(dey + j * dp.stride) - doyj;
+          V<T> ddxu = row_above<T, FOLD>(dex, dp.stride, j, n) - doxj, ddyu = row_above<T, FOLD>(dey, dp.stride, j, n) - doyj;
+          V<T> dflx, dfly, dfux, dfuy;
+          spring_tangent<T>(dxl, dyl, ddxl, ddyl, kl, load(tan->dk[t].at(1, s, j)), rl, gl, ll, dflx, dfly, de[t], FULL);
+          spring_tangent<T>(dxu, dyu, ddxu, ddyu, ku, load(tan->dk[t].at(2, s, j)), ru, gu, lu, dfux, dfuy, de[t], FULL);
+          if (FULL && (s == 0 || s == G.C - 2)) dwall[t] += (dxl < 0 ? -dflx : dflx) + (dxu < 0 ? -dfux : dfux);
+          V<T>*dFox = tan->col(t, o, 0, n), *dFoy = tan->col(t, o, 1, n);
+          V<T>*dFex = tan->col(t, e, 0, n), *dFey = tan->col(t, e, 1, n);
+          dFox[j] += dflx + dfux, dFoy[j] += dfly + dfuy;
+          dFex[j] -= dflx + dupx[t], dFey[j] -= dfly + dupy[t];
+          dupx[t] = dfux, dupy[t] = dfuy;
+        }
+      }
     }
     if (FOLD) {
       Fex[0] -= rot_up<T>(upx), Fey[0] -= rot_up<T>(upy);
+      if constexpr (TAN) {
+        for (int t = 0; t < nt; t++) {
+          tan->col(t, e, 0, n)[0] -= rot_up<T>(dupx[t]), tan->col(t, e, 1, n)[0] -= rot_up<T>(dupy[t]);
+          tan->denergy[t] += de[t];
+          if (s == 0) tan->dsig_l[t] += dwall[t];
+          if (s == G.C - 2) tan->dsig_r[t] += dwall[t];
+        }
+      }
     } else {
       Fex[n - 1] -= upx, Fey[n - 1] -= upy;
     }
@@ -481,6 +575,21 @@ struct Sweep {
         if (walls == FREE) Fy[j] = m * mean;
         if (walls == CLAMPED) Fy[j] = zero;
       }
+      if constexpr (TAN) {
+        for (int t = 0; t < tan->nt; t++) {
+          V<T>*dFx = tan->col(t, c, 0, G.n), *dFy = tan->col(t, c, 1, G.n);
+          V<T> dvx = (c == 0 ? T(-1) : T(1)) * tan->dvs[t], dsum = zero;
+          for (int j = 0; j < G.n; j++) dsum += dFy[j];
+          V<T> dmean = splat<T>(hsum<T>(dsum) / T(nc));
+          for (int j = 0; j < G.n; j++) {
+            V<T> m = zero;
+            for (int l = 0; l < L; l++) m[l] = l * G.n + j < nc ? T(1) : T(0);
+            dFx[j] = m * dvx;
+            if (walls == FREE) dFy[j] = m * dmean;
+            if (walls == CLAMPED) dFy[j] = zero;
+          }
+        }
+      }
     }
     fin(c, Fx, Fy);
   }
@@ -497,6 +606,13 @@ struct Sweep {
         full->sig_l = sig_l / T(G.ng - 1);
         full->sig_r = sig_r / T(G.ng - 1);
         full->energy = energy * T(0.5);
+        if constexpr (TAN) {
+          for (int t = 0; t < tan->nt; t++) {
+            tan->dsig_l[t] = splat<T>(hsum<T>(tan->dsig_l[t])) / T(G.ng - 1);
+            tan->dsig_r[t] = splat<T>(hsum<T>(tan->dsig_r[t])) / T(G.ng - 1);
+            tan->denergy[t] = splat<T>(hsum<T>(tan->denergy[t])) * T(0.5);
+          }
+        }
       }
     }
   }
@@ -759,6 +875,294 @@ void eval_group(const Geo& G, const Field<const T>& u, const Field<const T>& k, 
   out.sig_l = full.sig_l, out.sig_r = full.sig_r, out.energy = full.energy;
 }
 
+// ---------------------------------------------------------------------------------------
+// Tangents of a step (forward-mode sensitivities, fold layout). The methods' steps above, run
+// stage after stage over whole fields instead of as a wavefront: every primal value is computed
+// by the same expression in the same order (the sweeps are the same), so the primal results
+// equal step_group's and rkc_step_group's bit for bit, and each stage's tangent is carried
+// beside it: for Y = u0 + (h a) F(Y'), dY = du0 + (h a) dF + (dh a) F, dF the tangent force at
+// Y' (TanSweep). The step length's tangent dh is zero for an accepted adaptive step (step sizes
+// are held fixed) and the crossing time's tangent for a redo.
+template <class T>
+struct TanStep {
+  int nt = 0;
+  Field<const T> du0[NTMAX], dv0[NTMAX], dk[NTMAX];
+  Field<T> du1[NTMAX], dv1[NTMAX];
+  V<T> dvs[NTMAX] = {};
+  T dh[NTMAX] = {};
+  V<T> dsig_l[NTMAX] = {}, dsig_r[NTMAX] = {}, denergy[NTMAX] = {};  // results: at u1
+};
+
+// Tangent force buffers (nt * 4 n vectors), per thread.
+template <class T>
+V<T>* tan_rolling(int nt, int n) {
+  thread_local std::vector<V<T>> rb;
+  if (rb.size() < size_t(4) * n * std::max(nt, 1)) rb.resize(size_t(4) * n * std::max(nt, 1));
+  return rb.data();
+}
+
+// One sweep over all columns at pos (tangents dpos), with the tangent results copied to ts.
+template <class T, bool FULL, class Prep, class Fin>
+void tan_sweep(const Geo& G, const Field<const T>& pos, const Field<const T>* dpos, const Field<const T>& k,
+               TanStep<T>& ts, V<T> vs, int walls, Full<T>* full, Prep& prep, Fin& fin, TanSweep<T>& tw) {
+  tw = TanSweep<T>{};
+  tw.nt = ts.nt, tw.dpos = dpos, tw.dk = ts.dk, tw.dF = tan_rolling<T>(ts.nt, G.n);
+  for (int t = 0; t < ts.nt; t++) tw.dvs[t] = ts.dvs[t];
+  Sweep<T, FULL, true, Prep, Fin, true> sw{G, pos, k, vs, walls, full, rolling<T>(1, G.n), prep, fin};
+  sw.tan = &tw;
+  for (int c = 0; c <= G.C; c++) sw.advance(c);
+  if constexpr (FULL) {
+    for (int t = 0; t < ts.nt; t++) ts.dsig_l[t] = tw.dsig_l[t], ts.dsig_r[t] = tw.dsig_r[t], ts.denergy[t] = tw.denergy[t];
+  }
+}
+
+// A whole field (planes, C, n) of the fold layout in a scratch buffer.
+template <class T>
+Field<T> whole(T* base, int C, int n) {
+  return Field<T>{base, L, int64_t(C) * n * L, n};
+}
+template <class T>
+Field<const T> whole_c(const Field<T>& f) {
+  return Field<const T>{f.base, f.stride, f.pstride, f.n, f.wrap};
+}
+
+// step_group (fixed-step table) with tangents; h is the group's step.
+template <class T>
+void tan_step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0, const Field<const T>& k,
+                    const Field<T>& u1, const Field<T>& v1, T h, V<T> vs, V<T> thr, int solver, int walls,
+                    Crit criterion, GroupOut<T>& out, TanStep<T>& ts) {
+  const int C = G.C, n = G.n, nt = ts.nt, S = SOLVER_STAGES[solver];
+  const int64_t plane = int64_t(C) * n * L;
+  auto scaled = [&](const int* q, V<T> x) { return q[0] == 1 ? x / T(q[1]) : (x * T(q[0])) / T(q[1]); };
+  const V<T> hv = splat<T>(h);
+  V<T> a[MAX_STAGES - 1] = {}, b[MAX_STAGES] = {}, da[NTMAX][MAX_STAGES - 1] = {}, db[NTMAX][MAX_STAGES] = {};
+  for (int j = 0; j < S - 1; j++) a[j] = scaled(SOLVER_A[solver][j], hv);
+  for (int j = 0; j < S; j++) b[j] = scaled(SOLVER_B[solver][j], hv);
+  for (int t = 0; t < nt; t++) {
+    for (int j = 0; j < S - 1; j++) da[t][j] = scaled(SOLVER_A[solver][j], splat<T>(ts.dh[t]));
+    for (int j = 0; j < S; j++) db[t][j] = scaled(SOLVER_B[solver][j], splat<T>(ts.dh[t]));
+  }
+  // stage inputs (ping-pong) and the increment, and their tangents: 2 planes each
+  T* buf = scratch<T, 4>(size_t(6) * (1 + NTMAX) * plane);
+  auto at = [&](int i, int t) { return whole<T>(buf + (size_t(t + 1) * 6 + 2 * i) * plane, C, n); };  // t = -1: primal
+  Field<T> Y[2] = {at(0, -1), at(1, -1)}, inc = at(2, -1);
+  Field<T> dY[2][NTMAX], dinc[NTMAX];
+  for (int t = 0; t < nt; t++) dY[0][t] = at(0, t), dY[1][t] = at(1, t), dinc[t] = at(2, t);
+  // stage 1: Y_2 = u0 + h a_1 v0, inc = h b_1 v0
+  if (S > 1) {
+    for (int p = 0; p < 2; p++)
+      for (int c = 0; c < C; c++)
+        for (int j = 0; j < n; j++) {
+          V<T> kk = load(v0.at(p, c, j)), y0 = load(u0.at(p, c, j));
+          store(Y[0].at(p, c, j), y0 + a[0] * kk);
+          store(inc.at(p, c, j), b[0] * kk);
+          for (int t = 0; t < nt; t++) {
+            V<T> dkk = load(ts.dv0[t].at(p, c, j)), dy0 = load(ts.du0[t].at(p, c, j));
+            store(dY[0][t].at(p, c, j), dy0 + (a[0] * dkk + da[t][0] * kk));
+            store(dinc[t].at(p, c, j), b[0] * dkk + db[t][0] * kk);
+          }
+        }
+  }
+  auto none = [](int) {};
+  TanSweep<T> tw;
+  for (int st = 2; st <= S; st++) {
+    // stage st reads Y_st from buffer (st - 2) mod 2 and writes Y_{st+1} to the other
+    const int q = st - 1, rd = (st - 2) % 2, wr = 1 - rd;
+    Field<const T> pos = whole_c(Y[rd]);
+    Field<const T> dpos[NTMAX];
+    for (int t = 0; t < nt; t++) dpos[t] = whole_c(dY[rd][t]);
+    const Field<T>& Yn = Y[wr];
+    const bool last = st == S;
+    auto fin = [&](int c, V<T>* Fx, V<T>* Fy) {
+      V<T>* Fp[2] = {Fx, Fy};
+      for (int p = 0; p < 2; p++)
+        for (int j = 0; j < n; j++) {
+          V<T> kk = Fp[p][j];
+          store(inc.at(p, c, j), load(inc.at(p, c, j)) + b[q] * kk);
+          if (!last) store(Yn.at(p, c, j), load(u0.at(p, c, j)) + a[q] * kk);
+          for (int t = 0; t < nt; t++) {
+            V<T> dkk = tw.col(t, c, p, n)[j];
+            store(dinc[t].at(p, c, j), load(dinc[t].at(p, c, j)) + (b[q] * dkk + db[t][q] * kk));
+            if (!last) store(dY[wr][t].at(p, c, j), load(ts.du0[t].at(p, c, j)) + (a[q] * dkk + da[t][q] * kk));
+          }
+        }
+    };
+    tan_sweep<T, false>(G, pos, dpos, k, ts, vs, walls, nullptr, none, fin, tw);
+  }
+  // u1 = u0 + inc (one stage: u0 + h b_1 v0)
+  for (int p = 0; p < 2; p++)
+    for (int c = 0; c < C; c++)
+      for (int j = 0; j < n; j++) {
+        V<T> y0 = load(u0.at(p, c, j));
+        V<T> d = S > 1 ? load(inc.at(p, c, j)) : load(v0.at(p, c, j));
+        store(u1.at(p, c, j), y0 + (S > 1 ? d : b[0] * d));
+        for (int t = 0; t < nt; t++) {
+          V<T> dy0 = load(ts.du0[t].at(p, c, j));
+          V<T> dd = S > 1 ? load(dinc[t].at(p, c, j)) : b[0] * load(ts.dv0[t].at(p, c, j)) + db[t][0] * d;
+          store(ts.du1[t].at(p, c, j), dy0 + dd);
+        }
+      }
+  // the full evaluation at u1
+  out.cross.reset();
+  Full<T> full;
+  full.criterion = criterion, full.u0 = &u0, full.thr = thr, full.cross = &out.cross;
+  Field<const T> u1c = whole_c(u1);
+  Field<const T> du1c[NTMAX];
+  for (int t = 0; t < nt; t++) du1c[t] = whole_c(ts.du1[t]);
+  auto fin = [&](int c, V<T>* Fx, V<T>* Fy) {
+    for (int j = 0; j < n; j++) store(v1.at(0, c, j), Fx[j]), store(v1.at(1, c, j), Fy[j]);
+    for (int t = 0; t < nt; t++)
+      for (int p = 0; p < 2; p++)
+        for (int j = 0; j < n; j++) store(ts.dv1[t].at(p, c, j), tw.col(t, c, p, n)[j]);
+  };
+  tan_sweep<T, true>(G, u1c, du1c, k, ts, vs, walls, &full, none, fin, tw);
+  out.sig_l = full.sig_l, out.sig_r = full.sig_r, out.energy = full.energy;
+  auto flag = !(vabs(full.energy) <= T(1e300));
+  for (int l = 0; l < L; l++) out.nonfinite[l] = any_lane(flag);
+}
+
+// rkc_step_group with tangents: Y_j = c0 u0 + mu Y_{j-1} + nu Y_{j-2} + mu~ h F(Y_{j-1}) + gamma~ h v0, so
+// dY_j = c0 du0 + mu dY_{j-1} + nu dY_{j-2} + mu~ (h dF + dh F) + gamma~ (h dv0 + dh v0).
+template <class T>
+T tan_rkc_step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0, const Field<const T>& k,
+                     const Field<T>& u1, const Field<T>& v1, T h, int stages, const T* row, T rtol, T atol,
+                     int n_particles, V<T> vs, V<T> thr, int walls, Crit criterion, GroupOut<T>& out,
+                     TanStep<T>& ts) {
+  const int C = G.C, n = G.n, nt = ts.nt;
+  const int64_t plane = int64_t(C) * n * L;
+  // Y_j for 0 < j < s in buffer j mod 3 (2 planes each), and the tangents beside them
+  T* buf = scratch<T, 5>(size_t(6) * (1 + NTMAX) * plane);
+  auto at = [&](int i, int t) { return whole<T>(buf + (size_t(t + 1) * 6 + 2 * i) * plane, C, n); };
+  auto Yf = [&](int j) -> Field<T> {
+    return j == 0 ? Field<T>{const_cast<T*>(u0.base), u0.stride, u0.pstride, n} : j == stages ? u1 : at(j % 3, -1);
+  };
+  auto dYf = [&](int j, int t) -> Field<T> {
+    const Field<const T>& d = ts.du0[t];
+    return j == 0 ? Field<T>{const_cast<T*>(d.base), d.stride, d.pstride, n} : j == stages ? ts.du1[t] : at(j % 3, t);
+  };
+  const V<T> m1 = splat<T>(row[0] * h);
+  {
+    Field<T> y1 = Yf(1);
+    for (int p = 0; p < 2; p++)
+      for (int c = 0; c < C; c++)
+        for (int j = 0; j < n; j++) {
+          V<T> f0 = load(v0.at(p, c, j));
+          store(y1.at(p, c, j), load(u0.at(p, c, j)) + m1 * f0);
+          for (int t = 0; t < nt; t++) {
+            const V<T> dm1 = splat<T>(row[0] * ts.dh[t]);
+            store(dYf(1, t).at(p, c, j), load(ts.du0[t].at(p, c, j)) + (m1 * load(ts.dv0[t].at(p, c, j)) + dm1 * f0));
+          }
+        }
+  }
+  auto none = [](int) {};
+  TanSweep<T> tw;
+  for (int st = 2; st <= stages; st++) {
+    const T* c5 = row + RKC_TABLE_COLS * st;
+    const V<T> c0 = splat<T>(c5[0]), mu = splat<T>(c5[1]), nu = splat<T>(c5[2]), mut = splat<T>(c5[3] * h),
+               gat = splat<T>(c5[4] * h);
+    V<T> dmut[NTMAX], dgat[NTMAX];
+    for (int t = 0; t < nt; t++) dmut[t] = splat<T>(c5[3] * ts.dh[t]), dgat[t] = splat<T>(c5[4] * ts.dh[t]);
+    const Field<T> y1 = Yf(st - 1), y2 = Yf(st - 2), dst = Yf(st);
+    Field<T> dy1[NTMAX], dy2[NTMAX], ddst[NTMAX];
+    Field<const T> dpos[NTMAX];
+    for (int t = 0; t < nt; t++) dy1[t] = dYf(st - 1, t), dy2[t] = dYf(st - 2, t), ddst[t] = dYf(st, t), dpos[t] = whole_c(dy1[t]);
+    auto fin = [&](int c, V<T>* Fx, V<T>* Fy) {
+      V<T>* Fp[2] = {Fx, Fy};
+      for (int p = 0; p < 2; p++)
+        for (int j = 0; j < n; j++) {
+          V<T> F = Fp[p][j], f0 = load(v0.at(p, c, j));
+          store(dst.at(p, c, j), c0 * load(u0.at(p, c, j)) + mu * load(y1.at(p, c, j)) + nu * load(y2.at(p, c, j)) +
+                                     mut * F + gat * f0);
+          for (int t = 0; t < nt; t++) {
+            V<T> dF = tw.col(t, c, p, n)[j];
+            store(ddst[t].at(p, c, j), c0 * load(ts.du0[t].at(p, c, j)) + mu * load(dy1[t].at(p, c, j)) +
+                                           nu * load(dy2[t].at(p, c, j)) + (mut * dF + dmut[t] * F) +
+                                           (gat * load(ts.dv0[t].at(p, c, j)) + dgat[t] * f0));
+          }
+        }
+    };
+    tan_sweep<T, false>(G, whole_c(y1), dpos, k, ts, vs, walls, nullptr, none, fin, tw);
+  }
+  // the full evaluation at u1 and the error estimate (rkc_step_group's fin_last)
+  out.cross.reset();
+  Full<T> full;
+  full.criterion = criterion, full.u0 = &u0, full.thr = thr, full.cross = &out.cross;
+  V<T> acc = {};
+  const V<T> rt = splat<T>(rtol), atv = splat<T>(atol), hv = splat<T>(T(0.4) * h);
+  auto fin = [&](int c, V<T>* Fx, V<T>* Fy) {
+    for (int j = 0; j < n; j++) store(v1.at(0, c, j), Fx[j]), store(v1.at(1, c, j), Fy[j]);
+    for (int t = 0; t < nt; t++)
+      for (int p = 0; p < 2; p++)
+        for (int j = 0; j < n; j++) store(ts.dv1[t].at(p, c, j), tw.col(t, c, p, n)[j]);
+    V<T> sum = acc;
+    for (int p = 0; p < 2; p++) {
+      const T *x0 = u0.col(p, c), *x1 = u1.col(p, c), *f0 = v0.col(p, c), *f1 = v1.col(p, c);
+      for (int j = 0; j < n; j++) {
+        V<T> a0 = load(x0 + j * L), a1 = load(x1 + j * L);
+        V<T> est = T(0.8) * (a0 - a1) + hv * (load(f0 + j * L) + load(f1 + j * L));
+        V<T> b0 = vabs(a0), b1 = vabs(a1);
+        V<T> q = est / (atv + rt * (b0 > b1 ? b0 : b1));
+        sum += q * q;
+      }
+    }
+    acc = sum;
+  };
+  Field<const T> du1c[NTMAX];
+  for (int t = 0; t < nt; t++) du1c[t] = whole_c(ts.du1[t]);
+  tan_sweep<T, true>(G, whole_c(u1), du1c, k, ts, vs, walls, &full, none, fin, tw);
+  out.sig_l = full.sig_l, out.sig_r = full.sig_r, out.energy = full.energy;
+  auto flag = !(vabs(full.energy) <= T(1e300));
+  for (int l = 0; l < L; l++) out.nonfinite[l] = any_lane(flag);
+  return std::sqrt(hsum<T>(acc) / T(2 * n_particles));
+}
+
+// eval_group (fold layout) with tangents: the velocity at u and its tangent (du from ts.du0,
+// into ts.dv1), the stresses and the energy with theirs.
+template <class T>
+void tan_eval_group(const Geo& G, const Field<const T>& u, const Field<const T>& k, const Field<T>& v, V<T> vs,
+                    int walls, Crit criterion, GroupOut<T>& out, TanStep<T>& ts) {
+  const int n = G.n, nt = ts.nt;
+  Full<T> full;
+  full.criterion = criterion;
+  TanSweep<T> tw;
+  auto none = [](int) {};
+  auto fin = [&](int c, V<T>* Fx, V<T>* Fy) {
+    for (int j = 0; j < n; j++) store(v.at(0, c, j), Fx[j]), store(v.at(1, c, j), Fy[j]);
+    for (int t = 0; t < nt; t++)
+      for (int p = 0; p < 2; p++)
+        for (int j = 0; j < n; j++) store(ts.dv1[t].at(p, c, j), tw.col(t, c, p, n)[j]);
+  };
+  tan_sweep<T, true>(G, u, ts.du0, k, ts, vs, walls, &full, none, fin, tw);
+  out.sig_l = full.sig_l, out.sig_r = full.sig_r, out.energy = full.energy;
+}
+
+// The criterion quantity of one spring (grid index p over (3, C, ng), fold layout) at u, and its
+// tangent for tangent positions du and constants dk: ds = dk (l - 1) + k dl (force), or
+// c (dk (l - 1) |l - 1| + 2 k |l - 1| dl) (energy), dl = (d . dd) / l.
+template <class T>
+T quantity_tangent(const Geo& G, const Field<const T>& u, const Field<const T>& k, const Field<const T>& du,
+                   const Field<const T>& dk, int64_t p, Crit criterion) {
+  constexpr bool FOLD = true;
+  const int n = G.n;
+  const int f = int(p / (int64_t(G.C) * G.ng)), c = int((p / G.ng) % G.C), jg = int(p % G.ng), j = jg % n, l = jg / n;
+  V<T> dx, dy, ddx, ddy;
+  spring_vector<T, FOLD>(G, u, f, c, j, dx, dy);
+  if (f == 0) {
+    ddx = row_above<T, FOLD>(du.col(0, c), du.stride, j, n) - load(du.at(0, c, j));
+    ddy = row_above<T, FOLD>(du.col(1, c), du.stride, j, n) - load(du.at(1, c, j));
+  } else {
+    int o = G.odd(c), e = G.even(c);
+    ddx = (f == 1 ? load(du.at(0, e, j)) : row_above<T, FOLD>(du.col(0, e), du.stride, j, n)) - load(du.at(0, o, j));
+    ddy = (f == 1 ? load(du.at(1, e, j)) : row_above<T, FOLD>(du.col(1, e), du.stride, j, n)) - load(du.at(1, o, j));
+  }
+  const T q = dx[l] * dx[l] + dy[l] * dy[l], len = std::sqrt(q), st = len - T(1);
+  const T kk = k.at(f, c, j)[l], dkk = dk.at(f, c, j)[l];
+  const T dl = (dx[l] * ddx[l] + dy[l] * ddy[l]) / len;
+  if (criterion.kind == FORCE) return dkk * st + kk * dl;
+  return T(criterion.coef) * (dkk * st * std::abs(st) + T(2) * kk * std::abs(st) * dl);
+}
+
+
 template <class T>
 struct Dims {
   int C, n;
@@ -810,6 +1214,12 @@ struct Engine {
   int max_steps;
   bool stop_on_finish;
   std::atomic<bool>* finished;
+  // tangents (jaxfrac_run_tan): nt directions. du, dv (nt, samples, 2, C, n, L); dk (nt, samples,
+  // 3, C, n, L); dfs (nt, NF, samples); dpar (nt, NP, samples); dcurve (nt, NC, P, samples);
+  // dbreaks (nt, NB, M, samples)
+  int nt = 0;
+  T *du = nullptr, *dv = nullptr, *dk = nullptr, *dfs = nullptr, *dcurve = nullptr, *dbreaks = nullptr;
+  const T* dpar = nullptr;
 };
 
 template <class T>
@@ -832,7 +1242,11 @@ void uf_union(int32_t* parent, int32_t* rank, int64_t B, int64_t lane, int32_t a
 // contiguous block (planes, C, n, L)) for up to E.max_steps iterations; returns the
 // iterations done. Written for NS samples per group (slot s) so that the bookkeeping reads
 // like step_lanes; the fold layout has NS = 1.
-template <class T>
+// TAN: the same run with E.nt tangent directions carried beside the state (forward mode, the
+// pathwise derivative: which springs are cut, in which order, and an adaptive method's step
+// sizes are held fixed; the crossing times are differentiated through the crossing rule). The
+// primal operations are exactly those of the run without tangents.
+template <class T, bool TAN = false>
 int run_group(const Engine<T>& E, int g, int budget) {
   constexpr bool FOLD = true;
   constexpr int NS = 1;
@@ -860,6 +1274,30 @@ int run_group(const Engine<T>& E, int g, int budget) {
   V<T> vs = {}, thr = {};
   for (int s = 0; s < NS; s++) dt[s] = par(P_DT, s), vs_[s] = par(P_VS, s), thr_[s] = par(P_THR, s);
   for (int l = 0; l < L; l++) vs[l] = vs_[FOLD ? 0 : l], thr[l] = thr_[FOLD ? 0 : l];
+  // ---- tangents: the state's (ping-pong like the state), the parameters', the scalars'
+  const int nt = TAN ? E.nt : 0;
+  auto dfs = [&](int t, int row) -> T& { return E.dfs[(int64_t(t) * NF + row) * Bs + g]; };
+  auto dpar = [&](int t, int row) { return E.dpar[(int64_t(t) * NP + row) * Bs + g]; };
+  auto dcurve = [&](int t, int row, int i) -> T& { return E.dcurve[((int64_t(t) * NC + row) * E.P + i) * Bs + g]; };
+  auto dbreaks = [&](int t, int row, int i) -> T& { return E.dbreaks[((int64_t(t) * NB + row) * E.M + i) * Bs + g]; };
+  Field<T> dstate_u[NTMAX], dstate_v[NTMAX], dkf[NTMAX], dsu[NTMAX], dsv[NTMAX], dpv[NTMAX];
+  Field<T> dcur_u[NTMAX], dcur_v[NTMAX], dnxt_u[NTMAX], dnxt_v[NTMAX];
+  Field<const T> dkc[NTMAX];
+  T ddt[NTMAX] = {}, dvs_[NTMAX] = {}, dthr[NTMAX] = {};
+  if constexpr (TAN) {
+    T* tb = scratch<T, 6>(size_t(6) * NTMAX * plane);
+    for (int t = 0; t < nt; t++) {
+      dstate_u[t] = Field<T>{E.du + (int64_t(t) * Bs + g) * 2 * plane, L, plane, n};
+      dstate_v[t] = Field<T>{E.dv + (int64_t(t) * Bs + g) * 2 * plane, L, plane, n};
+      dkf[t] = Field<T>{E.dk + (int64_t(t) * Bs + g) * 3 * plane, L, plane, n};
+      dkc[t] = Field<const T>{dkf[t].base, L, plane, n};
+      dsu[t] = whole<T>(tb + size_t(6 * t) * plane, C, n), dsv[t] = whole<T>(tb + size_t(6 * t + 2) * plane, C, n);
+      dpv[t] = whole<T>(tb + size_t(6 * t + 4) * plane, C, n);
+      dcur_u[t] = dstate_u[t], dcur_v[t] = dstate_v[t], dnxt_u[t] = dsu[t], dnxt_v[t] = dsv[t];
+      ddt[t] = dpar(t, P_DT), dvs_[t] = dpar(t, P_VS), dthr[t] = dpar(t, P_THR);
+    }
+  }
+  auto cc = [](const Field<T>& f) { return Field<const T>{f.base, f.stride, f.pstride, f.n, f.wrap}; };
   auto lanes_of = [&](const T* per_sample) {
     V<T> v = {};
     for (int l = 0; l < L; l++) v[l] = per_sample[FOLD ? 0 : l];
@@ -901,11 +1339,33 @@ int run_group(const Engine<T>& E, int g, int budget) {
     }
     if (!any_running) break;
     Field<const T> u0{cur_u.base, cur_u.stride, cur_u.pstride, n}, v0{cur_v.base, cur_v.stride, cur_v.pstride, n};
-    // one step of the method from (u0, v0) into (nxt_u, nxt_v); returns the evaluations it took
-    auto solve = [&](T hh, GroupOut<T>& o) -> int {
+    // one step of the method from (u0, v0) into (nxt_u, nxt_v); returns the evaluations it took.
+    // TAN: with the tangents, dhh the step's tangent per direction, into tso (du1, dv1: dnxt)
+    auto solve = [&](T hh, const T* dhh, GroupOut<T>& o, TanStep<T>& tso) -> int {
+      const T* row = nullptr;
+      int stages = 0;
       if (adaptive) {
-        int stages = stages_for(hh, fs(F_RHO, 0));
-        o.err = rkc_step_group<T, FOLD>(G, u0, v0, kc, nxt_u, nxt_v, hh, stages, E.rkc + size_t(stages) * (E.rkc_stages + 1) * RKC_TABLE_COLS,
+        const T h0 = hh;
+        stages = stages_for(hh, fs(F_RHO, 0));
+        row = E.rkc + size_t(stages) * (E.rkc_stages + 1) * RKC_TABLE_COLS;
+        if (hh != h0) dhh = nullptr;  // shortened to a bound: a constant
+      }
+      if constexpr (TAN) {
+        tso.nt = nt;
+        for (int t = 0; t < nt; t++) {
+          tso.du0[t] = cc(dcur_u[t]), tso.dv0[t] = cc(dcur_v[t]), tso.dk[t] = dkc[t];
+          tso.du1[t] = dnxt_u[t], tso.dv1[t] = dnxt_v[t], tso.dvs[t] = splat<T>(dvs_[t]), tso.dh[t] = dhh ? dhh[t] : T(0);
+        }
+        if (adaptive) {
+          o.err = tan_rkc_step_group<T>(G, u0, v0, kc, nxt_u, nxt_v, hh, stages, row, E.method[M_RTOL], E.method[M_ATOL],
+                                        E.n_particles, vs, thr, E.walls, E.criterion, o, tso);
+          return stages;
+        }
+        tan_step_group<T>(G, u0, v0, kc, nxt_u, nxt_v, hh, vs, thr, E.solver, E.walls, E.criterion, o, tso);
+        return SOLVER_STAGES[E.solver];
+      }
+      if (adaptive) {
+        o.err = rkc_step_group<T, FOLD>(G, u0, v0, kc, nxt_u, nxt_v, hh, stages, row,
                                         E.method[M_RTOL], E.method[M_ATOL], E.n_particles, vs, thr, E.walls, E.criterion, o);
         return stages;
       }
@@ -914,13 +1374,22 @@ int run_group(const Engine<T>& E, int g, int budget) {
       return SOLVER_STAGES[E.solver];
     };
     GroupOut<T> out;
+    TanStep<T> tout;  // the tangents of out's measurements
     // a redo's measurements at its end replace the trial's (its crossings are read separately)
-    auto adopt = [&](const GroupOut<T>& r) {
+    auto adopt = [&](const GroupOut<T>& r, const TanStep<T>& tr) {
       out.sig_l = r.sig_l, out.sig_r = r.sig_r, out.energy = r.energy;
       for (int l = 0; l < L; l++) out.nonfinite[l] = r.nonfinite[l];
+      for (int t = 0; t < nt; t++) tout.dsig_l[t] = tr.dsig_l[t], tout.dsig_r[t] = tr.dsig_r[t], tout.denergy[t] = tr.denergy[t];
     };
+    // s of spring p at uu and its tangent in direction t (at duu)
+    auto dquantity = [&](const Field<const T>& uu, const Field<T>& duu, int t, int64_t p) {
+      return quantity_tangent<T>(G, uu, kc, cc(duu), dkc[t], p, E.criterion);
+    };
+    // the step's tangent: dt for a fixed step, none for an adaptive one (its steps are held fixed)
+    T dh_try[NTMAX] = {}, dh[NTMAX] = {};
+    for (int t = 0; t < nt; t++) dh_try[t] = adaptive ? T(0) : ddt[t], dh[t] = dh_try[t];
     int evals[NS] = {};
-    evals[0] = running[0] ? solve(h_try[0], out) : 0;
+    evals[0] = running[0] ? solve(h_try[0], dh_try, out, tout) : 0;
     bool accepted[NS], crossed[NS], any_crossed = false;
     int64_t target[NS];
     for (int s = 0; s < NS; s++) {
@@ -936,37 +1405,76 @@ int run_group(const Engine<T>& E, int g, int budget) {
       target[s] = out.cross.arg[s];
       h[s] = crossed[s] ? out.cross.frac[s] * h_try[s] : h_try[s];
     }
+    if (TAN && crossed[0]) {  // frac = (thr - s0) / (s1 - s0) of the target, clipped to [0, 1]
+      Field<const T> u1c = cc(nxt_u);
+      const int64_t a = target[0];
+      const T s0 = quantity_at(u0, a), s1 = quantity_at(u1c, a), fr = (thr_[0] - s0) / (s1 - s0);
+      for (int t = 0; t < nt; t++) {
+        const T ds0 = dquantity(u0, dcur_u[t], t, a), ds1 = dquantity(u1c, dnxt_u[t], t, a);
+        const T dfr = fr > T(0) && fr < T(1) ? ((dthr[t] - ds0) - fr * (ds1 - ds0)) / (s1 - s0) : T(0);
+        dh[t] = dfr * h_try[0] + out.cross.frac[0] * dh_try[t];
+      }
+    }
     // ---- locate the crossing: the paper's one redo at the linear crossing time, or redo
     // steps (regula falsi, Illinois) until the target's s is within crossing_tol thr
     if (any_crossed && E.crossing == X_LINEAR) {
       GroupOut<T> redo;
-      evals[0] += solve(h[0], redo);
-      adopt(redo);
+      TanStep<T> tredo;
+      evals[0] += solve(h[0], dh, redo, tredo);
+      adopt(redo, tredo);
     } else if (any_crossed) {
       const T thr0 = thr_[0], tol = E.method[M_CROSSING_TOL] * thr0;
       Field<const T> u1c{nxt_u.base, nxt_u.stride, nxt_u.pstride, n};
       int64_t a = target[0];
       T lo = 0, glo = quantity_at(u0, a) - thr0, hi = h_try[0], ghi = quantity_at(u1c, a) - thr0, hh = h_try[0];
+      // and their tangents, per direction
+      T dlo[NTMAX] = {}, dglo[NTMAX] = {}, dhi[NTMAX] = {}, dghi[NTMAX] = {}, dhh[NTMAX] = {};
+      for (int t = 0; t < nt; t++) {
+        dglo[t] = dquantity(u0, dcur_u[t], t, a) - dthr[t], dhi[t] = dh_try[t];
+        dghi[t] = dquantity(u1c, dnxt_u[t], t, a) - dthr[t], dhh[t] = dh_try[t];
+      }
       int side = 0;
       for (int it = 0; it < E.crossing_iters; it++) {
-        hh = std::min(std::max(lo - glo * (hi - lo) / (ghi - glo), lo), hi);
+        const T raw = lo - glo * (hi - lo) / (ghi - glo), x = std::max(raw, lo);
+        hh = std::min(x, hi);
+        for (int t = 0; t < nt; t++) {
+          const T dg = ghi - glo;
+          const T draw = dlo[t] - (dglo[t] * (hi - lo) + glo * (dhi[t] - dlo[t])) / dg + glo * (hi - lo) * (dghi[t] - dglo[t]) / (dg * dg);
+          dhh[t] = hi < x ? dhi[t] : raw < lo ? dlo[t] : draw;
+        }
         GroupOut<T> r;
-        evals[0] += solve(hh, r);
-        adopt(r);
+        TanStep<T> tr;
+        evals[0] += solve(hh, dhh, r, tr);
+        adopt(r, tr);
         const T g = quantity_at(u1c, a) - thr0;
         const bool sw = r.cross.count[0] > 0 && r.cross.arg[0] != a;
         if (sw) {
           a = r.cross.arg[0], hi = hh, ghi = quantity_at(u1c, a) - thr0, lo = 0, glo = quantity_at(u0, a) - thr0, side = 0;
+          for (int t = 0; t < nt; t++) {
+            dhi[t] = dhh[t], dghi[t] = dquantity(u1c, dnxt_u[t], t, a) - dthr[t];
+            dlo[t] = 0, dglo[t] = dquantity(u0, dcur_u[t], t, a) - dthr[t];
+          }
         } else if (g > 0) {
-          if (side == 1) glo *= T(0.5);
+          const bool halve = side == 1;
+          if (halve) glo *= T(0.5);
           hi = hh, ghi = g, side = 1;
+          for (int t = 0; t < nt; t++) {
+            if (halve) dglo[t] *= T(0.5);
+            dhi[t] = dhh[t], dghi[t] = dquantity(u1c, dnxt_u[t], t, a) - dthr[t];
+          }
         } else {
-          if (side == -1) ghi *= T(0.5);
+          const bool halve = side == -1;
+          if (halve) ghi *= T(0.5);
           lo = hh, glo = g, side = -1;
+          for (int t = 0; t < nt; t++) {
+            if (halve) dghi[t] *= T(0.5);
+            dlo[t] = dhh[t], dglo[t] = dquantity(u1c, dnxt_u[t], t, a) - dthr[t];
+          }
         }
         if (!sw && std::abs(g) <= tol) break;
       }
       h[0] = hh, target[0] = a;
+      for (int t = 0; t < nt; t++) dh[t] = dhh[t];
     }
     // ---- an adaptive step that passes a pending snapshot target (no cut in it) is redone once,
     // to the linearly interpolated time of the first target (jaxfrac/_simulate.py::_land_on_snapshots)
@@ -977,19 +1485,36 @@ int run_group(const Engine<T>& E, int g, int budget) {
       const T sig_old = (fs(F_SIG_L, 0) + fs(F_SIG_R, 0)) / T(2), sig_new = (out.sig_l[0] + out.sig_r[0]) / T(2);
       T frac = T(2);
       bool hit = false;
+      int first = -1;
       for (int q = 0; q < E.S; q++) {
         if (E.snap_taken[q * Bs + slot0]) continue;
         const T o = E.snap_is_stress[q] ? sig_old : eps_old, nw = E.snap_is_stress[q] ? sig_new : eps_new;
         const T tg = E.snap_target[q];
         if (!(o < tg && nw > tg)) continue;
         hit = true;
-        frac = std::min(frac, (tg - o) / (nw - o));
+        const T f = (tg - o) / (nw - o);
+        if (f < frac) first = q;
+        frac = std::min(frac, f);
       }
       if (hit) {
+        if constexpr (TAN) {  // frac = (target - old) / (new - old) of the first target
+          const bool stress = E.snap_is_stress[first];
+          const T o = stress ? sig_old : eps_old, nw = stress ? sig_new : eps_new, tg = E.snap_target[first];
+          const T dt_old_base = T(is(I_N_FULL, 0));
+          for (int t = 0; t < nt; t++) {
+            const T dt_old = dt_old_base * ddt[t] + dfs(t, F_T_PART);
+            const T d_o = stress ? (dfs(t, F_SIG_L) + dfs(t, F_SIG_R)) / T(2) : T(2) * (dvs_[t] * t_old + vs_[0] * dt_old) / E.W0;
+            const T d_n = stress ? (tout.dsig_l[t][0] + tout.dsig_r[t][0]) / T(2)
+                                 : T(2) * (dvs_[t] * (t_old + h[0]) + vs_[0] * (dt_old + dh[t])) / E.W0;
+            const T dfrac = (-d_o * (nw - o) - (tg - o) * (d_n - d_o)) / ((nw - o) * (nw - o));
+            dh[t] = dfrac * h[0] + frac * dh[t];
+          }
+        }
         h[0] = frac * h[0];
         GroupOut<T> r;
-        evals[0] += solve(h[0], r);
-        adopt(r);
+        TanStep<T> tr;
+        evals[0] += solve(h[0], dh, r, tr);
+        adopt(r, tr);
       }
     }
     for (int s = 0; s < NS; s++) {
@@ -1009,6 +1534,10 @@ int run_group(const Engine<T>& E, int g, int budget) {
     bool disc[NS] = {}, overflow[NS] = {}, too_many[NS] = {};
     T released[NS] = {};
     T sig_post_l[NS], sig_post_r[NS], energy_post[NS], t_new[NS], eps_new[NS], mean_pre[NS];
+    // tangents (one sample): of the time and strain at the step's end, the mean stress before
+    // the cuts, the stresses and energy after them, the energy released
+    T dt_new[NTMAX] = {}, deps_new[NTMAX] = {}, dmean_pre[NTMAX] = {}, dsig_post_l[NTMAX] = {}, dsig_post_r[NTMAX] = {};
+    T denergy_post[NTMAX] = {}, dreleased[NTMAX] = {};
     for (int s = 0; s < NS; s++) {
       sig_post_l[s] = out.sig_l[s], sig_post_r[s] = out.sig_r[s], energy_post[s] = out.energy[s];
       int32_t nf = is(I_N_FULL, s) + (running[s] && !crossed[s] && !adaptive ? 1 : 0);
@@ -1016,6 +1545,12 @@ int run_group(const Engine<T>& E, int g, int budget) {
       t_new[s] = T(nf) * dt[s] + tp;
       eps_new[s] = T(2) * vs_[s] * t_new[s] / E.W0;
       mean_pre[s] = (out.sig_l[s] + out.sig_r[s]) / T(2);
+      for (int t = 0; t < nt; t++) {
+        dt_new[t] = T(nf) * ddt[t] + (dfs(t, F_T_PART) + (crossed[s] || adaptive ? dh[t] : T(0)));
+        deps_new[t] = T(2) * (dvs_[t] * t_new[s] + vs_[s] * dt_new[t]) / E.W0;
+        dmean_pre[t] = (tout.dsig_l[t][0] + tout.dsig_r[t][0]) / T(2);
+        dsig_post_l[t] = tout.dsig_l[t][0], dsig_post_r[t] = tout.dsig_r[t][0], denergy_post[t] = tout.denergy[t][0];
+      }
     }
     if (any_crossed) {
       GroupOut<T> pre;
@@ -1032,16 +1567,27 @@ int run_group(const Engine<T>& E, int g, int budget) {
           if (nvalid >= E.X) continue;
           T rel = E.criterion.kind == FORCE ? sp * sp / (T(2) * kp) : std::abs(sp);  // _criteria.released
           int32_t slot = is(I_N_CUT, s) + nvalid;
+          T drel[NTMAX] = {};
+          for (int t = 0; t < nt; t++) {
+            const T dsp = dquantity(u1, dnxt_u[t], t, p), dkp = elem(dkf[t], f, c, j, s);
+            drel[t] = E.criterion.kind == FORCE ? sp * dsp / kp - sp * sp * dkp / (T(2) * kp * kp) : (sp < 0 ? -dsp : dsp);
+            dreleased[t] += drel[t];
+          }
           if (slot < E.M) {
             E.breaks[(B_TIME * int64_t(E.M) + slot) * Bs + slot0] = t_new[s];
             E.breaks[(B_EPS * int64_t(E.M) + slot) * Bs + slot0] = eps_new[s];
             E.breaks[(B_SIGMA * int64_t(E.M) + slot) * Bs + slot0] = mean_pre[s];
             E.breaks[(B_ENERGY * int64_t(E.M) + slot) * Bs + slot0] = rel;
             E.break_spring[slot * Bs + slot0] = E.grid_to_canon[p];
+            for (int t = 0; t < nt; t++) {
+              dbreaks(t, B_TIME, slot) = dt_new[t], dbreaks(t, B_EPS, slot) = deps_new[t];
+              dbreaks(t, B_SIGMA, slot) = dmean_pre[t], dbreaks(t, B_ENERGY, slot) = drel[t];
+            }
           }
           released[s] += rel;
           uf_union<T>(E.parent, E.rank, Bs, slot0, E.grid_faces[2 * p], E.grid_faces[2 * p + 1]);
           elem(kf, f, c, j, s) = T(0);
+          for (int t = 0; t < nt; t++) elem(dkf[t], f, c, j, s) = T(0);
           nvalid++;
         }
         overflow[s] = is(I_N_CUT, s) + count > E.M;
@@ -1050,7 +1596,20 @@ int run_group(const Engine<T>& E, int g, int budget) {
         disc[s] = uf_find<T>(E.parent, Bs, slot0, E.n_faces) == uf_find<T>(E.parent, Bs, slot0, E.n_faces + 1);
       }
       GroupOut<T> post;
-      eval_group<T, FOLD>(G, u1, kc, pv, s_pre, vs, E.walls, E.criterion, post);
+      if constexpr (TAN) {
+        TanStep<T> tp;
+        tp.nt = nt;
+        for (int t = 0; t < nt; t++) tp.du0[t] = cc(dnxt_u[t]), tp.dk[t] = dkc[t], tp.dv1[t] = dpv[t], tp.dvs[t] = splat<T>(dvs_[t]);
+        tan_eval_group<T>(G, u1, kc, pv, vs, E.walls, E.criterion, post, tp);
+        for (int t = 0; t < nt; t++) {
+          dsig_post_l[t] = tp.dsig_l[t][0], dsig_post_r[t] = tp.dsig_r[t][0], denergy_post[t] = tp.denergy[t][0];
+          for (int p = 0; p < 2; p++)
+            for (int c = 0; c < C; c++)
+              for (int j = 0; j < n; j++) store(dnxt_v[t].at(p, c, j), load(dpv[t].at(p, c, j)));
+        }
+      } else {
+        eval_group<T, FOLD>(G, u1, kc, pv, s_pre, vs, E.walls, E.criterion, post);
+      }
       for (int s = 0; s < NS; s++) {
         if (!crossed[s]) continue;
         sig_post_l[s] = post.sig_l[s], sig_post_r[s] = post.sig_r[s], energy_post[s] = post.energy[s];
@@ -1068,10 +1627,19 @@ int run_group(const Engine<T>& E, int g, int budget) {
       const int64_t slot0 = g * NS + s;
       T t_old = T(is(I_N_FULL, s)) * dt[s] + fs(F_T_PART, s);
       T eps_old = T(2) * vs_[s] * t_old / E.W0;
+      T mean_old = (fs(F_SIG_L, s) + fs(F_SIG_R, s)) / T(2);
+      for (int t = 0; t < nt; t++) {  // the tangents of E_s, sigma_max, eps_max, the time
+        const T dt_old = T(is(I_N_FULL, s)) * ddt[t] + dfs(t, F_T_PART);
+        const T deps_old = T(2) * (dvs_[t] * t_old + vs_[s] * dt_old) / E.W0;
+        const T dmean_old = (dfs(t, F_SIG_L) + dfs(t, F_SIG_R)) / T(2);
+        dfs(t, F_E_S) += E.H0 * E.W0 * T(0.5) * ((dmean_old + dmean_pre[t]) * (eps_new[s] - eps_old) +
+                                                 (mean_old + mean_pre[s]) * (deps_new[t] - deps_old));
+        if (mean_pre[s] > fs(F_SIGMA_MAX, s)) dfs(t, F_SIGMA_MAX) = dmean_pre[t], dfs(t, F_EPS_MAX) = deps_new[t];
+        if (crossed[s] || adaptive) dfs(t, F_T_PART) += dh[t];
+      }
       is(I_N_FULL, s) += crossed[s] || adaptive ? 0 : 1;  // every adaptive step counts as a redo
       is(I_N_REDO, s) += crossed[s] || adaptive ? 1 : 0;
       if (crossed[s] || adaptive) fs(F_T_PART, s) += h[s];
-      T mean_old = (fs(F_SIG_L, s) + fs(F_SIG_R, s)) / T(2);
       fs(F_E_S, s) += E.H0 * E.W0 * T(0.5) * (mean_old + mean_pre[s]) * (eps_new[s] - eps_old);
       if (mean_pre[s] > fs(F_SIGMA_MAX, s)) fs(F_SIGMA_MAX, s) = mean_pre[s], fs(F_EPS_MAX, s) = eps_new[s];
       T work = E.H0 * vs_[s] * h[s] * T(0.5) * ((fs(F_SIG_L, s) + fs(F_SIG_R, s)) + (out.sig_l[s] + out.sig_r[s]));
@@ -1082,14 +1650,18 @@ int run_group(const Engine<T>& E, int g, int budget) {
       int npts = (crossed[s] ? 1 : 0) + ((crossed[s] || mark) ? 1 : 0);
       bool curve_full = is(I_N_CURVE, s) + npts > E.P;
       int32_t nc = is(I_N_CURVE, s);
-      auto put = [&](int32_t i, T e, T sl, T sr) {
+      auto put = [&](int32_t i, T e, T sl, T sr, const T* dsl, const T* dsr) {
         if (i >= E.P) return;
         E.curve[(C_EPS * int64_t(E.P) + i) * Bs + slot0] = e;
         E.curve[(C_SIG_L * int64_t(E.P) + i) * Bs + slot0] = sl;
         E.curve[(C_SIG_R * int64_t(E.P) + i) * Bs + slot0] = sr;
+        for (int t = 0; t < nt; t++)
+          dcurve(t, C_EPS, i) = deps_new[t], dcurve(t, C_SIG_L, i) = dsl[t], dcurve(t, C_SIG_R, i) = dsr[t];
       };
-      if (crossed[s]) put(nc, eps_new[s], out.sig_l[s], out.sig_r[s]);
-      if (crossed[s] || mark) put(nc + (crossed[s] ? 1 : 0), eps_new[s], sig_post_l[s], sig_post_r[s]);
+      T dpre_l[NTMAX] = {}, dpre_r[NTMAX] = {};
+      for (int t = 0; t < nt; t++) dpre_l[t] = tout.dsig_l[t][0], dpre_r[t] = tout.dsig_r[t][0];
+      if (crossed[s]) put(nc, eps_new[s], out.sig_l[s], out.sig_r[s], dpre_l, dpre_r);
+      if (crossed[s] || mark) put(nc + (crossed[s] ? 1 : 0), eps_new[s], sig_post_l[s], sig_post_r[s], dsig_post_l, dsig_post_r);
       is(I_N_CURVE, s) = std::min(nc + npts, E.P);
       T mean_post = (sig_post_l[s] + sig_post_r[s]) / T(2);
       for (int q = 0; q < E.S; q++) {
@@ -1114,6 +1686,10 @@ int run_group(const Engine<T>& E, int g, int budget) {
       }
       fs(F_SIG_L, s) = sig_post_l[s], fs(F_SIG_R, s) = sig_post_r[s], fs(F_ENERGY, s) = energy_post[s];
       fs(F_E_R, s) += released[s];
+      for (int t = 0; t < nt; t++) {
+        dfs(t, F_SIG_L) = dsig_post_l[t], dfs(t, F_SIG_R) = dsig_post_r[t], dfs(t, F_ENERGY) = denergy_post[t];
+        dfs(t, F_E_R) += dreleased[t];
+      }
       bool unstable = out.nonfinite[s] || excess > E.energy_tol;
       const bool collapsed = adaptive && h_next[s] < E.method[M_H_COLLAPSE] * dt[s];
       int32_t st = stop_status(unstable, collapsed, too_many[s], overflow[s], curve_full, disc[s],
@@ -1123,6 +1699,7 @@ int run_group(const Engine<T>& E, int g, int budget) {
     }
     std::swap(cur_u, nxt_u);
     std::swap(cur_v, nxt_v);
+    for (int t = 0; t < nt; t++) std::swap(dcur_u[t], dnxt_u[t]), std::swap(dcur_v[t], dnxt_v[t]);
   }
   if (cur_u.base != state_u.base) {  // the final state lives in the scratch: copy it back
     for (int p = 0; p < 2; p++)
@@ -1130,6 +1707,10 @@ int run_group(const Engine<T>& E, int g, int budget) {
         for (int j = 0; j < n; j++) {
           store(state_u.at(p, c, j), load(cur_u.at(p, c, j)));
           store(state_v.at(p, c, j), load(cur_v.at(p, c, j)));
+          for (int t = 0; t < nt; t++) {
+            store(dstate_u[t].at(p, c, j), load(dcur_u[t].at(p, c, j)));
+            store(dstate_v[t].at(p, c, j), load(dcur_v[t].at(p, c, j)));
+          }
         }
   }
   return it;
@@ -1303,8 +1884,16 @@ ffi::Error Eval(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> kb, ff
   return ffi::Error::Success();
 }
 
+// The tangent buffers of jaxfrac_run_tan (see Engine), already checked against the state's shapes.
+template <class T>
+struct TanBuffers {
+  int nt;
+  T *du, *dv, *dk, *dfs, *dcurve, *dbreaks;
+  const T* dpar;
+};
+
 template <ffi::DataType DT>
-ffi::Error Run(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> vb, ffi::Buffer<DT> kb,
+ffi::Error run_engine(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> vb, ffi::Buffer<DT> kb,
                ffi::Buffer<DT> fsb, ffi::Buffer<ffi::S32> isb, ffi::Buffer<ffi::S32> parentb,
                ffi::Buffer<ffi::S32> rankb, ffi::Buffer<DT> curveb, ffi::Buffer<DT> breaksb,
                ffi::Buffer<ffi::S32> bspringb, ffi::Buffer<DT> snapub, ffi::Buffer<ffi::PRED> snapab,
@@ -1318,7 +1907,8 @@ ffi::Error Run(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> vb, ffi
                ffi::ResultBuffer<DT> curveo, ffi::ResultBuffer<DT> breakso,
                ffi::ResultBuffer<ffi::S32> bspringo, ffi::ResultBuffer<DT> snapuo,
                ffi::ResultBuffer<ffi::PRED> snapao, ffi::ResultBuffer<DT> snapato,
-               ffi::ResultBuffer<ffi::PRED> snapto, ffi::ResultBuffer<ffi::S32> itero) {
+               ffi::ResultBuffer<ffi::PRED> snapto, ffi::ResultBuffer<ffi::S32> itero,
+               const TanBuffers<ffi::NativeType<DT>>* tan) {
   using T = ffi::NativeType<DT>;
   auto dims = ub.dimensions();
   if (dims.size() != 5 || dims[1] != 2 || dims[4] != L)
@@ -1364,14 +1954,76 @@ ffi::Error Run(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> vb, ffi
   std::atomic<bool> finished{false};
   E.finished = &finished;
   // every output must alias its input (checked for u above; XLA honours input_output_aliases)
+  if (tan) {
+    E.nt = tan->nt, E.du = tan->du, E.dv = tan->dv, E.dk = tan->dk, E.dfs = tan->dfs, E.dcurve = tan->dcurve;
+    E.dbreaks = tan->dbreaks, E.dpar = tan->dpar;
+  }
   std::vector<int> iters(groups, 0);
   parallel_slices(pool, groups, E.max_steps, 256, [&](int g, int budget) {
-    int it = run_group<T>(E, g, budget);
+    int it = tan ? run_group<T, true>(E, g, budget) : run_group<T, false>(E, g, budget);
     iters[g] += it;
     return it;
   });
   itero->typed_data()[0] = *std::max_element(iters.begin(), iters.end());
   return ffi::Error::Success();
+}
+
+#define JAXFRAC_RUN_PARAMS                                                                              \
+  ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> vb, ffi::Buffer<DT> kb, ffi::Buffer<DT> fsb,    \
+      ffi::Buffer<ffi::S32> isb, ffi::Buffer<ffi::S32> parentb, ffi::Buffer<ffi::S32> rankb,              \
+      ffi::Buffer<DT> curveb, ffi::Buffer<DT> breaksb, ffi::Buffer<ffi::S32> bspringb,                    \
+      ffi::Buffer<DT> snapub, ffi::Buffer<ffi::PRED> snapab, ffi::Buffer<DT> snapatb,                     \
+      ffi::Buffer<ffi::PRED> snaptb, ffi::Buffer<DT> parb, ffi::Buffer<DT> recb,                          \
+      ffi::Buffer<DT> snaptargetb, ffi::Buffer<ffi::PRED> snapstressb, ffi::Buffer<ffi::S32> g2cb,         \
+      ffi::Buffer<ffi::S32> facesb, ffi::Buffer<ffi::S32> ctlb, ffi::Buffer<DT> methodb,                  \
+      ffi::Buffer<DT> rkcb
+#define JAXFRAC_RUN_ATTRS int64_t solver, int64_t walls, int64_t criterion, double energy_coef, int64_t max_cuts, int64_t rows
+#define JAXFRAC_RUN_RETS                                                                                \
+  ffi::ResultBuffer<DT> uo, ffi::ResultBuffer<DT> vo, ffi::ResultBuffer<DT> ko, ffi::ResultBuffer<DT> fso, \
+      ffi::ResultBuffer<ffi::S32> iso, ffi::ResultBuffer<ffi::S32> parento,                               \
+      ffi::ResultBuffer<ffi::S32> ranko, ffi::ResultBuffer<DT> curveo, ffi::ResultBuffer<DT> breakso,     \
+      ffi::ResultBuffer<ffi::S32> bspringo, ffi::ResultBuffer<DT> snapuo,                                 \
+      ffi::ResultBuffer<ffi::PRED> snapao, ffi::ResultBuffer<DT> snapato,                                 \
+      ffi::ResultBuffer<ffi::PRED> snapto, ffi::ResultBuffer<ffi::S32> itero
+#define JAXFRAC_RUN_FORWARD                                                                             \
+  pool, ub, vb, kb, fsb, isb, parentb, rankb, curveb, breaksb, bspringb, snapub, snapab, snapatb, snaptb, \
+      parb, recb, snaptargetb, snapstressb, g2cb, facesb, ctlb, methodb, rkcb, solver, walls, criterion,  \
+      energy_coef, max_cuts, rows, uo, vo, ko, fso, iso, parento, ranko, curveo, breakso, bspringo, snapuo, \
+      snapao, snapato, snapto, itero
+
+template <ffi::DataType DT>
+ffi::Error Run(JAXFRAC_RUN_PARAMS, JAXFRAC_RUN_ATTRS, JAXFRAC_RUN_RETS) {
+  return run_engine<DT>(JAXFRAC_RUN_FORWARD, nullptr);
+}
+
+// jaxfrac_run with tangents: after run's arguments du, dv (nt, samples, 2, C, n/8, 8), dk (nt,
+// samples, 3, C, n/8, 8), dfs (nt, NF, samples), dcurve (nt, NC, P, samples), dbreaks (nt, NB, M,
+// samples), dpar (nt, NP, samples); after its results the first six, updated in place.
+template <ffi::DataType DT>
+ffi::Error RunTan(JAXFRAC_RUN_PARAMS, ffi::Buffer<DT> dub, ffi::Buffer<DT> dvb, ffi::Buffer<DT> dkb,
+                  ffi::Buffer<DT> dfsb, ffi::Buffer<DT> dcurveb, ffi::Buffer<DT> dbreaksb, ffi::Buffer<DT> dparb,
+                  JAXFRAC_RUN_ATTRS, JAXFRAC_RUN_RETS, ffi::ResultBuffer<DT> duo, ffi::ResultBuffer<DT> dvo,
+                  ffi::ResultBuffer<DT> dko, ffi::ResultBuffer<DT> dfso, ffi::ResultBuffer<DT> dcurveo,
+                  ffi::ResultBuffer<DT> dbreakso) {
+  auto d = dub.dimensions();
+  const int64_t nt = d.size() == 6 ? d[0] : -1;
+  auto lead = [&](auto dims, auto ref) {  // dims == (nt, *ref)
+    if (int64_t(dims.size()) != int64_t(ref.size()) + 1 || dims[0] != nt) return false;
+    for (size_t i = 0; i < ref.size(); i++)
+      if (dims[i + 1] != ref[i]) return false;
+    return true;
+  };
+  if (nt < 1 || nt > NTMAX || !lead(d, ub.dimensions()) || !lead(dvb.dimensions(), vb.dimensions()) ||
+      !lead(dkb.dimensions(), kb.dimensions()) || !lead(dfsb.dimensions(), fsb.dimensions()) ||
+      !lead(dcurveb.dimensions(), curveb.dimensions()) || !lead(dbreaksb.dimensions(), breaksb.dimensions()) ||
+      !lead(dparb.dimensions(), parb.dimensions()))
+    return ffi::Error::InvalidArgument("jaxfrac_run_tan: tangents must be (nt, *primal shape), 1 <= nt <= 4");
+  if (duo->typed_data() != dub.typed_data())
+    return ffi::Error::InvalidArgument("jaxfrac_run_tan: the tangents must be updated in place (aliased)");
+  TanBuffers<ffi::NativeType<DT>> tb{int(nt), duo->typed_data(), dvo->typed_data(), dko->typed_data(),
+                                     dfso->typed_data(), dcurveo->typed_data(), dbreakso->typed_data(),
+                                     dparb.typed_data()};
+  return run_engine<DT>(JAXFRAC_RUN_FORWARD, &tb);
 }
 
 #endif
@@ -1468,16 +2120,80 @@ ffi::Error Run(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> vb, ffi
                                     .Ret<ffi::Buffer<ffi::PRED>>()                     \
                                     .Ret<ffi::Buffer<ffi::S32>>());
 
+#define JAXFRAC_RUN_TAN(NAME, DT)                                                       \
+  XLA_FFI_DEFINE_HANDLER_SYMBOL(NAME, RunTan<DT>,                                      \
+                                ffi::Ffi::Bind()                                       \
+                                    .Ctx<ffi::ThreadPool>()                            \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<ffi::S32>>()                      \
+                                    .Arg<ffi::Buffer<ffi::S32>>()                      \
+                                    .Arg<ffi::Buffer<ffi::S32>>()                      \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<ffi::S32>>()                      \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<ffi::PRED>>()                     \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<ffi::PRED>>()                     \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<ffi::PRED>>()                     \
+                                    .Arg<ffi::Buffer<ffi::S32>>()                      \
+                                    .Arg<ffi::Buffer<ffi::S32>>()                      \
+                                    .Arg<ffi::Buffer<ffi::S32>>()                      \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Arg<ffi::Buffer<DT>>()                            \
+                                    .Attr<int64_t>("solver")                           \
+                                    .Attr<int64_t>("walls")                            \
+                                    .Attr<int64_t>("criterion")                        \
+                                    .Attr<double>("energy_coef")                       \
+                                    .Attr<int64_t>("max_cuts")                         \
+                                    .Attr<int64_t>("rows")                             \
+                                    .Ret<ffi::Buffer<DT>>()                            \
+                                    .Ret<ffi::Buffer<DT>>()                            \
+                                    .Ret<ffi::Buffer<DT>>()                            \
+                                    .Ret<ffi::Buffer<DT>>()                            \
+                                    .Ret<ffi::Buffer<ffi::S32>>()                      \
+                                    .Ret<ffi::Buffer<ffi::S32>>()                      \
+                                    .Ret<ffi::Buffer<ffi::S32>>()                      \
+                                    .Ret<ffi::Buffer<DT>>()                            \
+                                    .Ret<ffi::Buffer<DT>>()                            \
+                                    .Ret<ffi::Buffer<ffi::S32>>()                      \
+                                    .Ret<ffi::Buffer<DT>>()                            \
+                                    .Ret<ffi::Buffer<ffi::PRED>>()                     \
+                                    .Ret<ffi::Buffer<DT>>()                            \
+                                    .Ret<ffi::Buffer<ffi::PRED>>()                     \
+                                    .Ret<ffi::Buffer<ffi::S32>>()                            \
+                                    .Ret<ffi::Buffer<DT>>()                            \
+                                    .Ret<ffi::Buffer<DT>>()                            \
+                                    .Ret<ffi::Buffer<DT>>()                            \
+                                    .Ret<ffi::Buffer<DT>>()                            \
+                                    .Ret<ffi::Buffer<DT>>()                            \
+                                    .Ret<ffi::Buffer<DT>>());
+
 // JAXFRAC_PART = 64 or 32 compiles the handlers of one precision only: jaxfrac/_ffi.py builds
 // the two halves in parallel and links them into one library. Undefined: both.
 #if !defined(JAXFRAC_PART) || JAXFRAC_PART == 64
 JAXFRAC_STEP(jaxfrac_step_f64, ffi::F64)
 JAXFRAC_EVAL(jaxfrac_eval_f64, ffi::F64)
 JAXFRAC_RUN(jaxfrac_run_f64, ffi::F64)
+JAXFRAC_RUN_TAN(jaxfrac_run_tan_f64, ffi::F64)
 #endif
 #if !defined(JAXFRAC_PART) || JAXFRAC_PART == 32
 JAXFRAC_STEP(jaxfrac_step_f32, ffi::F32)
 JAXFRAC_EVAL(jaxfrac_eval_f32, ffi::F32)
 JAXFRAC_RUN(jaxfrac_run_f32, ffi::F32)
+JAXFRAC_RUN_TAN(jaxfrac_run_tan_f32, ffi::F32)
 #endif
 #endif
