@@ -32,6 +32,7 @@
 // the same expression always rounds the same way; fused multiply-adds are written explicitly).
 
 #include <algorithm>
+#include <array>
 #include <atomic>
 #include <cmath>
 #include <cstdint>
@@ -641,6 +642,30 @@ struct GroupOut {  // per-lane results of one group
   T err = 0;  // an adaptive method's local error estimate (its norm)
 };
 
+// The tangents of a step (forward-mode sensitivities, fold layout): step_group and rkc_step_group
+// with TAN carry, beside each stage value, its tangent in every direction, in the same wavefront
+// and rings; for Y = u0 + (h a) F(Y'): dY = du0 + (h a) dF + (dh a) F, dF the tangent force at Y'
+// (TanSweep). The primal arithmetic is the same expression in the same order as without TAN. dh:
+// the step's tangent (zero for an adaptive method's step, whose sizes are held fixed; the
+// crossing time's tangent for a redo; dt's for a fixed step).
+template <class T>
+struct TanStep {
+  int nt = 0;
+  Field<const T> du0[NTMAX], dv0[NTMAX], dk[NTMAX];
+  Field<T> du1[NTMAX], dv1[NTMAX];
+  V<T> dvs[NTMAX] = {};
+  T dh[NTMAX] = {};
+  V<T> dsig_l[NTMAX] = {}, dsig_r[NTMAX] = {}, denergy[NTMAX] = {};  // results: at u1
+};
+
+// Tangent force buffers (nt * 4 n vectors), per thread.
+template <class T>
+V<T>* tan_rolling(int nt, int n) {
+  thread_local std::vector<V<T>> rb;
+  if (rb.size() < size_t(4) * n * std::max(nt, 1)) rb.resize(size_t(4) * n * std::max(nt, 1));
+  return rb.data();
+}
+
 // One trial step of one group: (u0, v0) -> (u1, v1) and everything measured at u1, by the
 // fixed-step method `solver`: the table of jaxfrac/_integrators.py (SOLVER_STAGES, SOLVER_A,
 // SOLVER_B in contract.h), executed as the JAX step executes it:
@@ -650,24 +675,44 @@ struct GroupOut {  // per-lane results of one group
 // b = 1/6, 1/3, 1/3, 1/6. The stages run as a wavefront: at time tau, stage 2 advances column
 // tau, stage 3 column tau-1, ..., and the final evaluation at u1 column tau-(S-1) (each needs
 // its input one column ahead of what it finalizes), so only a handful of columns are in cache.
-template <class T, bool FOLD = false>
+template <class T, bool FOLD = false, bool TAN = false>
 void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0,
                 const Field<const T>& k, const Field<T>& u1, const Field<T>& v1, V<T> h, V<T> vs,
-                V<T> thr, int solver, int walls, Crit criterion, GroupOut<T>& out) {
-  const int C = G.C, n = G.n;
+                V<T> thr, int solver, int walls, Crit criterion, GroupOut<T>& out, TanStep<T>* ts = nullptr) {
+  const int C = G.C, n = G.n, nt = TAN ? ts->nt : 0;
   const int S = SOLVER_STAGES[solver];
-  auto scaled = [&](const int* q) { return q[0] == 1 ? h / T(q[1]) : (h * T(q[0])) / T(q[1]); };
+  auto scaled = [&](const int* q, V<T> x) { return q[0] == 1 ? x / T(q[1]) : (x * T(q[0])) / T(q[1]); };
   V<T> a[MAX_STAGES - 1] = {}, b[MAX_STAGES] = {};
-  for (int j = 0; j < S - 1; j++) a[j] = scaled(SOLVER_A[solver][j]);
-  for (int j = 0; j < S; j++) b[j] = scaled(SOLVER_B[solver][j]);
+  for (int j = 0; j < S - 1; j++) a[j] = scaled(SOLVER_A[solver][j], h);
+  for (int j = 0; j < S; j++) b[j] = scaled(SOLVER_B[solver][j], h);
+  V<T> da[NTMAX][MAX_STAGES - 1] = {}, db[NTMAX][MAX_STAGES] = {};  // TAN: the same of dh
+  for (int t = 0; t < nt; t++) {
+    for (int j = 0; j < S - 1; j++) da[t][j] = scaled(SOLVER_A[solver][j], splat<T>(ts->dh[t]));
+    for (int j = 0; j < S; j++) db[t][j] = scaled(SOLVER_B[solver][j], splat<T>(ts->dh[t]));
+  }
   // Stage positions and the increment live for at most four consecutive columns of the
   // wavefront: ring buffers of four columns (Ring::col wraps c mod 4) keep them in L1/L2.
+  // TAN: their tangents likewise, one set per direction.
   const int64_t rplane = int64_t(RING) * n * L;
-  T* buf = scratch<T, 0>(8 * rplane);
-  Ring<T> ys2{buf, rplane, n}, ys3{buf + 2 * rplane, rplane, n};
-  Ring<T> ys4{buf + 4 * rplane, rplane, n}, inc{buf + 6 * rplane, rplane, n};
+  T* buf = scratch<T, 0>(8 * rplane * (1 + nt));
+  auto ring = [&](int i, int t) { return Ring<T>{buf + (size_t(t + 1) * 8 + 2 * i) * rplane, rplane, n}; };
+  Ring<T> ys2 = ring(0, -1), ys3 = ring(1, -1), ys4 = ring(2, -1), inc = ring(3, -1);
   Field<const T> c2 = ys2.field(), c3 = ys3.field(), c4 = ys4.field();
+  Ring<T> dys[3][NTMAX], dinc[NTMAX];
+  Field<const T> dc[3][NTMAX], du1c[NTMAX];
+  for (int t = 0; t < nt; t++) {
+    for (int i = 0; i < 3; i++) dys[i][t] = ring(i, t), dc[i][t] = dys[i][t].field();
+    dinc[t] = ring(3, t);
+    du1c[t] = Field<const T>{ts->du1[t].base, ts->du1[t].stride, ts->du1[t].pstride, n};
+  }
   V<T>* F = rolling<T>(4, n);
+  V<T>* dF = TAN ? tan_rolling<T>(4 * nt, n) : nullptr;
+  TanSweep<T> tw[TAN ? 4 : 1];  // TAN: the sweeps of stages 2, 3, 4 and the final one
+  for (int i = 0; i < 4 && TAN; i++) {
+    tw[i].nt = nt, tw[i].dk = ts->dk, tw[i].dF = dF + size_t(4) * n * nt * i;
+    tw[i].dpos = i < 3 ? dc[i] : du1c;
+    for (int t = 0; t < nt; t++) tw[i].dvs[t] = ts->dvs[t];
+  }
   const int64_t s0 = u0.stride;
 
   auto none = [](int) {};
@@ -680,10 +725,21 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
         store(y + j * L, load(y0 + j * s0) + a[0] * kk);
         store(w + j * L, b[0] * kk);
       }
+      for (int t = 0; t < nt; t++) {  // dys2 = du0 + h a1 dk1 + dh a1 k1, dinc = h b1 dk1 + dh b1 k1
+        const T *dy0 = ts->du0[t].col(p, c), *dk1 = ts->dv0[t].col(p, c);
+        T *dy = dys[0][t].col(p, c), *dw = dinc[t].col(p, c);
+        for (int j = 0; j < n; j++) {
+          V<T> kk = load(k1 + j * v0.stride), dkk = load(dk1 + j * L);
+          store(dy + j * L, load(dy0 + j * L) + (a[0] * dkk + da[t][0] * kk));
+          store(dw + j * L, b[0] * dkk + db[t][0] * kk);
+        }
+      }
     }
   };
-  auto stage_fin = [&](const Ring<T>* next, V<T> step, V<T> weight) {
-    return [&, next, step, weight](int c, V<T>* Fx, V<T>* Fy) {
+  // stage q + 1 (q = 1, 2, 3) finalizes k_{q+1}: inc += h b_q k, and the next stage's input u0 + h a_q k
+  auto stage_fin = [&](const Ring<T>* next, int q, int next_i) {
+    const V<T> step = q < S - 1 ? a[q] : V<T>{}, weight = b[q];
+    return [&, next, step, weight, q, next_i](int c, V<T>* Fx, V<T>* Fy) {
       V<T>* Fp[2] = {Fx, Fy};
       for (int p = 0; p < 2; p++) {
         const T* y0 = u0.col(p, c);
@@ -694,13 +750,24 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
           store(w + j * L, load(w + j * L) + weight * kk);
           if (next) store(y + j * L, load(y0 + j * s0) + step * kk);
         }
+        for (int t = 0; t < nt; t++) {
+          const V<T>* dk = tw[q - 1].col(t, c, p, n);
+          const T* dy0 = ts->du0[t].col(p, c);
+          T* dw = dinc[t].col(p, c);
+          T* dy = next ? dys[next_i][t].col(p, c) : nullptr;
+          const V<T> dstep = q < S - 1 ? da[t][q] : V<T>{}, dweight = db[t][q];
+          for (int j = 0; j < n; j++) {
+            V<T> kk = Fp[p][j];
+            store(dw + j * L, load(dw + j * L) + (weight * dk[j] + dweight * kk));
+            if (next) store(dy + j * L, load(dy0 + j * L) + (step * dk[j] + dstep * kk));
+          }
+        }
       }
     };
   };
-  // stage j (2..S) finalizes k_j: inc += h b_j k_j, and the next stage's input u0 + h a_j k_j
-  auto fin2 = stage_fin(S > 2 ? &ys3 : nullptr, a[1], b[1]);
-  auto fin3 = stage_fin(S > 3 ? &ys4 : nullptr, a[2], b[2]);
-  auto fin4 = stage_fin(nullptr, V<T>{}, b[3]);
+  auto fin2 = stage_fin(S > 2 ? &ys3 : nullptr, 1, 1);
+  auto fin3 = stage_fin(S > 3 ? &ys4 : nullptr, 2, 2);
+  auto fin4 = stage_fin(nullptr, 3, 0);
   auto prep5 = [&](int c) {  // u1 = u0 + inc, or u0 + h b1 v0 for a one-stage method
     for (int p = 0; p < 2; p++) {
       const T* y0 = u0.col(p, c);
@@ -711,12 +778,26 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
         V<T> d = load(w + j * ws);
         store(y + j * u1.stride, load(y0 + j * s0) + (S > 1 ? d : b[0] * d));
       }
+      for (int t = 0; t < nt; t++) {  // du1 = du0 + dinc, or du0 + h b1 dv0 + dh b1 v0
+        const T* dy0 = ts->du0[t].col(p, c);
+        T* dy = ts->du1[t].col(p, c);
+        for (int j = 0; j < n; j++) {
+          V<T> dd = S > 1 ? load(dinc[t].col(p, c) + j * L)
+                          : b[0] * load(ts->dv0[t].col(p, c) + j * L) + db[t][0] * load(w + j * ws);
+          store(dy + j * L, load(dy0 + j * L) + dd);
+        }
+      }
     }
   };
   // The final sweep's forces are the velocity v1: accumulated in v1 itself where its layout
   // allows (fold layout), else copied there column by column.
   const Field<T>* direct = v1.stride == L && reinterpret_cast<uintptr_t>(v1.base) % 64 == 0 ? &v1 : nullptr;
   auto fin5 = [&](int c, V<T>* Fx, V<T>* Fy) {
+    for (int t = 0; t < nt; t++)
+      for (int p = 0; p < 2; p++) {
+        const V<T>* d = tw[3].col(t, c, p, n);
+        for (int j = 0; j < n; j++) store(ts->dv1[t].at(p, c, j), d[j]);
+      }
     if (direct) return;  // already there
     T *px = v1.col(0, c), *py = v1.col(1, c);
     for (int j = 0; j < n; j++) store(px + j * v1.stride, Fx[j]), store(py + j * v1.stride, Fy[j]);
@@ -725,11 +806,12 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
   Full<T> full;
   full.criterion = criterion, full.u0 = &u0, full.thr = thr, full.cross = &out.cross;
   Field<const T> u1c{u1.base, u1.stride, u1.pstride, n};
-  auto s5 = make_sweep<T, true, FOLD>(G, u1c, k, vs, walls, &full, F + 12 * n, prep5, fin5);
+  Sweep<T, true, FOLD, decltype(prep5), decltype(fin5), TAN> s5{G, u1c, k, vs, walls, &full, F + 12 * n, prep5, fin5};
+  Sweep<T, false, FOLD, decltype(prep2), decltype(fin2), TAN> s2{G, c2, k, vs, walls, nullptr, F, prep2, fin2};
+  Sweep<T, false, FOLD, decltype(none), decltype(fin3), TAN> s3{G, c3, k, vs, walls, nullptr, F + 4 * n, none, fin3};
+  Sweep<T, false, FOLD, decltype(none), decltype(fin4), TAN> s4{G, c4, k, vs, walls, nullptr, F + 8 * n, none, fin4};
   s5.direct = direct;
-  auto s2 = make_sweep<T, false, FOLD>(G, c2, k, vs, walls, nullptr, F, prep2, fin2);
-  auto s3 = make_sweep<T, false, FOLD>(G, c3, k, vs, walls, nullptr, F + 4 * n, none, fin3);
-  auto s4 = make_sweep<T, false, FOLD>(G, c4, k, vs, walls, nullptr, F + 8 * n, none, fin4);
+  if constexpr (TAN) s2.tan = &tw[0], s3.tan = &tw[1], s4.tan = &tw[2], s5.tan = &tw[3];
   const int lag = S - 1;  // the final evaluation trails the first stage sweep by S - 1 columns
   for (int tau = 0; tau <= C + lag; tau++) {
     if (S > 1 && tau <= C) s2.advance(tau);
@@ -738,6 +820,9 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
     if (tau >= lag) s5.advance(tau - lag);
   }
   out.sig_l = full.sig_l, out.sig_r = full.sig_r, out.energy = full.energy;
+  if constexpr (TAN) {
+    for (int t = 0; t < nt; t++) ts->dsig_l[t] = tw[3].dsig_l[t], ts->dsig_r[t] = tw[3].dsig_r[t], ts->denergy[t] = tw[3].denergy[t];
+  }
   // A non-finite position anywhere makes its springs', hence the whole energy, non-finite.
   auto flag = !(vabs(full.energy) <= T(1e300));
   for (int l = 0; l < L; l++) out.nonfinite[l] = FOLD ? any_lane(flag) : flag[l] != 0;
@@ -754,34 +839,59 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
 // the sweep of stage j advances column tau - (j - 2) (it needs Y_{j-1} one column ahead of
 // what it finalizes), the final one column tau - (s - 1). Y_1 .. Y_{s-1} live in rings of RING
 // columns (only a few columns of each are live at once: they stay in L1), Y_0 is u0, Y_s is u1.
-template <class T, bool FOLD = true>
+template <class T, bool FOLD = true, bool TAN = false>
 T rkc_step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0, const Field<const T>& k,
                  const Field<T>& u1, const Field<T>& v1, T h, int stages, const T* row, T rtol, T atol,
-                 int n_particles, V<T> vs, V<T> thr, int walls, Crit criterion, GroupOut<T>& out) {
-  const int C = G.C, n = G.n;
-  const int64_t plane = int64_t(C) * n * L, rplane = int64_t(RING) * n * L;
-  T* buf = scratch<T, 3>(size_t(2) * rplane * std::max(stages - 1, 1));
+                 int n_particles, V<T> vs, V<T> thr, int walls, Crit criterion, GroupOut<T>& out,
+                 TanStep<T>* ts = nullptr) {
+  const int C = G.C, n = G.n, nt = TAN ? ts->nt : 0;
+  const int64_t rplane = int64_t(RING) * n * L;
+  T* buf = scratch<T, 3>(size_t(2) * rplane * std::max(stages - 1, 1) * (1 + nt));
   // Y_j's field: u0 for j = 0, u1 for j = s; in between a ring of RING columns each (Y_j's
-  // column c is last read two wavefront steps after it is written, by stage j + 2)
+  // column c is last read two wavefront steps after it is written, by stage j + 2). TAN: the
+  // tangents dY_j[t] likewise (du0, du1 at the ends).
+  auto ring = [&](int j, int t) {  // t = -1: the primal
+    return Field<T>{buf + size_t(2) * rplane * ((t + 1) * std::max(stages - 1, 1) + (j - 1)), L, rplane, n, RING};
+  };
+  using Tan = std::array<Field<const T>, NTMAX>;
   std::vector<Field<T>> Y(stages + 1);
-  for (int j = 0; j <= stages; j++)
+  std::vector<std::array<Field<T>, NTMAX>> dY(TAN ? stages + 1 : 0);  // TAN only: no allocation otherwise
+  for (int j = 0; j <= stages; j++) {
     Y[j] = j == 0 ? Field<T>{const_cast<T*>(u0.base), u0.stride, u0.pstride, n}
            : j == stages ? Field<T>{u1.base, u1.stride, u1.pstride, n}
-                         : Field<T>{buf + size_t(2) * rplane * (j - 1), L, rplane, n, RING};
+                         : ring(j, -1);
+    for (int t = 0; t < nt; t++) {
+      const Field<const T>& d0 = ts->du0[t];
+      dY[j][t] = j == 0 ? Field<T>{const_cast<T*>(d0.base), d0.stride, d0.pstride, n} : j == stages ? ts->du1[t] : ring(j, t);
+    }
+  }
+  auto cst = [](const Field<T>& f) { return Field<const T>{f.base, f.stride, f.pstride, f.n, f.wrap}; };
   std::vector<Field<const T>> Yc(stages + 1);
-  for (int j = 0; j <= stages; j++) Yc[j] = Field<const T>{Y[j].base, Y[j].stride, Y[j].pstride, n, Y[j].wrap};
+  std::vector<Tan> dYc(TAN ? stages + 1 : 0);
+  for (int j = 0; j <= stages; j++) {
+    Yc[j] = cst(Y[j]);
+    for (int t = 0; t < nt; t++) dYc[j][t] = cst(dY[j][t]);
+  }
   const V<T> m1 = splat<T>(row[0] * h);
   struct Stage {
     V<T> c0, mu, nu, mut, gat;
   };
+  struct DStage {  // TAN: mu~ dh, gamma~ dh, mu~_1 dh per direction
+    V<T> dmut[NTMAX], dgat[NTMAX], dm1[NTMAX];
+  };
   std::vector<Stage> coef(stages + 1);
+  std::vector<DStage> dcoef(TAN ? stages + 1 : 0);
   for (int j = 2; j <= stages; j++) {
     const T* c5 = row + RKC_TABLE_COLS * j;
     coef[j] = Stage{splat<T>(c5[0]), splat<T>(c5[1]), splat<T>(c5[2]), splat<T>(c5[3] * h), splat<T>(c5[4] * h)};
+    for (int t = 0; t < nt; t++)
+      dcoef[j].dmut[t] = splat<T>(c5[3] * ts->dh[t]), dcoef[j].dgat[t] = splat<T>(c5[4] * ts->dh[t]),
+      dcoef[j].dm1[t] = splat<T>(row[0] * ts->dh[t]);
   }
   // stage j's sweep: prep (stage 2 only) writes Y_1 = u0 + mu~_1 h v0; fin writes Y_j
   struct Prep {
     const Field<const T>* u0; const Field<const T>* v0; Field<T> y1; V<T> m1; int n; bool first;
+    const TanStep<T>* ts; const std::array<Field<T>, NTMAX>* dy1; const DStage* cf;
     void operator()(int c) const {
       if (!first) return;
       const V<T> m = m1;
@@ -789,12 +899,23 @@ T rkc_step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v
         const T *a0 = u0->col(p, c), *f0 = v0->col(p, c);
         T* d = y1.col(p, c);
         for (int j = 0; j < n; j++) store(d + j * L, load(a0 + j * L) + m * load(f0 + j * L));
+        if constexpr (TAN) {  // dY_1 = du0 + mu~_1 (h dv0 + dh v0)
+          for (int t = 0; t < ts->nt; t++) {
+            const T *da0 = ts->du0[t].col(p, c), *df0 = ts->dv0[t].col(p, c);
+            T* dd = (*dy1)[t].col(p, c);
+            const V<T> dm = cf->dm1[t];
+            for (int j = 0; j < n; j++)
+              store(dd + j * L, load(da0 + j * L) + (m * load(df0 + j * L) + dm * load(f0 + j * L)));
+          }
+        }
       }
     }
   };
   struct Fin {
     const Field<const T>* u0; const Field<const T>* v0; const Field<const T>* p1; const Field<const T>* p2;
     Field<T> dst; const Stage* cf; int n;
+    const TanStep<T>* ts; const Tan* dp1; const Tan* dp2; const std::array<Field<T>, NTMAX>* ddst; const TanSweep<T>* tw;
+    const DStage* dcf;
     void operator()(int c, V<T>* Fx, V<T>* Fy) const {
       // locals: a store of vectors could alias the coefficients and fields seen through pointers
       const V<T> c0 = cf->c0, mu = cf->mu, nu = cf->nu, mut = cf->mut, gat = cf->gat;
@@ -805,19 +926,46 @@ T rkc_step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v
         for (int j = 0; j < n; j++)
           store(d + j * L, c0 * load(a0 + j * L) + mu * load(a1 + j * L) + nu * load(a2 + j * L) + mut * Fp[p][j] +
                                gat * load(f0 + j * L));
+        if constexpr (TAN) {  // dY_j = c0 du0 + mu dY_{j-1} + nu dY_{j-2} + mu~ (h dF + dh F) + gamma~ (h dv0 + dh v0)
+          for (int t = 0; t < ts->nt; t++) {
+            const T *da0 = ts->du0[t].col(p, c), *da1 = (*dp1)[t].col(p, c), *da2 = (*dp2)[t].col(p, c);
+            const T* df0 = ts->dv0[t].col(p, c);
+            const V<T>* dF = tw->col(t, c, p, n);
+            T* dd = (*ddst)[t].col(p, c);
+            const V<T> dmut = dcf->dmut[t], dgat = dcf->dgat[t];
+            for (int j = 0; j < n; j++)
+              store(dd + j * L, c0 * load(da0 + j * L) + mu * load(da1 + j * L) + nu * load(da2 + j * L) +
+                                    (mut * dF[j] + dmut * Fp[p][j]) + (gat * load(df0 + j * L) + dgat * load(f0 + j * L)));
+          }
+        }
       }
     }
   };
-  using StageSweep = Sweep<T, false, FOLD, Prep, Fin>;
+  using StageSweep = Sweep<T, false, FOLD, Prep, Fin, TAN>;
   std::vector<Prep> preps(stages + 1);
   std::vector<Fin> fins(stages + 1);
+  std::vector<TanSweep<T>> tws(TAN ? stages + 1 : 0);
   std::vector<StageSweep> sweeps;
   sweeps.reserve(stages + 1);
   V<T>* F = rolling<T>(stages + 1, n);
+  V<T>* dF = TAN ? tan_rolling<T>(nt * (stages + 1), n) : nullptr;
+  auto tan_of = [&](int i, int j) -> TanSweep<T>* {  // the tangent directions of sweep i (at Y_j)
+    if constexpr (TAN) {
+      TanSweep<T>& tw = tws[i];
+      tw.nt = nt, tw.dpos = dYc[j].data(), tw.dk = ts->dk, tw.dF = dF + size_t(4) * n * nt * i;
+      for (int t = 0; t < nt; t++) tw.dvs[t] = ts->dvs[t];
+      return &tw;
+    }
+    return nullptr;
+  };
+  auto at_ = [](auto& vec, int j) { return vec.empty() ? nullptr : &vec[j]; };
   for (int j = 2; j <= stages; j++) {
-    preps[j] = Prep{&u0, &v0, Y[1], m1, n, j == 2};
-    fins[j] = Fin{&u0, &v0, &Yc[j - 1], &Yc[j - 2], Y[j], &coef[j], n};
+    TanSweep<T>* tw = tan_of(j - 2, j - 1);
+    preps[j] = Prep{&u0, &v0, Y[1], m1, n, j == 2, ts, at_(dY, 1), at_(dcoef, 2)};
+    fins[j] = Fin{&u0, &v0, &Yc[j - 1], &Yc[j - 2], Y[j], &coef[j], n, ts, at_(dYc, j - 1), at_(dYc, j - 2), at_(dY, j), tw,
+                  at_(dcoef, j)};
     sweeps.push_back(StageSweep{G, Yc[j - 1], k, vs, walls, nullptr, F + size_t(4) * n * (j - 2), preps[j], fins[j]});
+    if constexpr (TAN) sweeps.back().tan = tw;
   }
   // the final evaluation at u1, with the error estimate of each column as it completes
   out.cross.reset();
@@ -827,9 +975,17 @@ T rkc_step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v
   V<T> acc = {};
   const V<T> rt = splat<T>(rtol), at = splat<T>(atol), hv = splat<T>(T(0.4) * h);
   auto none = [](int) {};
+  TanSweep<T>* twl = tan_of(stages, stages);
   auto fin_last = [&](int c, V<T>* Fx, V<T>* Fy) {
     if (!direct)
       for (int j = 0; j < n; j++) store(v1.at(0, c, j), Fx[j]), store(v1.at(1, c, j), Fy[j]);
+    if constexpr (TAN) {
+      for (int t = 0; t < nt; t++)
+        for (int p = 0; p < 2; p++) {
+          const V<T>* d = twl->col(t, c, p, n);
+          for (int j = 0; j < n; j++) store(ts->dv1[t].at(p, c, j), d[j]);
+        }
+    }
     V<T> sum = acc;
     for (int p = 0; p < 2; p++) {
       const T *x0 = u0.col(p, c), *x1 = u1.col(p, c), *f0 = v0.col(p, c), *f1 = v1.col(p, c);
@@ -843,8 +999,10 @@ T rkc_step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v
     }
     acc = sum;
   };
-  auto last = make_sweep<T, true, FOLD>(G, Yc[stages], k, vs, walls, &full, F + size_t(4) * n * stages, none, fin_last);
+  Sweep<T, true, FOLD, decltype(none), decltype(fin_last), TAN> last{G, Yc[stages], k, vs, walls, &full,
+                                                                    F + size_t(4) * n * stages, none, fin_last};
   last.direct = direct;
+  if constexpr (TAN) last.tan = twl;
   const int S = int(sweeps.size());  // stage sweeps: stage j = 2 + i
   for (int tau = 0; tau <= C + S; tau++) {
     for (int i = 0; i < S; i++)
@@ -852,6 +1010,9 @@ T rkc_step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v
     if (tau - S >= 0) last.advance(tau - S);
   }
   out.sig_l = full.sig_l, out.sig_r = full.sig_r, out.energy = full.energy;
+  if constexpr (TAN) {
+    for (int t = 0; t < nt; t++) ts->dsig_l[t] = twl->dsig_l[t], ts->dsig_r[t] = twl->dsig_r[t], ts->denergy[t] = twl->denergy[t];
+  }
   auto flag = !(vabs(full.energy) <= T(1e300));
   for (int l = 0; l < L; l++) out.nonfinite[l] = FOLD ? any_lane(flag) : flag[l] != 0;
   return std::sqrt(hsum<T>(acc) / T(2 * n_particles));
@@ -876,31 +1037,7 @@ void eval_group(const Geo& G, const Field<const T>& u, const Field<const T>& k, 
 }
 
 // ---------------------------------------------------------------------------------------
-// Tangents of a step (forward-mode sensitivities, fold layout). The methods' steps above, run
-// stage after stage over whole fields instead of as a wavefront: every primal value is computed
-// by the same expression in the same order (the sweeps are the same), so the primal results
-// equal step_group's and rkc_step_group's bit for bit, and each stage's tangent is carried
-// beside it: for Y = u0 + (h a) F(Y'), dY = du0 + (h a) dF + (dh a) F, dF the tangent force at
-// Y' (TanSweep). The step length's tangent dh is zero for an accepted adaptive step (step sizes
-// are held fixed) and the crossing time's tangent for a redo.
-template <class T>
-struct TanStep {
-  int nt = 0;
-  Field<const T> du0[NTMAX], dv0[NTMAX], dk[NTMAX];
-  Field<T> du1[NTMAX], dv1[NTMAX];
-  V<T> dvs[NTMAX] = {};
-  T dh[NTMAX] = {};
-  V<T> dsig_l[NTMAX] = {}, dsig_r[NTMAX] = {}, denergy[NTMAX] = {};  // results: at u1
-};
-
-// Tangent force buffers (nt * 4 n vectors), per thread.
-template <class T>
-V<T>* tan_rolling(int nt, int n) {
-  thread_local std::vector<V<T>> rb;
-  if (rb.size() < size_t(4) * n * std::max(nt, 1)) rb.resize(size_t(4) * n * std::max(nt, 1));
-  return rb.data();
-}
-
+// Tangents outside the steps (fold layout): a single sweep, the evaluation after a cut, one spring's s.
 // One sweep over all columns at pos (tangents dpos), with the tangent results copied to ts.
 template <class T, bool FULL, class Prep, class Fin>
 void tan_sweep(const Geo& G, const Field<const T>& pos, const Field<const T>* dpos, const Field<const T>& k,
@@ -926,195 +1063,7 @@ Field<const T> whole_c(const Field<T>& f) {
   return Field<const T>{f.base, f.stride, f.pstride, f.n, f.wrap};
 }
 
-// step_group (fixed-step table) with tangents; h is the group's step.
-template <class T>
-void tan_step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0, const Field<const T>& k,
-                    const Field<T>& u1, const Field<T>& v1, T h, V<T> vs, V<T> thr, int solver, int walls,
-                    Crit criterion, GroupOut<T>& out, TanStep<T>& ts) {
-  const int C = G.C, n = G.n, nt = ts.nt, S = SOLVER_STAGES[solver];
-  const int64_t plane = int64_t(C) * n * L;
-  auto scaled = [&](const int* q, V<T> x) { return q[0] == 1 ? x / T(q[1]) : (x * T(q[0])) / T(q[1]); };
-  const V<T> hv = splat<T>(h);
-  V<T> a[MAX_STAGES - 1] = {}, b[MAX_STAGES] = {}, da[NTMAX][MAX_STAGES - 1] = {}, db[NTMAX][MAX_STAGES] = {};
-  for (int j = 0; j < S - 1; j++) a[j] = scaled(SOLVER_A[solver][j], hv);
-  for (int j = 0; j < S; j++) b[j] = scaled(SOLVER_B[solver][j], hv);
-  for (int t = 0; t < nt; t++) {
-    for (int j = 0; j < S - 1; j++) da[t][j] = scaled(SOLVER_A[solver][j], splat<T>(ts.dh[t]));
-    for (int j = 0; j < S; j++) db[t][j] = scaled(SOLVER_B[solver][j], splat<T>(ts.dh[t]));
-  }
-  // stage inputs (ping-pong) and the increment, and their tangents: 2 planes each
-  T* buf = scratch<T, 4>(size_t(6) * (1 + NTMAX) * plane);
-  auto at = [&](int i, int t) { return whole<T>(buf + (size_t(t + 1) * 6 + 2 * i) * plane, C, n); };  // t = -1: primal
-  Field<T> Y[2] = {at(0, -1), at(1, -1)}, inc = at(2, -1);
-  Field<T> dY[2][NTMAX], dinc[NTMAX];
-  for (int t = 0; t < nt; t++) dY[0][t] = at(0, t), dY[1][t] = at(1, t), dinc[t] = at(2, t);
-  // stage 1: Y_2 = u0 + h a_1 v0, inc = h b_1 v0
-  if (S > 1) {
-    for (int p = 0; p < 2; p++)
-      for (int c = 0; c < C; c++)
-        for (int j = 0; j < n; j++) {
-          V<T> kk = load(v0.at(p, c, j)), y0 = load(u0.at(p, c, j));
-          store(Y[0].at(p, c, j), y0 + a[0] * kk);
-          store(inc.at(p, c, j), b[0] * kk);
-          for (int t = 0; t < nt; t++) {
-            V<T> dkk = load(ts.dv0[t].at(p, c, j)), dy0 = load(ts.du0[t].at(p, c, j));
-            store(dY[0][t].at(p, c, j), dy0 + (a[0] * dkk + da[t][0] * kk));
-            store(dinc[t].at(p, c, j), b[0] * dkk + db[t][0] * kk);
-          }
-        }
-  }
-  auto none = [](int) {};
-  TanSweep<T> tw;
-  for (int st = 2; st <= S; st++) {
-    // stage st reads Y_st from buffer (st - 2) mod 2 and writes Y_{st+1} to the other
-    const int q = st - 1, rd = (st - 2) % 2, wr = 1 - rd;
-    Field<const T> pos = whole_c(Y[rd]);
-    Field<const T> dpos[NTMAX];
-    for (int t = 0; t < nt; t++) dpos[t] = whole_c(dY[rd][t]);
-    const Field<T>& Yn = Y[wr];
-    const bool last = st == S;
-    auto fin = [&](int c, V<T>* Fx, V<T>* Fy) {
-      V<T>* Fp[2] = {Fx, Fy};
-      for (int p = 0; p < 2; p++)
-        for (int j = 0; j < n; j++) {
-          V<T> kk = Fp[p][j];
-          store(inc.at(p, c, j), load(inc.at(p, c, j)) + b[q] * kk);
-          if (!last) store(Yn.at(p, c, j), load(u0.at(p, c, j)) + a[q] * kk);
-          for (int t = 0; t < nt; t++) {
-            V<T> dkk = tw.col(t, c, p, n)[j];
-            store(dinc[t].at(p, c, j), load(dinc[t].at(p, c, j)) + (b[q] * dkk + db[t][q] * kk));
-            if (!last) store(dY[wr][t].at(p, c, j), load(ts.du0[t].at(p, c, j)) + (a[q] * dkk + da[t][q] * kk));
-          }
-        }
-    };
-    tan_sweep<T, false>(G, pos, dpos, k, ts, vs, walls, nullptr, none, fin, tw);
-  }
-  // u1 = u0 + inc (one stage: u0 + h b_1 v0)
-  for (int p = 0; p < 2; p++)
-    for (int c = 0; c < C; c++)
-      for (int j = 0; j < n; j++) {
-        V<T> y0 = load(u0.at(p, c, j));
-        V<T> d = S > 1 ? load(inc.at(p, c, j)) : load(v0.at(p, c, j));
-        store(u1.at(p, c, j), y0 + (S > 1 ? d : b[0] * d));
-        for (int t = 0; t < nt; t++) {
-          V<T> dy0 = load(ts.du0[t].at(p, c, j));
-          V<T> dd = S > 1 ? load(dinc[t].at(p, c, j)) : b[0] * load(ts.dv0[t].at(p, c, j)) + db[t][0] * d;
-          store(ts.du1[t].at(p, c, j), dy0 + dd);
-        }
-      }
-  // the full evaluation at u1
-  out.cross.reset();
-  Full<T> full;
-  full.criterion = criterion, full.u0 = &u0, full.thr = thr, full.cross = &out.cross;
-  Field<const T> u1c = whole_c(u1);
-  Field<const T> du1c[NTMAX];
-  for (int t = 0; t < nt; t++) du1c[t] = whole_c(ts.du1[t]);
-  auto fin = [&](int c, V<T>* Fx, V<T>* Fy) {
-    for (int j = 0; j < n; j++) store(v1.at(0, c, j), Fx[j]), store(v1.at(1, c, j), Fy[j]);
-    for (int t = 0; t < nt; t++)
-      for (int p = 0; p < 2; p++)
-        for (int j = 0; j < n; j++) store(ts.dv1[t].at(p, c, j), tw.col(t, c, p, n)[j]);
-  };
-  tan_sweep<T, true>(G, u1c, du1c, k, ts, vs, walls, &full, none, fin, tw);
-  out.sig_l = full.sig_l, out.sig_r = full.sig_r, out.energy = full.energy;
-  auto flag = !(vabs(full.energy) <= T(1e300));
-  for (int l = 0; l < L; l++) out.nonfinite[l] = any_lane(flag);
-}
 
-// rkc_step_group with tangents: Y_j = c0 u0 + mu Y_{j-1} + nu Y_{j-2} + mu~ h F(Y_{j-1}) + gamma~ h v0, so
-// dY_j = c0 du0 + mu dY_{j-1} + nu dY_{j-2} + mu~ (h dF + dh F) + gamma~ (h dv0 + dh v0).
-template <class T>
-T tan_rkc_step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0, const Field<const T>& k,
-                     const Field<T>& u1, const Field<T>& v1, T h, int stages, const T* row, T rtol, T atol,
-                     int n_particles, V<T> vs, V<T> thr, int walls, Crit criterion, GroupOut<T>& out,
-                     TanStep<T>& ts) {
-  const int C = G.C, n = G.n, nt = ts.nt;
-  const int64_t plane = int64_t(C) * n * L;
-  // Y_j for 0 < j < s in buffer j mod 3 (2 planes each), and the tangents beside them
-  T* buf = scratch<T, 5>(size_t(6) * (1 + NTMAX) * plane);
-  auto at = [&](int i, int t) { return whole<T>(buf + (size_t(t + 1) * 6 + 2 * i) * plane, C, n); };
-  auto Yf = [&](int j) -> Field<T> {
-    return j == 0 ? Field<T>{const_cast<T*>(u0.base), u0.stride, u0.pstride, n} : j == stages ? u1 : at(j % 3, -1);
-  };
-  auto dYf = [&](int j, int t) -> Field<T> {
-    const Field<const T>& d = ts.du0[t];
-    return j == 0 ? Field<T>{const_cast<T*>(d.base), d.stride, d.pstride, n} : j == stages ? ts.du1[t] : at(j % 3, t);
-  };
-  const V<T> m1 = splat<T>(row[0] * h);
-  {
-    Field<T> y1 = Yf(1);
-    for (int p = 0; p < 2; p++)
-      for (int c = 0; c < C; c++)
-        for (int j = 0; j < n; j++) {
-          V<T> f0 = load(v0.at(p, c, j));
-          store(y1.at(p, c, j), load(u0.at(p, c, j)) + m1 * f0);
-          for (int t = 0; t < nt; t++) {
-            const V<T> dm1 = splat<T>(row[0] * ts.dh[t]);
-            store(dYf(1, t).at(p, c, j), load(ts.du0[t].at(p, c, j)) + (m1 * load(ts.dv0[t].at(p, c, j)) + dm1 * f0));
-          }
-        }
-  }
-  auto none = [](int) {};
-  TanSweep<T> tw;
-  for (int st = 2; st <= stages; st++) {
-    const T* c5 = row + RKC_TABLE_COLS * st;
-    const V<T> c0 = splat<T>(c5[0]), mu = splat<T>(c5[1]), nu = splat<T>(c5[2]), mut = splat<T>(c5[3] * h),
-               gat = splat<T>(c5[4] * h);
-    V<T> dmut[NTMAX], dgat[NTMAX];
-    for (int t = 0; t < nt; t++) dmut[t] = splat<T>(c5[3] * ts.dh[t]), dgat[t] = splat<T>(c5[4] * ts.dh[t]);
-    const Field<T> y1 = Yf(st - 1), y2 = Yf(st - 2), dst = Yf(st);
-    Field<T> dy1[NTMAX], dy2[NTMAX], ddst[NTMAX];
-    Field<const T> dpos[NTMAX];
-    for (int t = 0; t < nt; t++) dy1[t] = dYf(st - 1, t), dy2[t] = dYf(st - 2, t), ddst[t] = dYf(st, t), dpos[t] = whole_c(dy1[t]);
-    auto fin = [&](int c, V<T>* Fx, V<T>* Fy) {
-      V<T>* Fp[2] = {Fx, Fy};
-      for (int p = 0; p < 2; p++)
-        for (int j = 0; j < n; j++) {
-          V<T> F = Fp[p][j], f0 = load(v0.at(p, c, j));
-          store(dst.at(p, c, j), c0 * load(u0.at(p, c, j)) + mu * load(y1.at(p, c, j)) + nu * load(y2.at(p, c, j)) +
-                                     mut * F + gat * f0);
-          for (int t = 0; t < nt; t++) {
-            V<T> dF = tw.col(t, c, p, n)[j];
-            store(ddst[t].at(p, c, j), c0 * load(ts.du0[t].at(p, c, j)) + mu * load(dy1[t].at(p, c, j)) +
-                                           nu * load(dy2[t].at(p, c, j)) + (mut * dF + dmut[t] * F) +
-                                           (gat * load(ts.dv0[t].at(p, c, j)) + dgat[t] * f0));
-          }
-        }
-    };
-    tan_sweep<T, false>(G, whole_c(y1), dpos, k, ts, vs, walls, nullptr, none, fin, tw);
-  }
-  // the full evaluation at u1 and the error estimate (rkc_step_group's fin_last)
-  out.cross.reset();
-  Full<T> full;
-  full.criterion = criterion, full.u0 = &u0, full.thr = thr, full.cross = &out.cross;
-  V<T> acc = {};
-  const V<T> rt = splat<T>(rtol), atv = splat<T>(atol), hv = splat<T>(T(0.4) * h);
-  auto fin = [&](int c, V<T>* Fx, V<T>* Fy) {
-    for (int j = 0; j < n; j++) store(v1.at(0, c, j), Fx[j]), store(v1.at(1, c, j), Fy[j]);
-    for (int t = 0; t < nt; t++)
-      for (int p = 0; p < 2; p++)
-        for (int j = 0; j < n; j++) store(ts.dv1[t].at(p, c, j), tw.col(t, c, p, n)[j]);
-    V<T> sum = acc;
-    for (int p = 0; p < 2; p++) {
-      const T *x0 = u0.col(p, c), *x1 = u1.col(p, c), *f0 = v0.col(p, c), *f1 = v1.col(p, c);
-      for (int j = 0; j < n; j++) {
-        V<T> a0 = load(x0 + j * L), a1 = load(x1 + j * L);
-        V<T> est = T(0.8) * (a0 - a1) + hv * (load(f0 + j * L) + load(f1 + j * L));
-        V<T> b0 = vabs(a0), b1 = vabs(a1);
-        V<T> q = est / (atv + rt * (b0 > b1 ? b0 : b1));
-        sum += q * q;
-      }
-    }
-    acc = sum;
-  };
-  Field<const T> du1c[NTMAX];
-  for (int t = 0; t < nt; t++) du1c[t] = whole_c(ts.du1[t]);
-  tan_sweep<T, true>(G, whole_c(u1), du1c, k, ts, vs, walls, &full, none, fin, tw);
-  out.sig_l = full.sig_l, out.sig_r = full.sig_r, out.energy = full.energy;
-  auto flag = !(vabs(full.energy) <= T(1e300));
-  for (int l = 0; l < L; l++) out.nonfinite[l] = any_lane(flag);
-  return std::sqrt(hsum<T>(acc) / T(2 * n_particles));
-}
 
 // eval_group (fold layout) with tangents: the velocity at u and its tangent (du from ts.du0,
 // into ts.dv1), the stresses and the energy with theirs.
@@ -1357,11 +1306,12 @@ int run_group(const Engine<T>& E, int g, int budget) {
           tso.du1[t] = dnxt_u[t], tso.dv1[t] = dnxt_v[t], tso.dvs[t] = splat<T>(dvs_[t]), tso.dh[t] = dhh ? dhh[t] : T(0);
         }
         if (adaptive) {
-          o.err = tan_rkc_step_group<T>(G, u0, v0, kc, nxt_u, nxt_v, hh, stages, row, E.method[M_RTOL], E.method[M_ATOL],
-                                        E.n_particles, vs, thr, E.walls, E.criterion, o, tso);
+          o.err = rkc_step_group<T, FOLD, true>(G, u0, v0, kc, nxt_u, nxt_v, hh, stages, row, E.method[M_RTOL],
+                                                E.method[M_ATOL], E.n_particles, vs, thr, E.walls, E.criterion, o, &tso);
           return stages;
         }
-        tan_step_group<T>(G, u0, v0, kc, nxt_u, nxt_v, hh, vs, thr, E.solver, E.walls, E.criterion, o, tso);
+        T hs[NS] = {hh};
+        step_group<T, FOLD, true>(G, u0, v0, kc, nxt_u, nxt_v, lanes_of(hs), vs, thr, E.solver, E.walls, E.criterion, o, &tso);
         return SOLVER_STAGES[E.solver];
       }
       if (adaptive) {
