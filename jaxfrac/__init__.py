@@ -22,6 +22,7 @@ from ._options import Options, stability_bound
 from ._results import Result
 from ._ensemble import Progress, run_ensemble
 from ._run import ElasticResponse, elastic_response, simulate, simulate_batch
+from ._sensitivity import Tangent
 from ._simulate import STATUS_NAMES
 from ._static import StaticResponse, static_response
 from ._diffrax import DiffraxResult, simulate_diffrax
@@ -35,7 +36,7 @@ def enable_x64(enable: bool = True) -> None:
 
 __all__ = [
     "Lattice", "draw_soft", "spring_constants", "ensemble_spring_constants", "simulate", "simulate_batch", "run_ensemble",
-    "Progress", "elastic_response", "ElasticResponse", "static_response", "StaticResponse", "quasistatic",
+    "Progress", "Tangent", "elastic_response", "ElasticResponse", "static_response", "StaticResponse", "quasistatic",
     "QuasiStaticResult", "simulate_diffrax", "DiffraxResult", "Result",
     "Options", "RK4", "RKC", "RKC2", "Euler", "Heun", "Solver", "stability_bound", "emt_k_star", "emt_youngs_modulus",
     "enable_x64", "STATUS_NAMES", "JaxfracError", "InputError", "StabilityError",

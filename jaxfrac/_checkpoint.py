@@ -1,21 +1,25 @@
 """Checkpoints of :func:`jaxfrac.run_ensemble`: the whole in-flight state of an ensemble in one
 HDF5 file, written atomically, from which the same call resumes.
 
-Layout (format version 2: the lane state gained h, rho, n_evals and n_reject):
+Layout (format version 3: version 2's lane state gained h, rho, n_evals and n_reject; 3 adds
+the sensitivities):
 
 Root attributes: ``format`` ("jaxfrac-checkpoint"), ``format_version``, ``jaxfrac_version``,
 ``created`` (UTC ISO time), and what a resuming run must match: ``options`` (the repr of the
 run's :class:`jaxfrac.Options`), ``lattice`` (cols, rows, crack, crack length), ``backend``
 ("ffi" or "xla"), ``dtype``, ``lanes`` (the batch width B), ``n_samples``, ``k_sha256`` (SHA-256
 of the (samples, n_springs) float64 spring constants: seeds, r, k or a k-file all enter
-through them) and ``params_sha256`` (of the per-sample dt, v_s and threshold).
+through them), ``params_sha256`` (of the per-sample dt, v_s and threshold) and ``tangents``
+(the names of the sensitivity directions and the SHA-256 of their arrays; "" without).
 
 Datasets: ``state/<field>`` every field of the lane state (:class:`jaxfrac._simulate.LaneState`,
 lane axis last, exactly as in memory); ``lane_sample`` (B,) the sample in each lane (-1: idle);
 ``queue`` the samples not started yet, in the order they will start; ``k_lanes`` (B, n_springs)
 and ``p_lanes`` (4, B: dt, v_s, threshold, max_strain) the lanes' parameters; ``done`` the
 indices of the finished samples and ``results/<field>`` their :class:`jaxfrac.Result` fields
-(axis 0 along ``done``).
+(axis 0 along ``done``). With sensitivities, ``extra/<name>``: the tangent lane state
+(``dstate.<field>``, a leading axis over the directions), the lanes' tangent parameters
+(``dk_lanes``, ``dp_lanes``) and the finished samples' sensitivities (``d.<direction>.<field>``).
 
 The file is written to a temporary file next to it and renamed into place, so it is always a
 complete checkpoint (or the previous one). A checkpoint that cannot be read or that belongs to
@@ -37,17 +41,26 @@ from . import __version__
 from ._errors import InputError
 
 FORMAT = "jaxfrac-checkpoint"
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 
 _WHAT = {"backend": "another backend", "dtype": "another precision", "lattice": "another lattice",
          "lanes": "another number of lanes", "n_samples": "another number of samples",
          "k_sha256": "other spring constants (seed, r, k or k-file)",
-         "params_sha256": "other per-sample dt, v_s or threshold", "options": "other run options"}
+         "params_sha256": "other per-sample dt, v_s or threshold", "options": "other run options",
+         "tangents": "other sensitivities"}
 
 
-def header(opts, lattice, backend: str, dtype, lanes: int, k_all, params) -> dict:
-    """The attributes that identify a run (what a checkpoint must match to be resumed)."""
-    return dict(options=repr(opts),
+def header(opts, lattice, backend: str, dtype, lanes: int, k_all, params, tangents=None) -> dict:
+    """The attributes that identify a run (what a checkpoint must match to be resumed);
+    ``tangents``: {name: array of the direction} of the sensitivities, or None."""
+    tan = ""
+    if tangents:
+        h = hashlib.sha256()
+        for name in sorted(tangents):
+            h.update(name.encode())
+            h.update(np.ascontiguousarray(tangents[name], np.float64).tobytes())
+        tan = ",".join(sorted(tangents)) + ":" + h.hexdigest()
+    return dict(options=repr(opts), tangents=tan,
                 lattice=f"{lattice.cols} x {lattice.rows}, crack {lattice.crack}, length {lattice.crack_length}",
                 backend=backend, dtype=str(np.dtype(dtype)), lanes=int(lanes), n_samples=int(len(k_all)),
                 k_sha256=hashlib.sha256(np.ascontiguousarray(k_all, np.float64).tobytes()).hexdigest(),
@@ -58,9 +71,9 @@ def _fields(obj) -> dict:
     return {f.name: np.asarray(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
 
 
-def save(path, head: dict, state, lane_sample, queue, k_lanes, p_lanes, done, results) -> None:
+def save(path, head: dict, state, lane_sample, queue, k_lanes, p_lanes, done, results, extra=None) -> None:
     """Write a checkpoint atomically (``results``: a stacked Result of the ``done`` samples, or
-    None)."""
+    None; ``extra``: {name: array}, the sensitivities' state)."""
     from . import io
 
     with io.atomic_h5(path, FORMAT, FORMAT_VERSION, ".tmp") as f:
@@ -77,6 +90,9 @@ def save(path, head: dict, state, lane_sample, queue, k_lanes, p_lanes, done, re
         if results is not None:
             for name, a in _fields(results).items():
                 f.create_dataset(f"results/{name}", data=a)
+        f.create_group("extra")
+        for name, a in (extra or {}).items():
+            f.create_dataset(f"extra/{name}", data=np.asarray(a))
 
 
 def load(path, head: dict, state_template):
@@ -111,6 +127,7 @@ def load(path, head: dict, state_template):
             res = f["results"]
             out["results"] = Result(**{fd.name: res[fd.name][()] for fd in dataclasses.fields(Result)}) \
                 if out["done"] else None
+            out["extra"] = {name: x[()] for name, x in f["extra"].items()}
     except InputError:
         raise
     except (OSError, KeyError, ValueError, TypeError) as e:

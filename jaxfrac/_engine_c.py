@@ -130,7 +130,7 @@ def _suffix(dtype) -> str:
     return "f64" if dtype == jnp.float64 else "f32"
 
 
-def _primal(spec, stop_on_finish, rec, par, st, max_steps):
+def _primal(spec, rec, par, st, max_steps, stop_on_finish):
     from . import _ffi
 
     _ffi.load()
@@ -142,9 +142,9 @@ def _primal(spec, stop_on_finish, rec, par, st, max_steps):
     return _unpack(spec, res), iters
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1))
-def _run(spec, stop_on_finish, rec, par, st, max_steps):
-    return _primal(spec, stop_on_finish, rec, par, st, max_steps)
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _run(spec, rec, par, st, max_steps, stop_on_finish):
+    return _primal(spec, rec, par, st, max_steps, stop_on_finish)
 
 
 def run_lanes_c(spec, rec, par, st: LaneState, max_steps, stop_on_finish=False):
@@ -157,7 +157,7 @@ def run_lanes_c(spec, rec, par, st: LaneState, max_steps, stop_on_finish=False):
     lanes cost nothing, and the 2 threads share out the samples. ``jax.jvp`` / ``jax.jacfwd``
     run the engine with tangents (see the module's docstring); reverse mode is not available.
     """
-    return _run(spec, bool(stop_on_finish), rec, par, st, max_steps)
+    return _run(spec, rec, par, st, max_steps, jnp.asarray(stop_on_finish, jnp.int32))
 
 
 # ------------------------------------------------------------------------------- tangents
@@ -171,7 +171,7 @@ def _tangent_rows(spec, dpar, dst: LaneState, dtype):
 
 
 @functools.lru_cache(maxsize=None)
-def _tangent_call(spec, stop_on_finish: bool):
+def _tangent_call(spec):
     """call(primal_in, tangent_in) -> (state arrays, iterations, tangent arrays): one engine
     run with len(tangent_in[0]) <= MAX_TANGENTS directions (their leading axis). Under vmap
     of the tangents alone the batch becomes more directions (MAX_TANGENTS per engine call);
@@ -179,7 +179,7 @@ def _tangent_call(spec, stop_on_finish: bool):
 
     @jax.custom_batching.custom_vmap
     def call(primal_in, tangent_in):
-        rec, par, st, max_steps = primal_in
+        rec, par, st, max_steps, stop_on_finish = primal_in
         state, consts, attrs = _pack(spec, rec, par, st, max_steps, stop_on_finish)
         ns, nc = len(state), len(consts)
         out_types = ([jax.ShapeDtypeStruct(a.shape, a.dtype) for a in state] + [jax.ShapeDtypeStruct((), jnp.int32)]
@@ -239,15 +239,15 @@ def _instantiate(x, like):
 
 
 @_run.defjvp
-def _run_jvp(spec, stop_on_finish, primals, tangents):
-    rec, par, st, max_steps = primals
-    _, dpar, dst, _ = tangents
+def _run_jvp(spec, primals, tangents):
+    rec, par, st, max_steps, stop_on_finish = primals
+    _, dpar, dst, _, _ = tangents
     dtype = st.u.dtype
     if spec.step.solver.name not in _contract.SOLVERS:
         raise NotImplementedError(f"no engine tangents for solver {spec.step.solver.name!r}")
     dpar = jax.tree.map(_instantiate, dpar, par)
     dst = jax.tree.map(lambda d, p: _instantiate(d, p) if jnp.issubdtype(p.dtype, jnp.floating) else d, dst, st)
     rows = [x[None] for x in _tangent_rows(spec, dpar, dst, dtype)]
-    res, iters, dres = _tangent_call(spec, stop_on_finish)((rec, par, st, max_steps), tuple(rows))
+    res, iters, dres = _tangent_call(spec)((rec, par, st, max_steps, stop_on_finish), tuple(rows))
     new = _unpack(spec, res)
     return (new, iters), (_as_lanes(spec, new, [x[0] for x in dres], dtype), np.zeros((), jax.dtypes.float0))

@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _options
+from . import _options, _sensitivity
 from ._lattice import Lattice
 from ._results import Result, lanes_to_result
 from ._run import _grid_lanes, check_result
@@ -141,10 +141,10 @@ def _stack(results: list[Result]) -> Result:
     return jax.tree.map(lambda *xs: np.stack(xs), *results)
 
 
-def _param_array(x, S, name):
+def _param_array(x, S, name, positive=True):
     a = np.broadcast_to(np.asarray(x, float), (S,)).copy()
-    if np.any(~np.isfinite(a)) or np.any(a <= 0):
-        raise _options.InputError(f"{name} must be positive and finite")
+    if np.any(~np.isfinite(a)) or (positive and np.any(a <= 0)):
+        raise _options.InputError(f"{name} must be {'positive and ' if positive else ''}finite")
     return a
 
 
@@ -152,7 +152,7 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
                  dt=None, vs=None, threshold=None, progress: bool | Callable = False,
                  chunk_seconds: float = 1.0, check: bool = True, checkpoint=None,
                  checkpoint_every: float = 60.0, keep_checkpoint: bool = False,
-                 stop: Callable[[], bool] | None = None, **options) -> Result:
+                 stop: Callable[[], bool] | None = None, tangents: dict | None = None, **options):
     """Run every sample of ``k_springs`` (samples, n_springs) to completion, load-balanced.
 
     ``dt``, ``vs``, ``threshold`` may be per-sample arrays (else the options' scalars), so one
@@ -172,6 +172,12 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
     Format: :mod:`jaxfrac._checkpoint`.
     ``stop``: polled between chunks; when it returns True the run writes its checkpoint (if
     any) and raises :class:`EnsembleInterrupted` with the finished samples.
+
+    ``tangents``: {name: :class:`jaxfrac.Tangent`} directions of differentiation (see
+    :mod:`jaxfrac._sensitivity`); then the call returns ``(result, sensitivities)``,
+    ``sensitivities[name][field]`` the per-sample derivative of ``field`` (one of
+    ``jaxfrac._sensitivity.FIELDS``) along that direction, in input order. The derivative is the
+    pathwise one (the cut order held fixed); on the C backend the engine carries the tangents.
     """
     lattice = lattice or Lattice()
     opts = _options.make_options(**options)
@@ -189,6 +195,21 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
                                      float(k_all[i].max()))
     spec, rec = _options.build(opts, lattice, solver, backend)
     B = _options.lanes_for(min(S, lanes), backend) if backend == "ffi" else max(1, min(S, lanes))
+    names = list(tangents or {})
+    T = len(names)
+    if T:  # the directions per sample: dk (T, S, n_springs), d(dt, vs, threshold) (T, 3, S)
+        dk_all = np.zeros((T, S, lattice.n_springs))
+        dq_all = np.zeros((T, 3, S))
+        for t, name in enumerate(names):
+            d = tangents[name]
+            if not isinstance(d, _sensitivity.Tangent):
+                raise TypeError(f"tangents[{name!r}] must be a jaxfrac.Tangent, not {type(d).__name__}")
+            if d.k is not None:
+                dk_all[t] = np.broadcast_to(np.asarray(d.k, float), (S, lattice.n_springs))
+            dq_all[t] = [_param_array(getattr(d, x), S, f"tangent {name!r} {x}", positive=False) for x in ("dt", "vs", "threshold")]
+        dk_lanes = np.zeros((T, B, lattice.n_springs))
+        dp_lanes = np.zeros((T, 4, B))
+        sens = {name: {f: np.full(S, np.nan) for f in _sensitivity.FIELDS} for name in names}
 
     lane_sample = -np.ones(B, int)
     queue = list(range(S))
@@ -206,17 +227,32 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
             lane_sample[lane] = i
             k_lanes[lane] = k_all[i]
             p_lanes[:, lane] = [dts[i], vss[i], thrs[i], opts.max_strain]
+            if T:
+                dk_lanes[:, lane] = dk_all[:, i]
+                dp_lanes[:, :3, lane] = dq_all[:, :, i]
+
+    def tangent_lanes():
+        """The lanes' tangent parameters (LaneParams, leading axis the directions) and grid k."""
+        dpar = LaneParams(*(jnp.asarray(dp_lanes[:, i], dtype) for i in range(4)))
+        return dpar, jnp.stack([_grid_lanes(lattice, dk_lanes[t], B, dtype) for t in range(T)])
+
+    def init(mask):
+        if not T:
+            return _init(spec, rec, par, kg, jnp.asarray(mask)), None
+        return _sensitivity.init(spec, rec, par, kg, jnp.asarray(mask), *tangent_lanes())
 
     first = list(range(min(B, S)))
     assign(first)
     kg = _grid_lanes(lattice, k_lanes, B, dtype)
     par = to_params()
-    st = _init(spec, rec, par, kg, jnp.asarray(lane_sample >= 0))
+    st, dst = init(lane_sample >= 0)
     head = None
     if checkpoint is not None:
         from . import _checkpoint
 
-        head = _checkpoint.header(opts, lattice, backend, dtype, B, k_all, np.stack([dts, vss, thrs]))
+        head = _checkpoint.header(opts, lattice, backend, dtype, B, k_all, np.stack([dts, vss, thrs]),
+                                  {name: np.concatenate([dk_all[t].ravel(), dq_all[t].ravel()])
+                                   for t, name in enumerate(names)} if T else None)
         if Path(checkpoint).exists():
             ck = _checkpoint.load(checkpoint, head, st)
             st = LaneState(**{name: jnp.asarray(x) for name, x in ck["state"].items()})
@@ -226,6 +262,13 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
             p_lanes[:] = ck["p_lanes"]
             for j, i in enumerate(ck["done"]):
                 results[i] = ck["results"].sample(j)
+            if T:
+                ex = ck["extra"]
+                dst = {name: jnp.asarray(ex[f"dstate.{name}"]) for name in dst}
+                dk_lanes[:], dp_lanes[:] = ex["dk_lanes"], ex["dp_lanes"]
+                for name in names:
+                    for f in _sensitivity.FIELDS:
+                        sens[name][f][:] = ex[f"d.{name}.{f}"]
             kg = _grid_lanes(lattice, k_lanes, B, dtype)
             par = to_params()
 
@@ -235,8 +278,13 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
         return idx, (_stack([results[i] for i in idx]) if idx else None)
 
     def save_checkpoint():
+        extra = None
+        if T:
+            extra = {f"dstate.{name}": np.asarray(x) for name, x in dst.items()}
+            extra.update(dk_lanes=dk_lanes, dp_lanes=dp_lanes)
+            extra.update({f"d.{name}.{f}": sens[name][f] for name in names for f in _sensitivity.FIELDS})
         _checkpoint.save(checkpoint, head, jax.tree.map(np.asarray, st), lane_sample, queue, k_lanes, p_lanes,
-                         *samples_done())
+                         *samples_done(), extra=extra)
 
     report = Progress(S) if progress is True else (progress or None)
     t0 = last_checkpoint = time.perf_counter()
@@ -256,7 +304,11 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
                 save_checkpoint()
                 last_checkpoint = time.perf_counter()
             tc = time.perf_counter()
-            st, iters = _advance(spec, rec, par, st, steps_per_chunk, bool(queue))
+            if T:
+                st, iters, dst = _sensitivity.advance(spec, rec, par, st, tangent_lanes()[0], dst, steps_per_chunk,
+                                                      bool(queue))
+            else:
+                st, iters = _advance(spec, rec, par, st, steps_per_chunk, bool(queue))
             status = np.asarray(st.status)
             el = time.perf_counter() - tc
             it = max(int(iters), 1)
@@ -265,6 +317,11 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
             if finished:
                 res = _gather(spec, st, par, kg, tuple(finished))
                 res = jax.tree.map(np.asarray, res)
+                if T:
+                    dres = _sensitivity.gather(spec, st, par, kg, dst, tangent_lanes()[0], tuple(finished))
+                    for t, name in enumerate(names):
+                        for f in _sensitivity.FIELDS:
+                            sens[name][f][lane_sample[finished]] = np.asarray(dres[f])[t]
                 for j, ln in enumerate(finished):
                     results[lane_sample[ln]] = res.sample(j)
                     lane_sample[ln] = -1
@@ -276,8 +333,10 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
                     mask[refill] = True
                     kg = _grid_lanes(lattice, k_lanes, B, dtype)
                     par = to_params()
-                    fresh = _init(spec, rec, par, kg, jnp.asarray(mask))
+                    fresh, dfresh = init(mask)
                     st = _merge(jnp.asarray(mask), fresh, st)
+                    if T:
+                        dst = _sensitivity.merge(jnp.asarray(mask), dfresh, dst)
             if report:
                 run_lanes_ = lane_sample >= 0
                 t_now = np.asarray(st.n_full) * p_lanes[0] + np.asarray(st.t_part)
@@ -301,7 +360,7 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
         _checkpoint.remove(checkpoint)
     if check:
         check_result(out, opts, solver, k_max, dt=dts)
-    return out
+    return (out, sens) if T else out
 
 
 __all__ = ["run_ensemble", "Progress", "EnsembleInterrupted"]

@@ -367,9 +367,9 @@ def _advance(spec: RunSpec, par: LaneParams, st: LaneState, running):
     sol = spec.step.solver
     dt = par.dt
     step = _stepper(spec, st, par)
-    if sol.adaptive:
+    if sol.adaptive:  # step sizes are decisions, held fixed under differentiation (C engine alike)
         _, h_try = stages_for(sol, st.h, st.rho)
-        h_full = jnp.where(running, h_try, 0.0)
+        h_full = jnp.where(running, jax.lax.stop_gradient(h_try), 0.0)
     else:
         h_full = jnp.where(running, dt, 0.0)
     trial, evals = step(h_full, running)
@@ -394,7 +394,7 @@ def _advance(spec: RunSpec, par: LaneParams, st: LaneState, running):
         out, h, target, ev = jax.lax.cond(
             jnp.any(crossed), locate, lambda _: (trial, h_full, trial.arg, jnp.zeros_like(evals)), None)
     if sol.adaptive:  # after a cut the next step starts again from at most dt
-        h_next = jnp.where(crossed, jnp.minimum(h_next, dt), h_next)
+        h_next = jax.lax.stop_gradient(jnp.where(crossed, jnp.minimum(h_next, dt), h_next))
     return out, h, crossed, target, accepted, evals + ev, h_next
 
 

@@ -1,0 +1,133 @@
+"""Sensitivities from the C engine (forward mode carried in the kernel, jaxfrac/_engine_c.py):
+against the pure-JAX loop's derivative of the same run, against finite differences, and
+against an exact scaling law of the model."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxfrac as jf
+
+from conftest import BACKENDS
+
+pytestmark = pytest.mark.skipif("ffi" not in BACKENDS, reason="C kernel unavailable")
+
+PARAMS = ("k1", "k2", "vs", "threshold", "dt")
+
+
+def _observables(L, soft, backend, **kw):
+    """(k1, k2, vs, threshold, dt) -> observables of one run."""
+    def f(x):
+        k1, k2, vs, thr, dt = x
+        r = jf.simulate(jf.spring_constants(soft, k1, k2), L, vs=vs, threshold=thr, dt=dt, backend=backend, **kw)
+        return jnp.stack([r.sigma_max, r.eps_max, r.E_s, r.E_r, r.break_time[0], r.break_time[5], r.break_eps[3],
+                          r.break_energy[2], r.curve_sigma[7]])
+
+    return f
+
+
+X0 = jnp.array([10.0, 1.0, 2e-2, 1.0, 1e-2])
+CASES = {
+    "rk4": dict(),
+    "rkc-located": dict(solver=jf.RKC(rtol=1e-9), crossing="located"),
+    "rk4-energy-free": dict(criterion="energy", walls="free"),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_engine_derivative_equals_the_jax_loop(small, case):
+    """jax.jacfwd of a whole run on the C engine (five directions: two engine calls) equals the
+    pure-JAX loop's jacfwd of the same run, direction by direction, to rounding."""
+    kw = CASES[case]
+    soft = jf.draw_soft(jax.random.PRNGKey(3), small, 0.25)
+    x = X0 if case != "rk4-energy-free" else X0.at[3].set(0.05)
+    fc, fx = (_observables(small, soft, b, **kw) for b in ("ffi", "xla"))
+    Jc, Jx = np.asarray(jax.jacfwd(fc)(x)), np.asarray(jax.jacfwd(fx)(x))
+    assert np.allclose(fc(x), fx(x), rtol=1e-10, atol=1e-12)
+    scale = np.abs(Jx).max(axis=1, keepdims=True)  # per observable
+    assert np.all(np.abs(Jc - Jx) <= 1e-8 * scale + 1e-12), (Jc, Jx)
+    assert np.abs(Jc).max() > 1e-2
+    if kw.get("solver") is not None:  # an adaptive method's dt only sets step sizes: held fixed
+        assert np.all(Jc[:, 4] == 0)
+
+
+def test_engine_derivative_matches_finite_differences(small):
+    """The engine's jvp (the paper's method) against central differences of the engine's own
+    runs, in each direction: the cut order does not change within the steps."""
+    soft = jf.draw_soft(jax.random.PRNGKey(3), small, 0.25)
+    f = _observables(small, soft, "ffi")
+    J = np.asarray(jax.jacfwd(f)(X0))
+    for i, name in enumerate(PARAMS[:4]):
+        h = 1e-6 * float(X0[i])
+        e = jnp.zeros(5).at[i].set(h)
+        fd = (np.asarray(f(X0 + e)) - np.asarray(f(X0 - e))) / (2 * h)
+        # sigma_max, eps_max, E_s, E_r, break times and strain, a break's energy, a curve point;
+        # sums over many breaks carry O(h^2) errors of ~1e-3 (as in test_derivatives)
+        rtol = np.array([2e-5, 1e-4, 1e-3, 3e-3, 2e-5, 2e-5, 2e-5, 1e-3, 1e-4])
+        assert np.all(np.abs(J[:, i] - fd) <= rtol * np.abs(fd) + 1e-7 * np.abs(J).max()), (name, J[:, i], fd)
+
+
+def test_scaling_law_of_the_model(small):
+    """Scaling every spring constant and the threshold by c at fixed vs is a change of time
+    unit: Q(c k, c thr, vs, dt) = c^p Q(k, thr, vs / c, c dt) exactly (also for the discrete
+    RK4 steps), p = 1 for stresses and energies, 0 for strains, -1 for times. At c = 1:
+    jvp along (k, thr) = p Q + jvp along (vs -> -vs, dt -> dt). Ties the engine's k, threshold,
+    vs and dt tangents together, independently of the JAX loop."""
+    soft = jf.draw_soft(jax.random.PRNGKey(5), small, 0.3)
+    k = jnp.asarray(jf.spring_constants(soft, 10.0, 1.0))
+
+    def f(k, thr, vs, dt):
+        r = jf.simulate(k, small, vs=vs, threshold=thr, dt=dt)
+        return jnp.stack([r.sigma_max, r.E_s, r.E_r, r.eps_max, r.break_eps[4], r.break_time[0], r.break_time[9]])
+
+    p = np.array([1, 1, 1, 0, 0, -1, -1])
+    x = (k, 1.0, 2e-2, 1e-2)
+    q, along_k = jax.jvp(f, x, (k, 1.0, 0.0, 0.0))
+    _, along_t = jax.jvp(f, x, (jnp.zeros_like(k), 0.0, -2e-2, 1e-2))
+    lhs, rhs = np.asarray(along_k), p * np.asarray(q) + np.asarray(along_t)
+    assert np.allclose(lhs, rhs, rtol=1e-8, atol=1e-10), (lhs, rhs)
+    assert np.abs(np.asarray(along_t)).min() > 1e-4  # every term is exercised
+
+
+def test_directions_beyond_one_engine_call(small):
+    """jacfwd packs directions MAX_TANGENTS per engine call: nine directions (three calls) give
+    the same columns as one jvp each."""
+    from jaxfrac._engine_c import MAX_TANGENTS
+
+    soft = jf.draw_soft(jax.random.PRNGKey(3), small, 0.25)
+    k0 = jnp.asarray(jf.spring_constants(soft, 10.0, 1.0))
+    rng = np.random.default_rng(0)
+    V = jnp.asarray(rng.normal(size=(2 * MAX_TANGENTS + 1, k0.shape[0])))
+
+    def f(z):
+        r = jf.simulate(k0 + V.T @ z, small, vs=2e-2)
+        return jnp.stack([r.sigma_max, r.E_s, r.break_time[3]])
+
+    z = jnp.zeros(V.shape[0])
+    J = np.asarray(jax.jacfwd(f)(z))
+    for i in (0, MAX_TANGENTS - 1, MAX_TANGENTS, V.shape[0] - 1):
+        _, col = jax.jvp(f, (z,), (jnp.zeros_like(z).at[i].set(1.0),))
+        assert np.allclose(J[:, i], col, rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.slow
+def test_full_size_sensitivities_match_finite_differences():
+    """51 x 50, r = 0.1, k = 10 (the headline point), the recommended method: d/dk1, d/dk2 and
+    d/dvs of sigma_max, eps_max and E_s on two samples against central differences, to 1e-4."""
+    L = jf.Lattice()
+    for seed in (0, 1):
+        soft = jf.draw_soft(jax.random.PRNGKey(seed), L, 0.1)
+
+        def f(x):
+            r = jf.simulate(jf.spring_constants(soft, x[0], x[1]), L, vs=x[2], solver=jf.RKC(rtol=1e-11),
+                            crossing="located", crossing_tol=1e-12)
+            return jnp.stack([r.sigma_max, r.eps_max, r.E_s])
+
+        x = jnp.array([10.0, 1.0, 1e-3])
+        J = np.asarray(jax.jacfwd(f)(x))
+        for i in range(3):
+            h = 1e-5 * float(x[i])
+            e = jnp.zeros(3).at[i].set(h)
+            fd = (np.asarray(f(x + e)) - np.asarray(f(x - e))) / (2 * h)
+            assert np.all(np.abs(J[:, i] - fd) <= 1e-4 * np.abs(fd) + 1e-9), (seed, i, J[:, i], fd)
