@@ -46,10 +46,15 @@ def ensemble_spring_constants(seed: int, lattice: Lattice, r: float, k: float, s
     ``jaxfrac run --seed``, of the sweeps' blocks and of the experiments, so a sample is
     reproducible on its own.
     """
+    return np.where(ensemble_soft(seed, lattice, r, samples, exact=exact, start=start), k2, float(k))
+
+
+def ensemble_soft(seed: int, lattice: Lattice, r: float, samples: int, *, exact: bool = False,
+                  start: int = 0) -> np.ndarray:
+    """The soft-spring masks (samples, n_springs) bool of :func:`ensemble_spring_constants`."""
     key = jax.random.PRNGKey(seed)
-    soft = np.stack([np.asarray(draw_soft(jax.random.fold_in(key, i), lattice, r, exact=exact))
+    return np.stack([np.asarray(draw_soft(jax.random.fold_in(key, i), lattice, r, exact=exact))
                      for i in range(start, start + samples)])
-    return np.where(soft, k2, float(k))
 
 
 def spring_constants(

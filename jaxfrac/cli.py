@@ -88,6 +88,12 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--out", type=str, default=None, help="HDF5 output (default results/run_r{r}_k{k}.h5)")
     r.add_argument("--checkpoint-every", type=_positive("checkpoint-every"), default=60.0,
                    help="seconds between checkpoints (OUT.ckpt; the same command resumes from it; default 60)")
+    r.add_argument("--sensitivity", action="append", default=[], metavar="PARAM",
+                   choices=["k1", "k2", "vs", "threshold", "dt"],
+                   help="also the derivatives of sigma_max, eps_max, E_s, E_r with respect to PARAM "
+                        "(repeatable): k1 (the hard springs' constant, --k), k2 (the soft ones'), vs, "
+                        "threshold, dt (fixed-step solvers); written as d/PARAM/NAME per sample, the cut "
+                        "order held fixed (forward mode, carried by the engine)")
     r.add_argument("--no-plot", action="store_true", help="do not write the PNG figure")
     r.add_argument("--quiet", action="store_true", help="no progress display")
     r.add_argument("--progress-every", type=_positive("progress-every"), default=30.0,
@@ -184,19 +190,22 @@ def _check_early(a, options: dict, out: Path) -> None:
         raise SystemExit(f"jaxfrac: error: {e}") from None
 
 
-def _summary(res, lattice, stream=sys.stdout):
+def _summary(res, lattice, sens=None, stream=sys.stdout):
     def row(name, x):
         x = np.asarray(x, float)
         se = x.std(ddof=1) / np.sqrt(len(x)) if len(x) > 1 else float("nan")
-        stream.write(f"  {name:<10} {x.mean():>12.5g} {se:>12.3g} {x.min():>12.5g} {x.max():>12.5g}\n")
+        stream.write(f"  {name:<21} {x.mean():>12.5g} {se:>12.3g} {x.min():>12.5g} {x.max():>12.5g}\n")
 
-    stream.write(f"  {'':<10} {'mean':>12} {'std.err.':>12} {'min':>12} {'max':>12}\n")
+    stream.write(f"  {'':<21} {'mean':>12} {'std.err.':>12} {'min':>12} {'max':>12}\n")
     row("sigma_max", res.sigma_max)
     row("eps_max", res.eps_max)
     row("N_cut", res.n_cut)
     row("E_s", res.E_s)
     row("E_r", res.E_r)
     row("steps", res.n_steps)
+    for param, fields in (sens or {}).items():
+        for name in ("sigma_max", "eps_max", "E_s", "E_r"):
+            row(f"d{name}/d{param}", fields[name])
     names, counts = np.unique(res.status_names(), return_counts=True)
     stream.write("  runs ended: " + ", ".join(f"{c} {n}" for n, c in zip(names, counts)) + "\n")
 
@@ -232,8 +241,19 @@ def cmd_run(a) -> int:
         source = f"k-file {a.k_file}"
     else:
         S = 30 if a.samples is None else a.samples
-        k = jf.ensemble_spring_constants(a.seed, lattice, a.r, a.k, S, exact=a.exact_count)
+        from jaxfrac._disorder import ensemble_soft
+
+        soft = ensemble_soft(a.seed, lattice, a.r, S, exact=a.exact_count)
+        k = np.where(soft, 1.0, float(a.k))
         source = f"r = {a.r}, k = {a.k}, seed {a.seed}"
+    tangents = None
+    if a.sensitivity:
+        from jaxfrac import _sensitivity
+
+        params = list(dict.fromkeys(a.sensitivity))
+        if a.k_file and {"k1", "k2"} & set(params):
+            raise SystemExit("jaxfrac: error: --sensitivity k1/k2 needs the (r, k) disorder, not --k-file")
+        tangents = {p: _sensitivity.for_parameter(p, None if a.k_file else soft, k) for p in params}
     attrs = _attrs(a, a.r if not a.k_file else "k-file", a.k if not a.k_file else "k-file", a.k)
     from jaxfrac._options import snapshot_targets
 
@@ -253,7 +273,11 @@ def cmd_run(a) -> int:
         try:
             progress = False if a.quiet else Progress(len(k), every=a.progress_every)
             res = run_ensemble(k, lattice, lanes=a.lanes, progress=progress, checkpoint=ckpt,
-                               checkpoint_every=a.checkpoint_every, keep_checkpoint=True, stop=stop, **options)
+                               checkpoint_every=a.checkpoint_every, keep_checkpoint=True, stop=stop,
+                               tangents=tangents, **options)
+            sens = None
+            if tangents:
+                res, sens = res
         except EnsembleInterrupted as e:
             why = "interrupted" if stop.signum is None else signal.Signals(stop.signum).name
             if e.done is not None:
@@ -270,10 +294,10 @@ def cmd_run(a) -> int:
     wall = time.perf_counter() - t0
     attrs["wall_seconds"] = wall
     with GracefulStop():  # a signal now waits for the file (a second one exits at once)
-        io.write_results(out, res, lattice, attrs, snap_target, snap_kind)
+        io.write_results(out, res, lattice, attrs, snap_target, snap_kind, sensitivities=sens)
         _checkpoint.remove(ckpt)
     print(f"done in {wall:.1f} s; results in {out}")
-    _summary(res, lattice)
+    _summary(res, lattice, sens)
     if not a.no_plot:
         png = out.with_suffix(".png")
         plot.figure_results(io.read_results(out), 0, png)

@@ -28,6 +28,12 @@ NaN-padded) and ``break_spring`` (spring indices in the order cut, -1 padded); `
 ``snap_alive`` and ``snap_tension`` (samples x snapshots x springs: alive mask, and the tension
 k (|d| - 1) of every spring, 0 if cut).
 
+Sensitivities (``jaxfrac run --sensitivity PARAM``, if any): ``d/<PARAM>/<NAME>`` (per sample),
+the pathwise derivative of NAME (``sigma_max``, ``eps_max``, ``E_s``, ``E_r``, ``eps_end``,
+``t_end``) with respect to PARAM (``k1``: the hard springs' constant, ``k2``: the soft ones',
+``vs``, ``threshold``, ``dt``), the cut order held fixed; the attribute ``sensitivities`` lists
+the PARAMs.
+
 Lattice tables (shared): ``spring_xy`` (springs x 4: initial x1, y1, x2, y2), ``spring_ij``
 (springs x 2, particle indices), ``spring_family`` (0 vertical, 1 lower, 2 upper diagonal),
 ``particle_xy`` (particles x 2, initial). Spring and particle orders are those of
@@ -141,8 +147,10 @@ def check_writable(path) -> None:
 
 
 def write_results(path, res: Result, lattice: Lattice, attrs: dict | None = None,
-                  snap_target=(), snap_kind=()) -> Path:
-    """Write an ensemble (or single) Result to ``path`` atomically; returns the path."""
+                  snap_target=(), snap_kind=(), sensitivities: dict | None = None) -> Path:
+    """Write an ensemble (or single) Result to ``path`` atomically; returns the path.
+    ``sensitivities``: {PARAM: {NAME: per-sample array}} (run_ensemble's second result with
+    tangents), written as ``d/PARAM/NAME``."""
     res = _batched(res)
     path = Path(path)
     with atomic_h5(path, FORMAT, FORMAT_VERSION) as f:
@@ -175,6 +183,11 @@ def write_results(path, res: Result, lattice: Lattice, attrs: dict | None = None
         f.create_dataset("spring_ij", data=lattice.spring_ij.astype(np.int32))
         f.create_dataset("spring_family", data=lattice.spring_family.astype(np.int8))
         f.create_dataset("particle_xy", data=lattice.xy)
+        if sensitivities:
+            f.attrs["sensitivities"] = ",".join(sensitivities)
+            for param, fields in sensitivities.items():
+                for name, x in fields.items():
+                    f.create_dataset(f"d/{param}/{name}", data=np.asarray(x, float))
         if np.shape(res.snap_eps)[-1]:
             f.create_dataset("snap_target", data=np.asarray(snap_target, float))
             f.create_dataset("snap_kind", data=np.asarray(snap_kind, dtype="S6"))
@@ -195,7 +208,8 @@ class ResultsFile:
             if f.attrs.get("format") != FORMAT:
                 raise ValueError(f"{path} is not a jaxfrac results file")
             self.attrs = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in f.attrs.items()}
-            self.data = {k: f[k][()] for k in f.keys()}
+            self.data = {}
+            f.visititems(lambda k, x: self.data.__setitem__(k, x[()]) if isinstance(x, h5py.Dataset) else None)
         a = self.attrs
         crack_len = int(a.get("crack_length", -1))
         self.lattice = Lattice(int(a["cols"]), int(a["rows"]), bool(a["crack"]), None if crack_len < 0 else crack_len)

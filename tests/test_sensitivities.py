@@ -131,3 +131,84 @@ def test_full_size_sensitivities_match_finite_differences():
             e = jnp.zeros(3).at[i].set(h)
             fd = (np.asarray(f(x + e)) - np.asarray(f(x - e))) / (2 * h)
             assert np.all(np.abs(J[:, i] - fd) <= 1e-4 * np.abs(fd) + 1e-9), (seed, i, J[:, i], fd)
+
+
+def _ensemble_case(small):
+    from jaxfrac import _sensitivity
+
+    softs = np.stack([np.asarray(jf.draw_soft(jax.random.PRNGKey(10 + s), small, 0.25)) for s in range(10)])
+    ks = np.where(softs, 1.0, 10.0)
+    tangents = {p: _sensitivity.for_parameter(p, softs, ks) for p in ("k1", "k2", "vs")}
+    return softs, ks, tangents
+
+
+def test_ensemble_sensitivities_equal_each_samples_derivative(small):
+    """run_ensemble(tangents=...) through 8 lanes, refilled as samples finish, gives every
+    sample the derivative jax.jvp gives the sample alone (k1: the hard constant, k2: the
+    soft one), for both engines."""
+    softs, ks, tangents = _ensemble_case(small)
+    res, d = jf.run_ensemble(ks, small, vs=2e-2, lanes=8, tangents=tangents)
+    for i in (0, 4, 9):  # first lanes, and samples started in refilled lanes
+        def f(k1, k2, vs, i=i):
+            r = jf.simulate(jf.spring_constants(softs[i], k1, k2), small, vs=vs)
+            return jnp.stack([r.sigma_max, r.eps_max, r.E_s, r.E_r, r.eps_end])
+
+        for p, t in zip(("k1", "k2", "vs"), np.eye(3)):
+            _, jv = jax.jvp(f, (10.0, 1.0, 2e-2), tuple(t))
+            got = [d[p][name][i] for name in ("sigma_max", "eps_max", "E_s", "E_r", "eps_end")]
+            assert np.allclose(got, jv, rtol=1e-12, atol=1e-14), (i, p, got, jv)
+    _, dx = jf.run_ensemble(ks[:3], small, vs=2e-2, lanes=2, tangents={p: t for p, t in tangents.items()},
+                            backend="xla")
+    for p in tangents:
+        assert np.allclose(dx[p]["sigma_max"], d[p]["sigma_max"][:3], rtol=1e-8)
+
+
+def test_ensemble_sensitivities_survive_an_interruption(small, tmp_path):
+    """Stopped with some samples done and others in flight, resumed from the checkpoint: the
+    sensitivities are those of an uninterrupted run, to the bit."""
+    from jaxfrac._ensemble import EnsembleInterrupted
+
+    softs, ks, tangents = _ensemble_case(small)
+    kw = dict(vs=2e-2, lanes=8, chunk_seconds=0.005, tangents=tangents)
+    _, ref = jf.run_ensemble(ks, small, **kw)
+    ck = tmp_path / "run.ckpt"
+    seen = {}
+    with pytest.raises(EnsembleInterrupted):
+        jf.run_ensemble(ks, small, checkpoint=ck, stop=lambda: seen.get("done", 0) >= 3, progress=seen.update, **kw)
+    with pytest.raises(jf.InputError, match="other sensitivities"):
+        jf.run_ensemble(ks, small, checkpoint=ck, **{**kw, "tangents": {"vs": tangents["vs"]}})
+    _, d = jf.run_ensemble(ks, small, checkpoint=ck, **kw)
+    for p in ref:
+        for name in ref[p]:
+            assert np.array_equal(d[p][name], ref[p][name]), (p, name)
+
+
+def test_cli_sensitivities_are_written_and_summarised(tmp_path):
+    """jaxfrac run --sensitivity writes d/PARAM/NAME per sample, equal to the derivative of
+    the same samples by jax.jvp, and prints their ensemble means."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from jaxfrac import io
+    from jaxfrac._disorder import ensemble_soft
+
+    out = tmp_path / "s.h5"
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
+    p = subprocess.run([sys.executable, "-m", "jaxfrac.cli", "run", "--cols", "11", "--rows", "10", "--samples", "3",
+                        "--vs", "2e-2", "--solver", "rk4", "--sensitivity", "k1", "--sensitivity", "threshold",
+                        "--out", str(out), "--no-plot", "--quiet"], capture_output=True, text=True, timeout=600, env=env)
+    assert p.returncode == 0, p.stderr
+    assert "dsigma_max/dk1" in p.stdout and "dE_r/dthreshold" in p.stdout
+    f = io.read_results(out)
+    assert f.attrs["sensitivities"] == "k1,threshold"
+    L = f.lattice
+    soft = ensemble_soft(0, L, 0.1, 3)
+    for i in range(3):
+        def g(k1, thr, i=i):
+            return jf.simulate(jf.spring_constants(soft[i], k1, 1.0), L, vs=2e-2, threshold=thr, walls="free").sigma_max
+
+        _, a = jax.jvp(g, (10.0, 1.0), (1.0, 0.0))
+        _, b = jax.jvp(g, (10.0, 1.0), (0.0, 1.0))
+        assert np.isclose(f["d/k1/sigma_max"][i], a, rtol=1e-10) and np.isclose(f["d/threshold/sigma_max"][i], b, rtol=1e-10)
