@@ -157,8 +157,10 @@ def test_ensemble_sensitivities_equal_each_samples_derivative(small):
             _, jv = jax.jvp(f, (10.0, 1.0, 2e-2), tuple(t))
             got = [d[p][name][i] for name in ("sigma_max", "eps_max", "E_s", "E_r", "eps_end")]
             assert np.allclose(got, jv, rtol=1e-12, atol=1e-14), (i, p, got, jv)
-    _, dx = jf.run_ensemble(ks[:3], small, vs=2e-2, lanes=2, tangents={p: t for p, t in tangents.items()},
-                            backend="xla")
+    from jaxfrac import _sensitivity
+
+    three = {p: _sensitivity.for_parameter(p, softs[:3], ks[:3]) for p in tangents}
+    _, dx = jf.run_ensemble(ks[:3], small, vs=2e-2, lanes=2, tangents=three, backend="xla")
     for p in tangents:
         assert np.allclose(dx[p]["sigma_max"], d[p]["sigma_max"][:3], rtol=1e-8)
 
