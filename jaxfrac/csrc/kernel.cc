@@ -350,8 +350,9 @@ inline void spring_tangent(V<T> dx, V<T> dy, V<T> ddx, V<T> ddy, V<T> kk, V<T> d
 // column c-1: the wall constraint is applied and fin(c-1, Fx, Fy) receives its velocities
 // (after which nothing in this sweep reads pos's column c-1 again). advance(C) completes the
 // last column. With FULL: criterion quantities, wall stress, energy, threshold crossings.
-template <class T, bool FULL, bool FOLD, class Prep, class Fin, bool TAN = false>
+template <class T, bool FULL, bool FOLD, class Prep, class Fin, int NT = 0>
 struct Sweep {
+  static constexpr bool TAN = NT > 0;  // NT tangent directions (a constant: the loops over them unroll)
   static_assert(!TAN || FOLD, "tangents are carried in the fold layout only");
   const Geo& G;
   const Field<const T>& pos;
@@ -435,7 +436,7 @@ struct Sweep {
     T* so = s_base();
     auto over = zero < zero;
     const int jmax = FOLD ? n : nc - 1;  // fold: every local row (unused springs have k = 0)
-    const int nt = TAN ? tan->nt : 0;
+    constexpr int nt = NT;
     V<T> dprevx[NTMAX] = {}, dprevy[NTMAX] = {}, de[NTMAX] = {};
     for (int j = 0; j < jmax; j++) {
       V<T> dx = row_above<T, FOLD>(px, ps, j, n) - load(px + j * ps);
@@ -489,7 +490,7 @@ struct Sweep {
     T* so = s_base();
     auto over_lo = zero < zero, over_up = zero < zero;
     const int jmax = FOLD ? n : n - 1;
-    const int nt = TAN ? tan->nt : 0;
+    constexpr int nt = NT;
     V<T> dupx[NTMAX] = {}, dupy[NTMAX] = {}, de[NTMAX] = {}, dwall[NTMAX] = {};
     for (int j = 0; j < jmax; j++) {
       V<T> oxj = load(ox + j * ps), oyj = load(oy + j * ps);
@@ -577,7 +578,7 @@ struct Sweep {
         if (walls == CLAMPED) Fy[j] = zero;
       }
       if constexpr (TAN) {
-        for (int t = 0; t < tan->nt; t++) {
+        for (int t = 0; t < NT; t++) {
           V<T>*dFx = tan->col(t, c, 0, G.n), *dFy = tan->col(t, c, 1, G.n);
           V<T> dvx = (c == 0 ? T(-1) : T(1)) * tan->dvs[t], dsum = zero;
           for (int j = 0; j < G.n; j++) dsum += dFy[j];
@@ -608,7 +609,7 @@ struct Sweep {
         full->sig_r = sig_r / T(G.ng - 1);
         full->energy = energy * T(0.5);
         if constexpr (TAN) {
-          for (int t = 0; t < tan->nt; t++) {
+          for (int t = 0; t < NT; t++) {
             tan->dsig_l[t] = splat<T>(hsum<T>(tan->dsig_l[t])) / T(G.ng - 1);
             tan->dsig_r[t] = splat<T>(hsum<T>(tan->dsig_r[t])) / T(G.ng - 1);
             tan->denergy[t] = splat<T>(hsum<T>(tan->denergy[t])) * T(0.5);
@@ -675,11 +676,13 @@ V<T>* tan_rolling(int nt, int n) {
 // b = 1/6, 1/3, 1/3, 1/6. The stages run as a wavefront: at time tau, stage 2 advances column
 // tau, stage 3 column tau-1, ..., and the final evaluation at u1 column tau-(S-1) (each needs
 // its input one column ahead of what it finalizes), so only a handful of columns are in cache.
-template <class T, bool FOLD = false, bool TAN = false>
+template <class T, bool FOLD = false, int NT = 0>
 void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0,
                 const Field<const T>& k, const Field<T>& u1, const Field<T>& v1, V<T> h, V<T> vs,
                 V<T> thr, int solver, int walls, Crit criterion, GroupOut<T>& out, TanStep<T>* ts = nullptr) {
-  const int C = G.C, n = G.n, nt = TAN ? ts->nt : 0;
+  constexpr bool TAN = NT > 0;
+  constexpr int nt = NT;
+  const int C = G.C, n = G.n;
   const int S = SOLVER_STAGES[solver];
   auto scaled = [&](const int* q, V<T> x) { return q[0] == 1 ? x / T(q[1]) : (x * T(q[0])) / T(q[1]); };
   V<T> a[MAX_STAGES - 1] = {}, b[MAX_STAGES] = {};
@@ -806,10 +809,10 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
   Full<T> full;
   full.criterion = criterion, full.u0 = &u0, full.thr = thr, full.cross = &out.cross;
   Field<const T> u1c{u1.base, u1.stride, u1.pstride, n};
-  Sweep<T, true, FOLD, decltype(prep5), decltype(fin5), TAN> s5{G, u1c, k, vs, walls, &full, F + 12 * n, prep5, fin5};
-  Sweep<T, false, FOLD, decltype(prep2), decltype(fin2), TAN> s2{G, c2, k, vs, walls, nullptr, F, prep2, fin2};
-  Sweep<T, false, FOLD, decltype(none), decltype(fin3), TAN> s3{G, c3, k, vs, walls, nullptr, F + 4 * n, none, fin3};
-  Sweep<T, false, FOLD, decltype(none), decltype(fin4), TAN> s4{G, c4, k, vs, walls, nullptr, F + 8 * n, none, fin4};
+  Sweep<T, true, FOLD, decltype(prep5), decltype(fin5), NT> s5{G, u1c, k, vs, walls, &full, F + 12 * n, prep5, fin5};
+  Sweep<T, false, FOLD, decltype(prep2), decltype(fin2), NT> s2{G, c2, k, vs, walls, nullptr, F, prep2, fin2};
+  Sweep<T, false, FOLD, decltype(none), decltype(fin3), NT> s3{G, c3, k, vs, walls, nullptr, F + 4 * n, none, fin3};
+  Sweep<T, false, FOLD, decltype(none), decltype(fin4), NT> s4{G, c4, k, vs, walls, nullptr, F + 8 * n, none, fin4};
   s5.direct = direct;
   if constexpr (TAN) s2.tan = &tw[0], s3.tan = &tw[1], s4.tan = &tw[2], s5.tan = &tw[3];
   const int lag = S - 1;  // the final evaluation trails the first stage sweep by S - 1 columns
@@ -839,12 +842,14 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
 // the sweep of stage j advances column tau - (j - 2) (it needs Y_{j-1} one column ahead of
 // what it finalizes), the final one column tau - (s - 1). Y_1 .. Y_{s-1} live in rings of RING
 // columns (only a few columns of each are live at once: they stay in L1), Y_0 is u0, Y_s is u1.
-template <class T, bool FOLD = true, bool TAN = false>
+template <class T, bool FOLD = true, int NT = 0>
 T rkc_step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0, const Field<const T>& k,
                  const Field<T>& u1, const Field<T>& v1, T h, int stages, const T* row, T rtol, T atol,
                  int n_particles, V<T> vs, V<T> thr, int walls, Crit criterion, GroupOut<T>& out,
                  TanStep<T>* ts = nullptr) {
-  const int C = G.C, n = G.n, nt = TAN ? ts->nt : 0;
+  constexpr bool TAN = NT > 0;
+  constexpr int nt = NT;
+  const int C = G.C, n = G.n;
   const int64_t rplane = int64_t(RING) * n * L;
   T* buf = scratch<T, 3>(size_t(2) * rplane * std::max(stages - 1, 1) * (1 + nt));
   // Y_j's field: u0 for j = 0, u1 for j = s; in between a ring of RING columns each (Y_j's
@@ -900,7 +905,7 @@ T rkc_step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v
         T* d = y1.col(p, c);
         for (int j = 0; j < n; j++) store(d + j * L, load(a0 + j * L) + m * load(f0 + j * L));
         if constexpr (TAN) {  // dY_1 = du0 + mu~_1 (h dv0 + dh v0)
-          for (int t = 0; t < ts->nt; t++) {
+          for (int t = 0; t < NT; t++) {
             const T *da0 = ts->du0[t].col(p, c), *df0 = ts->dv0[t].col(p, c);
             T* dd = (*dy1)[t].col(p, c);
             const V<T> dm = cf->dm1[t];
@@ -927,7 +932,7 @@ T rkc_step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v
           store(d + j * L, c0 * load(a0 + j * L) + mu * load(a1 + j * L) + nu * load(a2 + j * L) + mut * Fp[p][j] +
                                gat * load(f0 + j * L));
         if constexpr (TAN) {  // dY_j = c0 du0 + mu dY_{j-1} + nu dY_{j-2} + mu~ (h dF + dh F) + gamma~ (h dv0 + dh v0)
-          for (int t = 0; t < ts->nt; t++) {
+          for (int t = 0; t < NT; t++) {
             const T *da0 = ts->du0[t].col(p, c), *da1 = (*dp1)[t].col(p, c), *da2 = (*dp2)[t].col(p, c);
             const T* df0 = ts->dv0[t].col(p, c);
             const V<T>* dF = tw->col(t, c, p, n);
@@ -941,7 +946,7 @@ T rkc_step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v
       }
     }
   };
-  using StageSweep = Sweep<T, false, FOLD, Prep, Fin, TAN>;
+  using StageSweep = Sweep<T, false, FOLD, Prep, Fin, NT>;
   std::vector<Prep> preps(stages + 1);
   std::vector<Fin> fins(stages + 1);
   std::vector<TanSweep<T>> tws(TAN ? stages + 1 : 0);
@@ -999,7 +1004,7 @@ T rkc_step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v
     }
     acc = sum;
   };
-  Sweep<T, true, FOLD, decltype(none), decltype(fin_last), TAN> last{G, Yc[stages], k, vs, walls, &full,
+  Sweep<T, true, FOLD, decltype(none), decltype(fin_last), NT> last{G, Yc[stages], k, vs, walls, &full,
                                                                     F + size_t(4) * n * stages, none, fin_last};
   last.direct = direct;
   if constexpr (TAN) last.tan = twl;
@@ -1039,17 +1044,17 @@ void eval_group(const Geo& G, const Field<const T>& u, const Field<const T>& k, 
 // ---------------------------------------------------------------------------------------
 // Tangents outside the steps (fold layout): a single sweep, the evaluation after a cut, one spring's s.
 // One sweep over all columns at pos (tangents dpos), with the tangent results copied to ts.
-template <class T, bool FULL, class Prep, class Fin>
+template <class T, int NT, bool FULL, class Prep, class Fin>
 void tan_sweep(const Geo& G, const Field<const T>& pos, const Field<const T>* dpos, const Field<const T>& k,
                TanStep<T>& ts, V<T> vs, int walls, Full<T>* full, Prep& prep, Fin& fin, TanSweep<T>& tw) {
   tw = TanSweep<T>{};
-  tw.nt = ts.nt, tw.dpos = dpos, tw.dk = ts.dk, tw.dF = tan_rolling<T>(ts.nt, G.n);
-  for (int t = 0; t < ts.nt; t++) tw.dvs[t] = ts.dvs[t];
-  Sweep<T, FULL, true, Prep, Fin, true> sw{G, pos, k, vs, walls, full, rolling<T>(1, G.n), prep, fin};
+  tw.nt = NT, tw.dpos = dpos, tw.dk = ts.dk, tw.dF = tan_rolling<T>(NT, G.n);
+  for (int t = 0; t < NT; t++) tw.dvs[t] = ts.dvs[t];
+  Sweep<T, FULL, true, Prep, Fin, NT> sw{G, pos, k, vs, walls, full, rolling<T>(1, G.n), prep, fin};
   sw.tan = &tw;
   for (int c = 0; c <= G.C; c++) sw.advance(c);
   if constexpr (FULL) {
-    for (int t = 0; t < ts.nt; t++) ts.dsig_l[t] = tw.dsig_l[t], ts.dsig_r[t] = tw.dsig_r[t], ts.denergy[t] = tw.denergy[t];
+    for (int t = 0; t < NT; t++) ts.dsig_l[t] = tw.dsig_l[t], ts.dsig_r[t] = tw.dsig_r[t], ts.denergy[t] = tw.denergy[t];
   }
 }
 
@@ -1067,10 +1072,10 @@ Field<const T> whole_c(const Field<T>& f) {
 
 // eval_group (fold layout) with tangents: the velocity at u and its tangent (du from ts.du0,
 // into ts.dv1), the stresses and the energy with theirs.
-template <class T>
+template <class T, int NT>
 void tan_eval_group(const Geo& G, const Field<const T>& u, const Field<const T>& k, const Field<T>& v, V<T> vs,
                     int walls, Crit criterion, GroupOut<T>& out, TanStep<T>& ts) {
-  const int n = G.n, nt = ts.nt;
+  const int n = G.n, nt = NT;
   Full<T> full;
   full.criterion = criterion;
   TanSweep<T> tw;
@@ -1081,7 +1086,7 @@ void tan_eval_group(const Geo& G, const Field<const T>& u, const Field<const T>&
       for (int p = 0; p < 2; p++)
         for (int j = 0; j < n; j++) store(ts.dv1[t].at(p, c, j), tw.col(t, c, p, n)[j]);
   };
-  tan_sweep<T, true>(G, u, ts.du0, k, ts, vs, walls, &full, none, fin, tw);
+  tan_sweep<T, NT, true>(G, u, ts.du0, k, ts, vs, walls, &full, none, fin, tw);
   out.sig_l = full.sig_l, out.sig_r = full.sig_r, out.energy = full.energy;
 }
 
@@ -1191,11 +1196,11 @@ void uf_union(int32_t* parent, int32_t* rank, int64_t B, int64_t lane, int32_t a
 // contiguous block (planes, C, n, L)) for up to E.max_steps iterations; returns the
 // iterations done. Written for NS samples per group (slot s) so that the bookkeeping reads
 // like step_lanes; the fold layout has NS = 1.
-// TAN: the same run with E.nt tangent directions carried beside the state (forward mode, the
+// NT > 0: the same run with NT tangent directions carried beside the state (forward mode, the
 // pathwise derivative: which springs are cut, in which order, and an adaptive method's step
 // sizes are held fixed; the crossing times are differentiated through the crossing rule). The
 // primal operations are exactly those of the run without tangents.
-template <class T, bool TAN = false>
+template <class T, int NT = 0>
 int run_group(const Engine<T>& E, int g, int budget) {
   constexpr bool FOLD = true;
   constexpr int NS = 1;
@@ -1224,7 +1229,8 @@ int run_group(const Engine<T>& E, int g, int budget) {
   for (int s = 0; s < NS; s++) dt[s] = par(P_DT, s), vs_[s] = par(P_VS, s), thr_[s] = par(P_THR, s);
   for (int l = 0; l < L; l++) vs[l] = vs_[FOLD ? 0 : l], thr[l] = thr_[FOLD ? 0 : l];
   // ---- tangents: the state's (ping-pong like the state), the parameters', the scalars'
-  const int nt = TAN ? E.nt : 0;
+  constexpr bool TAN = NT > 0;
+  constexpr int nt = NT;
   auto dfs = [&](int t, int row) -> T& { return E.dfs[(int64_t(t) * NF + row) * Bs + g]; };
   auto dpar = [&](int t, int row) { return E.dpar[(int64_t(t) * NP + row) * Bs + g]; };
   auto dcurve = [&](int t, int row, int i) -> T& { return E.dcurve[((int64_t(t) * NC + row) * E.P + i) * Bs + g]; };
@@ -1306,12 +1312,12 @@ int run_group(const Engine<T>& E, int g, int budget) {
           tso.du1[t] = dnxt_u[t], tso.dv1[t] = dnxt_v[t], tso.dvs[t] = splat<T>(dvs_[t]), tso.dh[t] = dhh ? dhh[t] : T(0);
         }
         if (adaptive) {
-          o.err = rkc_step_group<T, FOLD, true>(G, u0, v0, kc, nxt_u, nxt_v, hh, stages, row, E.method[M_RTOL],
+          o.err = rkc_step_group<T, FOLD, NT>(G, u0, v0, kc, nxt_u, nxt_v, hh, stages, row, E.method[M_RTOL],
                                                 E.method[M_ATOL], E.n_particles, vs, thr, E.walls, E.criterion, o, &tso);
           return stages;
         }
         T hs[NS] = {hh};
-        step_group<T, FOLD, true>(G, u0, v0, kc, nxt_u, nxt_v, lanes_of(hs), vs, thr, E.solver, E.walls, E.criterion, o, &tso);
+        step_group<T, FOLD, NT>(G, u0, v0, kc, nxt_u, nxt_v, lanes_of(hs), vs, thr, E.solver, E.walls, E.criterion, o, &tso);
         return SOLVER_STAGES[E.solver];
       }
       if (adaptive) {
@@ -1550,7 +1556,7 @@ int run_group(const Engine<T>& E, int g, int budget) {
         TanStep<T> tp;
         tp.nt = nt;
         for (int t = 0; t < nt; t++) tp.du0[t] = cc(dnxt_u[t]), tp.dk[t] = dkc[t], tp.dv1[t] = dpv[t], tp.dvs[t] = splat<T>(dvs_[t]);
-        tan_eval_group<T>(G, u1, kc, pv, vs, E.walls, E.criterion, post, tp);
+        tan_eval_group<T, NT>(G, u1, kc, pv, vs, E.walls, E.criterion, post, tp);
         for (int t = 0; t < nt; t++) {
           dsig_post_l[t] = tp.dsig_l[t][0], dsig_post_r[t] = tp.dsig_r[t][0], denergy_post[t] = tp.denergy[t][0];
           for (int p = 0; p < 2; p++)
@@ -1910,7 +1916,12 @@ ffi::Error run_engine(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> 
   }
   std::vector<int> iters(groups, 0);
   parallel_slices(pool, groups, E.max_steps, 256, [&](int g, int budget) {
-    int it = tan ? run_group<T, true>(E, g, budget) : run_group<T, false>(E, g, budget);
+    // the number of directions is a template constant (its loops unroll): one engine per count
+    int it = !tan ? run_group<T, 0>(E, g, budget)
+             : E.nt == 1 ? run_group<T, 1>(E, g, budget)
+             : E.nt == 2 ? run_group<T, 2>(E, g, budget)
+             : E.nt == 3 ? run_group<T, 3>(E, g, budget)
+                         : run_group<T, 4>(E, g, budget);
     iters[g] += it;
     return it;
   });
