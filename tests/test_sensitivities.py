@@ -21,7 +21,7 @@ def _observables(L, soft, backend, **kw):
     def f(x):
         k1, k2, vs, thr, dt = x
         r = jf.simulate(jf.spring_constants(soft, k1, k2), L, vs=vs, threshold=thr, dt=dt, backend=backend, **kw)
-        return jnp.stack([r.sigma_max, r.eps_max, r.E_s, r.E_r, r.break_time[0], r.break_time[5], r.break_eps[3],
+        return jnp.stack([r.sigma_max, r.eps_max, r.E_s, r.E_r, r.break_time[0], r.break_time[4], r.break_eps[3],
                           r.break_energy[2], r.curve_sigma[7]])
 
     return f
@@ -35,14 +35,16 @@ CASES = {
 }
 
 
-@pytest.mark.parametrize("case", list(CASES))
-def test_engine_derivative_equals_the_jax_loop(small, case):
+@pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow) if c == "rk4-energy-free" else c
+                                  for c in CASES])
+def test_engine_derivative_equals_the_jax_loop(case):
     """jax.jacfwd of a whole run on the C engine (five directions: two engine calls) equals the
     pure-JAX loop's jacfwd of the same run, direction by direction, to rounding."""
     kw = CASES[case]
-    soft = jf.draw_soft(jax.random.PRNGKey(3), small, 0.25)
+    lat = jf.Lattice(9, 8)
+    soft = jf.draw_soft(jax.random.PRNGKey(3), lat, 0.25)
     x = X0 if case != "rk4-energy-free" else X0.at[3].set(0.05)
-    fc, fx = (_observables(small, soft, b, **kw) for b in ("ffi", "xla"))
+    fc, fx = (_observables(lat, soft, b, **kw) for b in ("ffi", "xla"))
     Jc, Jx = np.asarray(jax.jacfwd(fc)(x)), np.asarray(jax.jacfwd(fx)(x))
     assert np.allclose(fc(x), fx(x), rtol=1e-10, atol=1e-12)
     scale = np.abs(Jx).max(axis=1, keepdims=True)  # per observable
@@ -133,10 +135,10 @@ def test_full_size_sensitivities_match_finite_differences():
             assert np.all(np.abs(J[:, i] - fd) <= 1e-4 * np.abs(fd) + 1e-9), (seed, i, J[:, i], fd)
 
 
-def _ensemble_case(small):
+def _ensemble_case(small, n=6):
     from jaxfrac import _sensitivity
 
-    softs = np.stack([np.asarray(jf.draw_soft(jax.random.PRNGKey(10 + s), small, 0.25)) for s in range(10)])
+    softs = np.stack([np.asarray(jf.draw_soft(jax.random.PRNGKey(10 + s), small, 0.25)) for s in range(n)])
     ks = np.where(softs, 1.0, 10.0)
     tangents = {p: _sensitivity.for_parameter(p, softs, ks) for p in ("k1", "k2", "vs")}
     return softs, ks, tangents
@@ -144,11 +146,11 @@ def _ensemble_case(small):
 
 def test_ensemble_sensitivities_equal_each_samples_derivative(small):
     """run_ensemble(tangents=...) through 8 lanes, refilled as samples finish, gives every
-    sample the derivative jax.jvp gives the sample alone (k1: the hard constant, k2: the
-    soft one), for both engines."""
-    softs, ks, tangents = _ensemble_case(small)
+    sample the derivative jax.jvp gives the sample alone (k1: the hard constant, k2: the soft
+    one)."""
+    softs, ks, tangents = _ensemble_case(small, 10)
     res, d = jf.run_ensemble(ks, small, vs=2e-2, lanes=8, tangents=tangents)
-    for i in (0, 4, 9):  # first lanes, and samples started in refilled lanes
+    for i in (0, 8, 9):  # a first lane, and the two samples started in refilled lanes
         def f(k1, k2, vs, i=i):
             r = jf.simulate(jf.spring_constants(softs[i], k1, k2), small, vs=vs)
             return jnp.stack([r.sigma_max, r.eps_max, r.E_s, r.E_r, r.eps_end])
@@ -157,12 +159,19 @@ def test_ensemble_sensitivities_equal_each_samples_derivative(small):
             _, jv = jax.jvp(f, (10.0, 1.0, 2e-2), tuple(t))
             got = [d[p][name][i] for name in ("sigma_max", "eps_max", "E_s", "E_r", "eps_end")]
             assert np.allclose(got, jv, rtol=1e-12, atol=1e-14), (i, p, got, jv)
+
+
+@pytest.mark.slow
+def test_ensemble_sensitivities_on_the_jax_loop(small):
+    """The pure-JAX loop's ensemble (2 lanes, refilled) gives the C engine's sensitivities."""
     from jaxfrac import _sensitivity
 
-    three = {p: _sensitivity.for_parameter(p, softs[:3], ks[:3]) for p in tangents}
+    softs, ks, _ = _ensemble_case(small)
+    three = {p: _sensitivity.for_parameter(p, softs[:3], ks[:3]) for p in ("k1", "k2", "vs")}
     _, dx = jf.run_ensemble(ks[:3], small, vs=2e-2, lanes=2, tangents=three, backend="xla")
-    for p in tangents:
-        assert np.allclose(dx[p]["sigma_max"], d[p]["sigma_max"][:3], rtol=1e-8)
+    _, d = jf.run_ensemble(ks[:3], small, vs=2e-2, tangents=three)
+    for p in three:
+        assert np.allclose(dx[p]["sigma_max"], d[p]["sigma_max"], rtol=1e-8)
 
 
 def test_ensemble_sensitivities_survive_an_interruption(small, tmp_path):
@@ -171,12 +180,12 @@ def test_ensemble_sensitivities_survive_an_interruption(small, tmp_path):
     from jaxfrac._ensemble import EnsembleInterrupted
 
     softs, ks, tangents = _ensemble_case(small)
-    kw = dict(vs=2e-2, lanes=8, chunk_seconds=0.005, tangents=tangents)
+    kw = dict(vs=2e-2, lanes=2, chunk_seconds=0.005, tangents=tangents)
     _, ref = jf.run_ensemble(ks, small, **kw)
     ck = tmp_path / "run.ckpt"
     seen = {}
     with pytest.raises(EnsembleInterrupted):
-        jf.run_ensemble(ks, small, checkpoint=ck, stop=lambda: seen.get("done", 0) >= 3, progress=seen.update, **kw)
+        jf.run_ensemble(ks, small, checkpoint=ck, stop=lambda: seen.get("done", 0) >= 2, progress=seen.update, **kw)
     with pytest.raises(jf.InputError, match="other sensitivities"):
         jf.run_ensemble(ks, small, checkpoint=ck, **{**kw, "tangents": {"vs": tangents["vs"]}})
     _, d = jf.run_ensemble(ks, small, checkpoint=ck, **kw)

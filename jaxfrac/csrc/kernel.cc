@@ -333,7 +333,7 @@ template <class T>
 inline void spring_tangent(V<T> dx, V<T> dy, V<T> ddx, V<T> ddy, V<T> kk, V<T> dkk, V<T> r, V<T> g, V<T> len,
                            V<T>& dfx, V<T>& dfy, V<T>& de, bool full) {
   V<T> dot = dx * ddx + dy * ddy;
-  V<T> dg = (dkk - dkk * r) + kk * (r * r * r) * dot;
+  V<T> dg = dkk * (T(1) - r) + (kk * (r * r * r)) * dot;  // the shared factors: computed once per spring
   dfx = dg * dx + g * ddx;
   dfy = dg * dy + g * ddy;
   if (full) {
@@ -438,6 +438,13 @@ struct Sweep {
     const int jmax = FOLD ? n : nc - 1;  // fold: every local row (unused springs have k = 0)
     constexpr int nt = NT;
     V<T> dprevx[NTMAX] = {}, dprevy[NTMAX] = {}, de[NTMAX] = {};
+    // per direction: the tangent positions' and constants' columns, the tangent force columns
+    const T *dpx[NTMAX] = {}, *dpy[NTMAX] = {}, *dkc[NTMAX] = {};
+    V<T>*dFx[NTMAX] = {}, *dFy[NTMAX] = {};
+    for (int t = 0; t < nt; t++) {
+      dpx[t] = tan->dpos[t].col(0, c), dpy[t] = tan->dpos[t].col(1, c), dkc[t] = tan->dk[t].col(0, c);
+      dFx[t] = tan->col(t, c, 0, n), dFy[t] = tan->col(t, c, 1, n);
+    }
     for (int j = 0; j < jmax; j++) {
       V<T> dx = row_above<T, FOLD>(px, ps, j, n) - load(px + j * ps);
       V<T> dy = T(1) + (row_above<T, FOLD>(py, ps, j, n) - load(py + j * ps));
@@ -448,14 +455,12 @@ struct Sweep {
       Fx[j] = fx - prevx, Fy[j] = fy - prevy;
       prevx = fx, prevy = fy;
       if constexpr (TAN) {
-        for (int t = 0; t < nt; t++) {
-          const Field<const T>& dp = tan->dpos[t];
-          const T *dpx = dp.col(0, c), *dpy = dp.col(1, c);
-          V<T> ddx = row_above<T, FOLD>(dpx, dp.stride, j, n) - load(dpx + j * dp.stride);
-          V<T> ddy = row_above<T, FOLD>(dpy, dp.stride, j, n) - load(dpy + j * dp.stride);
+        for (int t = 0; t < nt; t++) {  // tangent fields: stride L (the fold layout)
+          V<T> ddx = row_above<T, FOLD>(dpx[t], L, j, n) - load(dpx[t] + j * L);
+          V<T> ddy = row_above<T, FOLD>(dpy[t], L, j, n) - load(dpy[t] + j * L);
           V<T> dfx, dfy;
-          spring_tangent<T>(dx, dy, ddx, ddy, kk, load(tan->dk[t].at(0, c, j)), r, g, len, dfx, dfy, de[t], FULL);
-          tan->col(t, c, 0, n)[j] = dfx - dprevx[t], tan->col(t, c, 1, n)[j] = dfy - dprevy[t];
+          spring_tangent<T>(dx, dy, ddx, ddy, kk, load(dkc[t] + j * L), r, g, len, dfx, dfy, de[t], FULL);
+          dFx[t][j] = dfx - dprevx[t], dFy[t][j] = dfy - dprevy[t];
           dprevx[t] = dfx, dprevy[t] = dfy;
         }
       }
@@ -464,7 +469,7 @@ struct Sweep {
       Fx[0] -= rot_up<T>(prevx), Fy[0] -= rot_up<T>(prevy);
       if constexpr (TAN) {
         for (int t = 0; t < nt; t++) {
-          tan->col(t, c, 0, n)[0] -= rot_up<T>(dprevx[t]), tan->col(t, c, 1, n)[0] -= rot_up<T>(dprevy[t]);
+          dFx[t][0] -= rot_up<T>(dprevx[t]), dFy[t][0] -= rot_up<T>(dprevy[t]);
           tan->denergy[t] += de[t];
         }
       }
@@ -492,6 +497,14 @@ struct Sweep {
     const int jmax = FOLD ? n : n - 1;
     constexpr int nt = NT;
     V<T> dupx[NTMAX] = {}, dupy[NTMAX] = {}, de[NTMAX] = {}, dwall[NTMAX] = {};
+    const T *dox[NTMAX] = {}, *doy[NTMAX] = {}, *dex[NTMAX] = {}, *dey[NTMAX] = {}, *dklo[NTMAX] = {}, *dkup[NTMAX] = {};
+    V<T>*dFox[NTMAX] = {}, *dFoy[NTMAX] = {}, *dFex[NTMAX] = {}, *dFey[NTMAX] = {};
+    for (int t = 0; t < nt; t++) {
+      const Field<const T>& dp = tan->dpos[t];
+      dox[t] = dp.col(0, o), doy[t] = dp.col(1, o), dex[t] = dp.col(0, e), dey[t] = dp.col(1, e);
+      dklo[t] = tan->dk[t].col(1, s), dkup[t] = tan->dk[t].col(2, s);
+      dFox[t] = tan->col(t, o, 0, n), dFoy[t] = tan->col(t, o, 1, n), dFex[t] = tan->col(t, e, 0, n), dFey[t] = tan->col(t, e, 1, n);
+    }
     for (int j = 0; j < jmax; j++) {
       V<T> oxj = load(ox + j * ps), oyj = load(oy + j * ps);
       V<T> dxl = (sx + load(ex + j * ps)) - oxj, dyl = (T(-0.5) + load(ey + j * ps)) - oyj;
@@ -509,20 +522,16 @@ struct Sweep {
       Fex[j] -= flx + upx, Fey[j] -= fly + upy;
       upx = fux, upy = fuy;
       if constexpr (TAN) {
-        for (int t = 0; t < nt; t++) {
-          const Field<const T>& dp = tan->dpos[t];
-          const T *dox = dp.col(0, o), *doy = dp.col(1, o), *dex = dp.col(0, e), *dey = dp.col(1, e);
-          V<T> doxj = load(dox + j * dp.stride), doyj = load(doy + j * dp.stride);
-          V<T> ddxl = load(dex + j * dp.stride) - doxj, ddyl = load(dey + j * dp.stride) - doyj;
-          V<T> ddxu = row_above<T, FOLD>(dex, dp.stride, j, n) - doxj, ddyu = row_above<T, FOLD>(dey, dp.stride, j, n) - doyj;
+        for (int t = 0; t < nt; t++) {  // tangent fields: stride L (the fold layout)
+          V<T> doxj = load(dox[t] + j * L), doyj = load(doy[t] + j * L);
+          V<T> ddxl = load(dex[t] + j * L) - doxj, ddyl = load(dey[t] + j * L) - doyj;
+          V<T> ddxu = row_above<T, FOLD>(dex[t], L, j, n) - doxj, ddyu = row_above<T, FOLD>(dey[t], L, j, n) - doyj;
           V<T> dflx, dfly, dfux, dfuy;
-          spring_tangent<T>(dxl, dyl, ddxl, ddyl, kl, load(tan->dk[t].at(1, s, j)), rl, gl, ll, dflx, dfly, de[t], FULL);
-          spring_tangent<T>(dxu, dyu, ddxu, ddyu, ku, load(tan->dk[t].at(2, s, j)), ru, gu, lu, dfux, dfuy, de[t], FULL);
+          spring_tangent<T>(dxl, dyl, ddxl, ddyl, kl, load(dklo[t] + j * L), rl, gl, ll, dflx, dfly, de[t], FULL);
+          spring_tangent<T>(dxu, dyu, ddxu, ddyu, ku, load(dkup[t] + j * L), ru, gu, lu, dfux, dfuy, de[t], FULL);
           if (FULL && (s == 0 || s == G.C - 2)) dwall[t] += (dxl < 0 ? -dflx : dflx) + (dxu < 0 ? -dfux : dfux);
-          V<T>*dFox = tan->col(t, o, 0, n), *dFoy = tan->col(t, o, 1, n);
-          V<T>*dFex = tan->col(t, e, 0, n), *dFey = tan->col(t, e, 1, n);
-          dFox[j] += dflx + dfux, dFoy[j] += dfly + dfuy;
-          dFex[j] -= dflx + dupx[t], dFey[j] -= dfly + dupy[t];
+          dFox[t][j] += dflx + dfux, dFoy[t][j] += dfly + dfuy;
+          dFex[t][j] -= dflx + dupx[t], dFey[t][j] -= dfly + dupy[t];
           dupx[t] = dfux, dupy[t] = dfuy;
         }
       }
@@ -531,7 +540,7 @@ struct Sweep {
       Fex[0] -= rot_up<T>(upx), Fey[0] -= rot_up<T>(upy);
       if constexpr (TAN) {
         for (int t = 0; t < nt; t++) {
-          tan->col(t, e, 0, n)[0] -= rot_up<T>(dupx[t]), tan->col(t, e, 1, n)[0] -= rot_up<T>(dupy[t]);
+          dFex[t][0] -= rot_up<T>(dupx[t]), dFey[t][0] -= rot_up<T>(dupy[t]);
           tan->denergy[t] += de[t];
           if (s == 0) tan->dsig_l[t] += dwall[t];
           if (s == G.C - 2) tan->dsig_r[t] += dwall[t];
