@@ -8,7 +8,7 @@ chunks the host
 * reports progress (samples done, strain reached, springs cut, time left).
 
 On the C backend the engine runs every sample as its own group spread over the SIMD lanes
-(see :func:`jaxfrac._simulate.run_lanes_c`), so a finished or idle lane costs nothing and the
+(see :func:`jaxfrac._engine_c.run_lanes_c`), so a finished or idle lane costs nothing and the
 last, slowest sample runs at full speed: the total tracks the sum of the samples' steps.
 
 Samples are independent: every sample's result is the same (to the bit, on a given backend)

@@ -2041,116 +2041,65 @@ ffi::Error RunTan(JAXFRAC_RUN_PARAMS, ffi::Buffer<DT> dub, ffi::Buffer<DT> dvb, 
                                     .Ret<ffi::Buffer<DT>>()                            \
                                     .Ret<ffi::Buffer<DT>>());
 
-#define JAXFRAC_RUN(NAME, DT)                                                          \
-  XLA_FFI_DEFINE_HANDLER_SYMBOL(NAME, Run<DT>,                                         \
-                                ffi::Ffi::Bind()                                       \
-                                    .Ctx<ffi::ThreadPool>()                            \
-                                    .Arg<ffi::Buffer<DT>>()                            \
-                                    .Arg<ffi::Buffer<DT>>()                            \
-                                    .Arg<ffi::Buffer<DT>>()                            \
-                                    .Arg<ffi::Buffer<DT>>()                            \
-                                    .Arg<ffi::Buffer<ffi::S32>>()                      \
-                                    .Arg<ffi::Buffer<ffi::S32>>()                      \
-                                    .Arg<ffi::Buffer<ffi::S32>>()                      \
-                                    .Arg<ffi::Buffer<DT>>()                            \
-                                    .Arg<ffi::Buffer<DT>>()                            \
-                                    .Arg<ffi::Buffer<ffi::S32>>()                      \
-                                    .Arg<ffi::Buffer<DT>>()                            \
-                                    .Arg<ffi::Buffer<ffi::PRED>>()                     \
-                                    .Arg<ffi::Buffer<DT>>()                            \
-                                    .Arg<ffi::Buffer<ffi::PRED>>()                     \
-                                    .Arg<ffi::Buffer<DT>>()                            \
-                                    .Arg<ffi::Buffer<DT>>()                            \
-                                    .Arg<ffi::Buffer<DT>>()                            \
-                                    .Arg<ffi::Buffer<ffi::PRED>>()                     \
-                                    .Arg<ffi::Buffer<ffi::S32>>()                      \
-                                    .Arg<ffi::Buffer<ffi::S32>>()                      \
-                                    .Arg<ffi::Buffer<ffi::S32>>()                      \
-                                    .Arg<ffi::Buffer<DT>>()                            \
-                                    .Arg<ffi::Buffer<DT>>()                            \
-                                    .Attr<int64_t>("solver")                           \
-                                    .Attr<int64_t>("walls")                            \
-                                    .Attr<int64_t>("criterion")                        \
-                                    .Attr<double>("energy_coef")                       \
-                                    .Attr<int64_t>("max_cuts")                         \
-                                    .Attr<int64_t>("rows")                             \
-                                    .Ret<ffi::Buffer<DT>>()                            \
-                                    .Ret<ffi::Buffer<DT>>()                            \
-                                    .Ret<ffi::Buffer<DT>>()                            \
-                                    .Ret<ffi::Buffer<DT>>()                            \
-                                    .Ret<ffi::Buffer<ffi::S32>>()                      \
-                                    .Ret<ffi::Buffer<ffi::S32>>()                      \
-                                    .Ret<ffi::Buffer<ffi::S32>>()                      \
-                                    .Ret<ffi::Buffer<DT>>()                            \
-                                    .Ret<ffi::Buffer<DT>>()                            \
-                                    .Ret<ffi::Buffer<ffi::S32>>()                      \
-                                    .Ret<ffi::Buffer<DT>>()                            \
-                                    .Ret<ffi::Buffer<ffi::PRED>>()                     \
-                                    .Ret<ffi::Buffer<DT>>()                            \
-                                    .Ret<ffi::Buffer<ffi::PRED>>()                     \
-                                    .Ret<ffi::Buffer<ffi::S32>>());
+// The bindings of jaxfrac_run and jaxfrac_run_tan (the latter adds the tangents' arguments and
+// results after the run's): arguments, attributes, results.
+#define JAXFRAC_RUN_BIND_ARGS(DT) \
+  .Arg<ffi::Buffer<DT>>() \
+  .Arg<ffi::Buffer<DT>>() \
+  .Arg<ffi::Buffer<DT>>() \
+  .Arg<ffi::Buffer<DT>>() \
+  .Arg<ffi::Buffer<ffi::S32>>() \
+  .Arg<ffi::Buffer<ffi::S32>>() \
+  .Arg<ffi::Buffer<ffi::S32>>() \
+  .Arg<ffi::Buffer<DT>>() \
+  .Arg<ffi::Buffer<DT>>() \
+  .Arg<ffi::Buffer<ffi::S32>>() \
+  .Arg<ffi::Buffer<DT>>() \
+  .Arg<ffi::Buffer<ffi::PRED>>() \
+  .Arg<ffi::Buffer<DT>>() \
+  .Arg<ffi::Buffer<ffi::PRED>>() \
+  .Arg<ffi::Buffer<DT>>() \
+  .Arg<ffi::Buffer<DT>>() \
+  .Arg<ffi::Buffer<DT>>() \
+  .Arg<ffi::Buffer<ffi::PRED>>() \
+  .Arg<ffi::Buffer<ffi::S32>>() \
+  .Arg<ffi::Buffer<ffi::S32>>() \
+  .Arg<ffi::Buffer<ffi::S32>>() \
+  .Arg<ffi::Buffer<DT>>() \
+  .Arg<ffi::Buffer<DT>>()
+#define JAXFRAC_RUN_BIND_ATTRS \
+  .Attr<int64_t>("solver") \
+  .Attr<int64_t>("walls") \
+  .Attr<int64_t>("criterion") \
+  .Attr<double>("energy_coef") \
+  .Attr<int64_t>("max_cuts") \
+  .Attr<int64_t>("rows")
+#define JAXFRAC_RUN_BIND_RETS(DT) \
+  .Ret<ffi::Buffer<DT>>() \
+  .Ret<ffi::Buffer<DT>>() \
+  .Ret<ffi::Buffer<DT>>() \
+  .Ret<ffi::Buffer<DT>>() \
+  .Ret<ffi::Buffer<ffi::S32>>() \
+  .Ret<ffi::Buffer<ffi::S32>>() \
+  .Ret<ffi::Buffer<ffi::S32>>() \
+  .Ret<ffi::Buffer<DT>>() \
+  .Ret<ffi::Buffer<DT>>() \
+  .Ret<ffi::Buffer<ffi::S32>>() \
+  .Ret<ffi::Buffer<DT>>() \
+  .Ret<ffi::Buffer<ffi::PRED>>() \
+  .Ret<ffi::Buffer<DT>>() \
+  .Ret<ffi::Buffer<ffi::PRED>>() \
+  .Ret<ffi::Buffer<ffi::S32>>()
+#define JAXFRAC_RUN(NAME, DT)                                                                        \
+  XLA_FFI_DEFINE_HANDLER_SYMBOL(NAME, Run<DT>, ffi::Ffi::Bind().Ctx<ffi::ThreadPool>() JAXFRAC_RUN_BIND_ARGS(DT) \
+                                JAXFRAC_RUN_BIND_ATTRS JAXFRAC_RUN_BIND_RETS(DT));
 
-#define JAXFRAC_RUN_TAN(NAME, DT)                                                       \
-  XLA_FFI_DEFINE_HANDLER_SYMBOL(NAME, RunTan<DT>,                                      \
-                                ffi::Ffi::Bind()                                       \
-                                    .Ctx<ffi::ThreadPool>()                            \
-                                    .Arg<ffi::Buffer<DT>>()                            \
-                                    .Arg<ffi::Buffer<DT>>()                            \
-                                    .Arg<ffi::Buffer<DT>>()                            \
-                                    .Arg<ffi::Buffer<DT>>()                            \
-                                    .Arg<ffi::Buffer<ffi::S32>>()                      \
-                                    .Arg<ffi::Buffer<ffi::S32>>()                      \
-                                    .Arg<ffi::Buffer<ffi::S32>>()                      \
-                                    .Arg<ffi::Buffer<DT>>()                            \
-                                    .Arg<ffi::Buffer<DT>>()                            \
-                                    .Arg<ffi::Buffer<ffi::S32>>()                      \
-                                    .Arg<ffi::Buffer<DT>>()                            \
-                                    .Arg<ffi::Buffer<ffi::PRED>>()                     \
-                                    .Arg<ffi::Buffer<DT>>()                            \
-                                    .Arg<ffi::Buffer<ffi::PRED>>()                     \
-                                    .Arg<ffi::Buffer<DT>>()                            \
-                                    .Arg<ffi::Buffer<DT>>()                            \
-                                    .Arg<ffi::Buffer<DT>>()                            \
-                                    .Arg<ffi::Buffer<ffi::PRED>>()                     \
-                                    .Arg<ffi::Buffer<ffi::S32>>()                      \
-                                    .Arg<ffi::Buffer<ffi::S32>>()                      \
-                                    .Arg<ffi::Buffer<ffi::S32>>()                      \
-                                    .Arg<ffi::Buffer<DT>>()                            \
-                                    .Arg<ffi::Buffer<DT>>()                            \
-                                    .Arg<ffi::Buffer<DT>>()                            \
-                                    .Arg<ffi::Buffer<DT>>()                            \
-                                    .Arg<ffi::Buffer<DT>>()                            \
-                                    .Arg<ffi::Buffer<DT>>()                            \
-                                    .Arg<ffi::Buffer<DT>>()                            \
-                                    .Arg<ffi::Buffer<DT>>()                            \
-                                    .Arg<ffi::Buffer<DT>>()                            \
-                                    .Attr<int64_t>("solver")                           \
-                                    .Attr<int64_t>("walls")                            \
-                                    .Attr<int64_t>("criterion")                        \
-                                    .Attr<double>("energy_coef")                       \
-                                    .Attr<int64_t>("max_cuts")                         \
-                                    .Attr<int64_t>("rows")                             \
-                                    .Ret<ffi::Buffer<DT>>()                            \
-                                    .Ret<ffi::Buffer<DT>>()                            \
-                                    .Ret<ffi::Buffer<DT>>()                            \
-                                    .Ret<ffi::Buffer<DT>>()                            \
-                                    .Ret<ffi::Buffer<ffi::S32>>()                      \
-                                    .Ret<ffi::Buffer<ffi::S32>>()                      \
-                                    .Ret<ffi::Buffer<ffi::S32>>()                      \
-                                    .Ret<ffi::Buffer<DT>>()                            \
-                                    .Ret<ffi::Buffer<DT>>()                            \
-                                    .Ret<ffi::Buffer<ffi::S32>>()                      \
-                                    .Ret<ffi::Buffer<DT>>()                            \
-                                    .Ret<ffi::Buffer<ffi::PRED>>()                     \
-                                    .Ret<ffi::Buffer<DT>>()                            \
-                                    .Ret<ffi::Buffer<ffi::PRED>>()                     \
-                                    .Ret<ffi::Buffer<ffi::S32>>()                            \
-                                    .Ret<ffi::Buffer<DT>>()                            \
-                                    .Ret<ffi::Buffer<DT>>()                            \
-                                    .Ret<ffi::Buffer<DT>>()                            \
-                                    .Ret<ffi::Buffer<DT>>()                            \
-                                    .Ret<ffi::Buffer<DT>>()                            \
-                                    .Ret<ffi::Buffer<DT>>());
+#define JAXFRAC_RUN_TAN(NAME, DT)                                                                    \
+  XLA_FFI_DEFINE_HANDLER_SYMBOL(NAME, RunTan<DT>,                                                    \
+                                ffi::Ffi::Bind().Ctx<ffi::ThreadPool>() JAXFRAC_RUN_BIND_ARGS(DT)        \
+                                .Arg<ffi::Buffer<DT>>().Arg<ffi::Buffer<DT>>().Arg<ffi::Buffer<DT>>().Arg<ffi::Buffer<DT>>().Arg<ffi::Buffer<DT>>().Arg<ffi::Buffer<DT>>().Arg<ffi::Buffer<DT>>() \
+                                JAXFRAC_RUN_BIND_ATTRS JAXFRAC_RUN_BIND_RETS(DT)                       \
+                                .Ret<ffi::Buffer<DT>>().Ret<ffi::Buffer<DT>>().Ret<ffi::Buffer<DT>>().Ret<ffi::Buffer<DT>>().Ret<ffi::Buffer<DT>>().Ret<ffi::Buffer<DT>>());
 
 // JAXFRAC_PART = 64 or 32 compiles the handlers of one precision only: jaxfrac/_ffi.py builds
 // the two halves in parallel and links them into one library. Undefined: both.
