@@ -3,6 +3,7 @@
     python -m experiments all [--quick] [--data DIR] [--figures DIR]
     python -m experiments sigma_r | forces | youngs | emt_fit | k | energy | size | setup
     python -m experiments size --finished-only   # summarise the finished points, run none
+    python -m experiments sensitivity_map   # d sigma_max / d k_ij of one sample (reverse mode; not in 'all')
     python -m experiments all --scheduler ADDRESS   # the sweeps' points on a dask cluster ('local': here)
 
 Every run uses the recommended method (adaptive RKC, rtol 1e-9, located crossings; NOTES 28)
@@ -37,7 +38,9 @@ SCRIPTS = {
     "energy": "energy_criterion",  # e* = 5
     "size": "size",  # 101 x 100
     "setup": "setup",  # lattice, walls, crack; a fractured sample
+    "sensitivity_map": "sensitivity_map",  # d sigma_max / d k_ij of one sample by reverse mode (not in 'all')
 }
+EXTRA = {"sensitivity_map"}  # beyond the paper and long at full size: run by name only
 
 
 def main(argv=None) -> int:
@@ -59,7 +62,7 @@ def main(argv=None) -> int:
 
     jf.enable_x64()
     scale = dataclasses.replace(QUICK if a.quick else FULL, method=a.method)
-    names = list(SCRIPTS) if a.what == "all" else [a.what]
+    names = [n for n in SCRIPTS if n not in EXTRA] if a.what == "all" else [a.what]
     if a.finished_only and names != ["size"]:
         ap.error("--finished-only is supported for 'size' only")
     extra = dict(finished_only=True) if a.finished_only else {}

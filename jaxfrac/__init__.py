@@ -20,6 +20,7 @@ from ._integrators import RK4, RKC, RKC2, Euler, Heun, Solver
 from ._lattice import Lattice
 from ._options import Options, stability_bound
 from ._results import Result
+from ._reverse import Sensitivity, SensitivityInfo, sensitivity_map
 from ._ensemble import Progress, run_ensemble
 from ._run import ElasticResponse, elastic_response, simulate, simulate_batch
 from ._simulate import STATUS_NAMES
@@ -36,7 +37,7 @@ def enable_x64(enable: bool = True) -> None:
 __all__ = [
     "Lattice", "draw_soft", "spring_constants", "ensemble_spring_constants", "simulate", "simulate_batch", "run_ensemble",
     "Progress", "elastic_response", "ElasticResponse", "static_response", "StaticResponse", "quasistatic",
-    "QuasiStaticResult", "simulate_diffrax", "DiffraxResult", "Result",
+    "QuasiStaticResult", "sensitivity_map", "Sensitivity", "SensitivityInfo", "simulate_diffrax", "DiffraxResult", "Result",
     "Options", "RK4", "RKC", "RKC2", "Euler", "Heun", "Solver", "stability_bound", "emt_k_star", "emt_youngs_modulus",
     "enable_x64", "STATUS_NAMES", "JaxfracError", "InputError", "StabilityError",
     "BufferOverflowError", "__version__",

@@ -1,0 +1,431 @@
+"""Reverse mode through a whole fracture run: the gradient of sigma_max (E_s, E_r) with respect
+to every spring constant, by checkpointed adjoint recomputation of the pure-JAX loop.
+
+``jax.grad`` cannot pass through :func:`jaxfrac.simulate`: its loop is a ``lax.while_loop``,
+whose trip count is decided at run time. This module splits the run in two:
+
+1. **Primal.** The run on the pure-JAX engine (:func:`jaxfrac._simulate.run_lanes`, the same
+   ``step_lanes`` as ``simulate(..., backend="xla")``), advanced K iterations at a time; the lane
+   state at the start of every block of K iterations is kept (a *checkpoint*), and the number of
+   loop iterations N is counted. Only the state that decides the observables and the stop rules
+   is kept at full size: the recording buffers (stress-strain curve, break events) are one-slot
+   dummies, while the counts that the stop rules read (points on the curve, springs cut) are
+   carried exactly and compared with the run's real buffer sizes, so the run steps, cuts and
+   stops exactly as the normal run does and the observables are the normal run's.
+2. **Reverse.** For b = last block ... first: the K steps from checkpoint b are recomputed as a
+   fixed-trip-count ``lax.scan`` of ``step_lanes`` (steps after the end of the run leave the
+   state unchanged) under ``jax.vjp``, and the cotangent of the state at the block's end is
+   pulled back to its start. The checkpoint after block b, computed by the primal, is compared
+   with the recomputed end state: the cuts, the step counts and the status must be the same
+   (they are: the same function on the same inputs), else the function raises.
+   Finally the cotangent of the initial state is pulled back through ``init_lanes`` to the
+   spring constants (canonical order).
+
+Memory: ceil(N / K) checkpoints of the small state plus the residuals of one block's K steps
+(``remat="step"`` additionally recomputes each step inside its block's backward pass, so the
+block keeps K states instead of K steps' residuals). The default K ~ sqrt(N S_res / S_state)
+balances the two. Cost: one primal pass, one recomputation, and the vector-Jacobian products.
+
+What is differentiated is the *pathwise* derivative, the convention of forward mode
+(``jax.jvp`` of ``simulate``): the discrete history (which springs are cut, in which order, the
+stages and the step sizes an adaptive method chose, the accepted steps) is held fixed; the
+crossing times of the cuts are differentiated. sigma_max is the running maximum of the mean wall
+stress, so its gradient is that of the stress at the step that attains it; E_s (the trapezoid sum
+over every step) and E_r (released energies over the cuts) are sums, differentiated term by term.
+
+Solvers: the fixed-step methods (``"rk4"``, the paper's; ``"heun"``, ``"euler"``) with either
+crossing rule, and the adaptive RKC (``jf.RKC``) with the linear crossing rule; see
+:func:`sensitivity_map`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import resource
+import time
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import _options
+from ._errors import InputError
+from ._lattice import Lattice
+from . import _simulate
+from ._integrators import RKC, _combination
+from ._simulate import RUNNING, STATUS_NAMES, LaneState, RunSpec, init_lanes, run_lanes
+
+#: The observables whose gradient :func:`sensitivity_map` computes (fields of the lane state).
+OBSERVABLES = ("sigma_max", "E_s", "E_r")
+
+
+class SensitivityInfo(NamedTuple):
+    """What the gradient cost (host floats and ints).
+
+    n_steps: loop iterations N of the run (accepted and rejected steps; the Result's ``n_steps``
+    counts accepted ones); block: K, iterations per checkpoint; n_checkpoints: ceil(N / K);
+    n_cut: springs cut; status: the run's end (a name of :data:`jaxfrac.STATUS_NAMES`);
+    checkpoint_bytes: one stored state; checkpoints_bytes: all of them; block_temp_bytes: XLA's
+    temporary buffers of one block's recomputation and VJP (its compiled memory analysis; 0
+    where unavailable); peak_bytes_estimate: checkpoints + one block; maxrss_bytes: the
+    process's peak resident memory afterwards (getrusage; includes everything else the
+    process ever held); t_primal, t_reverse: wall seconds of the two passes (compilation
+    excluded: t_compile).
+    """
+
+    n_steps: int
+    block: int
+    n_checkpoints: int
+    n_cut: int
+    status: str
+    checkpoint_bytes: int
+    checkpoints_bytes: int
+    block_temp_bytes: int
+    peak_bytes_estimate: int
+    maxrss_bytes: int
+    t_primal: float
+    t_reverse: float
+    t_compile: float
+
+
+class Sensitivity(NamedTuple):
+    """The value of the observable(s) and their gradients with respect to every spring constant.
+
+    value: () for one observable, (m,) for m; grad: (n_springs,) or (m, n_springs), in the
+    order of the spring table (``lattice.spring_ij``); units: those of the observable per unit
+    k2 (sigma_max: dimensionless, stress per spring constant, in l0; E_s, E_r: l0^2). Springs
+    of the initial crack get exactly 0. info: :class:`SensitivityInfo`.
+    """
+
+    value: np.ndarray
+    grad: np.ndarray
+    info: SensitivityInfo
+
+
+def _small_buffers(spec: RunSpec) -> RunSpec:
+    """The spec whose init_lanes gives one-slot curve and break buffers (the stepping uses the
+    real spec: its max_curve / max_breaks decide the stop rules, and writes past one slot are
+    dropped)."""
+    return dataclasses.replace(spec, max_curve=1, max_breaks=1)
+
+
+def _split(st: LaneState):
+    """(differentiable float leaves, the rest) of a lane state."""
+    return eqx.partition(st, eqx.is_inexact_array)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 4))
+def _primal_block(spec: RunSpec, rec, par, st: LaneState, K: int):
+    return run_lanes(spec, rec, par, st, K)
+
+
+def _scan_steps(spec: RunSpec, rec, par, st: LaneState, K: int, remat: str) -> LaneState:
+    step = lambda s: _step_lanes(spec, rec, par, s)  # noqa: E731
+    if remat == "step":
+        step = jax.checkpoint(step)
+    return jax.lax.scan(lambda s, _: (step(s), None), st, None, length=K)[0]
+
+
+@functools.partial(jax.jit, static_argnums=(0, 4, 5))
+def _block_vjp(spec: RunSpec, rec, par, st: LaneState, K: int, remat: str, ct):
+    """(the state after K steps from st, the cotangents ct (m, ...) of its float leaves pulled
+    back to st's float leaves)."""
+    diff, rest = _split(st)
+
+    def f(d):
+        out = _scan_steps(spec, rec, par, eqx.combine(d, rest), K, remat)
+        od, orest = _split(out)
+        return od, orest
+
+    out_d, vjp, out_rest = jax.vjp(f, diff, has_aux=True)
+    back = jax.vmap(lambda c: vjp(c)[0])(ct)
+    return eqx.combine(out_d, out_rest), back
+
+
+@functools.partial(jax.jit, static_argnums=(0, 6))
+def _init_vjp(spec: RunSpec, rec, par, k_springs, active, ct, lattice: Lattice):
+    from ._run import _grid_lanes
+
+    def f(k):
+        st = init_lanes(spec, rec, par, _grid_lanes(lattice, k[None], 1, k.dtype), active)
+        return _split(st)[0]
+
+    out, vjp = jax.vjp(f, k_springs)
+    return jax.vmap(lambda c: vjp(c)[0])(ct)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 5))
+def _init(spec: RunSpec, rec, par, k_springs, active, lattice: Lattice):
+    from ._run import _grid_lanes
+
+    return init_lanes(spec, rec, par, _grid_lanes(lattice, k_springs[None], 1, k_springs.dtype), active)
+
+
+def _nbytes(tree) -> int:
+    return int(sum(np.asarray(x).nbytes for x in jax.tree.leaves(tree)))
+
+
+def _same_history(a: LaneState, b: LaneState) -> bool:
+    """The discrete parts of two states agree (cuts, counts, status, dual forest)."""
+    ints = lambda s: [np.asarray(x) for x in jax.tree.leaves(_split(s)[1])]  # noqa: E731
+    return all(np.array_equal(x, y) for x, y in zip(ints(a), ints(b)))
+
+
+def sensitivity_map(k_springs, lattice: Lattice | None = None, *, observable="sigma_max",
+                    block: int | None = None, remat: str = "step", **options) -> Sensitivity:
+    """The value and the gradient of ``observable`` of one run with respect to every spring
+    constant, by reverse mode through the whole run (checkpointed; see the module docstring).
+
+    Args:
+        k_springs: (n_springs,) spring constants in the order of the spring table.
+        lattice: the lattice (default 51 x 50 with the crack).
+        observable: "sigma_max", "E_s" or "E_r", or a sequence of them (one recomputation,
+            one VJP per observable).
+        block: K, loop iterations per checkpoint (default ~sqrt(N), from a first estimate of N).
+        remat: "step" (default: each block is recomputed once, and each of its steps once more
+            inside the block's backward pass, so a block keeps K states) or "block" (a block keeps
+            its K steps' residuals instead: at 51 x 50 about 8 MB per RK4 step against 0.19 MB,
+            and measured slower there).
+        **options: the run's options (:class:`jaxfrac.Options`), as for :func:`jaxfrac.simulate`;
+            the run is on the pure-JAX engine (``backend`` must be "auto" or "xla").
+
+    Returns a :class:`Sensitivity` (value, grad, info) of host arrays. The value equals
+    ``simulate(k_springs, lattice, backend="xla", **options)``'s observable; the gradient is
+    the pathwise derivative (the discrete history held fixed), the one ``jax.jvp`` of
+    ``simulate`` gives along any direction.
+    """
+    names = (observable,) if isinstance(observable, str) else tuple(observable)
+    bad = [n for n in names if n not in OBSERVABLES]
+    if bad or not names:
+        raise InputError(f"observable must be one or more of {', '.join(OBSERVABLES)}, got {observable!r}")
+    if remat not in ("block", "step"):
+        raise InputError(f"remat must be 'block' or 'step', got {remat!r}")
+    if options.get("backend", "auto") not in ("auto", "xla"):
+        raise InputError("sensitivity_map runs the pure-JAX engine: backend must be 'auto' or 'xla'")
+    from ._run import _default_max_steps, _prepare
+
+    lattice = lattice or Lattice()
+    k = jnp.asarray(k_springs)
+    _options.check_k(k, lattice, batched=False)
+    lattice, opts, solver, backend, dtype, k_max, spec, rec = _prepare(k[None], lattice, True,
+                                                                      {**options, "backend": "xla"})
+    spec = _reversible(spec)
+    small = _small_buffers(spec)
+    par = _options.lane_params(opts, 1, dtype)
+    active = np.ones(1, bool)
+    k = jnp.asarray(k, dtype)
+    max_steps = _default_max_steps(opts, lattice)
+    if block is None:  # sqrt of the full-step count to the run's typical end (~ 1/10 of max_strain)
+        dt, vs = float(opts.dt), float(opts.vs)
+        est = 0.1 * float(opts.max_strain) * lattice.W0 / (2 * vs * dt)
+        block = max(16, int(math.sqrt(est)))
+    if not (isinstance(block, (int, np.integer)) and block >= 1):
+        raise InputError(f"block must be a positive integer, got {block!r}")
+    K = int(block)
+
+    # ---- primal: the run, K iterations at a time, keeping the state at every block's start
+    t0 = time.perf_counter()
+    st = _init(small, rec, par, k, active, lattice)
+    jax.block_until_ready(_primal_block(spec, rec, par, st, K))  # compile
+    t_compile = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    checkpoints, n = [], 0
+    while True:
+        checkpoints.append(jax.device_get(st))
+        st, it = _primal_block(spec, rec, par, st, K)
+        n += int(it)
+        if int(it) < K or int(st.status[0]) != RUNNING or n >= max_steps:
+            break
+    final = st
+    t_primal = time.perf_counter() - t0
+    status = STATUS_NAMES[int(final.status[0])]
+    if status not in ("disconnected", "max_strain"):
+        from ._results import lanes_to_result
+
+        from ._run import check_result
+
+        check_result(lanes_to_result(small, final, par, _init(small, rec, par, k, active, lattice).k, [0]),
+                     opts, solver, k_max)
+
+    # ---- reverse: blocks last to first, recomputed by a fixed-length scan under jax.vjp
+    fin_d = _split(final)[0]
+    ct = jax.tree.map(lambda x: jnp.zeros((len(names),) + x.shape, x.dtype), fin_d)
+    for i, name in enumerate(names):
+        ct = eqx.tree_at(lambda t: getattr(t, name), ct, getattr(ct, name).at[i, 0].set(1.0))
+    t0 = time.perf_counter()
+    lowered = _block_vjp.lower(spec, rec, par, checkpoints[-1], K, remat, ct)
+    compiled = lowered.compile()
+    try:
+        temp = int(compiled.memory_analysis().temp_size_in_bytes)
+    except Exception:  # noqa: BLE001 (not every backend reports it)
+        temp = 0
+    t_compile += time.perf_counter() - t0
+    t0 = time.perf_counter()
+    end = final
+    for b in range(len(checkpoints) - 1, -1, -1):
+        out, ct = compiled(rec, par, checkpoints[b], ct)
+        if not _same_history(out, end):
+            raise RuntimeError(f"the recomputed block {b} does not reproduce the primal run's history")
+        end = checkpoints[b]
+    g = _init_vjp(small, rec, par, k, active, ct, lattice)
+    g = np.asarray(g)
+    t_reverse = time.perf_counter() - t0
+
+    value = np.array([float(getattr(final, name)[0]) for name in names])
+    cb = _nbytes(checkpoints[0])
+    info = SensitivityInfo(
+        n_steps=n, block=K, n_checkpoints=len(checkpoints), n_cut=int(final.n_cut[0]), status=status,
+        checkpoint_bytes=cb, checkpoints_bytes=cb * len(checkpoints), block_temp_bytes=temp,
+        peak_bytes_estimate=cb * len(checkpoints) + temp,
+        maxrss_bytes=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
+        t_primal=t_primal, t_reverse=t_reverse, t_compile=t_compile)
+    if isinstance(observable, str):
+        return Sensitivity(value[0], g[0], info)
+    return Sensitivity(value, g, info)
+
+
+# ---------------------------------------------------------------------------------------------
+# The two loops inside a step that reverse mode cannot pass through (a while_loop with a run-time
+# trip count), and their replacements for the recomputation.
+
+
+class AdjointRKC(RKC):
+    """:class:`jaxfrac.RKC` whose step has a reverse-mode rule: the same stages, the same floats
+    (the forward pass is RKC's own recurrence), and a custom VJP that recomputes the step's
+    stages and runs the adjoint of the three-term recurrence back through them (RKC's stage loop
+    has a trip count known only at run time, which ``jax.grad`` cannot pass through).
+    Forward mode (``jax.jvp``) does not pass through it: use :class:`jaxfrac.RKC` there."""
+
+    @classmethod
+    def of(cls, solver: RKC) -> "AdjointRKC":
+        return cls(**{f.name: getattr(solver, f.name) for f in dataclasses.fields(solver)})
+
+    def step(self, f, y0, f0, h, stages):
+        tab = jnp.asarray(self.table(), dtype=jnp.result_type(y0))
+        f_conv, consts = jax.closure_convert(f, y0)
+        return _rkc_step(f_conv, tab, y0, f0, h, stages, *consts)
+
+
+def _rkc_stages(f, tab, y0, f0, h, stages, consts, keep: bool):
+    """RKC's recurrence (the operations of :meth:`RKC.step`); ``keep``: also return every stage
+    Y_0 .. Y_s in a (max_stages + 1, ...) buffer."""
+    row = tab[stages]
+    y1 = _combination((1.0, y0), (row[0, 0] * h, f0))
+    buf = jnp.zeros((tab.shape[0],) + y0.shape, y0.dtype).at[0].set(y0).at[1].set(y1) if keep else None
+
+    def body(j, carry):
+        y_prev2, y_prev, buf = carry
+        c0, mu, nu, mu_t, gamma_t = row[j]
+        y_new = _combination((c0, y0), (mu, y_prev), (nu, y_prev2), (mu_t * h, f(y_prev, *consts)),
+                             (gamma_t * h, f0))
+        return y_prev, y_new, None if buf is None else buf.at[j].set(y_new)
+
+    _, y, buf = jax.lax.fori_loop(2, stages + 1, body, (y0, y1, buf))
+    return y, buf
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _rkc_step(f, tab, y0, f0, h, stages, *consts):
+    return _rkc_stages(f, tab, y0, f0, h, stages, consts, keep=False)[0]
+
+
+def _rkc_step_fwd(f, tab, y0, f0, h, stages, *consts):
+    return _rkc_step(f, tab, y0, f0, h, stages, *consts), (tab, y0, f0, h, stages, consts)
+
+
+def _rkc_step_bwd(f, res, y_bar):
+    """Adjoint of Y_j = c0 y0 + mu Y_{j-1} + nu Y_{j-2} + mu~ h f(Y_{j-1}) + gamma~ h f0 for
+    j = s .. 2, then of Y_1 = y0 + mu~_1 h f0 (Y_0 = y0)."""
+    tab, y0, f0, h, stages, consts = res
+    _, buf = _rkc_stages(f, tab, y0, f0, h, stages, consts, keep=True)
+    row = tab[stages]
+    zeros = lambda x: jnp.zeros_like(x)  # noqa: E731
+
+    def body(i, c):
+        a_hi, a_lo, y0b, f0b, hb, cb = c  # a_hi: cotangent of Y_j (complete), a_lo: of Y_{j-1} (so far)
+        j = stages - i
+        c0, mu, nu, mu_t, gamma_t = row[j]
+        fy, vjp = jax.vjp(lambda y, *cs: f(y, *cs), buf[j - 1], *consts)
+        dy, *dcs = vjp((mu_t * h) * a_hi)
+        hb = hb + jnp.sum(a_hi * (mu_t * fy + gamma_t * f0))
+        return (a_lo + mu * a_hi + dy, nu * a_hi, y0b + c0 * a_hi, f0b + (gamma_t * h) * a_hi, hb,
+                tuple(x + d for x, d in zip(cb, dcs)))
+
+    init = (y_bar, zeros(y_bar), zeros(y0), zeros(f0), zeros(h), tuple(zeros(c) for c in consts))
+    a1, a0, y0b, f0b, hb, cb = jax.lax.fori_loop(0, stages - 1, body, init)
+    mu_t1 = row[0, 0]
+    y0b = y0b + a0 + a1
+    f0b = f0b + (mu_t1 * h) * a1
+    hb = hb + mu_t1 * jnp.sum(a1 * f0)
+    return (zeros(tab), y0b, f0b, hb, None, *cb)
+
+
+_rkc_step.defvjp(_rkc_step_fwd, _rkc_step_bwd)
+
+
+def _locate_implicit(spec: RunSpec, st: LaneState, par, step, crossed, h_try, trial):
+    """The located crossing (:func:`jaxfrac._simulate._locate`, run as it is on values without
+    derivatives) with the derivative of its crossing time h from the implicit function theorem:
+    g(h; start) = s_a(u(h; start)) - thr, s_a the criterion quantity of the target spring a after
+    a step h from the step's start, is held at its located value, so
+    dh = -(dg/d start) / (dg/dh). The result's value is the located step's own (h gets a
+    correction that is exactly 0 in value and carries the derivative); the step is then taken
+    once more from the start with that h, so the state after it carries the derivative."""
+    sg = jax.lax.stop_gradient
+    st0 = sg(st)
+    _, h, a, evals = _simulate._locate(spec, st0, par, _simulate._stepper(spec, st0, par), crossed,
+                                       sg(h_try), sg(trial))
+    h = jnp.where(crossed, h, h_try)
+    thr = par.threshold
+
+    def g(hh, s):
+        o, _ = _simulate._stepper(spec, s, par)(hh, crossed)
+        return _simulate._pick(_simulate._quantities(spec, o.u, s.k), a) - thr
+
+    g_val = g(h, st)
+    _, vjp = jax.vjp(lambda hh: g(hh, st0), h)
+    (g_h,) = vjp(jnp.ones_like(h))  # lanes are independent: the diagonal of dg/dh
+    corr = (g_val - sg(g_val)) / jnp.where(crossed, sg(g_h), 1.0)
+    h_d = jnp.where(crossed, h - corr, h)
+    out, _ = step(h_d, crossed)
+    return _simulate._select(crossed, out, trial), h_d, a, evals
+
+
+def _rebind(fn, namespace: dict):
+    """``fn``'s code with its global names looked up in ``namespace`` (nothing is changed in
+    fn's own module)."""
+    import types
+
+    return types.FunctionType(fn.__code__, namespace, fn.__name__, fn.__defaults__, fn.__closure__)
+
+
+def _reversible_step_lanes():
+    """:func:`jaxfrac._simulate.step_lanes` itself, with its located crossing (``_locate``,
+    called from ``_advance``) replaced by :func:`_locate_implicit`. The code objects are the
+    module's own, bound to a private copy of its namespace: one step function, not two."""
+    def names(code):  # the global names a function's code (nested functions included) uses
+        inner = [names(c) for c in code.co_consts if hasattr(c, "co_names")]
+        return set(code.co_names).union(*inner)
+
+    for fn, name in ((_simulate.step_lanes, "_advance"), (_simulate._advance, "_locate")):
+        if name not in names(fn.__code__):
+            raise RuntimeError(f"jaxfrac._simulate.{fn.__name__} no longer calls {name}: update jaxfrac._reverse")
+    ns = dict(vars(_simulate))
+    ns["_locate"] = _locate_implicit
+    ns["_advance"] = _rebind(_simulate._advance, ns)
+    return _rebind(_simulate.step_lanes, ns)
+
+
+_step_lanes = _reversible_step_lanes()
+
+
+def _reversible(spec: RunSpec) -> RunSpec:
+    """The spec with an adaptive RKC's step replaced by :class:`AdjointRKC` (same floats)."""
+    sol = spec.step.solver
+    if isinstance(sol, RKC) and not isinstance(sol, AdjointRKC):
+        spec = dataclasses.replace(spec, step=dataclasses.replace(spec.step, solver=AdjointRKC.of(sol)))
+    return spec
