@@ -238,14 +238,15 @@ def sensitivity_map(k_springs, lattice: Lattice | None = None, *, observable="si
         checkpoints.append(jax.device_get(st))
         st, it = _primal_block(spec, rec, par, st, K)
         n += int(it)
-        if int(it) < K or int(st.status[0]) != RUNNING or n >= max_steps:
+        if int(st.status[0]) != RUNNING or n >= max_steps:
             break
     final = st
     t_primal = time.perf_counter() - t0
     status = STATUS_NAMES[int(final.status[0])]
+    if status == "running":
+        raise InputError(f"the run did not end within {max_steps} steps (max_strain = {opts.max_strain:g})")
     if status not in ("disconnected", "max_strain"):
         from ._results import lanes_to_result
-
         from ._run import check_result
 
         check_result(lanes_to_result(small, final, par, _init(small, rec, par, k, active, lattice).k, [0]),
