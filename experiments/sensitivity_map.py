@@ -1,21 +1,23 @@
 """The sensitivity map: d sigma_max / d k_ij of every spring of one sample (issue 11, part 4).
 
-One sample at the headline point (r = 0.1, k = 10, v_s of the scale; full: 51 x 50, v_s = 1e-3),
-drawn with the experiments' fixed seed (``Point("sensitivity_map", 0.1, 10).seed``,
-``jf.ensemble_spring_constants``). The gradient of sigma_max with respect to all spring constants
+One sample at the headline point (r = 0.1, k = 10, v_s of the scale; full: 51 x 50, v_s = 1e-3):
+sample 0 of seed 0 (``jf.ensemble_spring_constants(0, ...)``), the first sample of the headline
+ensemble ``jaxfrac run`` (210847 steps, 124 cuts at full size). (The sample the experiments'
+hashed per-point seed would give, ``Point("sensitivity_map", 0.1, 10).seed``, is one of the long
+ones: 1.92e6 steps to eps = 0.89, 240 cuts; its reverse pass would take about an hour here.) The gradient of sigma_max with respect to all spring constants
 comes from one reverse-mode pass through the whole run (``jf.sensitivity_map``: checkpointed
 recomputation of the pure-JAX loop, the pathwise derivative with the discrete history held fixed).
 The method is the paper's (RK4, dt = 0.01, the linear crossing rule), whose pathwise derivative is
 exactly the one forward mode (``jax.jvp`` of ``jf.simulate``) gives.
 
-Checks written into the file and printed: the value against a plain ``jf.simulate`` on the same
-(pure-JAX) engine; central finite differences on 10 springs (the 6 largest |gradient| and 4
+Checks written into the file and printed: the value against the unperturbed run of the finite
+differences' batch (on the C engine: agrees with the JAX loop to ~1e-10); central finite differences on 10 springs (the 6 largest |gradient| and 4
 random alive ones), each spring's constant moved by +-``FD_REL`` of itself, on the C engine (its
 runs agree with the JAX loop's to ~1e-10; each pair is checked to cut the same springs in the same
 order as the unperturbed run).
 
 Cost, written as attributes: the primal pass's wall time (the JAX loop, checkpointing), the
-reverse pass's, their ratio, the plain ``simulate``'s time on the same engine, XLA's estimate of
+reverse pass's, their ratio, XLA's estimate of
 the peak memory of the gradient (checkpoints plus one block) and the process's peak resident
 memory (getrusage) before and after it.
 
@@ -33,9 +35,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ._common import Point, data_dir, figure_path, mpl, save_figure, spring_constants
+from ._common import data_dir, figure_path, mpl, save_figure
 
 R, K = 0.1, 10.0
+SEED, SAMPLE = 0, 0  # the headline ensemble's first sample (jaxfrac run --seed 0)
 FD_REL = 1e-4  # finite-difference step, relative to the spring's constant
 N_TOP, N_RANDOM = 6, 4
 OPTIONS = dict(solver="rk4", dt=1e-2)
@@ -62,8 +65,7 @@ def measure(scale, out: Path, progress: bool = True) -> Path:
     if path.exists():
         return path
     lattice = jf.Lattice(scale.cols, scale.rows)
-    p = Point("sensitivity_map", R, K, scale, samples=1)
-    k = np.asarray(spring_constants(p, lattice)[0])
+    k = np.asarray(jf.ensemble_spring_constants(SEED, lattice, R, K, 1, start=SAMPLE)[0])
     opts = dict(OPTIONS, vs=scale.vs)
     say = (lambda m: sys.stderr.write(f"[sensitivity_map] {m}\n")) if progress else (lambda m: None)
 
@@ -77,17 +79,10 @@ def measure(scale, out: Path, progress: bool = True) -> Path:
         f"({info.t_reverse / info.t_primal:.1f}x), peak estimate {info.peak_bytes_estimate / 2**20:.0f} MiB, "
         f"maxrss {rss1 / 2**20:.0f} MiB")
 
-    jf.simulate(k, lattice, backend="xla", max_steps=8, check=False, **opts)  # compile
-    t0 = time.perf_counter()
-    plain = jf.simulate(k, lattice, backend="xla", **opts)
-    t_plain = time.perf_counter() - t0
-    say(f"plain simulate (JAX loop): {t_plain:.1f} s, sigma_max {float(plain.sigma_max):.12g} "
-        f"(gradient pass: {float(s.value):.12g})")
-
     # finite differences on the C engine (the fast primal), one batch of 2 x 10 samples
     g = s.grad
     alive = np.asarray(lattice.initial_alive)
-    rng = np.random.default_rng(p.seed)
+    rng = np.random.default_rng(SEED)
     top = list(np.argsort(-np.abs(g))[:N_TOP])
     rest = [i for i in rng.permutation(np.flatnonzero(alive)) if i not in top][:N_RANDOM]
     springs = np.array(top + rest)
@@ -107,6 +102,9 @@ def measure(scale, out: Path, progress: bool = True) -> Path:
                           and np.array_equal(np.asarray(runs.break_spring[2 * j + 1]), base)
                           for j in range(len(springs))])
     rel = np.abs(g[springs] - fd) / np.abs(fd)
+    plain = runs.sample(len(ks) - 1)  # the unperturbed run
+    say(f"unperturbed run ({fd_backend}): sigma_max {float(plain.sigma_max):.12g} "
+        f"(gradient pass: {float(s.value):.12g})")
     say(f"finite differences ({fd_backend}, {t_fd:.0f} s):")
     for i, gi, fi, ri, sc in zip(springs, g[springs], fd, rel, same_cuts):
         say(f"  spring {i:5d} k={k[i]:4g}: reverse {gi:+.9e}  fd {fi:+.9e}  rel {ri:.1e}  same cuts {bool(sc)}")
@@ -119,11 +117,11 @@ def measure(scale, out: Path, progress: bool = True) -> Path:
         f["fd_spring"], f["fd_step"], f["fd"], f["fd_grad"], f["fd_rel_err"] = springs, steps, fd, g[springs], rel
         f["fd_same_cuts"] = same_cuts
         f.attrs.update(dict(
-            r=R, k=K, seed=p.seed, cols=scale.cols, rows=scale.rows, vs=scale.vs, scale=scale.name,
-            options=repr(opts), sigma_max=float(s.value), sigma_max_simulate=float(plain.sigma_max),
+            r=R, k=K, seed=SEED, sample=SAMPLE, cols=scale.cols, rows=scale.rows, vs=scale.vs, scale=scale.name,
+            options=repr(opts), sigma_max=float(s.value), sigma_max_unperturbed=float(plain.sigma_max),
             n_cut=int(plain.n_cut), n_steps=info.n_steps, block=info.block, n_checkpoints=info.n_checkpoints,
             t_primal=info.t_primal, t_reverse=info.t_reverse, t_compile=info.t_compile, t_total=t_total,
-            t_simulate_xla=t_plain, ratio_reverse_primal=info.t_reverse / info.t_primal,
+            ratio_reverse_primal=info.t_reverse / info.t_primal,
             checkpoints_bytes=info.checkpoints_bytes, block_temp_bytes=info.block_temp_bytes,
             peak_bytes_estimate=info.peak_bytes_estimate, maxrss_before=rss0, maxrss_after=rss1,
             fd_backend=fd_backend, fd_rel=FD_REL, t_fd=t_fd,
