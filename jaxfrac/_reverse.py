@@ -33,9 +33,21 @@ crossing times of the cuts are differentiated. sigma_max is the running maximum 
 stress, so its gradient is that of the stress at the step that attains it; E_s (the trapezoid sum
 over every step) and E_r (released energies over the cuts) are sums, differentiated term by term.
 
-Solvers: the fixed-step methods (``"rk4"``, the paper's; ``"heun"``, ``"euler"``) with either
-crossing rule, and the adaptive RKC (``jf.RKC``) with the linear crossing rule; see
-:func:`sensitivity_map`.
+Two loops inside a step have run-time trip counts (``while_loop``), which reverse mode cannot
+pass through; the recomputation replaces them, with the same floats:
+
+* RKC's stage loop: the solver is swapped for :class:`AdjointRKC`, the same recurrence with a
+  custom VJP (the adjoint recurrence over the recomputed stages).
+* The located crossing (``crossing="located"``, :func:`jaxfrac._simulate._locate`): it runs as
+  it is, on values without derivatives, and the crossing time is differentiated by the implicit
+  function theorem (:func:`_locate_implicit`), i.e. the derivative of the exact crossing. Forward
+  mode differentiates the regula falsi iterates instead; the two differ by ~1e-3 relative at
+  crossing_tol 1e-6 and approach each other as crossing_tol -> 0 (tests/test_reverse.py). The
+  linear rule (the paper's, the default) has no loop: there reverse and forward mode agree to
+  rounding.
+
+``step_lanes`` itself is not copied: its code and ``_advance``'s are bound to a private
+namespace in which ``_locate`` is :func:`_locate_implicit` (:func:`_reversible_step_lanes`).
 """
 
 from __future__ import annotations
@@ -120,10 +132,12 @@ def _split(st: LaneState):
 
 @functools.partial(jax.jit, static_argnums=(0, 4))
 def _primal_block(spec: RunSpec, rec, par, st: LaneState, K: int):
+    """(state, iterations): at most K iterations of the run's own loop."""
     return run_lanes(spec, rec, par, st, K)
 
 
 def _scan_steps(spec: RunSpec, rec, par, st: LaneState, K: int, remat: str) -> LaneState:
+    """Exactly K steps (after the run's end a step leaves the state as it is)."""
     step = lambda s: _step_lanes(spec, rec, par, s)  # noqa: E731
     if remat == "step":
         step = jax.checkpoint(step)
@@ -148,6 +162,8 @@ def _block_vjp(spec: RunSpec, rec, par, st: LaneState, K: int, remat: str, ct):
 
 @functools.partial(jax.jit, static_argnums=(0, 6))
 def _init_vjp(spec: RunSpec, rec, par, k_springs, active, ct, lattice: Lattice):
+    """The cotangents ct (m, ...) of the initial state's float leaves pulled back to the
+    canonical spring constants: (m, n_springs)."""
     from ._run import _grid_lanes
 
     def f(k):
@@ -160,6 +176,7 @@ def _init_vjp(spec: RunSpec, rec, par, k_springs, active, ct, lattice: Lattice):
 
 @functools.partial(jax.jit, static_argnums=(0, 5))
 def _init(spec: RunSpec, rec, par, k_springs, active, lattice: Lattice):
+    """The initial state of one lane from canonical spring constants (n_springs,)."""
     from ._run import _grid_lanes
 
     return init_lanes(spec, rec, par, _grid_lanes(lattice, k_springs[None], 1, k_springs.dtype), active)
@@ -185,7 +202,8 @@ def sensitivity_map(k_springs, lattice: Lattice | None = None, *, observable="si
         lattice: the lattice (default 51 x 50 with the crack).
         observable: "sigma_max", "E_s" or "E_r", or a sequence of them (one recomputation,
             one VJP per observable).
-        block: K, loop iterations per checkpoint (default ~sqrt(N), from a first estimate of N).
+        block: K, loop iterations per checkpoint (default: sqrt of the full steps to a tenth of
+            max_strain, ~sqrt(N) for a typical run; memory ~ (N / K + K) states).
         remat: "step" (default: each block is recomputed once, and each of its steps once more
             inside the block's backward pass, so a block keeps K states) or "block" (a block keeps
             its K steps' residuals instead: at 51 x 50 about 8 MB per RK4 step against 0.19 MB,
