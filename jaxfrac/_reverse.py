@@ -317,7 +317,10 @@ class AdjointRKC(RKC):
     (the forward pass is RKC's own recurrence), and a custom VJP that recomputes the step's
     stages and runs the adjoint of the three-term recurrence back through them (RKC's stage loop
     has a trip count known only at run time, which ``jax.grad`` cannot pass through).
-    Forward mode (``jax.jvp``) does not pass through it: use :class:`jaxfrac.RKC` there."""
+    Forward mode (``jax.jvp``) does not pass through it: use :class:`jaxfrac.RKC` there.
+    Every array the force function closes over must be traced (an argument of the enclosing
+    ``jax.jit``, as in :func:`sensitivity_map`): ``jax.closure_convert`` hoists traced values
+    only, and a concrete batched constant would stay closed over in the backward pass."""
 
     @classmethod
     def of(cls, solver: RKC) -> "AdjointRKC":
@@ -363,24 +366,31 @@ def _rkc_step_bwd(f, res, y_bar):
     _, buf = _rkc_stages(f, tab, y0, f0, h, stages, consts, keep=True)
     row = tab[stages]
     zeros = lambda x: jnp.zeros_like(x)  # noqa: E731
+    inexact = [jnp.issubdtype(jnp.result_type(c), jnp.inexact) for c in consts]
+    fc = [c for c, d in zip(consts, inexact) if d]  # the constants that get cotangents
+
+    def f_float(y, *cs):
+        it = iter(cs)
+        return f(y, *[next(it) if d else c for c, d in zip(consts, inexact)])
 
     def body(i, c):
         a_hi, a_lo, y0b, f0b, hb, cb = c  # a_hi: cotangent of Y_j (complete), a_lo: of Y_{j-1} (so far)
         j = stages - i
         c0, mu, nu, mu_t, gamma_t = row[j]
-        fy, vjp = jax.vjp(lambda y, *cs: f(y, *cs), buf[j - 1], *consts)
+        fy, vjp = jax.vjp(f_float, buf[j - 1], *fc)
         dy, *dcs = vjp((mu_t * h) * a_hi)
         hb = hb + jnp.sum(a_hi * (mu_t * fy + gamma_t * f0))
         return (a_lo + mu * a_hi + dy, nu * a_hi, y0b + c0 * a_hi, f0b + (gamma_t * h) * a_hi, hb,
                 tuple(x + d for x, d in zip(cb, dcs)))
 
-    init = (y_bar, zeros(y_bar), zeros(y0), zeros(f0), zeros(h), tuple(zeros(c) for c in consts))
+    init = (y_bar, zeros(y_bar), zeros(y0), zeros(f0), zeros(h), tuple(zeros(c) for c in fc))
     a1, a0, y0b, f0b, hb, cb = jax.lax.fori_loop(0, stages - 1, body, init)
     mu_t1 = row[0, 0]
     y0b = y0b + a0 + a1
     f0b = f0b + (mu_t1 * h) * a1
     hb = hb + mu_t1 * jnp.sum(a1 * f0)
-    return (zeros(tab), y0b, f0b, hb, None, *cb)
+    it = iter(cb)
+    return (zeros(tab), y0b, f0b, hb, None, *[next(it) if d else None for d in inexact])
 
 
 _rkc_step.defvjp(_rkc_step_fwd, _rkc_step_bwd)

@@ -112,7 +112,7 @@ def test_adjoint_rkc_step_is_the_transpose_of_its_jvp():
     act, vs, thr = np.ones(B, bool), np.full(B, 1e-2), np.full(B, 10.0)
     stages = jnp.array([3, 7], jnp.int32)
 
-    def step(sol, u, k, h):
+    def step(sol, u, k, h, vs=jnp.asarray(vs), thr=jnp.asarray(thr)):
         spec = StepSpec(L, sol, "free", "force", "xla")
         v = evaluate(spec, u, k, vs, act).v
         o = trial_step(spec, u, v, k, h, vs, thr, act, stages)
@@ -123,11 +123,17 @@ def test_adjoint_rkc_step_is_the_transpose_of_its_jvp():
          jnp.array([1.0, -0.5]))
     w = (jnp.asarray(rng.normal(size=u.shape)), jnp.asarray(rng.normal(size=(2, B))))
     primal, jv = jax.jvp(lambda *a: step(jf.RKC(), *a), x, t)
-    primal2, vjp = jax.vjp(lambda *a: step(AdjointRKC(), *a), *x)
+
+    @jax.jit  # as sensitivity_map uses it: vs and thr traced (AdjointRKC's closure conversion)
+    def reverse(x, w, vs, thr):
+        o, vjp = jax.vjp(lambda *a: step(AdjointRKC(), *a, vs=vs, thr=thr), *x)
+        return o, vjp(w)
+
+    primal2, back = reverse(x, w, jnp.asarray(vs), jnp.asarray(thr))
     for p, q in zip(primal, primal2):  # the same stages (the floats up to XLA's fusion)
         np.testing.assert_allclose(p, q, rtol=1e-11, atol=1e-15)
     lhs = sum(jnp.vdot(a, b) for a, b in zip(w, jv))
-    rhs = sum(jnp.vdot(a, b) for a, b in zip(vjp(w), t))
+    rhs = sum(jnp.vdot(a, b) for a, b in zip(back, t))
     np.testing.assert_allclose(float(lhs), float(rhs), rtol=1e-11)
 
 
