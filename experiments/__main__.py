@@ -1,7 +1,7 @@
 """Regenerate the paper's results: ``python -m experiments all`` (or one of the names below).
 
     python -m experiments all [--quick] [--data DIR] [--figures DIR]
-    python -m experiments sigma_r | forces | youngs | emt_fit | k | energy | size | setup
+    python -m experiments sigma_r | forces | youngs | emt_fit | k | energy | size | setup | gradient_studies
     python -m experiments size --finished-only   # summarise the finished points, run none
     python -m experiments all --scheduler ADDRESS   # the sweeps' points on a dask cluster ('local': here)
 
@@ -37,6 +37,7 @@ SCRIPTS = {
     "energy": "energy_criterion",  # e* = 5
     "size": "size",  # 101 x 100
     "setup": "setup",  # lattice, walls, crack; a fractured sample
+    "gradient_studies": "gradient_studies",  # uniform stand-in fit; the k maximising <sigma_max> (forward mode)
 }
 
 
