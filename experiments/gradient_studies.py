@@ -37,11 +37,12 @@
    disorder masks are fixed: those of the k = 10 point of ``experiments/k_dependence.py``
    (so the objective at k = 10 is that grid point). Steps: d log k = clip(eta * s, +-Delta),
    s = d log<sigma_max> / d log k from the pathwise mean; a trial is accepted only if the
-   measured <sigma_max> rises, else Delta is halved; stop when Delta < delta_min or after the
-   iterations. Runs stop at max_strain = 3 * 0.6 / Y_EMT(k) (sigma_max only needs the run past
+   measured <sigma_max> rises, else Delta is halved; stop when an accepted step is shorter than
+   delta_min (converged), when Delta < delta_min, or after the iterations. Runs stop at max_strain = 3 * 0.6 / Y_EMT(k) (sigma_max only needs the run past
    the peak; checked per sample: the stress at the end must be below 0.9 sigma_max). At the
    optimum: the pathwise mean derivative against a central finite difference of the ensemble
-   mean with a 5% step (and per sample: how many samples keep their cut sequence to the peak).
+   mean with a 5% step (and per sample: how many samples keep their cut sequence to the peak),
+   and the same masks at the grid's peak (k = 10): a paired comparison with the optimum.
    The grid (section 10 of the report, independent disorder per k) is drawn from its files if
    they are in the data directory, else from the table below (GRID_K).
 
@@ -317,6 +318,9 @@ def standin(r, scale, st: Settings, out: Path, progress=True) -> Path:
     import jaxfrac as jf
     from jaxfrac import io
 
+    path = study_dir(out, scale) / f"standin_r{r:g}.h5"
+    if path.exists():
+        return path
     log = (lambda s: sys.stderr.write(f"[gradient_studies] {s}\n")) if progress else None
     t0 = time.perf_counter()
     rf, p, source = target_ensemble(r, scale, st.samples, out, progress)
@@ -368,7 +372,6 @@ def standin(r, scale, st: Settings, out: Path, progress=True) -> Path:
     emt = uniform_run(th0, lattice, vs, scale)
     thr_match, _ = _newton_threshold(k_star, float(np.mean(rf["sigma_max"])), lattice, vs, scale)
     rho_emt = residuals(emt, grid, y, sig_p, eps_p)[0]
-    path = study_dir(out, scale) / f"standin_r{r:g}.h5"
     with io.atomic_h5(path, "jaxfrac-gradient-standin", 1) as f:
         f["fine_eps"], f["per_sample"] = tgt.fine, tgt.per_sample
         f["grid"], f["target"] = grid, y
@@ -531,6 +534,8 @@ def ascend(soft, lattice, scale, st: Settings, out: Path | None, progress=True, 
                 f"{new['G_se']:.5f} ({'accept' if ok else 'reject'}, step {step:+.3f}, {new['seconds']:.0f} s)")
         if ok:
             cur = new
+            if abs(step) < st.delta_min:  # converged: the pathwise slope is (nearly) zero here
+                break
         else:
             delta /= 2
     return rows
@@ -593,6 +598,12 @@ def design(scale, st: Settings, out: Path, progress=True) -> Path:
     rows = ascend(soft, lattice, scale, st, out, progress, evaluate=evaluate)
     best = max((x for x in rows if x["accepted"]), key=lambda x: x["F"])
     check, per = slope_check(best["k"], soft, lattice, scale, st, out, ev0=cache[best["k"]])
+    # the grid's peak with the same masks: a paired comparison with the optimum
+    kg = max(GRID_K, key=lambda k: GRID_K[k][0])
+    ref = evaluate(kg)
+    diff = cache[best["k"]]["sigma_max"] - ref["sigma_max"]
+    paired = dict(k_grid_peak=kg, F=mean_se(ref["sigma_max"]), G=mean_se(ref["dsigma_dk1"]),
+                  best_minus_grid_peak=mean_se(diff), best_higher=int((diff > 0).sum()), samples=len(diff))
     grid, source = grid_values(out, scale)
     path = study_dir(out, scale) / "design.h5"
     keys = ("k", "F", "F_se", "G", "G_se", "slope_log", "accepted", "delta", "end_over_peak_max", "seconds")
@@ -606,6 +617,7 @@ def design(scale, st: Settings, out: Path, progress=True) -> Path:
         f.attrs.update(dict(r=0.1, samples=st.design_samples, seed=seed, vs=scale.vs, scale=scale.name,
                             cols=lattice.cols, rows=lattice.rows, method=repr(method(scale)), grid_source=source,
                             settings=json.dumps(dataclasses.asdict(st)), slope_check=json.dumps(check),
+                            paired_grid_peak=json.dumps(paired),
                             k_best=best["k"], seconds=time.perf_counter() - t0))
     return path
 
@@ -619,6 +631,7 @@ def summarise_design(path: Path) -> dict:
         grid = dict(k=f["grid_k"][()].tolist(), sigma_max=f["grid_sigma_max"][()].tolist(), se=f["grid_se"][()].tolist())
     out = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in a.items()}
     out["slope_check"] = json.loads(out["slope_check"])
+    out["paired_grid_peak"] = json.loads(out["paired_grid_peak"])
     out["settings"] = json.loads(out["settings"])
     out["iterates"] = [dict(zip(it, v)) for v in zip(*it.values())]
     out["grid"] = grid
@@ -685,6 +698,12 @@ def plot_design(path: Path, fig_path: Path) -> Path:
         w = 0.12 * k[i]  # a short tangent segment: the mean pathwise slope
         ax.plot([k[i] - w, k[i] + w], [F[i] - G[i] * w, F[i] + G[i] * w], color="C0" if acc[i] else "C3", lw=1.6)
         ax.annotate(str(i), (k[i], F[i]), textcoords="offset points", xytext=(4, -11), fontsize=7)
+    pg = json.loads(a["paired_grid_peak"])
+    ax.errorbar([pg["k_grid_peak"]], [pg["F"][0]], [pg["F"][1]], fmt="D", color="C4", ms=5, capsize=2,
+                label=f"same masks at the grid's peak k = {pg['k_grid_peak']:g}")
+    w = 0.12 * pg["k_grid_peak"]
+    ax.plot([pg["k_grid_peak"] - w, pg["k_grid_peak"] + w], [pg["F"][0] - pg["G"][0] * w, pg["F"][0] + pg["G"][0] * w],
+            color="C4", lw=1.6)
     kb = chk["k"]
     ax.plot([kb - chk["h"], kb + chk["h"]], [chk["F_lo"][0], chk["F_hi"][0]], "^--", color="C2", ms=4, lw=1,
             label=f"k* +- 5%: FD slope {chk['fd'][0]:.4f} vs pathwise {chk['pathwise'][0]:.4f}")
