@@ -97,6 +97,10 @@ def main(argv=None):
                 r = jf.simulate(jf.spring_constants(soft[i], x[0], x[1]), L, vs=x[2], **tight)
                 return np.asarray([r.sigma_max, r.eps_max, r.E_s, r.E_r])
 
+            def cuts(x, i=i):  # the springs cut, in order
+                r = jf.simulate(jf.spring_constants(soft[i], x[0], x[1]), L, vs=x[2], **tight)
+                return np.asarray(r.break_spring)[: int(r.n_cut)]
+
             x0 = np.array([10.0, 1.0, 1e-3])
             J = np.asarray(jax.jacfwd(lambda x, i=i: jax.numpy.stack(
                 [getattr(jf.simulate(jf.spring_constants(soft[i], x[0], x[1]), L, vs=x[2], **tight), q)
@@ -107,10 +111,14 @@ def main(argv=None):
                 e[j] = h
                 fd = (f(x0 + e) - f(x0 - e)) / (2 * h)
                 rel = np.abs(J[:, j] - fd) / np.abs(fd)
-                worst = max(worst, float(rel[:3].max()))
-                fd_rows.append([i, p] + [f"{r:.1e}" for r in rel])
-        print("\n|engine - central difference| / |central difference| (rtol 1e-11, located to 1e-12):")
-        print(table(fd_rows, ["sample", "d/d"] + list(NAMES)))
+                c0, cp, cm = cuts(x0), cuts(x0 + e), cuts(x0 - e)
+                same = len(c0) == len(cp) == len(cm) and bool(np.all(c0 == cp) and np.all(c0 == cm))
+                if same:
+                    worst = max(worst, float(rel[:3].max()))
+                fd_rows.append([i, p] + [f"{r:.1e}" for r in rel] + ["yes" if same else "no"])
+        print("\n|engine - central difference| / |central difference| (rtol 1e-11, located to 1e-12; the")
+        print("pathwise derivative is the difference quotient's limit only where the cut order is the same):")
+        print(table(fd_rows, ["sample", "d/d"] + list(NAMES) + ["same cuts at +-h"]))
         out["fd"] = dict(rows=fd_rows, worst_sigma_eps_Es=worst)
 
     if args.slope:  # the derivative of the mean against the mean of the derivatives

@@ -116,23 +116,36 @@ def test_directions_beyond_one_engine_call(small):
 @pytest.mark.slow
 def test_full_size_sensitivities_match_finite_differences():
     """51 x 50, r = 0.1, k = 10 (the headline point), the recommended method: d/dk1, d/dk2 and
-    d/dvs of sigma_max, eps_max and E_s on two samples against central differences, to 1e-4."""
+    d/dvs of sigma_max, eps_max and E_s on two samples against central differences, to 1e-4,
+    in every direction whose +-h runs cut the same springs in the same order."""
     L = jf.Lattice()
+    checked = 0
     for seed in (0, 1):
         soft = jf.draw_soft(jax.random.PRNGKey(seed), L, 0.1)
 
+        def run(x):
+            return jf.simulate(jf.spring_constants(soft, x[0], x[1]), L, vs=x[2], solver=jf.RKC(rtol=1e-11),
+                               crossing="located", crossing_tol=1e-12)
+
         def f(x):
-            r = jf.simulate(jf.spring_constants(soft, x[0], x[1]), L, vs=x[2], solver=jf.RKC(rtol=1e-11),
-                            crossing="located", crossing_tol=1e-12)
+            r = run(x)
             return jnp.stack([r.sigma_max, r.eps_max, r.E_s])
+
+        def cuts(x):
+            r = run(x)
+            return tuple(np.asarray(r.break_spring)[: int(r.n_cut)])
 
         x = jnp.array([10.0, 1.0, 1e-3])
         J = np.asarray(jax.jacfwd(f)(x))
         for i in range(3):
             h = 1e-5 * float(x[i])
             e = jnp.zeros(3).at[i].set(h)
+            if not cuts(x + e) == cuts(x) == cuts(x - e):
+                continue  # a near-tie changed the cut order within +-h: no limit to compare with
+            checked += 1
             fd = (np.asarray(f(x + e)) - np.asarray(f(x - e))) / (2 * h)
             assert np.all(np.abs(J[:, i] - fd) <= 1e-4 * np.abs(fd) + 1e-9), (seed, i, J[:, i], fd)
+    assert checked >= 3
 
 
 def _ensemble_case(small, n=6):
