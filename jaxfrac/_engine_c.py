@@ -12,7 +12,7 @@ to the spring constants, vs, the threshold and (fixed step) dt. Tangents that ar
 ``energy_excess``, ``h`` and ``rho`` get zero (diagnostics and step-size decisions), the
 snapshots (``snap_u``, ``snap_at``) NaN.
 
-Under ``jax.vmap`` of the tangents alone (``jax.jacfwd``), up to :data:`MAX_TANGENTS`
+Under ``jax.vmap`` of the tangents alone (``jax.jacfwd``), up to :data:`MAX_TANGENTS` (3)
 directions run in one engine call; batched primals run one after another.
 """
 
@@ -27,8 +27,10 @@ import numpy as np
 from . import _contract
 from ._simulate import H_COLLAPSE, LaneState, _by_name
 
-#: Tangent directions one engine call carries (the kernel's NTMAX).
-MAX_TANGENTS = 4
+#: Tangent directions one engine call carries (the kernel's NTMAX; it is built for 1 and 3:
+#: two directions run as three, the third zero).
+MAX_TANGENTS = 3
+_ENGINE_COUNTS = (1, 3)
 
 #: Float rows whose tangents the engine does not carry (see the module's docstring).
 _HELD_FIXED = ("energy_excess", "h", "rho")
@@ -179,6 +181,12 @@ def _tangent_call(spec):
 
     @jax.custom_batching.custom_vmap
     def call(primal_in, tangent_in):
+        nt = tangent_in[0].shape[0]
+        width = min(c for c in _ENGINE_COUNTS if c >= nt)
+        if width > nt:  # run as the next engine the kernel has, the extra directions zero
+            pad = lambda x: jnp.concatenate([x, jnp.zeros((width - nt,) + x.shape[1:], x.dtype)])  # noqa: E731
+            state, iters, t = call(primal_in, tuple(pad(x) for x in tangent_in))
+            return state, iters, tuple(x[:nt] for x in t)
         rec, par, st, max_steps, stop_on_finish = primal_in
         state, consts, attrs = _pack(spec, rec, par, st, max_steps, stop_on_finish)
         ns, nc = len(state), len(consts)

@@ -6,7 +6,7 @@ disorder are the hard and soft springs' indicators), of the wall speed ``vs``, o
 or of the time step ``dt`` (fixed-step methods only: an adaptive method's step sizes are held
 fixed). :func:`jaxfrac.run_ensemble` with ``tangents={name: Tangent}`` advances, chunk by chunk,
 the lane state with ``jax.jvp`` of the loop, vmapped over the directions; on the C backend
-the engine carries them (jaxfrac/_engine_c.py, up to four per engine call), so three
+the engine carries them (jaxfrac/_engine_c.py, up to three per engine call), so the three
 sensitivities cost about twice the run. Refilled lanes start from the tangent of the initial
 state; finished lanes give the tangents of :data:`FIELDS`.
 

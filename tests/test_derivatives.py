@@ -19,6 +19,7 @@ def _observables(L, soft, backend):
     return f
 
 
+@pytest.mark.slow  # the pure-JAX loop's jvp; the default suite checks the engine's (test_sensitivities.py)
 def test_jvp_matches_finite_differences():
     L = jf.Lattice(8, 6)
     soft = jf.draw_soft(jax.random.PRNGKey(3), L, 0.25)

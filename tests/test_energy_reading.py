@@ -39,7 +39,8 @@ def _cuts(res):
     return np.asarray(res.break_spring)[: int(res.n_cut)]
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", [pytest.param(b, marks=pytest.mark.slow) if b == "xla" and len(BACKENDS) > 1 else b
+                                     for b in BACKENDS])  # the JAX loop's run: slow (the engines agree elsewhere)
 def test_uniform_lattice_readings_match_the_force_rule(backend):
     """In a uniform lattice (every k = 10) k (l - 1)^2 > e is k (l - 1) > sqrt(k e) under tension,
     so the force rule at sigma* = 1 (an independent code path: no energy coefficient) must cut

@@ -314,7 +314,7 @@ T* scratch(size_t size) {
 // like the forces in F, per direction; finalize applies the walls' constraint to them (x: -/+ dvs,
 // y: the mean (free), zero (clamped) or as is (compressible)). With FULL, the tangents of the
 // wall stresses and the energy.
-constexpr int NTMAX = 4;
+constexpr int NTMAX = 3;  // the most directions one engine carries (jaxfrac/_engine_c.py MAX_TANGENTS)
 
 template <class T>
 struct TanSweep {
@@ -1925,12 +1925,9 @@ ffi::Error run_engine(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> 
   }
   std::vector<int> iters(groups, 0);
   parallel_slices(pool, groups, E.max_steps, 256, [&](int g, int budget) {
-    // the number of directions is a template constant (its loops unroll): one engine per count
-    int it = !tan ? run_group<T, 0>(E, g, budget)
-             : E.nt == 1 ? run_group<T, 1>(E, g, budget)
-             : E.nt == 2 ? run_group<T, 2>(E, g, budget)
-             : E.nt == 3 ? run_group<T, 3>(E, g, budget)
-                         : run_group<T, 4>(E, g, budget);
+    // the number of directions is a template constant (its loops unroll): engines for 1 and 3
+    // (jaxfrac/_engine_c.py pads 2 directions to 3; each instantiation adds ~5 s to the build)
+    int it = !tan ? run_group<T, 0>(E, g, budget) : E.nt == 1 ? run_group<T, 1>(E, g, budget) : run_group<T, 3>(E, g, budget);
     iters[g] += it;
     return it;
   });
@@ -1983,11 +1980,11 @@ ffi::Error RunTan(JAXFRAC_RUN_PARAMS, ffi::Buffer<DT> dub, ffi::Buffer<DT> dvb, 
       if (dims[i + 1] != ref[i]) return false;
     return true;
   };
-  if (nt < 1 || nt > NTMAX || !lead(d, ub.dimensions()) || !lead(dvb.dimensions(), vb.dimensions()) ||
+  if ((nt != 1 && nt != 3) || !lead(d, ub.dimensions()) || !lead(dvb.dimensions(), vb.dimensions()) ||
       !lead(dkb.dimensions(), kb.dimensions()) || !lead(dfsb.dimensions(), fsb.dimensions()) ||
       !lead(dcurveb.dimensions(), curveb.dimensions()) || !lead(dbreaksb.dimensions(), breaksb.dimensions()) ||
       !lead(dparb.dimensions(), parb.dimensions()))
-    return ffi::Error::InvalidArgument("jaxfrac_run_tan: tangents must be (nt, *primal shape), 1 <= nt <= 4");
+    return ffi::Error::InvalidArgument("jaxfrac_run_tan: tangents must be (nt, *primal shape), nt = 1 or 3");
   if (duo->typed_data() != dub.typed_data())
     return ffi::Error::InvalidArgument("jaxfrac_run_tan: the tangents must be updated in place (aliased)");
   TanBuffers<ffi::NativeType<DT>> tb{int(nt), duo->typed_data(), dvo->typed_data(), dko->typed_data(),
