@@ -668,6 +668,12 @@ struct TanStep {
   V<T> dsig_l[NTMAX] = {}, dsig_r[NTMAX] = {}, denergy[NTMAX] = {};  // results: at u1
 };
 
+// A read-only view of a field.
+template <class T>
+Field<const T> as_const(const Field<T>& f) {
+  return Field<const T>{f.base, f.stride, f.pstride, f.n, f.wrap};
+}
+
 // Tangent force buffers (nt * 4 n vectors), per thread.
 template <class T>
 V<T>* tan_rolling(int nt, int n) {
@@ -879,12 +885,11 @@ T rkc_step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v
       dY[j][t] = j == 0 ? Field<T>{const_cast<T*>(d0.base), d0.stride, d0.pstride, n} : j == stages ? ts->du1[t] : ring(j, t);
     }
   }
-  auto cst = [](const Field<T>& f) { return Field<const T>{f.base, f.stride, f.pstride, f.n, f.wrap}; };
   std::vector<Field<const T>> Yc(stages + 1);
   std::vector<Tan> dYc(TAN ? stages + 1 : 0);
   for (int j = 0; j <= stages; j++) {
-    Yc[j] = cst(Y[j]);
-    for (int t = 0; t < nt; t++) dYc[j][t] = cst(dY[j][t]);
+    Yc[j] = as_const(Y[j]);
+    for (int t = 0; t < nt; t++) dYc[j][t] = as_const(dY[j][t]);
   }
   const V<T> m1 = splat<T>(row[0] * h);
   struct Stage {
@@ -1072,10 +1077,6 @@ template <class T>
 Field<T> whole(T* base, int C, int n) {
   return Field<T>{base, L, int64_t(C) * n * L, n};
 }
-template <class T>
-Field<const T> whole_c(const Field<T>& f) {
-  return Field<const T>{f.base, f.stride, f.pstride, f.n, f.wrap};
-}
 
 
 
@@ -1261,7 +1262,6 @@ int run_group(const Engine<T>& E, int g, int budget) {
       ddt[t] = dpar(t, P_DT), dvs_[t] = dpar(t, P_VS), dthr[t] = dpar(t, P_THR);
     }
   }
-  auto cc = [](const Field<T>& f) { return Field<const T>{f.base, f.stride, f.pstride, f.n, f.wrap}; };
   auto lanes_of = [&](const T* per_sample) {
     V<T> v = {};
     for (int l = 0; l < L; l++) v[l] = per_sample[FOLD ? 0 : l];
@@ -1317,7 +1317,7 @@ int run_group(const Engine<T>& E, int g, int budget) {
       if constexpr (TAN) {
         tso.nt = nt;
         for (int t = 0; t < nt; t++) {
-          tso.du0[t] = cc(dcur_u[t]), tso.dv0[t] = cc(dcur_v[t]), tso.dk[t] = dkc[t];
+          tso.du0[t] = as_const(dcur_u[t]), tso.dv0[t] = as_const(dcur_v[t]), tso.dk[t] = dkc[t];
           tso.du1[t] = dnxt_u[t], tso.dv1[t] = dnxt_v[t], tso.dvs[t] = splat<T>(dvs_[t]), tso.dh[t] = dhh ? dhh[t] : T(0);
         }
         if (adaptive) {
@@ -1348,7 +1348,7 @@ int run_group(const Engine<T>& E, int g, int budget) {
     };
     // s of spring p at uu and its tangent in direction t (at duu)
     auto dquantity = [&](const Field<const T>& uu, const Field<T>& duu, int t, int64_t p) {
-      return quantity_tangent<T>(G, uu, kc, cc(duu), dkc[t], p, E.criterion);
+      return quantity_tangent<T>(G, uu, kc, as_const(duu), dkc[t], p, E.criterion);
     };
     // the step's tangent: dt for a fixed step, none for an adaptive one (its steps are held fixed)
     T dh_try[NTMAX] = {}, dh[NTMAX] = {};
@@ -1371,7 +1371,7 @@ int run_group(const Engine<T>& E, int g, int budget) {
       h[s] = crossed[s] ? out.cross.frac[s] * h_try[s] : h_try[s];
     }
     if (TAN && crossed[0]) {  // frac = (thr - s0) / (s1 - s0) of the target, clipped to [0, 1]
-      Field<const T> u1c = cc(nxt_u);
+      Field<const T> u1c = as_const(nxt_u);
       const int64_t a = target[0];
       const T s0 = quantity_at(u0, a), s1 = quantity_at(u1c, a), fr = (thr_[0] - s0) / (s1 - s0);
       for (int t = 0; t < nt; t++) {
@@ -1564,7 +1564,7 @@ int run_group(const Engine<T>& E, int g, int budget) {
       if constexpr (TAN) {
         TanStep<T> tp;
         tp.nt = nt;
-        for (int t = 0; t < nt; t++) tp.du0[t] = cc(dnxt_u[t]), tp.dk[t] = dkc[t], tp.dv1[t] = dpv[t], tp.dvs[t] = splat<T>(dvs_[t]);
+        for (int t = 0; t < nt; t++) tp.du0[t] = as_const(dnxt_u[t]), tp.dk[t] = dkc[t], tp.dv1[t] = dpv[t], tp.dvs[t] = splat<T>(dvs_[t]);
         tan_eval_group<T, NT>(G, u1, kc, pv, vs, E.walls, E.criterion, post, tp);
         for (int t = 0; t < nt; t++) {
           dsig_post_l[t] = tp.dsig_l[t][0], dsig_post_r[t] = tp.dsig_r[t][0], denergy_post[t] = tp.denergy[t][0];
