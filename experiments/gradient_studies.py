@@ -694,16 +694,17 @@ def plot_design(path: Path, fig_path: Path) -> Path:
                 label=f"ascent iterates, accepted ({a['samples']} fixed masks)")
     if (~acc).any():
         ax.errorbar(k[~acc], F[~acc], Fse[~acc], fmt="x", color="C3", ms=6, capsize=2, label="rejected trials")
+    def slope(k0, F0, G0, color):  # a short tangent segment: the mean pathwise slope at k0
+        w = 0.12 * k0
+        ax.plot([k0 - w, k0 + w], [F0 - G0 * w, F0 + G0 * w], color=color, lw=1.6)
+
     for i in order:
-        w = 0.12 * k[i]  # a short tangent segment: the mean pathwise slope
-        ax.plot([k[i] - w, k[i] + w], [F[i] - G[i] * w, F[i] + G[i] * w], color="C0" if acc[i] else "C3", lw=1.6)
+        slope(k[i], F[i], G[i], "C0" if acc[i] else "C3")
         ax.annotate(str(i), (k[i], F[i]), textcoords="offset points", xytext=(4, -11), fontsize=7)
     pg = json.loads(a["paired_grid_peak"])
     ax.errorbar([pg["k_grid_peak"]], [pg["F"][0]], [pg["F"][1]], fmt="D", color="C4", ms=5, capsize=2,
                 label=f"same masks at the grid's peak k = {pg['k_grid_peak']:g}")
-    w = 0.12 * pg["k_grid_peak"]
-    ax.plot([pg["k_grid_peak"] - w, pg["k_grid_peak"] + w], [pg["F"][0] - pg["G"][0] * w, pg["F"][0] + pg["G"][0] * w],
-            color="C4", lw=1.6)
+    slope(pg["k_grid_peak"], pg["F"][0], pg["G"][0], "C4")
     kb = chk["k"]
     ax.plot([kb - chk["h"], kb + chk["h"]], [chk["F_lo"][0], chk["F_hi"][0]], "^--", color="C2", ms=4, lw=1,
             label=f"k* +- 5%: FD slope {chk['fd'][0]:.4f} vs pathwise {chk['pathwise'][0]:.4f}")

@@ -239,22 +239,11 @@ def _as_lanes(spec, primal: LaneState, dres, dtype) -> LaneState:
         snap_at=nan(p.snap_at), snap_taken=zero(p.snap_taken))
 
 
-def _instantiate(x, like):
-    """A tangent as an array of like's float dtype (symbolic zeros and float0 become zeros)."""
-    if isinstance(x, jax.custom_derivatives.SymbolicZero) or getattr(x, "dtype", None) == jax.dtypes.float0:
-        return jnp.zeros(jnp.shape(like), like.dtype)
-    return x
-
-
 @_run.defjvp
 def _run_jvp(spec, primals, tangents):
     rec, par, st, max_steps, stop_on_finish = primals
     _, dpar, dst, _, _ = tangents
-    dtype = st.u.dtype
-    if spec.step.solver.name not in _contract.SOLVERS:
-        raise NotImplementedError(f"no engine tangents for solver {spec.step.solver.name!r}")
-    dpar = jax.tree.map(_instantiate, dpar, par)
-    dst = jax.tree.map(lambda d, p: _instantiate(d, p) if jnp.issubdtype(p.dtype, jnp.floating) else d, dst, st)
+    dtype = st.u.dtype  # (custom_jvp gives the float fields' tangents as arrays, zeros included)
     rows = [x[None] for x in _tangent_rows(spec, dpar, dst, dtype)]
     res, iters, dres = _tangent_call(spec)((rec, par, st, max_steps, stop_on_finish), tuple(rows))
     new = _unpack(spec, res)

@@ -659,13 +659,13 @@ struct GroupOut {  // per-lane results of one group
 // the step's tangent (zero for an adaptive method's step, whose sizes are held fixed; the
 // crossing time's tangent for a redo; dt's for a fixed step).
 template <class T>
-struct TanStep {
+struct TanStep {  // no zero-initialisation: the engine without tangents makes these per step, unread
   int nt = 0;
   Field<const T> du0[NTMAX], dv0[NTMAX], dk[NTMAX];
   Field<T> du1[NTMAX], dv1[NTMAX];
-  V<T> dvs[NTMAX] = {};
-  T dh[NTMAX] = {};
-  V<T> dsig_l[NTMAX] = {}, dsig_r[NTMAX] = {}, denergy[NTMAX] = {};  // results: at u1
+  V<T> dvs[NTMAX];
+  T dh[NTMAX];
+  V<T> dsig_l[NTMAX], dsig_r[NTMAX], denergy[NTMAX];  // results: at u1 (written by the step)
 };
 
 // A read-only view of a field.
