@@ -55,6 +55,8 @@ double time_steps(int C, int n, int steps, int solver) {
       for (int l = 0; l < L; l++) dk[t][i][l] = k[i][l] == 10.0 ? 1.0 : 0.0;
     ts.du0[t] = {data(du0[t]), L, plane, R}, ts.dv0[t] = {data(dv0[t]), L, plane, R}, ts.dk[t] = {data(dk[t]), L, plane, R};
     ts.du1[t] = {data(du1[t]), L, plane, R}, ts.dv1[t] = {data(dv1[t]), L, plane, R};
+    ts.dk_zero[t] = false;  // tangents of the hard springs' constant: dk is read
+    ts.dh[t] = 0, ts.dvs[t] = V<double>{};  // an adaptive step (its size held fixed) and d/dk only
   }
   auto run = [&](auto tag) {  // seconds of this thread's CPU time per step (a shared machine's
     constexpr int nt = decltype(tag)::value;  // other processes do not count)

@@ -316,29 +316,55 @@ T* scratch(size_t size) {
 // wall stresses and the energy.
 constexpr int NTMAX = 3;  // the most directions one engine carries (jaxfrac/_engine_c.py MAX_TANGENTS)
 
+// Whether a direction's spring-constant tangents dk are zero everywhere (the tangents of v_s,
+// threshold and dt): the sweeps then skip dk's loads and terms. A cut sets a spring's k and dk
+// to 0 and nothing else writes them, so a run's answer at its start holds throughout.
+template <class T>
+bool all_zero(const Field<const T>& f, int planes, int C, int n) {
+  V<T> any = {};
+  for (int p = 0; p < planes; p++)
+    for (int c = 0; c < C; c++)
+      for (int j = 0; j < n; j++) any = any + vabs(load(f.at(p, c, j)));
+  for (int l = 0; l < L; l++)
+    if (!(any[l] == T(0))) return false;  // NaN too
+  return true;
+}
+
 template <class T>
 struct TanSweep {
   int nt = 0;
   const Field<const T>* dpos = nullptr;  // nt fields
   const Field<const T>* dk = nullptr;    // nt fields
+  const bool* dk_zero = nullptr;         // nt flags: dk[t] is zero everywhere
   V<T> dvs[NTMAX] = {};
   V<T>* dF = nullptr;  // nt * 4 n vectors: [t][parity][component][row]
   V<T> dsig_l[NTMAX] = {}, dsig_r[NTMAX] = {}, denergy[NTMAX] = {};
   V<T>* col(int t, int c, int comp, int n) const { return dF + size_t((t * 2 + (c & 1)) * 2 + comp) * n; }
 };
 
-// The tangent of one spring's force (fx, fy on its first endpoint) and, for FULL, of twice its
-// energy (added to de); r = 1/l and g = k (1 - r) as the primal computed them.
+// The factors of a spring's force tangent shared by all directions: k r^3 and 1 - r (r = 1/l).
 template <class T>
+struct SpringLin {
+  V<T> kr3, omr;
+  SpringLin(V<T> kk, V<T> r) : kr3(kk * (r * r * r)), omr(T(1) - r) {}
+};
+
+// The tangent of one spring's force (fx, fy on its first endpoint) and, for FULL, of twice its
+// energy (added to de); r = 1/l, g = k (1 - r) and len = l as the primal computed them. DK: the
+// direction has spring-constant tangents (dkk; else dk = 0 and dkk is not read). Contracted
+// (fused multiply-adds): a tangent is not held to the primal's operation order.
+template <class T, bool DK>
 inline void spring_tangent(V<T> dx, V<T> dy, V<T> ddx, V<T> ddy, V<T> kk, V<T> dkk, V<T> r, V<T> g, V<T> len,
-                           V<T>& dfx, V<T>& dfy, V<T>& de, bool full) {
-  V<T> dot = dx * ddx + dy * ddy;
-  V<T> dg = dkk * (T(1) - r) + (kk * (r * r * r)) * dot;  // the shared factors: computed once per spring
-  dfx = dg * dx + g * ddx;
-  dfy = dg * dy + g * ddy;
+                           const SpringLin<T>& lin, V<T>& dfx, V<T>& dfy, V<T>& de, bool full) {
+  V<T> dot = fmadd(dx, ddx, dy * ddy);
+  V<T> dg = DK ? fmadd(lin.kr3, dot, dkk * lin.omr) : lin.kr3 * dot;
+  dfx = fmadd(dg, dx, g * ddx);
+  dfy = fmadd(dg, dy, g * ddy);
   if (full) {
     V<T> st = len - T(1);
-    de += dkk * (st * st) + T(2) * kk * st * (r * dot);
+    V<T> w = (T(2) * kk) * (st * r);
+    de = fmadd(w, dot, de);
+    if (DK) de = fmadd(dkk, st * st, de);
   }
 }
 
@@ -441,7 +467,9 @@ struct Sweep {
     // per direction: the tangent positions' and constants' columns, the tangent force columns
     const T *dpx[NTMAX] = {}, *dpy[NTMAX] = {}, *dkc[NTMAX] = {};
     V<T>*dFx[NTMAX] = {}, *dFy[NTMAX] = {};
+    bool dkz[NTMAX] = {};
     for (int t = 0; t < nt; t++) {
+      dkz[t] = tan->dk_zero[t];
       dpx[t] = tan->dpos[t].col(0, c), dpy[t] = tan->dpos[t].col(1, c), dkc[t] = tan->dk[t].col(0, c);
       dFx[t] = tan->col(t, c, 0, n), dFy[t] = tan->col(t, c, 1, n);
     }
@@ -455,11 +483,15 @@ struct Sweep {
       Fx[j] = fx - prevx, Fy[j] = fy - prevy;
       prevx = fx, prevy = fy;
       if constexpr (TAN) {
+        const SpringLin<T> lin(kk, r);
         for (int t = 0; t < nt; t++) {  // tangent fields: stride L (the fold layout)
           V<T> ddx = row_above<T, FOLD>(dpx[t], L, j, n) - load(dpx[t] + j * L);
           V<T> ddy = row_above<T, FOLD>(dpy[t], L, j, n) - load(dpy[t] + j * L);
           V<T> dfx, dfy;
-          spring_tangent<T>(dx, dy, ddx, ddy, kk, load(dkc[t] + j * L), r, g, len, dfx, dfy, de[t], FULL);
+          if (dkz[t])
+            spring_tangent<T, false>(dx, dy, ddx, ddy, kk, kk, r, g, len, lin, dfx, dfy, de[t], FULL);
+          else
+            spring_tangent<T, true>(dx, dy, ddx, ddy, kk, load(dkc[t] + j * L), r, g, len, lin, dfx, dfy, de[t], FULL);
           dFx[t][j] = dfx - dprevx[t], dFy[t][j] = dfy - dprevy[t];
           dprevx[t] = dfx, dprevy[t] = dfy;
         }
@@ -499,7 +531,9 @@ struct Sweep {
     V<T> dupx[NTMAX] = {}, dupy[NTMAX] = {}, de[NTMAX] = {}, dwall[NTMAX] = {};
     const T *dox[NTMAX] = {}, *doy[NTMAX] = {}, *dex[NTMAX] = {}, *dey[NTMAX] = {}, *dklo[NTMAX] = {}, *dkup[NTMAX] = {};
     V<T>*dFox[NTMAX] = {}, *dFoy[NTMAX] = {}, *dFex[NTMAX] = {}, *dFey[NTMAX] = {};
+    bool dkz[NTMAX] = {};
     for (int t = 0; t < nt; t++) {
+      dkz[t] = tan->dk_zero[t];
       const Field<const T>& dp = tan->dpos[t];
       dox[t] = dp.col(0, o), doy[t] = dp.col(1, o), dex[t] = dp.col(0, e), dey[t] = dp.col(1, e);
       dklo[t] = tan->dk[t].col(1, s), dkup[t] = tan->dk[t].col(2, s);
@@ -522,13 +556,19 @@ struct Sweep {
       Fex[j] -= flx + upx, Fey[j] -= fly + upy;
       upx = fux, upy = fuy;
       if constexpr (TAN) {
+        const SpringLin<T> linl(kl, rl), linu(ku, ru);
         for (int t = 0; t < nt; t++) {  // tangent fields: stride L (the fold layout)
           V<T> doxj = load(dox[t] + j * L), doyj = load(doy[t] + j * L);
           V<T> ddxl = load(dex[t] + j * L) - doxj, ddyl = load(dey[t] + j * L) - doyj;
           V<T> ddxu = row_above<T, FOLD>(dex[t], L, j, n) - doxj, ddyu = row_above<T, FOLD>(dey[t], L, j, n) - doyj;
           V<T> dflx, dfly, dfux, dfuy;
-          spring_tangent<T>(dxl, dyl, ddxl, ddyl, kl, load(dklo[t] + j * L), rl, gl, ll, dflx, dfly, de[t], FULL);
-          spring_tangent<T>(dxu, dyu, ddxu, ddyu, ku, load(dkup[t] + j * L), ru, gu, lu, dfux, dfuy, de[t], FULL);
+          if (dkz[t]) {
+            spring_tangent<T, false>(dxl, dyl, ddxl, ddyl, kl, kl, rl, gl, ll, linl, dflx, dfly, de[t], FULL);
+            spring_tangent<T, false>(dxu, dyu, ddxu, ddyu, ku, ku, ru, gu, lu, linu, dfux, dfuy, de[t], FULL);
+          } else {
+            spring_tangent<T, true>(dxl, dyl, ddxl, ddyl, kl, load(dklo[t] + j * L), rl, gl, ll, linl, dflx, dfly, de[t], FULL);
+            spring_tangent<T, true>(dxu, dyu, ddxu, ddyu, ku, load(dkup[t] + j * L), ru, gu, lu, linu, dfux, dfuy, de[t], FULL);
+          }
           if (FULL && (s == 0 || s == G.C - 2)) dwall[t] += (dxl < 0 ? -dflx : dflx) + (dxu < 0 ? -dfux : dfux);
           dFox[t][j] += dflx + dfux, dFoy[t][j] += dfly + dfuy;
           dFex[t][j] -= dflx + dupx[t], dFey[t][j] -= dfly + dupy[t];
@@ -662,6 +702,7 @@ template <class T>
 struct TanStep {  // no zero-initialisation: the engine without tangents makes these per step, unread
   int nt = 0;
   Field<const T> du0[NTMAX], dv0[NTMAX], dk[NTMAX];
+  bool dk_zero[NTMAX];  // dk[t] is zero everywhere (set with dk)
   Field<T> du1[NTMAX], dv1[NTMAX];
   V<T> dvs[NTMAX];
   T dh[NTMAX];
@@ -727,7 +768,7 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
   V<T>* dF = TAN ? tan_rolling<T>(4 * nt, n) : nullptr;
   TanSweep<T> tw[TAN ? 4 : 1];  // TAN: the sweeps of stages 2, 3, 4 and the final one
   for (int i = 0; i < 4 && TAN; i++) {
-    tw[i].nt = nt, tw[i].dk = ts->dk, tw[i].dF = dF + size_t(4) * n * nt * i;
+    tw[i].nt = nt, tw[i].dk = ts->dk, tw[i].dk_zero = ts->dk_zero, tw[i].dF = dF + size_t(4) * n * nt * i;
     tw[i].dpos = i < 3 ? dc[i] : du1c;
     for (int t = 0; t < nt; t++) tw[i].dvs[t] = ts->dvs[t];
   }
@@ -746,6 +787,14 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
       for (int t = 0; t < nt; t++) {  // dys2 = du0 + h a1 dk1 + dh a1 k1, dinc = h b1 dk1 + dh b1 k1
         const T *dy0 = ts->du0[t].col(p, c), *dk1 = ts->dv0[t].col(p, c);
         T *dy = dys[0][t].col(p, c), *dw = dinc[t].col(p, c);
+        if (ts->dh[t] == T(0)) {  // the dh terms are zeros
+          for (int j = 0; j < n; j++) {
+            V<T> dkk = load(dk1 + j * L);
+            store(dy + j * L, load(dy0 + j * L) + a[0] * dkk);
+            store(dw + j * L, b[0] * dkk);
+          }
+          continue;
+        }
         for (int j = 0; j < n; j++) {
           V<T> kk = load(k1 + j * v0.stride), dkk = load(dk1 + j * L);
           store(dy + j * L, load(dy0 + j * L) + (a[0] * dkk + da[t][0] * kk));
@@ -774,6 +823,13 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
           T* dw = dinc[t].col(p, c);
           T* dy = next ? dys[next_i][t].col(p, c) : nullptr;
           const V<T> dstep = q < S - 1 ? da[t][q] : V<T>{}, dweight = db[t][q];
+          if (ts->dh[t] == T(0)) {  // the dh terms are zeros
+            for (int j = 0; j < n; j++) {
+              store(dw + j * L, load(dw + j * L) + weight * dk[j]);
+              if (next) store(dy + j * L, load(dy0 + j * L) + step * dk[j]);
+            }
+            continue;
+          }
           for (int j = 0; j < n; j++) {
             V<T> kk = Fp[p][j];
             store(dw + j * L, load(dw + j * L) + (weight * dk[j] + dweight * kk));
@@ -923,8 +979,11 @@ T rkc_step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v
             const T *da0 = ts->du0[t].col(p, c), *df0 = ts->dv0[t].col(p, c);
             T* dd = (*dy1)[t].col(p, c);
             const V<T> dm = cf->dm1[t];
-            for (int j = 0; j < n; j++)
-              store(dd + j * L, load(da0 + j * L) + (m * load(df0 + j * L) + dm * load(f0 + j * L)));
+            if (ts->dh[t] == T(0))  // a step whose size is held fixed: the dh terms are zeros
+              for (int j = 0; j < n; j++) store(dd + j * L, load(da0 + j * L) + m * load(df0 + j * L));
+            else
+              for (int j = 0; j < n; j++)
+                store(dd + j * L, load(da0 + j * L) + (m * load(df0 + j * L) + dm * load(f0 + j * L)));
           }
         }
       }
@@ -952,9 +1011,14 @@ T rkc_step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v
             const V<T>* dF = tw->col(t, c, p, n);
             T* dd = (*ddst)[t].col(p, c);
             const V<T> dmut = dcf->dmut[t], dgat = dcf->dgat[t];
-            for (int j = 0; j < n; j++)
-              store(dd + j * L, c0 * load(da0 + j * L) + mu * load(da1 + j * L) + nu * load(da2 + j * L) +
-                                    (mut * dF[j] + dmut * Fp[p][j]) + (gat * load(df0 + j * L) + dgat * load(f0 + j * L)));
+            if (ts->dh[t] == T(0))  // the dh terms are zeros (the same sums without them)
+              for (int j = 0; j < n; j++)
+                store(dd + j * L, c0 * load(da0 + j * L) + mu * load(da1 + j * L) + nu * load(da2 + j * L) +
+                                      mut * dF[j] + gat * load(df0 + j * L));
+            else
+              for (int j = 0; j < n; j++)
+                store(dd + j * L, c0 * load(da0 + j * L) + mu * load(da1 + j * L) + nu * load(da2 + j * L) +
+                                      (mut * dF[j] + dmut * Fp[p][j]) + (gat * load(df0 + j * L) + dgat * load(f0 + j * L)));
           }
         }
       }
@@ -971,7 +1035,7 @@ T rkc_step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v
   auto tan_of = [&](int i, int j) -> TanSweep<T>* {  // the tangent directions of sweep i (at Y_j)
     if constexpr (TAN) {
       TanSweep<T>& tw = tws[i];
-      tw.nt = nt, tw.dpos = dYc[j].data(), tw.dk = ts->dk, tw.dF = dF + size_t(4) * n * nt * i;
+      tw.nt = nt, tw.dpos = dYc[j].data(), tw.dk = ts->dk, tw.dk_zero = ts->dk_zero, tw.dF = dF + size_t(4) * n * nt * i;
       for (int t = 0; t < nt; t++) tw.dvs[t] = ts->dvs[t];
       return &tw;
     }
@@ -1062,7 +1126,7 @@ template <class T, int NT, bool FULL, class Prep, class Fin>
 void tan_sweep(const Geo& G, const Field<const T>& pos, const Field<const T>* dpos, const Field<const T>& k,
                TanStep<T>& ts, V<T> vs, int walls, Full<T>* full, Prep& prep, Fin& fin, TanSweep<T>& tw) {
   tw = TanSweep<T>{};
-  tw.nt = NT, tw.dpos = dpos, tw.dk = ts.dk, tw.dF = tan_rolling<T>(NT, G.n);
+  tw.nt = NT, tw.dpos = dpos, tw.dk = ts.dk, tw.dk_zero = ts.dk_zero, tw.dF = tan_rolling<T>(NT, G.n);
   for (int t = 0; t < NT; t++) tw.dvs[t] = ts.dvs[t];
   Sweep<T, FULL, true, Prep, Fin, NT> sw{G, pos, k, vs, walls, full, rolling<T>(1, G.n), prep, fin};
   sw.tan = &tw;
@@ -1248,6 +1312,7 @@ int run_group(const Engine<T>& E, int g, int budget) {
   Field<T> dstate_u[NTMAX], dstate_v[NTMAX], dkf[NTMAX], dsu[NTMAX], dsv[NTMAX], dpv[NTMAX];
   Field<T> dcur_u[NTMAX], dcur_v[NTMAX], dnxt_u[NTMAX], dnxt_v[NTMAX];
   Field<const T> dkc[NTMAX];
+  bool dk_zero[NTMAX] = {};
   T ddt[NTMAX] = {}, dvs_[NTMAX] = {}, dthr[NTMAX] = {};
   if constexpr (TAN) {
     T* tb = scratch<T, 6>(size_t(6) * NTMAX * plane);
@@ -1256,6 +1321,7 @@ int run_group(const Engine<T>& E, int g, int budget) {
       dstate_v[t] = Field<T>{E.dv + (int64_t(t) * Bs + g) * 2 * plane, L, plane, n};
       dkf[t] = Field<T>{E.dk + (int64_t(t) * Bs + g) * 3 * plane, L, plane, n};
       dkc[t] = Field<const T>{dkf[t].base, L, plane, n};
+      dk_zero[t] = all_zero<T>(dkc[t], 3, C, n);
       dsu[t] = whole<T>(tb + size_t(6 * t) * plane, C, n), dsv[t] = whole<T>(tb + size_t(6 * t + 2) * plane, C, n);
       dpv[t] = whole<T>(tb + size_t(6 * t + 4) * plane, C, n);
       dcur_u[t] = dstate_u[t], dcur_v[t] = dstate_v[t], dnxt_u[t] = dsu[t], dnxt_v[t] = dsv[t];
@@ -1317,7 +1383,7 @@ int run_group(const Engine<T>& E, int g, int budget) {
       if constexpr (TAN) {
         tso.nt = nt;
         for (int t = 0; t < nt; t++) {
-          tso.du0[t] = as_const(dcur_u[t]), tso.dv0[t] = as_const(dcur_v[t]), tso.dk[t] = dkc[t];
+          tso.du0[t] = as_const(dcur_u[t]), tso.dv0[t] = as_const(dcur_v[t]), tso.dk[t] = dkc[t], tso.dk_zero[t] = dk_zero[t];
           tso.du1[t] = dnxt_u[t], tso.dv1[t] = dnxt_v[t], tso.dvs[t] = splat<T>(dvs_[t]), tso.dh[t] = dhh ? dhh[t] : T(0);
         }
         if (adaptive) {
@@ -1564,7 +1630,7 @@ int run_group(const Engine<T>& E, int g, int budget) {
       if constexpr (TAN) {
         TanStep<T> tp;
         tp.nt = nt;
-        for (int t = 0; t < nt; t++) tp.du0[t] = as_const(dnxt_u[t]), tp.dk[t] = dkc[t], tp.dv1[t] = dpv[t], tp.dvs[t] = splat<T>(dvs_[t]);
+        for (int t = 0; t < nt; t++) tp.du0[t] = as_const(dnxt_u[t]), tp.dk[t] = dkc[t], tp.dk_zero[t] = dk_zero[t], tp.dv1[t] = dpv[t], tp.dvs[t] = splat<T>(dvs_[t]);
         tan_eval_group<T, NT>(G, u1, kc, pv, vs, E.walls, E.criterion, post, tp);
         for (int t = 0; t < nt; t++) {
           dsig_post_l[t] = tp.dsig_l[t][0], dsig_post_r[t] = tp.dsig_r[t][0], denergy_post[t] = tp.denergy[t][0];
