@@ -134,6 +134,7 @@ def test_c_kernel_float32_close_to_float64():
     assert np.allclose(e32.v, e64.v, atol=2e-5) and np.allclose(e32.sigma, e64.sigma, atol=2e-5)
 
 
+@pytest.mark.slow  # a second kernel build (~40 s); where the machine lacks AVX-512 the default build is this one
 @pytest.mark.skipif("ffi" not in BACKENDS or __import__("platform").machine() != "x86_64",
                     reason="C kernel unavailable, or not an x86-64 machine")
 def test_portable_build_matches_reference(tmp_path):

@@ -149,6 +149,7 @@ def test_a_collapsing_step_stops_with_its_own_error(small, backend):
         jf.simulate(k, small, vs=1e-2, solver=jf.RKC(rtol=1e-30), max_steps=5000, backend=backend)
 
 
+@pytest.mark.slow  # by default: the engine's RKC jvp equals this loop's (test_sensitivities) and differences
 def test_jvp_through_rkc_holds_the_steps_and_matches_finite_differences():
     """jax.jvp of sigma_max and the first break time through an adaptive RKC run (steps held
     fixed, crossing times differentiated) against central differences at a tight tolerance."""

@@ -35,7 +35,9 @@ CASES = {
 }
 
 
-@pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow) if c == "rk4-energy-free" else c
+# by default the recommended method (RKC, located crossings); the paper's RK4 (also checked by
+# default through the scaling law and central differences below) and the energy criterion: slow
+@pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow) if c != "rkc-located" else c
                                   for c in CASES])
 def test_engine_derivative_equals_the_jax_loop(case):
     """jax.jacfwd of a whole run on the C engine (five directions: two engine calls) equals the
