@@ -18,7 +18,9 @@ The functions use only arithmetic and ``abs``, so they take JAX and NumPy arrays
 in, NumPy out: the quasi-static model, :mod:`jaxfrac.quasistatic`, calls them on the host).
 
 This module is the one statement of the rule: the C kernel receives the criterion's code and the
-coefficient c from here and computes s = (k (l - 1) c) |l - 1| with the same operations.
+coefficient c from here and computes s = (k (l - 1) c) |l - 1| and the released energy with the
+same operations; :func:`jaxfrac._ffi.check_rules` compares the kernel's two functions with
+:func:`quantity` and :func:`released` on probe springs whenever it loads the kernel.
 """
 
 from __future__ import annotations

@@ -124,6 +124,7 @@ def load() -> None:
             raise _state["error"]
         try:
             lib = ctypes.CDLL(str(build()))
+            check_rules(lib)  # a kernel whose rules differ from _criteria's is never registered
             for name in _TARGETS:
                 jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(getattr(lib, name)), platform="cpu")
         except (KernelUnavailable, OSError, AttributeError) as e:
@@ -132,6 +133,39 @@ def load() -> None:
             raise err from None
         _state["lib"] = lib
         _state["loaded"] = True
+
+
+def check_rules(lib, criteria=None) -> None:
+    """The kernel's breaking rules against their one statement, :mod:`jaxfrac._criteria`: on
+    probe springs (stretched, compressed, at rest; both constants' scales) under every criterion
+    and energy reading, the kernel's criterion quantity s and released energy (through
+    ``jaxfrac_probe_rules``, the functions the engine itself calls) must equal
+    ``_criteria.quantity`` and ``_criteria.released`` to rounding (1e-14 relative). Raises
+    :class:`KernelUnavailable` naming the rule that differs. ``criteria``: the Python module to
+    check against (default :mod:`jaxfrac._criteria`; tests pass a changed one)."""
+    import numpy as np
+
+    from . import _criteria
+
+    criteria = criteria or _criteria
+    length = np.array([1.3, 1.05, 1.0 + 1e-9, 1.0, 0.97, 0.6, 2.5, 1.2])
+    k = np.array([10.0, 1.0, 3.7, 10.0, 1.0, 50.0, 0.25, 1e3])
+    fn = lib.jaxfrac_probe_rules
+    dp = ctypes.POINTER(ctypes.c_double)
+    fn.argtypes = [ctypes.c_int, ctypes.c_double, ctypes.c_int, dp, dp, dp, dp]
+    for kind in criteria.CRITERIA:
+        for reading in criteria.ENERGY_READINGS if kind == "energy" else ("half",):
+            s, rel = np.empty_like(length), np.empty_like(length)
+            ptr = lambda a: a.ctypes.data_as(dp)  # noqa: E731
+            fn(_contract.code(_contract.CRITERIA, kind), criteria.energy_coefficient(reading), len(length),
+               ptr(length), ptr(k), ptr(s), ptr(rel))
+            s_py = np.asarray(criteria.quantity(kind, k, length, reading), np.float64)
+            rel_py = np.asarray(criteria.released(kind, s_py, k), np.float64)
+            for name, c_val, py_val in (("quantity", s, s_py), ("released", rel, rel_py)):
+                if not np.allclose(c_val, py_val, rtol=1e-14, atol=0.0):
+                    raise KernelUnavailable(
+                        f"the C kernel's {name} rule ({kind}, reading {reading!r}) differs from jaxfrac._criteria."
+                        f"{name}: {c_val.tolist()} against {py_val.tolist()}; rebuild the kernel from this source")
 
 
 def available() -> bool:

@@ -223,3 +223,28 @@ def test_concurrent_first_builds_on_a_shared_cache_compile_once(tmp_path):
     assert len(calls) == 3, calls  # two halves and one link: a single build
     libs = {o.strip() for o, _ in outs}
     assert len(libs) == 1 and [p.name for p in cache.glob("*.so")] == [os.path.basename(libs.pop())]
+
+
+@pytest.mark.skipif("ffi" not in BACKENDS, reason="C kernel unavailable")
+def test_kernel_breaking_rules_are_checked_against_their_python_statement():
+    """The kernel's criterion quantity and released energy equal jaxfrac._criteria's on the
+    probe springs (the check run when the kernel loads), and a Python rule changed by a factor
+    -- the force rule's released energy s^2 / k instead of s^2 / 2k, the energy rule's quantity
+    unsigned -- is refused by that check, which names the rule."""
+    import types
+
+    from jaxfrac import _criteria, _ffi
+
+    _ffi.load()
+    lib = _ffi._state["lib"]
+    _ffi.check_rules(lib)
+    base = {name: getattr(_criteria, name) for name in ("CRITERIA", "ENERGY_READINGS", "energy_coefficient",
+                                                         "quantity", "released")}
+    doubled = types.SimpleNamespace(**{**base, "released": lambda kind, s, k: s**2 / k if kind == "force" else abs(s)})
+    with pytest.raises(_ffi.KernelUnavailable, match=r"released rule \(force"):
+        _ffi.check_rules(lib, doubled)
+    unsigned = types.SimpleNamespace(**{**base, "quantity": lambda kind, k, length, reading="half": (
+        _criteria.quantity(kind, k, length, reading) if kind == "force"
+        else _criteria.energy_coefficient(reading) * k * (length - 1.0) ** 2)})
+    with pytest.raises(_ffi.KernelUnavailable, match=r"quantity rule \(energy"):
+        _ffi.check_rules(lib, unsigned)

@@ -267,6 +267,15 @@ inline W quantity(W len, W k, Crit criterion) {
   return criterion.kind == FORCE ? t : W(t * T(criterion.coef)) * vabs(stretch);
 }
 
+// Energy released by cutting a spring of constant k whose criterion quantity is s, in the
+// criterion's units: s^2 / 2k (force rule), |s| (energy rule). jaxfrac/_criteria.py::released
+// is the statement of the rule; jaxfrac/_ffi.py checks this one against it (and quantity above
+// against _criteria.quantity) through jaxfrac_probe_rules when it loads the kernel.
+template <class T>
+inline T energy_released(T s, T k, Crit criterion) {
+  return criterion.kind == FORCE ? s * s / (T(2) * k) : std::abs(s);
+}
+
 template <class T, bool FOLD>
 inline V<T> spring_quantity(const Geo& G, const Field<const T>& u, const Field<const T>& k, int f,
                             int c, int j, Crit criterion) {
@@ -1596,7 +1605,7 @@ int run_group(const Engine<T>& E, int g, int budget) {
           if (!((sp > thr_[s] && kp > T(0)) || p == target[s])) continue;
           count++;
           if (nvalid >= E.X) continue;
-          T rel = E.criterion.kind == FORCE ? sp * sp / (T(2) * kp) : std::abs(sp);  // _criteria.released
+          T rel = energy_released<T>(sp, kp, E.criterion);
           int32_t slot = is(I_N_CUT, s) + nvalid;
           T drel[NTMAX] = {};
           for (int t = 0; t < nt; t++) {
@@ -2178,4 +2187,20 @@ JAXFRAC_EVAL(jaxfrac_eval_f32, ffi::F32)
 JAXFRAC_RUN(jaxfrac_run_f32, ffi::F32)
 JAXFRAC_RUN_TAN(jaxfrac_run_tan_f32, ffi::F32)
 #endif
+#endif
+
+#if !defined(JAXFRAC_PART) || JAXFRAC_PART == 64  // once per library
+// The breaking rules as the engine computes them, for jaxfrac/_ffi.py's check against
+// jaxfrac/_criteria.py: for n springs of constants k and lengths len under criterion (kind,
+// coef), s_out = quantity(len, k) and rel_out = released(s, k) (float64; returns 0).
+extern "C" int jaxfrac_probe_rules(int kind, double coef, int n, const double* len, const double* k, double* s_out,
+                                   double* rel_out) {
+  const Crit criterion{kind, coef};
+  for (int i = 0; i < n; i++) {
+    V<double> s = quantity(splat<double>(len[i]), splat<double>(k[i]), criterion);
+    s_out[i] = s[0];
+    rel_out[i] = energy_released<double>(s[0], k[i], criterion);
+  }
+  return 0;
+}
 #endif
