@@ -1,11 +1,12 @@
 """The headline ensemble with the recommended method against the paper's, in one run.
 
-    python benchmarks/bench_headline.py [--samples 30] [--rtol 1e-9 [2e-9 ...]] [--cols 51 --rows 50]
+    python benchmarks/bench_headline.py [--samples 30] [--rtol 1e-9 [2e-9 ...]] [--hybrid] [--cols 51 --rows 50]
 
 30 samples at r = 0.1, k = 10, v_s = 1e-3 on 51 x 50 to complete fracture (seed 0, as
 ``jaxfrac run``), by ``run_ensemble`` on the C engine: first the paper's method (RK4, dt = 0.01,
 one linear redo per crossing), then the recommended one (adaptive RKC at each ``--rtol``, with
-crossings located to 1e-6 thr), each after a short compile-only call. Reports both wall times
+crossings located to 1e-6 thr; with ``--hybrid`` also the hybrid RKC, RK4(3) steps where RK4 is
+stable), each after a short compile-only call. Reports both wall times
 and their ratio, force evaluations, and per sample the relative differences of sigma_max,
 eps_max, E_s and E_r from the paper's method and whether the same set of springs is cut (the
 issue's target: sigma_max and E_s within 1e-6 on every sample, the same cut set on >= 28 of 30,
@@ -31,6 +32,7 @@ def main(argv=None):
     ap.add_argument("--cols", type=int, default=51)
     ap.add_argument("--rows", type=int, default=50)
     ap.add_argument("--rtol", type=float, nargs="+", default=[1e-9])
+    ap.add_argument("--hybrid", action="store_true", help="also the hybrid RKC (RK4(3) in the transients)")
     args = ap.parse_args(argv)
 
     import jaxfrac as jf
@@ -41,6 +43,9 @@ def main(argv=None):
     methods = {"paper (rk4 dt=0.01, linear)": dict(solver="rk4", dt=1e-2)}
     for rtol in args.rtol:
         methods[f"rkc rtol={rtol:g}, located"] = dict(solver="rkc", rtol=rtol, crossing="located")
+        if args.hybrid:
+            methods[f"rkc hybrid rtol={rtol:g}, located"] = dict(solver=jf.RKC(rtol=rtol, hybrid=True),
+                                                                 crossing="located")
     runs = {}
     for name, opts in methods.items():
         jf.simulate_batch(K[:1], L, vs=1e-3, max_steps=20, check=False, **opts)  # compile the loop

@@ -30,9 +30,9 @@ RECORD_ROWS = ("record_every", "energy_tol", "H0", "W0")
 #: The engine's control words: iteration budget, and whether to return when a lane finishes.
 CONTROL_ROWS = ("max_steps", "stop_on_finish", "crossing", "crossing_iters", "n_particles")
 #: The method's settings (floats): an adaptive method's tolerances, stage margin, growth cap,
-#: largest step, collapse limit (a fraction of dt), and the located crossing's tolerance
-#: (a fraction of thr).
-METHOD_ROWS = ("rtol", "atol", "margin", "facmax", "h_max", "h_collapse", "crossing_tol")
+#: largest step, collapse limit (a fraction of dt), the located crossing's tolerance (a fraction
+#: of thr), and the stability interval below which a hybrid RKC's step is RK4(3) (0: never).
+METHOD_ROWS = ("rtol", "atol", "margin", "facmax", "h_max", "h_collapse", "crossing_tol", "rk4_limit")
 #: How a crossing is refined (jaxfrac/_simulate.py::_advance).
 CROSSINGS = ("linear", "located")
 #: Rows of the recorded break events (time, strain, mean stress before the cut, energy released)

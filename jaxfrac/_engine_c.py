@@ -60,7 +60,7 @@ def _method_rows(spec, dtype):
     rtol, atol = sol.tolerances if sol.adaptive else (1.0, 1.0)
     return _by_name(_contract.METHOD_ROWS, rtol=rtol, atol=atol, margin=getattr(sol, "margin", 1.0),
                     facmax=getattr(sol, "facmax", 1.0), h_max=getattr(sol, "h_max", 1.0), h_collapse=H_COLLAPSE,
-                    crossing_tol=spec.crossing_tol).astype(dtype)
+                    crossing_tol=spec.crossing_tol, rk4_limit=getattr(sol, "rk4_limit", 0.0)).astype(dtype)
 
 
 def _method_table(spec):

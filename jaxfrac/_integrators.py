@@ -95,13 +95,17 @@ class ExplicitRK(Solver):
         cls.stability_limit = real_stability_limit(stability_polynomial(cls.a, cls.b))
 
     def step(self, f, y0, f0, h):
+        return self.step_and_last_slope(f, y0, f0, h)[0]
+
+    def step_and_last_slope(self, f, y0, f0, h):
+        """(y1, k_s): the step and its last stage's slope (for an embedded estimate)."""
         add = lambda x, k, c: jax.tree.map(lambda y, d: y + c * d, x, k)  # noqa: E731
         k = f0
         inc = jax.tree.map(lambda d: scaled(h, self.b[0]) * d, k)
         for j in range(1, self.stages):
             k = f(add(y0, k, scaled(h, self.a[j - 1])))
             inc = add(inc, k, scaled(h, self.b[j]))
-        return jax.tree.map(lambda y, d: y + d, y0, inc)
+        return jax.tree.map(lambda y, d: y + d, y0, inc), k
 
 
 F = Fraction
@@ -240,6 +244,12 @@ class RKC(Solver):
     stretched spring); past ``max_stages`` (or ``h_max``) the step is shortened to fit. After every cut the next
     step is at most the run's ``dt`` (the transient that follows is resolved from there).
 
+    ``hybrid=True``: where the step lies within classical RK4's stability interval (margin h rho
+    <= 2.785, the post-cut transients), the step is RK4 instead, with its embedded third-order
+    solution y^ = y0 + h (k1/6 + k2/3 + k3/3 + f(y1)/6) (f(y1) is the next step's first
+    evaluation), so est = y1 - y^ = (h/6) (k4 - f(y1)), in the same norm, with the next h from
+    0.8 norm^(-1/4); four evaluations per step. Elsewhere the RKC2 step as above.
+
     The stage coefficients for every s are one table (:meth:`table`) that both engines read:
     the pure-JAX loop indexes it, and the C engine receives it as data. The step sizes are
     decisions, not smooth functions of the parameters: derivatives (``jax.jvp``) hold the
@@ -256,8 +266,11 @@ class RKC(Solver):
     margin: float = eqx.field(static=True, default=1.1)
     facmax: float = eqx.field(static=True, default=5.0)
     h_max: float = eqx.field(static=True, default=float("inf"))  # the largest step (eta / k2)
+    hybrid: bool = eqx.field(static=True, default=False)  # RK4(3) steps within RK4's stability interval
 
     def __check_init__(self):
+        if not isinstance(self.hybrid, bool):
+            raise ValueError(f"RKC hybrid must be True or False, got {self.hybrid!r}")
         if not (self.rtol > 0 and (self.atol is None or self.atol > 0)):
             raise ValueError(f"RKC needs rtol > 0 and atol > 0, got rtol={self.rtol!r}, atol={self.atol!r}")
         if not (isinstance(self.max_stages, int) and 2 <= self.max_stages <= 512):
@@ -281,6 +294,26 @@ class RKC(Solver):
     @property
     def tolerances(self) -> tuple[float, float]:
         return float(self.rtol), float(self.rtol if self.atol is None else self.atol)
+
+    @property
+    def rk4_limit(self) -> float:
+        """The stability interval below which a hybrid step is RK4 (0: never)."""
+        return RK4.stability_limit if self.hybrid else 0.0
+
+    def uses_rk4(self, h, rho):
+        """Whether the step of length h (with spectral bound rho) is RK4: margin h rho within
+        RK4's interval, for a hybrid (the C engine tests the same expression)."""
+        return ((self.margin * h) * rho <= self.rk4_limit) & (self.rk4_limit > 0)
+
+    @staticmethod
+    def rk4_step(f, y0, f0, h):
+        """(y1, k4): classical RK4's step and its last slope (the hybrid's step)."""
+        return RK4().step_and_last_slope(f, y0, f0, h)
+
+    @staticmethod
+    def rk4_estimate(h, k4, f1):
+        """The embedded RK4(3) estimate y1 - y^ = (h/6) (k4 - f(y1)) (the C engine: the same)."""
+        return scaled(h, F(1, 6)) * (k4 - f1)
 
     def table(self) -> np.ndarray:
         """(max_stages + 1, max_stages + 1, 5) float64: row s is the s-stage method. Entry

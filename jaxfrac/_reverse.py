@@ -231,6 +231,9 @@ def sensitivity_map(k_springs, lattice: Lattice | None = None, *, observable="si
     _options.check_k(k, lattice, batched=False)
     lattice, opts, solver, backend, dtype, k_max, spec, rec = _prepare(k[None], lattice, True,
                                                                       {**options, "backend": "xla"})
+    if getattr(solver, "hybrid", False):
+        raise InputError("sensitivity_map does not run a hybrid RKC (its RK4 steps have no adjoint here): "
+                         "use jaxfrac.RKC(hybrid=False) or rk4")
     spec = _reversible(spec)
     small = _small_buffers(spec)
     par = _options.lane_params(opts, 1, dtype)

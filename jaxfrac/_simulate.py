@@ -284,9 +284,10 @@ def _stepper(spec: RunSpec, st: LaneState, par: LaneParams):
         if sol.adaptive:
             stages, _ = stages_for(sol, jnp.where(active, h, 0.0), st.rho)
             stages = jnp.where(active, stages, 2)
+            rk4 = active & sol.uses_rk4(h, st.rho)  # a hybrid's RK4(3) step: "stages" 0, 4 evaluations
             o = trial_step(spec.step, st.u, st.v, st.k, jnp.where(active, h, 0.0), par.vs, par.threshold,
-                           active, stages)
-            return o, stages
+                           active, jnp.where(rk4, 0, stages))
+            return o, jnp.where(rk4, 4, stages)
         o = trial_step(spec.step, st.u, st.v, st.k, jnp.where(active, h, 0.0), par.vs, par.threshold, active)
         return o, jnp.full(h.shape, sol.stages, jnp.int32)
 
@@ -377,7 +378,10 @@ def _advance(spec: RunSpec, par: LaneParams, st: LaneState, running):
     if sol.adaptive:
         finite = (trial.nonfinite == 0) & jnp.isfinite(trial.err)
         accepted = running & finite & (trial.err <= 1.0)
-        fac = jnp.clip(0.8 * jnp.where(finite, trial.err, 1.0) ** (-1.0 / 3.0), 0.2, sol.facmax)
+        e = jnp.where(finite, trial.err, 1.0)
+        # the error's order: h^3 for RKC2's estimate, h^4 for a hybrid's RK4(3) step
+        grow = jnp.where(sol.uses_rk4(h_full, st.rho), e ** (-1.0 / 4.0), e ** (-1.0 / 3.0))
+        fac = jnp.clip(0.8 * grow, 0.2, sol.facmax)
         h_next = jax.lax.stop_gradient(h_full * jnp.where(finite, fac, 0.2))
     else:
         accepted, h_next = running, st.h

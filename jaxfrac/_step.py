@@ -81,23 +81,41 @@ def error_norm(spec: StepSpec, u0, v0, u1, v1, h):
     """The RKC local error estimate 0.8 (u0 - u1) + 0.4 h (v0 + v1) in the RMS norm over the
     2 N particle components, weights atol + rtol max(|u0|, |u1|) (lengths in l0). Entries of
     the grid that hold no particle are zero in u and v, hence in the estimate."""
+    return weighted_rms(spec, 0.8 * (u0 - u1) + (0.4 * h) * (v0 + v1), u0, u1)
+
+
+def weighted_rms(spec: StepSpec, est, u0, u1):
+    """A local error estimate in the adaptive method's norm: RMS over the 2 N particle
+    components, weights atol + rtol max(|u0|, |u1|)."""
     rtol, atol = spec.solver.tolerances
-    est = 0.8 * (u0 - u1) + (0.4 * h) * (v0 + v1)
     w = atol + rtol * jnp.maximum(jnp.abs(u0), jnp.abs(u1))
     return jnp.sqrt(jnp.sum((est / w) ** 2) / (2 * spec.lattice.n_particles))
 
 
 def _ref_step_one(spec: StepSpec, u0, v0, k, h, vs, thr, stages=None):
+    """One lane's step. An adaptive method's ``stages``: its RKC2 stages, or 0 for a hybrid's
+    RK4(3) step (:class:`jaxfrac.RKC`, ``hybrid``)."""
     f = lambda u: _eval_one(spec, u, k, vs).velocity  # noqa: E731
-    if spec.solver.adaptive:
-        u1 = spec.solver.step(f, u0, v0, h, stages)
+    sol = spec.solver
+    if sol.adaptive and getattr(sol, "hybrid", False):
+        def rk4(_):
+            u1, k4 = sol.rk4_step(f, u0, v0, h)
+            ev = _eval_one(spec, u1, k, vs)
+            return u1, ev, weighted_rms(spec, sol.rk4_estimate(h, k4, ev.velocity), u0, u1)
+
+        def rkc(_):
+            u1 = sol.step(f, u0, v0, h, jnp.maximum(stages, 2))
+            ev = _eval_one(spec, u1, k, vs)
+            return u1, ev, error_norm(spec, u0, v0, u1, ev.velocity, h)
+
+        u1, ev, err = jax.lax.cond(stages == 0, rk4, rkc, None)
     else:
-        u1 = spec.solver.step(f, u0, v0, h)
-    ev = _eval_one(spec, u1, k, vs)
+        u1 = sol.step(f, u0, v0, h, stages) if sol.adaptive else sol.step(f, u0, v0, h)
+        ev = _eval_one(spec, u1, k, vs)
+        err = error_norm(spec, u0, v0, u1, ev.velocity, h) if sol.adaptive else jnp.zeros_like(h)
     s0 = _eval_one(spec, u0, k, vs).s
     n, frac, arg = _crossing(spec, s0, ev.s, thr)
     nonfinite = (~jnp.all(jnp.isfinite(u1))).astype(jnp.int32)
-    err = error_norm(spec, u0, v0, u1, ev.velocity, h) if spec.solver.adaptive else jnp.zeros_like(h)
     return StepOut(u1, ev.velocity, ev.sigma, ev.energy, n, frac, arg, nonfinite, err)
 
 

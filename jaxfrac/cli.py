@@ -55,6 +55,9 @@ def _run_flags(r) -> None:
     r.add_argument("--rtol", type=_positive("rtol"), default=None,
                    help="rkc: relative (and, unless --atol, absolute) error tolerance (default 1e-9)")
     r.add_argument("--atol", type=_positive("atol"), default=None, help="rkc: absolute tolerance (lengths in l0)")
+    r.add_argument("--hybrid", action="store_true",
+                   help="rkc: RK4 with its embedded error estimate wherever the step lies within RK4's stability "
+                        "interval (the post-cut transients), RKC2 elsewhere")
     r.add_argument("--crossing", choices=["linear", "located"], default=None,
                    help="break time: one redo at the linearly interpolated crossing (the paper's; default "
                         "with rk4, heun, euler) or redo steps until the cut spring is within --crossing-tol "
@@ -131,12 +134,23 @@ def _validate_run(a):
         raise SystemExit("jaxfrac: error: --energy-reading applies to --criterion energy only")
     if a.lanes < 1 or a.max_breaks < 1:
         raise SystemExit("jaxfrac: error: --lanes and --max-breaks must be >= 1")
+    if a.hybrid and a.solver != "rkc":
+        raise SystemExit(f"jaxfrac: error: --hybrid applies to --solver rkc, not {a.solver}")
+
+
+def _solver(a):
+    """--solver as run_ensemble takes it: a name, or the hybrid RKC."""
+    if a.hybrid:
+        from jaxfrac import RKC
+
+        return RKC(hybrid=True)
+    return a.solver
 
 
 def _run_options(a) -> dict:
     """The run_ensemble keywords of a run or sweep command line."""
     return dict(vs=a.vs, dt=a.dt, threshold=a.threshold, criterion=a.criterion,
-                energy_reading=a.energy_reading, walls=a.walls, solver=a.solver, rtol=a.rtol, atol=a.atol,
+                energy_reading=a.energy_reading, walls=a.walls, solver=_solver(a), rtol=a.rtol, atol=a.atol,
                 crossing=_crossing(a), crossing_tol=a.crossing_tol, max_strain=a.max_strain,
                 record_every=a.record_every,
                 snapshot_strains=tuple(a.snapshot_strain), snapshot_stresses=tuple(a.snapshot_stress),
@@ -150,7 +164,8 @@ def _method_text(a) -> str:
 
         rtol = RKC().rtol if a.rtol is None else a.rtol
         atol = rtol if a.atol is None else a.atol
-        step = f"rkc rtol = {rtol:g}, atol = {atol:g}, first step {a.dt:g}"
+        step = f"rkc{' hybrid (RK4(3) where RK4 is stable)' if a.hybrid else ''} rtol = {rtol:g}, atol = {atol:g}, " \
+               f"first step {a.dt:g}"
     else:
         step = f"{a.solver} dt = {a.dt:g}"
     tol = f" to {a.crossing_tol:g} thr" if _crossing(a) == "located" else ""

@@ -35,6 +35,38 @@ def test_rkc_step_is_second_order_and_its_estimate_third():
     assert 7.0 < ests[0] / ests[1] < 9.0 and 7.0 < ests[1] / ests[2] < 9.0, ests
 
 
+def test_hybrid_rk4_step_is_fourth_order_and_its_embedded_estimate_third():
+    """A hybrid RKC's RK4(3) step on the same smooth problem: its global error falls 16x per
+    halving of h; the embedded estimate (h/6) (k4 - f(y1)) of one step 16x (the third-order
+    solution's local error, O(h^4)); and it is that error: the fourth-order y1 is far closer to
+    the exact solution than y^ = y1 - est, which is off by est to within 20%."""
+    lam = jnp.array([-50.0, -0.3])
+    f = lambda y: lam * y + jnp.array([0.0, 1.0])  # noqa: E731
+    exact = lambda t: jnp.array([np.exp(-50 * t), (1 - np.exp(-0.3 * t)) / 0.3 + np.exp(-0.3 * t)])  # noqa: E731
+    sol = jf.RKC(rtol=1e-6, hybrid=True)
+    assert bool(sol.uses_rk4(0.04, 50.0)) and not bool(sol.uses_rk4(0.06, 50.0))  # 1.1 h 50 <= 2.785
+    errs, ests = [], []
+    step = jax.jit(lambda y, h: sol.rk4_step(f, y, f(y), h)[0])
+    for h in (0.04, 0.02, 0.01):
+        y = jnp.array([1.0, 1.0])
+        for _ in range(int(round(4.0 / h))):
+            y = step(y, h)
+        errs.append(abs(float(y[1] - exact(4.0)[1])))
+        y0 = jnp.array([1.0, 1.0])
+        y1, k4 = sol.rk4_step(f, y0, f(y0), h)
+        est = sol.rk4_estimate(h, k4, f(y1))
+        ests.append(float(jnp.abs(est)[1]))
+    assert 14 < errs[0] / errs[1] < 18 and 14 < errs[1] / errs[2] < 18, errs
+    assert 14 < ests[0] / ests[1] < 18 and 14 < ests[1] / ests[2] < 18, ests
+    # the stiff component at h lambda = -0.25: y^ = y1 - est carries the error the estimate names
+    h, y0 = 0.005, jnp.array([1.0, 1.0])
+    y1, k4 = sol.rk4_step(f, y0, f(y0), h)
+    est = sol.rk4_estimate(h, k4, f(y1))
+    y_hat, y_ex = y1 - est, exact(h)
+    assert abs(float(y1[0] - y_ex[0])) < 0.2 * abs(float(y_hat[0] - y_ex[0]))
+    assert abs(float((y_hat[0] - y_ex[0]) / est[0]) + 1) < 0.2
+
+
 def test_stages_cover_the_spectral_bound_and_no_more():
     """The stages chosen for h rho are stable for every eigenvalue in [-h rho, 0] (|R| <= 1 for
     the RKC stability polynomial evaluated by running the step on y' = lambda y), and one
@@ -90,11 +122,31 @@ def test_engines_agree_for_rkc(small, crossing):
     assert int(np.min(a.n_reject)) > 0  # the error control was exercised
 
 
+@pytest.mark.skipif("ffi" not in BACKENDS, reason="C kernel unavailable")
+def test_engines_agree_for_the_hybrid_rkc(small):
+    """With RK4(3) steps in the transients, the C engine and the JAX loop still take the same
+    steps (accepted, rejected, evaluations) and cut the same springs, values equal to rounding;
+    the hybrid's evaluation count differs from plain RKC's (its RK4 steps were taken)."""
+    K = np.stack([disorder(small, 0.1, seed=s) for s in (1, 2)])
+    hybrid = jf.RKC(rtol=1e-8, hybrid=True)
+    runs = [jf.simulate_batch(K, small, vs=1e-2, solver=hybrid, crossing="located", backend=b) for b in ("xla", "ffi")]
+    a, b = runs
+    for name in ("n_steps", "n_evals", "n_reject", "n_cut", "status"):
+        assert np.array_equal(np.asarray(getattr(a, name)), np.asarray(getattr(b, name))), name
+    assert np.array_equal(np.asarray(a.break_spring), np.asarray(b.break_spring))
+    for name in ("sigma_max", "eps_max", "E_s", "E_r", "t_end"):
+        np.testing.assert_allclose(np.asarray(getattr(a, name)), np.asarray(getattr(b, name)), rtol=1e-10)
+    plain = jf.simulate_batch(K, small, vs=1e-2, solver=jf.RKC(rtol=1e-8), crossing="located", backend="ffi")
+    assert not np.array_equal(np.asarray(plain.n_evals), np.asarray(b.n_evals))
+    assert int(np.min(a.n_reject)) > 0
+
+
 def test_rkc_matches_the_converged_reference_with_far_fewer_evaluations():
     """21 x 20, r = 0.1, v_s = 3e-3: RKC at rtol 1e-9 with located crossings against RK4 at
     dt = 2.5e-3 with crossings located to 1e-10: same cuts in the same order, sigma_max and
     E_r within 1e-6, E_s and eps_max within 1e-5 (relative), in at least 3x fewer evaluations than the
-    paper's RK4 at dt = 0.01. The paper's linear redo is further off the reference."""
+    paper's RK4 at dt = 0.01. The paper's linear redo is further off the reference. The hybrid
+    (RK4(3) steps where RK4 is stable) meets the same bounds in fewer evaluations than RKC."""
     L = jf.Lattice(21, 20)
     k = disorder(L, 0.1, seed=3)
     backend = BACKENDS[-1]
@@ -111,6 +163,11 @@ def test_rkc_matches_the_converged_reference_with_far_fewer_evaluations():
     assert rel(rkc, "E_s") < 1e-5 and rel(rkc, "E_r") < 1e-6
     assert rel(paper, "E_r") > 10 * rel(rkc, "E_r")  # the linear redo leaves s off the threshold
     assert int(paper.n_evals) > 3 * int(rkc.n_evals), (int(paper.n_evals), int(rkc.n_evals))
+    # the hybrid (RK4(3) steps in the post-cut transients): as accurate, in fewer evaluations
+    hyb = jf.simulate(k, L, vs=3e-3, solver=jf.RKC(rtol=1e-9, hybrid=True), crossing="located", backend=backend)
+    assert int(hyb.n_cut) == n and np.array_equal(np.asarray(hyb.break_spring)[:n], np.asarray(ref.break_spring)[:n])
+    assert rel(hyb, "sigma_max") < 1e-6 and rel(hyb, "E_r") < 1e-6 and rel(hyb, "E_s") < 1e-5
+    assert int(hyb.n_evals) < int(rkc.n_evals), (int(hyb.n_evals), int(rkc.n_evals))
 
 
 @pytest.mark.parametrize("backend", BACKENDS)

@@ -124,6 +124,7 @@ def test_float64_default_needs_x64_enabled_explicitly():
     (["--cols", "3"], "cols"), (["--criterion", "stress"], "criterion"), (["--bogus"], "unrecognized"),
     (["--samples", "0"], "--samples"), (["--k-file", "/nonexistent.npy"], "k-file"),
     (["--energy-reading", "full"], "--energy-reading"), (["--criterion", "energy", "--energy-reading", "x"], "energy-reading"),
+    (["--solver", "rk4", "--hybrid"], "--hybrid"),
 ])
 def test_cli_bad_input_one_line_no_traceback(args, word, tmp_path):
     out = subprocess.run([sys.executable, "-m", "jaxfrac.cli", "run", "--out", str(tmp_path / "x.h5"), *args],

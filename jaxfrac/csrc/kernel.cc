@@ -741,10 +741,20 @@ V<T>* tan_rolling(int nt, int n) {
 // b = 1/6, 1/3, 1/3, 1/6. The stages run as a wavefront: at time tau, stage 2 advances column
 // tau, stage 3 column tau-1, ..., and the final evaluation at u1 column tau-(S-1) (each needs
 // its input one column ahead of what it finalizes), so only a handful of columns are in cache.
+// With `emb` (RK4 only, fold layout: a hybrid RKC's step, jaxfrac/_integrators.py::RKC), also
+// RK4's embedded third-order estimate est = (h/6) (k4 - f(u1)) in the adaptive norm (RMS over the
+// 2 n_particles components, weights atol + rtol max(|u0|, |u1|)), into out.err.
+template <class T>
+struct Embedded {
+  T rtol, atol;
+  int n_particles;
+};
+
 template <class T, bool FOLD = false, int NT = 0>
 void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0,
                 const Field<const T>& k, const Field<T>& u1, const Field<T>& v1, V<T> h, V<T> vs,
-                V<T> thr, int solver, int walls, Crit criterion, GroupOut<T>& out, TanStep<T>* ts = nullptr) {
+                V<T> thr, int solver, int walls, Crit criterion, GroupOut<T>& out, TanStep<T>* ts = nullptr,
+                const Embedded<T>* emb = nullptr) {
   constexpr bool TAN = NT > 0;
   constexpr int nt = NT;
   const int C = G.C, n = G.n;
@@ -766,6 +776,8 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
   auto ring = [&](int i, int t) { return Ring<T>{buf + (size_t(t + 1) * 8 + 2 * i) * rplane, rplane, n}; };
   Ring<T> ys2 = ring(0, -1), ys3 = ring(1, -1), ys4 = ring(2, -1), inc = ring(3, -1);
   Field<const T> c2 = ys2.field(), c3 = ys3.field(), c4 = ys4.field();
+  // emb: the last stage's slope k4, kept until the final evaluation reaches its column
+  Ring<T> last = emb ? Ring<T>{scratch<T, 7>(2 * rplane), rplane, n} : Ring<T>{nullptr, rplane, n};
   Ring<T> dys[3][NTMAX], dinc[NTMAX];
   Field<const T> dc[3][NTMAX], du1c[NTMAX];
   for (int t = 0; t < nt; t++) {
@@ -826,6 +838,8 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
           store(w + j * L, load(w + j * L) + weight * kk);
           if (next) store(y + j * L, load(y0 + j * s0) + step * kk);
         }
+        if (emb && q == S - 1)
+          for (int j = 0; j < n; j++) store(last.col(p, c) + j * L, Fp[p][j]);
         for (int t = 0; t < nt; t++) {
           const V<T>* dk = tw[q - 1].col(t, c, p, n);
           const T* dy0 = ts->du0[t].col(p, c);
@@ -875,12 +889,29 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
   // The final sweep's forces are the velocity v1: accumulated in v1 itself where its layout
   // allows (fold layout), else copied there column by column.
   const Field<T>* direct = v1.stride == L && reinterpret_cast<uintptr_t>(v1.base) % 64 == 0 ? &v1 : nullptr;
+  V<T> eacc = {};  // emb: the sum of squares of the weighted estimate
   auto fin5 = [&](int c, V<T>* Fx, V<T>* Fy) {
     for (int t = 0; t < nt; t++)
       for (int p = 0; p < 2; p++) {
         const V<T>* d = tw[3].col(t, c, p, n);
         for (int j = 0; j < n; j++) store(ts->dv1[t].at(p, c, j), d[j]);
       }
+    if (emb) {  // est = (h/6) (k4 - f(u1)), column by column
+      const V<T> w6 = b[S - 1], rt = splat<T>(emb->rtol), at = splat<T>(emb->atol);
+      const V<T>* F1[2] = {Fx, Fy};
+      V<T> sum = eacc;
+      for (int p = 0; p < 2; p++) {
+        const T *x0 = u0.col(p, c), *x1 = u1.col(p, c), *k4 = last.col(p, c);
+        for (int j = 0; j < n; j++) {
+          V<T> a0 = load(x0 + j * s0), a1 = load(x1 + j * u1.stride);
+          V<T> est = w6 * (load(k4 + j * L) - F1[p][j]);
+          V<T> b0 = vabs(a0), b1 = vabs(a1);
+          V<T> q = est / (at + rt * (b0 > b1 ? b0 : b1));
+          sum += q * q;
+        }
+      }
+      eacc = sum;
+    }
     if (direct) return;  // already there
     T *px = v1.col(0, c), *py = v1.col(1, c);
     for (int j = 0; j < n; j++) store(px + j * v1.stride, Fx[j]), store(py + j * v1.stride, Fy[j]);
@@ -902,6 +933,7 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
     if (S > 3 && tau >= 2 && tau - 2 <= C) s4.advance(tau - 2);
     if (tau >= lag) s5.advance(tau - lag);
   }
+  if (emb) out.err = std::sqrt(hsum<T>(eacc) / T(2 * emb->n_particles));
   out.sig_l = full.sig_l, out.sig_r = full.sig_r, out.energy = full.energy;
   if constexpr (TAN) {
     for (int t = 0; t < nt; t++) ts->dsig_l[t] = tw[3].dsig_l[t], ts->dsig_r[t] = tw[3].dsig_r[t], ts->denergy[t] = tw[3].denergy[t];
@@ -1347,6 +1379,10 @@ int run_group(const Engine<T>& E, int g, int budget) {
   // RKC (jaxfrac/_simulate.py::stages_for): the fewest stages whose stability interval covers
   // margin h rho, h first shortened to h_max and to what the largest covers
   auto limit = [&](int st) { return E.rkc[(size_t(st) * (E.rkc_stages + 1)) * RKC_TABLE_COLS + 2]; };
+  // a hybrid RKC's step is RK4(3) where margin h rho lies within RK4's interval (rk4_limit > 0)
+  auto uses_rk4 = [&](T hh) {
+    return (E.method[M_MARGIN] * hh) * fs(F_RHO, 0) <= E.method[M_RK4_LIMIT] && E.method[M_RK4_LIMIT] > T(0);
+  };
   auto stages_for = [&](T& hh, T rho) -> int {
     const T margin = E.method[M_MARGIN];
     hh = std::min(std::min(hh, E.method[M_H_MAX]), limit(E.rkc_stages) / (margin * rho));
@@ -1389,29 +1425,35 @@ int run_group(const Engine<T>& E, int g, int budget) {
         row = E.rkc + size_t(stages) * (E.rkc_stages + 1) * RKC_TABLE_COLS;
         if (hh != h0) dhh = nullptr;  // shortened to a bound: a constant
       }
+      // a hybrid's RK4(3) step (jaxfrac/_integrators.py::RKC.uses_rk4): RK4 with its estimate
+      const bool rk4 = adaptive && uses_rk4(hh);
+      const int solver = rk4 ? int(RK4) : E.solver, n_evals = rk4 ? SOLVER_STAGES[RK4] : stages;
+      const Embedded<T> emb{E.method[M_RTOL], E.method[M_ATOL], E.n_particles};
       if constexpr (TAN) {
         tso.nt = nt;
         for (int t = 0; t < nt; t++) {
           tso.du0[t] = as_const(dcur_u[t]), tso.dv0[t] = as_const(dcur_v[t]), tso.dk[t] = dkc[t], tso.dk_zero[t] = dk_zero[t];
           tso.du1[t] = dnxt_u[t], tso.dv1[t] = dnxt_v[t], tso.dvs[t] = splat<T>(dvs_[t]), tso.dh[t] = dhh ? dhh[t] : T(0);
         }
-        if (adaptive) {
+        if (adaptive && !rk4) {
           o.err = rkc_step_group<T, FOLD, NT>(G, u0, v0, kc, nxt_u, nxt_v, hh, stages, row, E.method[M_RTOL],
                                                 E.method[M_ATOL], E.n_particles, vs, thr, E.walls, E.criterion, o, &tso);
           return stages;
         }
         T hs[NS] = {hh};
-        step_group<T, FOLD, NT>(G, u0, v0, kc, nxt_u, nxt_v, lanes_of(hs), vs, thr, E.solver, E.walls, E.criterion, o, &tso);
-        return SOLVER_STAGES[E.solver];
+        step_group<T, FOLD, NT>(G, u0, v0, kc, nxt_u, nxt_v, lanes_of(hs), vs, thr, solver, E.walls, E.criterion, o, &tso,
+                                rk4 ? &emb : nullptr);
+        return adaptive ? n_evals : SOLVER_STAGES[E.solver];
       }
-      if (adaptive) {
+      if (adaptive && !rk4) {
         o.err = rkc_step_group<T, FOLD>(G, u0, v0, kc, nxt_u, nxt_v, hh, stages, row,
                                         E.method[M_RTOL], E.method[M_ATOL], E.n_particles, vs, thr, E.walls, E.criterion, o);
         return stages;
       }
       T hs[NS] = {hh};
-      step_group<T, FOLD>(G, u0, v0, kc, nxt_u, nxt_v, lanes_of(hs), vs, thr, E.solver, E.walls, E.criterion, o);
-      return SOLVER_STAGES[E.solver];
+      step_group<T, FOLD>(G, u0, v0, kc, nxt_u, nxt_v, lanes_of(hs), vs, thr, solver, E.walls, E.criterion, o, nullptr,
+                          rk4 ? &emb : nullptr);
+      return adaptive ? n_evals : SOLVER_STAGES[E.solver];
     };
     GroupOut<T> out;
     TanStep<T> tout;  // the tangents of out's measurements
@@ -1437,7 +1479,9 @@ int run_group(const Engine<T>& E, int g, int budget) {
       if (adaptive && running[s]) {
         const bool finite = !out.nonfinite[s] && std::isfinite(out.err);
         accepted[s] = finite && out.err <= T(1);
-        T fac = std::min(std::max(T(0.8) * std::pow(finite ? out.err : T(1), T(-1.0 / 3.0)), T(0.2)), E.method[M_FACMAX]);
+        const T e = finite ? out.err : T(1);  // the estimate's order: h^4 for RK4(3), h^3 for RKC2
+        const T grow = uses_rk4(h_try[s]) ? std::pow(e, T(-1.0 / 4.0)) : std::pow(e, T(-1.0 / 3.0));
+        T fac = std::min(std::max(T(0.8) * grow, T(0.2)), E.method[M_FACMAX]);
         h_next[s] = h_try[s] * (finite ? fac : T(0.2));
       }
       crossed[s] = accepted[s] && out.cross.count[s] > 0;
