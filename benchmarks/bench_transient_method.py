@@ -82,23 +82,15 @@ def run(L, k_grid, vs, method, rtol, n_cuts, thr=1.0, dt=1e-2, tol=1e-6):
         return evaluate(y, k, vs)[0]
 
     def step(u, f0, h):
-        """(u1, f1, s1, sigma1, est or None, evaluations)."""
-        if method == "reference":
-            k1 = f0
-            k2 = f(u + 0.5 * h * k1)
+        """(u1, f1, s1, sigma1, (est, order) or None, evaluations)."""
+        if method == "reference" or (method == "hybrid" and rkc.margin * h * rho <= RK4_INTERVAL):
+            k2 = f(u + 0.5 * h * f0)
             k3 = f(u + 0.5 * h * k2)
             k4 = f(u + h * k3)
-            u1 = u + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
+            u1 = u + (h / 6) * (f0 + 2 * k2 + 2 * k3 + k4)
             f1, s1, sig1 = evaluate(u1, k, vs)
-            return u1, f1, s1, sig1, None, 4
-        if method == "hybrid" and rkc.margin * h * rho <= RK4_INTERVAL:
-            k1 = f0
-            k2 = f(u + 0.5 * h * k1)
-            k3 = f(u + 0.5 * h * k2)
-            k4 = f(u + h * k3)
-            u1 = u + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
-            f1, s1, sig1 = evaluate(u1, k, vs)
-            return u1, f1, s1, sig1, ((h / 6) * (k4 - f1), 4), 4
+            est = None if method == "reference" else ((h / 6) * (k4 - f1), 4)  # RK4(3): (h/6)(k4 - f(y1))
+            return u1, f1, s1, sig1, est, 4
         s = int(np.clip(np.searchsorted(limits[2:], rkc.margin * h * rho) + 2, 2, rkc.max_stages))
         row = tab[s]
         y_prev2, y_prev = u, u + row[0, 0] * h * f0

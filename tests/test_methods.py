@@ -12,25 +12,45 @@ from jaxfrac._simulate import spectral_bound, stages_for
 from conftest import BACKENDS, disorder
 
 
+# y' = lam y + (0, 1): a stiff and a slow mode, with the exact solution from y(0) = (1, 1)
+LAM = jnp.array([-50.0, -0.3])
+
+
+def _smooth_f(y):
+    return LAM * y + jnp.array([0.0, 1.0])
+
+
+def _smooth_exact(t):
+    return jnp.array([np.exp(-50 * t), (1 - np.exp(-0.3 * t)) / 0.3 + np.exp(-0.3 * t)])
+
+
+def _slow_errors(step, hs, estimate, y0):
+    """Per h: the global error of the slow component at t = 4 (steps from (1, 1)) and the
+    slow component of one step's error estimate from y0."""
+    errs, ests = [], []
+    for h in hs:
+        y = jnp.array([1.0, 1.0])
+        for _ in range(int(round(4.0 / h))):
+            y = step(y, h)
+        errs.append(abs(float(y[1] - _smooth_exact(4.0)[1])))
+        ests.append(float(jnp.abs(estimate(y0, h))[1]))
+    return errs, ests
+
+
 def test_rkc_step_is_second_order_and_its_estimate_third():
     """On y' = -y + cos(t)-like smooth linear dynamics (a stiff and a slow mode), the s-stage
     RKC2 step's global error falls 4x per halving of h, and the error estimate of one step
     8x (local error O(h^3))."""
-    lam = jnp.array([-50.0, -0.3])
-    f = lambda y: lam * y + jnp.array([0.0, 1.0])  # noqa: E731
-    exact = lambda t: jnp.array([np.exp(-50 * t), (1 - np.exp(-0.3 * t)) / 0.3 + np.exp(-0.3 * t)])  # noqa: E731
+    f = _smooth_f
     sol = jf.RKC(rtol=1e-6)
-    errs, ests = [], []
     s = int(stages_for(sol, jnp.asarray(0.1), jnp.asarray(50.0))[0])  # stable for every h below
-    step = jax.jit(lambda y, h: sol.step(f, y, f(y), h, s))
-    for h in (0.1, 0.05, 0.025):
-        y = jnp.array([1.0, 1.0])
-        for _ in range(int(round(4.0 / h))):
-            y = step(y, h)
-        errs.append(abs(float(y[1] - exact(4.0)[1])))
-        y0 = jnp.array([0.0, 1.0])
+
+    def estimate(y0, h):
         y1 = sol.step(f, y0, f(y0), h, s)
-        ests.append(float(jnp.abs(0.8 * (y0 - y1) + 0.4 * h * (f(y0) + f(y1)))[1]))
+        return 0.8 * (y0 - y1) + 0.4 * h * (f(y0) + f(y1))
+
+    errs, ests = _slow_errors(jax.jit(lambda y, h: sol.step(f, y, f(y), h, s)), (0.1, 0.05, 0.025), estimate,
+                              jnp.array([0.0, 1.0]))
     assert 3.5 < errs[0] / errs[1] < 4.5 and 3.5 < errs[1] / errs[2] < 4.5, errs
     assert 7.0 < ests[0] / ests[1] < 9.0 and 7.0 < ests[1] / ests[2] < 9.0, ests
 
@@ -40,22 +60,16 @@ def test_hybrid_rk4_step_is_fourth_order_and_its_embedded_estimate_third():
     halving of h; the embedded estimate (h/6) (k4 - f(y1)) of one step 16x (the third-order
     solution's local error, O(h^4)); and it is that error: the fourth-order y1 is far closer to
     the exact solution than y^ = y1 - est, which is off by est to within 20%."""
-    lam = jnp.array([-50.0, -0.3])
-    f = lambda y: lam * y + jnp.array([0.0, 1.0])  # noqa: E731
-    exact = lambda t: jnp.array([np.exp(-50 * t), (1 - np.exp(-0.3 * t)) / 0.3 + np.exp(-0.3 * t)])  # noqa: E731
+    f, exact = _smooth_f, _smooth_exact
     sol = jf.RKC(rtol=1e-6, hybrid=True)
     assert bool(sol.uses_rk4(0.04, 50.0)) and not bool(sol.uses_rk4(0.06, 50.0))  # 1.1 h 50 <= 2.785
-    errs, ests = [], []
-    step = jax.jit(lambda y, h: sol.rk4_step(f, y, f(y), h)[0])
-    for h in (0.04, 0.02, 0.01):
-        y = jnp.array([1.0, 1.0])
-        for _ in range(int(round(4.0 / h))):
-            y = step(y, h)
-        errs.append(abs(float(y[1] - exact(4.0)[1])))
-        y0 = jnp.array([1.0, 1.0])
+
+    def estimate(y0, h):
         y1, k4 = sol.rk4_step(f, y0, f(y0), h)
-        est = sol.rk4_estimate(h, k4, f(y1))
-        ests.append(float(jnp.abs(est)[1]))
+        return sol.rk4_estimate(h, k4, f(y1))
+
+    errs, ests = _slow_errors(jax.jit(lambda y, h: sol.rk4_step(f, y, f(y), h)[0]), (0.04, 0.02, 0.01), estimate,
+                              jnp.array([1.0, 1.0]))
     assert 14 < errs[0] / errs[1] < 18 and 14 < errs[1] / errs[2] < 18, errs
     assert 14 < ests[0] / ests[1] < 18 and 14 < ests[1] / ests[2] < 18, ests
     # the stiff component at h lambda = -0.25: y^ = y1 - est carries the error the estimate names
@@ -106,13 +120,16 @@ def test_spectral_bound_holds_on_a_stretched_disordered_lattice(small):
 
 
 @pytest.mark.skipif("ffi" not in BACKENDS, reason="C kernel unavailable")
-@pytest.mark.parametrize("crossing", ["linear", "located"])
-def test_engines_agree_for_rkc(small, crossing):
+@pytest.mark.parametrize("case", ["linear", "located", "hybrid"])
+def test_engines_agree_for_rkc(small, case):
     """The C engine and the JAX loop take the same adaptive steps (accepted, rejected, stages)
-    and cut the same springs, with values equal to rounding."""
+    and cut the same springs, with values equal to rounding: RKC with the paper's linear redo,
+    with located crossings, and the hybrid (RK4(3) steps in the transients; its evaluation
+    count differs from plain RKC's: its RK4 steps were taken)."""
     K = np.stack([disorder(small, 0.1, seed=s) for s in (1, 2)])
-    runs = [jf.simulate_batch(K, small, vs=1e-2, solver="rkc", rtol=1e-8, crossing=crossing, backend=b)
-            for b in ("xla", "ffi")]
+    crossing = "linear" if case == "linear" else "located"
+    solver = jf.RKC(rtol=1e-8, hybrid=case == "hybrid")
+    runs = [jf.simulate_batch(K, small, vs=1e-2, solver=solver, crossing=crossing, backend=b) for b in ("xla", "ffi")]
     a, b = runs
     for name in ("n_steps", "n_evals", "n_reject", "n_cut", "status"):
         assert np.array_equal(np.asarray(getattr(a, name)), np.asarray(getattr(b, name))), name
@@ -120,25 +137,9 @@ def test_engines_agree_for_rkc(small, crossing):
     for name in ("sigma_max", "eps_max", "E_s", "E_r", "t_end"):
         np.testing.assert_allclose(np.asarray(getattr(a, name)), np.asarray(getattr(b, name)), rtol=1e-10)
     assert int(np.min(a.n_reject)) > 0  # the error control was exercised
-
-
-@pytest.mark.skipif("ffi" not in BACKENDS, reason="C kernel unavailable")
-def test_engines_agree_for_the_hybrid_rkc(small):
-    """With RK4(3) steps in the transients, the C engine and the JAX loop still take the same
-    steps (accepted, rejected, evaluations) and cut the same springs, values equal to rounding;
-    the hybrid's evaluation count differs from plain RKC's (its RK4 steps were taken)."""
-    K = np.stack([disorder(small, 0.1, seed=s) for s in (1, 2)])
-    hybrid = jf.RKC(rtol=1e-8, hybrid=True)
-    runs = [jf.simulate_batch(K, small, vs=1e-2, solver=hybrid, crossing="located", backend=b) for b in ("xla", "ffi")]
-    a, b = runs
-    for name in ("n_steps", "n_evals", "n_reject", "n_cut", "status"):
-        assert np.array_equal(np.asarray(getattr(a, name)), np.asarray(getattr(b, name))), name
-    assert np.array_equal(np.asarray(a.break_spring), np.asarray(b.break_spring))
-    for name in ("sigma_max", "eps_max", "E_s", "E_r", "t_end"):
-        np.testing.assert_allclose(np.asarray(getattr(a, name)), np.asarray(getattr(b, name)), rtol=1e-10)
-    plain = jf.simulate_batch(K, small, vs=1e-2, solver=jf.RKC(rtol=1e-8), crossing="located", backend="ffi")
-    assert not np.array_equal(np.asarray(plain.n_evals), np.asarray(b.n_evals))
-    assert int(np.min(a.n_reject)) > 0
+    if case == "hybrid":
+        plain = jf.simulate_batch(K, small, vs=1e-2, solver=jf.RKC(rtol=1e-8), crossing=crossing, backend="ffi")
+        assert not np.array_equal(np.asarray(plain.n_evals), np.asarray(b.n_evals))
 
 
 def test_rkc_matches_the_converged_reference_with_far_fewer_evaluations():
