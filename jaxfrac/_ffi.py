@@ -153,10 +153,10 @@ def check_rules(lib, criteria=None) -> None:
     fn = lib.jaxfrac_probe_rules
     dp = ctypes.POINTER(ctypes.c_double)
     fn.argtypes = [ctypes.c_int, ctypes.c_double, ctypes.c_int, dp, dp, dp, dp]
+    ptr = lambda a: a.ctypes.data_as(dp)  # noqa: E731
     for kind in criteria.CRITERIA:
         for reading in criteria.ENERGY_READINGS if kind == "energy" else ("half",):
             s, rel = np.empty_like(length), np.empty_like(length)
-            ptr = lambda a: a.ctypes.data_as(dp)  # noqa: E731
             fn(_contract.code(_contract.CRITERIA, kind), criteria.energy_coefficient(reading), len(length),
                ptr(length), ptr(k), ptr(s), ptr(rel))
             s_py = np.asarray(criteria.quantity(kind, k, length, reading), np.float64)

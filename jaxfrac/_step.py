@@ -92,27 +92,31 @@ def weighted_rms(spec: StepSpec, est, u0, u1):
     return jnp.sqrt(jnp.sum((est / w) ** 2) / (2 * spec.lattice.n_particles))
 
 
-def _ref_step_one(spec: StepSpec, u0, v0, k, h, vs, thr, stages=None):
+def _ref_step_one(spec: StepSpec, u0, v0, k, h, vs, thr, stages=None, kind="rkc"):
     """One lane's step. An adaptive method's ``stages``: its RKC2 stages, or 0 for a hybrid's
-    RK4(3) step (:class:`jaxfrac.RKC`, ``hybrid``)."""
+    RK4(3) step (:class:`jaxfrac.RKC`, ``hybrid``); ``kind``: which of the two the batch holds
+    ("rk4", "rkc", or "mixed": chosen per lane by ``stages``)."""
     f = lambda u: _eval_one(spec, u, k, vs).velocity  # noqa: E731
     sol = spec.solver
-    if sol.adaptive and getattr(sol, "hybrid", False):
-        def rk4(_):
-            u1, k4 = sol.rk4_step(f, u0, v0, h)
-            ev = _eval_one(spec, u1, k, vs)
-            return u1, ev, weighted_rms(spec, sol.rk4_estimate(h, k4, ev.velocity), u0, u1)
 
-        def rkc(_):
-            u1 = sol.step(f, u0, v0, h, jnp.maximum(stages, 2))
-            ev = _eval_one(spec, u1, k, vs)
-            return u1, ev, error_norm(spec, u0, v0, u1, ev.velocity, h)
+    def rk4(_):
+        u1, k4 = sol.rk4_step(f, u0, v0, h)
+        ev = _eval_one(spec, u1, k, vs)
+        return u1, ev, weighted_rms(spec, sol.rk4_estimate(h, k4, ev.velocity), u0, u1)
 
+    def rkc(_):
+        u1 = sol.step(f, u0, v0, h, jnp.maximum(stages, 2))
+        ev = _eval_one(spec, u1, k, vs)
+        return u1, ev, error_norm(spec, u0, v0, u1, ev.velocity, h)
+
+    if not sol.adaptive:
+        u1 = sol.step(f, u0, v0, h)
+        ev = _eval_one(spec, u1, k, vs)
+        err = jnp.zeros_like(h)
+    elif kind == "mixed":  # under the lanes' vmap both branches run, selected per lane
         u1, ev, err = jax.lax.cond(stages == 0, rk4, rkc, None)
     else:
-        u1 = sol.step(f, u0, v0, h, stages) if sol.adaptive else sol.step(f, u0, v0, h)
-        ev = _eval_one(spec, u1, k, vs)
-        err = error_norm(spec, u0, v0, u1, ev.velocity, h) if sol.adaptive else jnp.zeros_like(h)
+        u1, ev, err = (rk4 if kind == "rk4" else rkc)(None)
     s0 = _eval_one(spec, u0, k, vs).s
     n, frac, arg = _crossing(spec, s0, ev.s, thr)
     nonfinite = (~jnp.all(jnp.isfinite(u1))).astype(jnp.int32)
@@ -125,10 +129,19 @@ def _lanes(fn):
 
 
 def _ref_step(spec: StepSpec, u0, v0, k, h, vs, thr, active, stages=None):
-    del active
     if stages is None:
         return _lanes(functools.partial(_ref_step_one, spec))(u0, v0, k, h, vs, thr)
-    return _lanes(functools.partial(_ref_step_one, spec))(u0, v0, k, h, vs, thr, stages)
+
+    def batch(kind):
+        return lambda: _lanes(functools.partial(_ref_step_one, spec, kind=kind))(u0, v0, k, h, vs, thr, stages)
+
+    if not getattr(spec.solver, "hybrid", False):
+        return batch("rkc")()
+    # a hybrid: the active lanes' steps all RK4, all RKC, or both kinds (then each lane runs
+    # both and keeps its own); inactive lanes' outputs are unspecified
+    rk4 = stages == 0
+    return jax.lax.cond(jnp.all(rk4 | ~active), batch("rk4"),
+                        lambda: jax.lax.cond(jnp.all(~rk4 | ~active), batch("rkc"), batch("mixed")))
 
 
 def _ref_eval(spec: StepSpec, u, k, vs, active):

@@ -2158,22 +2158,25 @@ ffi::Error RunTan(JAXFRAC_RUN_PARAMS, ffi::Buffer<DT> dub, ffi::Buffer<DT> dvb, 
                                     .Ret<ffi::Buffer<DT>>());
 
 // The bindings of jaxfrac_run and jaxfrac_run_tan (the latter adds the tangents' arguments and
-// results after the run's): arguments, attributes, results.
+// results after the run's): arguments, attributes, results. The lane state (the first 14) is
+// both an argument and a result (aliased): one list, bound as Arg or Ret.
+#define JAXFRAC_RUN_STATE(KIND, DT) \
+  .KIND<ffi::Buffer<DT>>() \
+  .KIND<ffi::Buffer<DT>>() \
+  .KIND<ffi::Buffer<DT>>() \
+  .KIND<ffi::Buffer<DT>>() \
+  .KIND<ffi::Buffer<ffi::S32>>() \
+  .KIND<ffi::Buffer<ffi::S32>>() \
+  .KIND<ffi::Buffer<ffi::S32>>() \
+  .KIND<ffi::Buffer<DT>>() \
+  .KIND<ffi::Buffer<DT>>() \
+  .KIND<ffi::Buffer<ffi::S32>>() \
+  .KIND<ffi::Buffer<DT>>() \
+  .KIND<ffi::Buffer<ffi::PRED>>() \
+  .KIND<ffi::Buffer<DT>>() \
+  .KIND<ffi::Buffer<ffi::PRED>>()
 #define JAXFRAC_RUN_BIND_ARGS(DT) \
-  .Arg<ffi::Buffer<DT>>() \
-  .Arg<ffi::Buffer<DT>>() \
-  .Arg<ffi::Buffer<DT>>() \
-  .Arg<ffi::Buffer<DT>>() \
-  .Arg<ffi::Buffer<ffi::S32>>() \
-  .Arg<ffi::Buffer<ffi::S32>>() \
-  .Arg<ffi::Buffer<ffi::S32>>() \
-  .Arg<ffi::Buffer<DT>>() \
-  .Arg<ffi::Buffer<DT>>() \
-  .Arg<ffi::Buffer<ffi::S32>>() \
-  .Arg<ffi::Buffer<DT>>() \
-  .Arg<ffi::Buffer<ffi::PRED>>() \
-  .Arg<ffi::Buffer<DT>>() \
-  .Arg<ffi::Buffer<ffi::PRED>>() \
+  JAXFRAC_RUN_STATE(Arg, DT) \
   .Arg<ffi::Buffer<DT>>() \
   .Arg<ffi::Buffer<DT>>() \
   .Arg<ffi::Buffer<DT>>() \
@@ -2191,20 +2194,7 @@ ffi::Error RunTan(JAXFRAC_RUN_PARAMS, ffi::Buffer<DT> dub, ffi::Buffer<DT> dvb, 
   .Attr<int64_t>("max_cuts") \
   .Attr<int64_t>("rows")
 #define JAXFRAC_RUN_BIND_RETS(DT) \
-  .Ret<ffi::Buffer<DT>>() \
-  .Ret<ffi::Buffer<DT>>() \
-  .Ret<ffi::Buffer<DT>>() \
-  .Ret<ffi::Buffer<DT>>() \
-  .Ret<ffi::Buffer<ffi::S32>>() \
-  .Ret<ffi::Buffer<ffi::S32>>() \
-  .Ret<ffi::Buffer<ffi::S32>>() \
-  .Ret<ffi::Buffer<DT>>() \
-  .Ret<ffi::Buffer<DT>>() \
-  .Ret<ffi::Buffer<ffi::S32>>() \
-  .Ret<ffi::Buffer<DT>>() \
-  .Ret<ffi::Buffer<ffi::PRED>>() \
-  .Ret<ffi::Buffer<DT>>() \
-  .Ret<ffi::Buffer<ffi::PRED>>() \
+  JAXFRAC_RUN_STATE(Ret, DT) \
   .Ret<ffi::Buffer<ffi::S32>>()
 #define JAXFRAC_RUN(NAME, DT)                                                                        \
   XLA_FFI_DEFINE_HANDLER_SYMBOL(NAME, Run<DT>, ffi::Ffi::Bind().Ctx<ffi::ThreadPool>() JAXFRAC_RUN_BIND_ARGS(DT) \
