@@ -7,8 +7,9 @@
     python -m experiments sensitivity_map   # d sigma_max / d k_ij of one sample (reverse mode; not in 'all')
     python -m experiments all --scheduler ADDRESS   # the sweeps' points on a dask cluster ('local': here)
 
-Every run uses the recommended method (adaptive RKC, rtol 1e-9, located crossings; NOTES 28)
-unless ``--method paper`` (RK4, dt = 0.01, the paper's linear redo).
+Every run uses the recommended method (``jaxfrac.RECOMMENDED``: the hybrid RKC, rtol 2e-9,
+located crossings; NOTES 36-37) unless ``--method paper`` (RK4, dt = 0.01, the paper's linear
+redo). A point's file written with another method is refused, not mixed in.
 Data: one HDF5 file per (r, k) point under DIR/<scale>_recommended/<sweep>/ (the paper's method:
 DIR/<scale>/<sweep>/; default DIR results/experiments);
 a rerun skips the points already written, and the point in flight resumes from its
@@ -55,7 +56,7 @@ def main(argv=None) -> int:
     ap.add_argument("--finished-only", action="store_true",
                     help="run nothing: summarise and plot the points already written (size only)")
     ap.add_argument("--method", choices=["recommended", "paper"], default="recommended",
-                    help="time integration: the recommended adaptive RKC (default) or the paper's RK4 dt = 0.01 "
+                    help="time integration: the recommended hybrid RKC (default) or the paper's RK4 dt = 0.01 "
                          "(data under DIR/<scale>_recommended/ and DIR/<scale>/)")
     ap.add_argument("--scheduler", default=None,
                     help="run the sweeps' points on this dask scheduler ('local': a cluster on this machine)")

@@ -11,15 +11,18 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxfrac import RECOMMENDED
+
 ROOT = Path(__file__).resolve().parent.parent
 FIGURES = ROOT / "docs" / "figures"
 
 
-#: The time integration of the experiments' runs: the recommended method (adaptive RKC at
-#: rtol 1e-9, crossings located to 1e-6 thr; NOTES 28: on the headline ensemble 10.8x faster
-#: than the paper's, every sigma_max and E_s within 4e-7 of it, the same cuts) or the paper's
-#: (RK4 at dt = 0.01, one linear redo per crossing).
-METHODS = {"recommended": dict(solver="rkc", rtol=1e-9, crossing="located"), "paper": dict(solver="rk4")}
+#: The time integration of the experiments' runs: the recommended method
+#: (:data:`jaxfrac.RECOMMENDED`: the hybrid RKC at rtol 2e-9, crossings located to 1e-6 thr;
+#: NOTES 36-37: on the headline ensemble over 10x faster than the paper's, every sigma_max
+#: and E_s within 1e-6 of it, the same cuts) or the paper's (RK4 at dt = 0.01, one linear redo
+#: per crossing).
+METHODS = {"recommended": dict(RECOMMENDED), "paper": dict(solver="rk4")}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -145,7 +148,7 @@ def run_point(p: Point, out: Path, progress=True):
 
     path = point_path(out, p)
     if path.exists():
-        return io.read_results(path)
+        return check_method(io.read_results(path), p, path)
     lattice = jf.Lattice(*p.shape, crack=p.crack)
     k = spring_constants(p, lattice)
     t0 = time.perf_counter()
@@ -155,6 +158,16 @@ def run_point(p: Point, out: Path, progress=True):
     io.write_results(path, res, lattice, attrs, *snapshot_targets(p.snapshot_strains, p.snapshot_stresses))
     checkpoint_path(path).unlink(missing_ok=True)
     return io.read_results(path)
+
+
+def check_method(results, p: Point, path: Path):
+    """``results`` (a point's file read back) if it was written with the point's method; a
+    file from another method (e.g. an earlier recommended method) is refused, never mixed in."""
+    written, wanted = results.attrs.get("method_options"), repr(METHODS[p.scale.method])
+    if written != wanted:
+        raise RuntimeError(f"{path} was written with the method {written}, not this run's {wanted}: "
+                           "move it (or the whole data directory) away, or pass another --data")
+    return results
 
 
 #: A dask.distributed Client (set by ``python -m experiments --scheduler``): sweeps then run

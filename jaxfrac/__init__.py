@@ -18,7 +18,7 @@ from ._emt import emt_k_star, emt_youngs_modulus
 from ._errors import BufferOverflowError, InputError, JaxfracError, StabilityError
 from ._integrators import RK4, RKC, RKC2, Euler, Heun, Solver
 from ._lattice import Lattice
-from ._options import Options, stability_bound
+from ._options import RECOMMENDED, Options, stability_bound
 from ._results import Result
 from ._reverse import Sensitivity, SensitivityInfo, sensitivity_map
 from ._ensemble import Progress, run_ensemble
@@ -39,7 +39,7 @@ __all__ = [
     "Lattice", "draw_soft", "spring_constants", "ensemble_spring_constants", "simulate", "simulate_batch", "run_ensemble",
     "Progress", "Tangent", "elastic_response", "ElasticResponse", "static_response", "StaticResponse", "quasistatic",
     "QuasiStaticResult", "sensitivity_map", "Sensitivity", "SensitivityInfo", "simulate_diffrax", "DiffraxResult", "Result",
-    "Options", "RK4", "RKC", "RKC2", "Euler", "Heun", "Solver", "stability_bound", "emt_k_star", "emt_youngs_modulus",
+    "Options", "RECOMMENDED", "RK4", "RKC", "RKC2", "Euler", "Heun", "Solver", "stability_bound", "emt_k_star", "emt_youngs_modulus",
     "enable_x64", "STATUS_NAMES", "JaxfracError", "InputError", "StabilityError",
     "BufferOverflowError", "__version__",
 ]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import types
 
 import jax
 import jax.numpy as jnp
@@ -11,10 +12,21 @@ import numpy as np
 
 from . import _criteria, _ffi, _kernels
 from ._errors import InputError, StabilityError
-from ._integrators import Solver, get_solver
+from ._integrators import RKC, Solver, get_solver
 from ._lattice import Lattice
 from ._simulate import CROSSINGS, LAMBDA_FACTOR, LaneParams, Recording, RunSpec
 from ._step import StepSpec
+
+
+#: The recommended method: the run options (``run_ensemble`` / ``simulate`` keywords) of the
+#: time integration that ``jaxfrac run`` and the experiments use by default: the hybrid RKC
+#: (RK4 with its embedded estimate where RK4 is stable, RKC2 elsewhere) at rtol = atol =
+#: 2e-9, crossings located to 1e-6 thr. On the headline ensemble (30 samples, r = 0.1, k = 10,
+#: 51 x 50, v_s = 1e-3) it took under a tenth of the paper's method's time with every sigma_max
+#: and E_s within 1e-6 of it and the same cut set in 30/30 (benchmarks/NOTES.md 36-37). Use it
+#: as ``jaxfrac.run_ensemble(k, lattice, **jaxfrac.RECOMMENDED)``; the paper's method is the
+#: default of the Python API (``solver="rk4"``, dt = 0.01, linear crossings).
+RECOMMENDED = types.MappingProxyType(dict(solver=RKC(rtol=2e-9, hybrid=True), crossing="located"))
 
 
 @dataclasses.dataclass(frozen=True)

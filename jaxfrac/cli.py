@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ._contract import CRITERIA, SOLVERS, WALLS
+from ._options import RECOMMENDED
 
 
 class _Parser(argparse.ArgumentParser):
@@ -49,15 +50,16 @@ def _run_flags(r) -> None:
                    help="breaking threshold (default 1 for force, 5 for energy)")
     r.add_argument("--walls", choices=list(WALLS), default="free")
     r.add_argument("--solver", choices=list(SOLVERS), default="rkc",
-                   help="time integrator: rkc (default: adaptive Runge-Kutta-Chebyshev, the recommended "
-                        "method; --dt is then its first step and its step after each cut), or rk4 (the "
-                        "paper's method, with --dt), heun, euler")
+                   help=f"time integrator: rkc (default: the recommended method, jaxfrac.RECOMMENDED: the adaptive "
+                        f"{'hybrid ' if RECOMMENDED['solver'].hybrid else ''}Runge-Kutta-Chebyshev at rtol "
+                        f"{RECOMMENDED['solver'].rtol:g} with {RECOMMENDED['crossing']} crossings; --dt is then its "
+                        "first step and its step after each cut), or rk4 (the paper's method, with --dt), heun, euler")
     r.add_argument("--rtol", type=_positive("rtol"), default=None,
-                   help="rkc: relative (and, unless --atol, absolute) error tolerance (default 1e-9)")
+                   help=f"rkc: relative (and, unless --atol, absolute) error tolerance (default {RECOMMENDED['solver'].rtol:g})")
     r.add_argument("--atol", type=_positive("atol"), default=None, help="rkc: absolute tolerance (lengths in l0)")
-    r.add_argument("--hybrid", action="store_true",
+    r.add_argument("--hybrid", action=argparse.BooleanOptionalAction, default=None,
                    help="rkc: RK4 with its embedded error estimate wherever the step lies within RK4's stability "
-                        "interval (the post-cut transients), RKC2 elsewhere")
+                        "interval (the post-cut transients), RKC2 elsewhere (default; --no-hybrid: RKC2 throughout)")
     r.add_argument("--crossing", choices=["linear", "located"], default=None,
                    help="break time: one redo at the linearly interpolated crossing (the paper's; default "
                         "with rk4, heun, euler) or redo steps until the cut spring is within --crossing-tol "
@@ -134,17 +136,21 @@ def _validate_run(a):
         raise SystemExit("jaxfrac: error: --energy-reading applies to --criterion energy only")
     if a.lanes < 1 or a.max_breaks < 1:
         raise SystemExit("jaxfrac: error: --lanes and --max-breaks must be >= 1")
-    if a.hybrid and a.solver != "rkc":
-        raise SystemExit(f"jaxfrac: error: --hybrid applies to --solver rkc, not {a.solver}")
+    if a.hybrid is not None and a.solver != "rkc":
+        flag = "--hybrid" if a.hybrid else "--no-hybrid"
+        raise SystemExit(f"jaxfrac: error: {flag} applies to --solver rkc, not {a.solver}")
 
 
 def _solver(a):
-    """--solver as run_ensemble takes it: a name, or the hybrid RKC."""
-    if a.hybrid:
-        from jaxfrac import RKC
+    """--solver as run_ensemble takes it: a fixed-step solver's name, or the RKC of the
+    recommended method (jaxfrac.RECOMMENDED) with --hybrid / --no-hybrid applied (--rtol and
+    --atol are applied by the run options)."""
+    if a.solver != "rkc":
+        return a.solver
+    import dataclasses
 
-        return RKC(hybrid=True)
-    return a.solver
+    rkc = RECOMMENDED["solver"]
+    return rkc if a.hybrid is None else dataclasses.replace(rkc, hybrid=a.hybrid)
 
 
 def _run_options(a) -> dict:
@@ -160,11 +166,10 @@ def _run_options(a) -> dict:
 def _method_text(a) -> str:
     """The time integration in words, e.g. 'rk4 dt = 0.01, linear crossings'."""
     if a.solver == "rkc":
-        from jaxfrac import RKC
-
-        rtol = RKC().rtol if a.rtol is None else a.rtol
+        rkc = _solver(a)
+        rtol = rkc.rtol if a.rtol is None else a.rtol
         atol = rtol if a.atol is None else a.atol
-        step = f"rkc{' hybrid (RK4(3) where RK4 is stable)' if a.hybrid else ''} rtol = {rtol:g}, atol = {atol:g}, " \
+        step = f"rkc{' hybrid (RK4(3) where RK4 is stable)' if rkc.hybrid else ''} rtol = {rtol:g}, atol = {atol:g}, " \
                f"first step {a.dt:g}"
     else:
         step = f"{a.solver} dt = {a.dt:g}"
@@ -174,7 +179,7 @@ def _method_text(a) -> str:
 
 def _crossing(a) -> str:
     """--crossing, or its default: located for the adaptive rkc, the paper's linear redo otherwise."""
-    return a.crossing or ("located" if a.solver == "rkc" else "linear")
+    return a.crossing or (RECOMMENDED["crossing"] if a.solver == "rkc" else "linear")
 
 
 def _attrs(a, r, k, k1) -> dict:

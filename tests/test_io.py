@@ -69,8 +69,10 @@ def test_cli_run_and_plot(tmp_path):
     rf = io.read_results(out)
     assert rf.n_samples == 2 and np.array_equal(rf["k_springs"], np.load(kfile))
     # the same spring constants through the Python API give the same numbers
-    res = jf.simulate(np.load(kfile)[1], L, vs=0.02, solver="rkc", crossing="located")  # the CLI default
+    res = jf.simulate(np.load(kfile)[1], L, vs=0.02, **jf.RECOMMENDED)  # the CLI default
+    plain = jf.simulate(np.load(kfile)[1], L, vs=0.02, solver="rkc", crossing="located")
     assert np.isclose(rf["sigma_max"][1], res.sigma_max, rtol=1e-12)
+    assert rf["n_evals"][1] == res.n_evals != plain.n_evals  # the hybrid, not plain RKC
     p = subprocess.run([sys.executable, "-m", "jaxfrac.cli", "plot", str(out), "--sample", "1", "--out", str(tmp_path / "p.png")],
                        capture_output=True, text=True, timeout=300, env=env)
     assert p.returncode == 0 and (tmp_path / "p.png").stat().st_size > 10_000
