@@ -1,6 +1,7 @@
 """Methods charted: cost per sample against each error, per method, against a converged reference.
 
     python benchmarks/bench_methods.py [--points headline|chart] [--samples 4] [--cols 51 --rows 50]
+    python benchmarks/bench_methods.py --only recommended --samples 30   # the final choice, 30 samples
 
 For each (r, k) point (``headline``: r = 0.1, k = 10; ``chart``: r in {0, 0.1, 0.4} at k = 10
 and k in {2, 50} at r = 0.1) and its first ``--samples`` disorder samples (seed 0, as
@@ -9,8 +10,10 @@ and k in {2, 50} at r = 0.1) and its first ``--samples`` disorder samples (seed 
 * the reference: RK4 at dt = 5e-3 (a quarter of its stability bound where that is smaller)
   with crossings located to 1e-10 thr (float64);
 * the paper's method (RK4, dt = 1e-2 or half its stability bound if smaller, one linear redo
-  per crossing), RK4 with located crossings at that dt and twice it, and the adaptive RKC at rtol = 1e-7 ... 1e-10 with located
-  crossings (and rtol = 1e-8 with the paper's linear crossings).
+  per crossing), RK4 with located crossings at that dt and twice it, the adaptive RKC at rtol = 1e-7 ... 1e-10 with located
+  crossings (and rtol = 1e-8 with the paper's linear crossings), and the hybrid RKC at
+  rtol = 1e-8 ... 1e-9 with located crossings (the recommended method, ``jaxfrac.RECOMMENDED``,
+  is one of them, marked).
 
 Per method: wall time per sample (the batch's wall time / samples, both cores, compile
 excluded), force evaluations per sample (the cost that does not depend on the machine), and
@@ -53,6 +56,9 @@ def methods(k_max: float = 10.0):
     for rtol in (1e-7, 1e-8, 1e-9, 1e-10):
         out.append(("rkc located", f"rkc rtol={rtol:g} located", dict(solver="rkc", rtol=rtol, crossing="located")))
     out.append(("rkc linear", "rkc rtol=1e-08 linear", dict(solver="rkc", rtol=1e-8)))
+    for rtol in (1e-8, 4e-9, 2e-9, 1e-9):
+        out.append(("rkc hybrid located", f"rkc hybrid rtol={rtol:g} located",
+                    dict(solver=jf.RKC(rtol=rtol, hybrid=True), crossing="located")))
     return out
 
 
@@ -84,12 +90,14 @@ def run(jf, K, lattice, opts):
 
 def plot(data, path: Path):
     import matplotlib
+    import matplotlib.ticker
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, len(ERRORS), figsize=(4.2 * len(ERRORS), 3.8), constrained_layout=True)
-    styles = {"paper": ("k", "*"), "rk4 located": ("C0", "o"), "rkc located": ("C3", "s"), "rkc linear": ("C2", "^")}
+    styles = {"paper": ("k", "*"), "rk4 located": ("C0", "o"), "rkc located": ("C3", "s"), "rkc linear": ("C2", "^"),
+              "rkc hybrid located": ("C4", "D")}
     for ax, err in zip(axes, ERRORS):
         for point in data["points"]:
             tag = f"r={point['r']:g}, k={point['k']:g}"
@@ -102,6 +110,10 @@ def plot(data, path: Path):
                 ax.loglog(x, y, marker=marker, color=color, ms=9 if fam == "paper" else 5, lw=1,
                           alpha=0.4 + 0.6 * (point is data["points"][0]),
                           label=f"{fam} ({tag})" if err == ERRORS[0] else None)
+            rec = [m for m in point["methods"] if m.get("recommended")]
+            ax.loglog([m["evals_per_sample"] for m in rec], [max(m["errors"][err], 1e-16) for m in rec], "o", ms=12,
+                      mfc="none", mec="k", label="recommended" if err == ERRORS[0] and point is data["points"][0] else None)
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())  # decades only: no crowded labels
         ax.set_xlabel("force evaluations per sample")
         ax.set_ylabel(f"max relative error of {err}")
         ax.grid(True, which="both", alpha=0.3)
@@ -120,7 +132,18 @@ def main(argv=None):
     ap.add_argument("--cols", type=int, default=51)
     ap.add_argument("--rows", type=int, default=50)
     ap.add_argument("--figure", default=str(FIGURE))
+    ap.add_argument("--replot", action="store_true", help="redraw the figure from the JSON of the last run")
+    ap.add_argument("--only", choices=["all", "recommended"], default="all",
+                    help="recommended: the reference, the paper's method and the recommended one only (the "
+                         "final choice's check on more samples; writes methods_recommended.json, no figure)")
     args = ap.parse_args(argv)
+    if args.replot:
+        import json
+
+        from common import RESULTS
+
+        plot(json.loads((RESULTS / "methods.json").read_text()), Path(args.figure))
+        return
 
     import jaxfrac as jf
 
@@ -132,15 +155,23 @@ def main(argv=None):
         dt_ref = min(5e-3, 0.25 * jf.stability_bound(float(np.max(K)), jf.RK4()))
         ref, t_ref = run(jf, K, lattice, dict(solver="rk4", dt=dt_ref, crossing="located", crossing_tol=1e-10))
         rows, point = [], dict(r=r, k=k, reference_seconds_per_sample=t_ref / args.samples, methods=[])
-        base = None
+        base = paper = None
         for fam, label, opts in methods(float(np.max(K))):
+            rec = opts == dict(jf.RECOMMENDED)
+            if args.only == "recommended" and not (rec or fam == "paper"):
+                continue
             res, w = run(jf, K, lattice, opts)
             evals = float(np.mean(np.asarray(res.n_evals)))
             base = base or (w, evals)
+            paper = paper or res
             e = compare(res, ref)
-            point["methods"].append(dict(family=fam, label=label, options=opts, seconds_per_sample=w / args.samples,
+            e_paper = compare(res, paper)  # the headline target is set against the paper's method
+            point["methods"].append(dict(family=fam, label=label, options={n: (v if isinstance(v, (str, float)) else repr(v))
+                                                                            for n, v in opts.items()},
+                                         seconds_per_sample=w / args.samples,
                                          evals_per_sample=evals, speedup_wall=base[0] / w,
-                                         speedup_evals=base[1] / evals, errors=e))
+                                         speedup_evals=base[1] / evals, errors=e, against_paper=e_paper,
+                                         recommended=rec))
             rows.append((label, f"{w / args.samples:.2f}", f"{evals:.3g}", f"{base[0] / w:.1f}", f"{base[1] / evals:.1f}",
                          *(f"{e[n]:.1e}" for n in ERRORS), e["n_cut"], f"{e['order_prefix']:.2f}",
                          f"{e['same_cut_set']}/{args.samples}"))
@@ -149,6 +180,12 @@ def main(argv=None):
               f"reference {t_ref / args.samples:.1f} s per sample")
         print(table(rows, ["method", "s/sample", "evals", "x wall", "x evals", *(f"err {n}" for n in ERRORS),
                            "dN_cut", "prefix", "same set"]))
+        print("against the paper's method on the same samples: " + "; ".join(
+            f"{m['label']}: max d sigma_max {m['against_paper']['sigma_max']:.1e}, d E_s {m['against_paper']['E_s']:.1e}, "
+            f"same cut set {m['against_paper']['same_cut_set']}/{args.samples}" for m in point["methods"][1:]))
+    if args.only == "recommended":
+        write_json("methods_recommended", data)
+        return
     write_json("methods", data)
     plot(data, Path(args.figure))
     print(f"wrote {args.figure}")

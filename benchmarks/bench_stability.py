@@ -13,7 +13,8 @@ run goes to complete fracture with the a-priori check off and is classified:
 * ``ok``: the reference's cuts in its order.
 
 Methods: Euler, Heun and RK4 on the C engine, RKC2 (4 stages) on the JAX engine (k <= 100
-there: it is the slow engine), and the adaptive RKC on the C engine over rtol = 1e-4 ... 1e-10
+there: it is the slow engine), and the adaptive RKC, plain and hybrid (RK4 steps wherever
+1.1 h rho lies within RK4's interval, the recommended method), on the C engine over rtol = 1e-4 ... 1e-10
 (its stages cover 1.1 h rho, rho = 6 (k_max + T_max), at every step, so its axis is the
 tolerance; it must never be unstable, and a tolerance it cannot meet must stop with its own
 status, step_collapsed, counted here as unstable). Prints a table, writes benchmarks/results/bench_stability.json
@@ -59,7 +60,7 @@ def main(argv=None):
     ks = [1.0, 10.0, 100.0] if args.quick else [1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1000.0]
     factors = [0.5, 0.95, 1.05, 2.0] if args.quick else [0.25, 0.5, 0.8, 0.95, 1.05, 1.2, 1.5, 2.0]
     methods = [("euler", "euler", 1e9), ("heun", "heun", 1e9), ("rk4", "rk4", 1e9), ("rkc2 (4 stages)", jf.RKC2(stages=4), 100.0),
-               ("rkc (adaptive)", "rkc", 1e9)]
+               ("rkc (adaptive)", "rkc", 1e9), ("rkc hybrid (adaptive)", "rkc hybrid", 1e9)]
     rtols = [1e-4, 1e-7, 1e-10] if args.quick else [1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10]
     soft = jf.draw_soft(__import__("jax").random.PRNGKey(0), L, 0.1)
     data, rows = [], []
@@ -73,12 +74,12 @@ def main(argv=None):
         for label, solver, k_cap in methods:
             if k > k_cap:
                 continue
-            adaptive = solver == "rkc"
-            sol = jf._integrators.get_solver(solver)
+            adaptive = solver in ("rkc", "rkc hybrid")
+            sol = jf.RKC(hybrid=solver == "rkc hybrid") if adaptive else jf._integrators.get_solver(solver)
             bound = jf.stability_bound(k_max, sol)
             for f in (rtols if adaptive else factors):
                 dt = 1e-2 if adaptive else f * bound
-                extra = dict(solver=jf.RKC(rtol=f), crossing="located") if adaptive else dict(solver=sol)
+                extra = dict(solver=jf.RKC(rtol=f, hybrid=sol.hybrid), crossing="located") if adaptive else dict(solver=sol)
                 t = time.perf_counter()
                 res = jf.simulate(kk, L, vs=args.vs, dt=dt, check_stability=False, check=False,
                                   max_strain=2.0, **extra)
@@ -110,7 +111,7 @@ def _figure(data, labels, path):
 
     fig, axes = plt.subplots(1, len(labels), figsize=(3.2 * len(labels), 3.4))
     for ax, label in zip(axes, labels):
-        adaptive = label.startswith("rkc (")
+        adaptive = label.endswith("(adaptive)")
         pts = [d for d in data if d["method"] == label]
         for cls in CLASSES:
             sel = [d for d in pts if d["cls"] == cls]

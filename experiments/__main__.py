@@ -94,6 +94,9 @@ def main(argv=None) -> int:
                 for f in figs.values():
                     print(f"{name}: {f}")
                 print(f"{name}: {time.perf_counter() - t:.1f} s")
+        except _common.MethodMismatch as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 1
         except EnsembleInterrupted as e:
             why = "interrupted" if stop.signum is None else signal.Signals(stop.signum).name
             print(f"\n{why}: the point in flight is checkpointed in {e.checkpoint}; rerun the same "

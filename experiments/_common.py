@@ -160,12 +160,16 @@ def run_point(p: Point, out: Path, progress=True):
     return io.read_results(path)
 
 
+class MethodMismatch(RuntimeError):
+    """A point's file on disk was written with another time integration than this run's."""
+
+
 def check_method(results, p: Point, path: Path):
     """``results`` (a point's file read back) if it was written with the point's method; a
     file from another method (e.g. an earlier recommended method) is refused, never mixed in."""
     written, wanted = results.attrs.get("method_options"), repr(METHODS[p.scale.method])
     if written != wanted:
-        raise RuntimeError(f"{path} was written with the method {written}, not this run's {wanted}: "
+        raise MethodMismatch(f"{path} was written with the method {written}, not this run's {wanted}: "
                            "move it (or the whole data directory) away, or pass another --data")
     return results
 

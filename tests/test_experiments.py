@@ -35,6 +35,16 @@ def test_quick_reproduction(tmp_path):
     second = _run(tmp_path)  # a rerun skips every finished point
     assert all(f.stat().st_mtime == stamps[f] for f in files)
     assert second < first
+    # a point's file written with another method is refused on one line, not mixed in
+    import h5py
+
+    victim = sorted((data / "sigma_r").glob("*.h5"))[0]
+    with h5py.File(victim, "r+") as f:
+        f.attrs["method_options"] = "{'solver': 'rkc', 'rtol': 1e-09}"
+    p = subprocess.run([sys.executable, "-m", "experiments", "sigma_r", "--quick", "--quiet", "--data", str(tmp_path / "data"),
+                        "--figures", str(tmp_path / "fig")], capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert p.returncode == 1 and "written with the method" in p.stderr and "Traceback" not in p.stderr, p.stderr[-2000:]
+    victim.unlink()  # rerun below makes it again with this method
     youngs = json.loads((data / "summary_youngs.json").read_text())
     r0 = next(x for x in youngs if x["r"] == 0.0)
     assert abs(r0["Y_static"][0] / (20 / np.sqrt(3)) - 1) < 0.01  # uniform lattice, 11 x 10

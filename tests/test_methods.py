@@ -99,6 +99,26 @@ def test_stages_cover_the_spectral_bound_and_no_more():
             assert amp(s - 1) > 1.0, (h_rho, s)
 
 
+def test_hybrid_takes_rk4_only_where_rk4_is_stable():
+    """The hybrid's choice is safe: wherever it takes RK4 (margin h rho within RK4's interval),
+    the RK4 step run on y' = z y stays bounded (|R(z)| <= 1) for every z in [-margin h rho, 0],
+    i.e. for every eigenvalue the spectral bound admits; just past the limit it takes RKC2, and
+    there RK4 would amplify. Plain RKC never takes RK4."""
+    sol, plain, rho = jf.RKC(hybrid=True), jf.RKC(), 66.0
+
+    def amp(h_rho):  # max |R(z)| of classical RK4 over [-margin h rho, 0], unit step
+        z = -jnp.linspace(0.0, sol.margin * h_rho, 4001)
+        return float(jnp.abs(sol.rk4_step(lambda y: z * y, jnp.ones_like(z), z, 1.0)[0]).max())
+
+    limit = jf.RK4.stability_limit / sol.margin  # the largest h rho the hybrid steps with RK4
+    for h_rho in (0.1, 1.0, 2.0, 0.999 * limit):
+        assert bool(sol.uses_rk4(h_rho / rho, rho)) and not bool(plain.uses_rk4(h_rho / rho, rho))
+        assert amp(h_rho) <= 1.0 + 1e-12, h_rho
+    for h_rho in (1.001 * limit, 3.0, 40.0):
+        assert not bool(sol.uses_rk4(h_rho / rho, rho))
+    assert amp(1.05 * limit) > 1.0  # past the interval RK4 amplifies
+
+
 def test_spectral_bound_holds_on_a_stretched_disordered_lattice(small):
     """rho = 6 (k_max + T_max) bounds |lambda| of the Jacobian of the dynamics at a state near
     the peak (springs close to threshold), and is not loose by more than 2x there."""
