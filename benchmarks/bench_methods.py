@@ -96,11 +96,12 @@ def plot(data, path: Path):
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, len(ERRORS), figsize=(4.2 * len(ERRORS), 3.8), constrained_layout=True)
+    # drawn solid: the headline point where charted, else the first
+    first = next((p for p in data["points"] if (p["r"], p["k"]) == (0.1, 10.0)), data["points"][0])
     styles = {"paper": ("k", "*"), "rk4 located": ("C0", "o"), "rkc located": ("C3", "s"), "rkc linear": ("C2", "^"),
               "rkc hybrid located": ("C4", "D")}
     for ax, err in zip(axes, ERRORS):
         for point in data["points"]:
-            tag = f"r={point['r']:g}, k={point['k']:g}"
             for fam, (color, marker) in styles.items():
                 rows = [m for m in point["methods"] if m["family"] == fam]
                 if not rows:
@@ -108,16 +109,17 @@ def plot(data, path: Path):
                 x = [m["evals_per_sample"] for m in rows]
                 y = [max(m["errors"][err], 1e-16) for m in rows]
                 ax.loglog(x, y, marker=marker, color=color, ms=9 if fam == "paper" else 5, lw=1,
-                          alpha=0.4 + 0.6 * (point is data["points"][0]),
-                          label=f"{fam} ({tag})" if err == ERRORS[0] else None)
+                          alpha=0.4 + 0.6 * (point is first),
+                          label=(fam if point is first else None) if err == ERRORS[0] else None)
             rec = [m for m in point["methods"] if m.get("recommended")]
             ax.loglog([m["evals_per_sample"] for m in rec], [max(m["errors"][err], 1e-16) for m in rec], "o", ms=12,
-                      mfc="none", mec="k", label="recommended" if err == ERRORS[0] and point is data["points"][0] else None)
+                      mfc="none", mec="k", label="recommended" if err == ERRORS[0] and point is first else None)
         ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())  # decades only: no crowded labels
         ax.set_xlabel("force evaluations per sample")
         ax.set_ylabel(f"max relative error of {err}")
         ax.grid(True, which="both", alpha=0.3)
-    axes[0].legend(fontsize=6)
+    axes[0].legend(fontsize=6, title=f"solid: r={first['r']:g}, k={first['k']:g}; faded: the other points"
+                   if len(data["points"]) > 1 else None, title_fontsize=6)
     fig.suptitle(f"cost against accuracy, {data['lattice'][0]} x {data['lattice'][1]}, v_s = 1e-3 "
                  f"(reference: RK4 dt = 5e-3, crossings located to 1e-10)", fontsize=9)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -31,15 +31,15 @@ X0 = jnp.array([10.0, 1.0, 2e-2, 1.0, 1e-2])
 CASES = {
     "rk4": dict(),
     "rkc-located": dict(solver=jf.RKC(rtol=1e-9), crossing="located"),
-    "rkc-hybrid": dict(solver=jf.RKC(rtol=1e-9, hybrid=True), crossing="located"),
+    "recommended": dict(jf.RECOMMENDED),  # the hybrid RKC: RK4 and RKC2 steps in one run
     "rk4-energy-free": dict(criterion="energy", walls="free"),
 }
 
 
-# by default the recommended method (RKC, located crossings); the paper's RK4 (also checked by
-# default through the scaling law and central differences below), the hybrid RKC and the energy
-# criterion: slow
-@pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow) if c != "rkc-located" else c
+# by default the recommended method (the hybrid RKC, located crossings: both kinds of step);
+# the paper's RK4 (also checked by default through the scaling law and central differences
+# below), plain RKC and the energy criterion: slow
+@pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow) if c != "recommended" else c
                                   for c in CASES])
 def test_engine_derivative_equals_the_jax_loop(case):
     """jax.jacfwd of a whole run on the C engine (five directions: two engine calls) equals the
