@@ -148,7 +148,7 @@ def run_point(p: Point, out: Path, progress=True):
 
     path = point_path(out, p)
     if path.exists():
-        return check_method(io.read_results(path), p, path)
+        return check_method(io.read_results(path), p.scale, path)
     lattice = jf.Lattice(*p.shape, crack=p.crack)
     k = spring_constants(p, lattice)
     t0 = time.perf_counter()
@@ -164,10 +164,10 @@ class MethodMismatch(RuntimeError):
     """A point's file on disk was written with another time integration than this run's."""
 
 
-def check_method(results, p: Point, path: Path):
-    """``results`` (a point's file read back) if it was written with the point's method; a
-    file from another method (e.g. an earlier recommended method) is refused, never mixed in."""
-    written, wanted = results.attrs.get("method_options"), repr(METHODS[p.scale.method])
+def check_method(results, scale: Scale, path: Path):
+    """``results`` (a file read back) if it was written with the scale's method; a file from
+    another method (e.g. an earlier recommended method) is refused, never mixed in."""
+    written, wanted = results.attrs.get("method_options"), repr(METHODS[scale.method])
     if written != wanted:
         raise MethodMismatch(f"{path} was written with the method {written}, not this run's {wanted}: "
                            "move it (or the whole data directory) away, or pass another --data")

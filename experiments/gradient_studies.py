@@ -292,7 +292,7 @@ def target_ensemble(r, scale, samples, out: Path, progress=True):
     p = target_point(r, scale, samples)
     shared = point_path(out, p)
     if shared.exists():
-        rf = io.read_results(shared)
+        rf = _common.check_method(io.read_results(shared), scale, shared)  # never another method's ensemble
         if rf.n_samples >= p.n_samples:
             return _Prefix(rf, p.n_samples), p, str(shared)
     path = study_dir(out, scale) / f"target_r{r:g}_k{K_TARGET:g}_S{p.n_samples}.h5"
@@ -302,7 +302,7 @@ def target_ensemble(r, scale, samples, out: Path, progress=True):
         res = jf.run_ensemble(spring_constants(p, lattice), lattice, progress=progress,
                               checkpoint=checkpoint_path(path), stop=_common.STOP, **point_options(p))
         io.write_results(path, res, lattice, dict(point_attrs(p), wall_seconds=time.perf_counter() - t0))
-    return io.read_results(path), p, str(path)
+    return _common.check_method(io.read_results(path), scale, path), p, str(path)
 
 
 def energy_to(eps, sigma, e_stop, lattice):
@@ -459,7 +459,7 @@ def design_eval(k1, soft, lattice, scale, path: Path | None = None, tangent=True
     from .k_dependence import dt_for
 
     if path is not None and path.exists():
-        rf = io.read_results(path)
+        rf = _common.check_method(io.read_results(path), scale, path)
     else:
         k = np.where(soft, 1.0, float(k1))
         ms = design_max_strain(k1) if max_strain is None else max_strain
@@ -474,7 +474,8 @@ def design_eval(k1, soft, lattice, scale, path: Path | None = None, tangent=True
         if path is None:
             return _design_dict(res, d, time.perf_counter() - t0)
         io.write_results(path, res, lattice, dict(k1=float(k1), k2=1.0, r=0.1, sweep="gradient_design",
-                                                  wall_seconds=time.perf_counter() - t0, max_strain=ms),
+                                                  wall_seconds=time.perf_counter() - t0, max_strain=ms,
+                                                  method_options=repr(method(scale))),
                          sensitivities=d)
         rf = io.read_results(path)
     return _design_dict(rf, None, rf.attrs.get("wall_seconds", np.nan))
@@ -569,14 +570,14 @@ def grid_values(out: Path, scale) -> dict:
     """The k sweep's <sigma_max>(k) at r = 0.1: from its files if present, else GRID_K."""
     from jaxfrac import io
 
-    from ._common import point_path
+    from ._common import check_method, point_path
     from .k_dependence import dt_for
 
     got = {}
     for k in GRID_K:
         pth = point_path(out, Point("k", 0.1, k, scale, dt=dt_for(k), samples=1 if k == 1.0 else None))
         if pth.exists():
-            got[k] = mean_se(io.read_results(pth)["sigma_max"])
+            got[k] = mean_se(check_method(io.read_results(pth), scale, pth)["sigma_max"])
     if scale.name == "full" and len(got) < len(GRID_K):
         return {k: tuple(v) for k, v in GRID_K.items()}, "report section 10 (table)"
     return got, "files"
