@@ -55,9 +55,7 @@ def main(argv=None):
     soft = ensemble_soft(0, L, 0.1, args.samples)
     K = np.where(soft, 1.0, 10.0)
     tangents = {p: _sensitivity.for_parameter(p, soft, K) for p in PARAMS}
-    rec = jf.RECOMMENDED
-    methods = {f"recommended (rkc{' hybrid' if rec['solver'].hybrid else ''} rtol={rec['solver'].rtol:g}, "
-               f"{rec['crossing']})": dict(rec)}
+    methods = {f"recommended ({jf.RECOMMENDED['solver']!r}, {jf.RECOMMENDED['crossing']} crossings)": dict(jf.RECOMMENDED)}
     if args.paper:
         methods["paper (rk4 dt=0.01, linear)"] = dict(solver="rk4", dt=1e-2)
     out = dict(machine=machine(), samples=args.samples, lattice=[args.cols, args.rows], methods={})

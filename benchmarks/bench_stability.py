@@ -24,6 +24,7 @@ and the figure (default docs/figures/stability_map.png, linked from the README).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -60,7 +61,7 @@ def main(argv=None):
     ks = [1.0, 10.0, 100.0] if args.quick else [1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1000.0]
     factors = [0.5, 0.95, 1.05, 2.0] if args.quick else [0.25, 0.5, 0.8, 0.95, 1.05, 1.2, 1.5, 2.0]
     methods = [("euler", "euler", 1e9), ("heun", "heun", 1e9), ("rk4", "rk4", 1e9), ("rkc2 (4 stages)", jf.RKC2(stages=4), 100.0),
-               ("rkc (adaptive)", "rkc", 1e9), ("rkc hybrid (adaptive)", "rkc hybrid", 1e9)]
+               ("rkc (adaptive)", jf.RKC(), 1e9), ("rkc hybrid (adaptive)", jf.RKC(hybrid=True), 1e9)]
     rtols = [1e-4, 1e-7, 1e-10] if args.quick else [1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10]
     soft = jf.draw_soft(__import__("jax").random.PRNGKey(0), L, 0.1)
     data, rows = [], []
@@ -74,12 +75,12 @@ def main(argv=None):
         for label, solver, k_cap in methods:
             if k > k_cap:
                 continue
-            adaptive = solver in ("rkc", "rkc hybrid")
-            sol = jf.RKC(hybrid=solver == "rkc hybrid") if adaptive else jf._integrators.get_solver(solver)
+            sol = jf._integrators.get_solver(solver)
+            adaptive = sol.adaptive
             bound = jf.stability_bound(k_max, sol)
             for f in (rtols if adaptive else factors):
                 dt = 1e-2 if adaptive else f * bound
-                extra = dict(solver=jf.RKC(rtol=f, hybrid=sol.hybrid), crossing="located") if adaptive else dict(solver=sol)
+                extra = dict(solver=dataclasses.replace(sol, rtol=f), crossing="located") if adaptive else dict(solver=sol)
                 t = time.perf_counter()
                 res = jf.simulate(kk, L, vs=args.vs, dt=dt, check_stability=False, check=False,
                                   max_strain=2.0, **extra)

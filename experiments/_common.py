@@ -160,6 +160,12 @@ def run_point(p: Point, out: Path, progress=True):
     return io.read_results(path)
 
 
+def method_options(scale: Scale) -> str:
+    """The scale's run options of time integration as its files record them (attribute
+    ``method_options``) and :func:`check_method` compares them."""
+    return repr(METHODS[scale.method])
+
+
 class MethodMismatch(RuntimeError):
     """A point's file on disk was written with another time integration than this run's."""
 
@@ -167,7 +173,7 @@ class MethodMismatch(RuntimeError):
 def check_method(results, scale: Scale, path: Path):
     """``results`` (a file read back) if it was written with the scale's method; a file from
     another method (e.g. an earlier recommended method) is refused, never mixed in."""
-    written, wanted = results.attrs.get("method_options"), repr(METHODS[scale.method])
+    written, wanted = results.attrs.get("method_options"), method_options(scale)
     if written != wanted:
         raise MethodMismatch(f"{path} was written with the method {written}, not this run's {wanted}: "
                            "move it (or the whole data directory) away, or pass another --data")
@@ -192,7 +198,7 @@ def point_attrs(p: Point) -> dict:
     return dict(r=p.r, k=p.k, k1=p.k, k2=1.0, seed=p.seed, sweep=p.sweep, scale=p.scale.name,
                 criterion=p.criterion, energy_reading=p.energy_reading, walls=p.walls, k_jitter=p.k_jitter,
                 dt_option=p.dt, max_strain=p.max_strain, method=p.scale.method,
-                method_options=repr(METHODS[p.scale.method]), complete=True)
+                method_options=method_options(p.scale), complete=True)
 
 
 def _run_on_cluster(points, out: Path, progress: bool) -> None:

@@ -64,7 +64,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._common import FULL, METHODS, QUICK, ROOT, Point, data_dir, figure_path, mean_se, mpl, save_figure
+from ._common import FULL, METHODS, QUICK, ROOT, Point, data_dir, figure_path, mean_se, method_options, mpl, save_figure
 
 K_TARGET = 10.0
 
@@ -386,7 +386,7 @@ def standin(r, scale, st: Settings, out: Path, progress=True) -> Path:
             f[f"ens_{n}"] = np.asarray(rf[n])
         f.attrs.update(dict(
             r=r, k=K_TARGET, samples=S, seed=p.seed, target_file=Path(source).name, vs=vs, cols=lattice.cols, rows=lattice.rows,
-            scale=scale.name, method=repr(method(scale)), eps_p=eps_p, sigma_p=sig_p, k_star=k_star,
+            scale=scale.name, method=method_options(scale), eps_p=eps_p, sigma_p=sig_p, k_star=k_star,
             k_eff=float(np.exp(th[0])), thr_eff=float(np.exp(th[1])), rms=curve_rms(rho), peak_rel_sigma=float(rho[-2]), peak_rel_eps=float(rho[-1]),
             rms_emt=curve_rms(rho_emt), emt_peak_rel_sigma=float(rho_emt[-2]), emt_peak_rel_eps=float(rho_emt[-1]), gauss_newton_cov_unscaled=json.dumps((np.linalg.inv(A)).tolist()),
             fit_runs=n_runs[0], max_strain_fit=ms,
@@ -475,7 +475,7 @@ def design_eval(k1, soft, lattice, scale, path: Path | None = None, tangent=True
             return _design_dict(res, d, time.perf_counter() - t0)
         io.write_results(path, res, lattice, dict(k1=float(k1), k2=1.0, r=0.1, sweep="gradient_design",
                                                   wall_seconds=time.perf_counter() - t0, max_strain=ms,
-                                                  method_options=repr(method(scale))),
+                                                  method_options=method_options(scale)),
                          sensitivities=d)
         rf = io.read_results(path)
     return _design_dict(rf, None, rf.attrs.get("wall_seconds", np.nan))
@@ -616,7 +616,7 @@ def design(scale, st: Settings, out: Path, progress=True) -> Path:
         f["grid_sigma_max"] = np.array([v[0] for v in grid.values()]).reshape(-1)
         f["grid_se"] = np.array([v[1] for v in grid.values()]).reshape(-1)
         f.attrs.update(dict(r=0.1, samples=st.design_samples, seed=seed, vs=scale.vs, scale=scale.name,
-                            cols=lattice.cols, rows=lattice.rows, method=repr(method(scale)), grid_source=source,
+                            cols=lattice.cols, rows=lattice.rows, method=method_options(scale), grid_source=source,
                             settings=json.dumps(dataclasses.asdict(st)), slope_check=json.dumps(check),
                             paired_grid_peak=json.dumps(paired),
                             k_best=best["k"], seconds=time.perf_counter() - t0))

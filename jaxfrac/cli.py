@@ -4,6 +4,7 @@ HDF5 with a figure) and ``jaxfrac plot FILE.h5``."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import signal
 import sys
 import time
@@ -147,8 +148,6 @@ def _solver(a):
     --atol are applied by the run options)."""
     if a.solver != "rkc":
         return a.solver
-    import dataclasses
-
     rkc = RECOMMENDED["solver"]
     return rkc if a.hybrid is None else dataclasses.replace(rkc, hybrid=a.hybrid)
 

@@ -86,18 +86,22 @@ def test_dynamic_engine_converges_to_it(case, small, lat15):
 def test_relaxation_cascade_follows_the_engine(lat15):
     """A sample whose cascades depend on the rule: the engine at v_s = 1e-3 cuts 249 second,
     the spring that crosses first while the lattice relaxes from the first cut; the default
-    cascade ("relax") follows its sequence (until a near-tie after 14 cuts) and its N_cut to one
-    cut, while "one" (the most stretched spring of the relaxed state) cuts another spring second.
-    (At the 23rd cut springs 25 and 201 reach the threshold at the same wall displacement, within
-    the bracket's 1e-10; whichever goes first relieves the other, and which that is depends on
-    rounding: the CPU's BLAS in the sparse solve, relax_tol. The engine cuts 201 only.)"""
+    cascade ("relax") follows its sequence (until a near-tie after 14 cuts) and its cut set, up to
+    a spring that ties with another one, while "one" (the most stretched spring of the relaxed
+    state) cuts another spring second. (Two springs reaching the threshold at the same wall
+    displacement, within the bracket's 1e-10: whichever goes first may relieve the other, and
+    which that is depends on rounding, e.g. the CPU's BLAS in the sparse solve; on one machine
+    the quasi-static run cuts both of such a pair, 25 and 201, where the engine cuts 201 only.)"""
     k = disorder(lat15, 0.1, seed=1)
     r = jf.simulate(k, lat15, vs=1e-3)
     eng = np.asarray(r.break_spring)[:int(r.n_cut)]
     q = jf.quasistatic(k, lat15)
     np.testing.assert_array_equal(q.break_spring[:14], eng[:14])
-    assert abs(q.n_cut - int(r.n_cut)) <= 1
-    assert set(eng) <= set(q.break_spring) | {25, 201}  # the rest of the cut set is the engine's
+    assert set(eng) <= set(q.break_spring)  # every spring the engine cuts, the quasi-static model cuts
+    extra = [i for i, s in enumerate(q.break_spring) if s not in set(eng)]
+    assert len(extra) <= 1 and q.n_cut == int(r.n_cut) + len(extra)
+    for i in extra:  # only a spring tied with another cut at the same wall displacement
+        assert np.sum(q.break_eps == q.break_eps[i]) >= 2
     assert 0 < float(r.sigma_max) / q.sigma_max - 1 < 0.01
     one = jf.quasistatic(k, lat15, cascade="one", max_cuts=2)
     assert one.break_spring[0] == eng[0] and one.break_spring[1] != eng[1]
