@@ -17,7 +17,9 @@ there: it is the slow engine), and the adaptive RKC, plain and hybrid (RK4 steps
 1.1 h rho lies within RK4's interval, the recommended method), on the C engine over rtol = 1e-4 ... 1e-10
 (its stages cover 1.1 h rho, rho = 6 (k_max + T_max), at every step, so its axis is the
 tolerance; it must never be unstable, and a tolerance it cannot meet must stop with its own
-status, step_collapsed, counted here as unstable). Prints a table, writes benchmarks/results/bench_stability.json
+status, step_collapsed, counted here as unstable); and diffrax's Tsit5 (explicit, not
+stabilised: its PID controller alone keeps it stable, by rejecting steps; at most 2e5 steps
+between two cuts, past which it stops with step_collapsed) over the same tolerances. Prints a table, writes benchmarks/results/bench_stability.json
 and the figure (default docs/figures/stability_map.png, linked from the README).
 """
 
@@ -61,7 +63,8 @@ def main(argv=None):
     ks = [1.0, 10.0, 100.0] if args.quick else [1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1000.0]
     factors = [0.5, 0.95, 1.05, 2.0] if args.quick else [0.25, 0.5, 0.8, 0.95, 1.05, 1.2, 1.5, 2.0]
     methods = [("euler", "euler", 1e9), ("heun", "heun", 1e9), ("rk4", "rk4", 1e9), ("rkc2 (4 stages)", jf.RKC2(stages=4), 100.0),
-               ("rkc (adaptive)", jf.RKC(), 1e9), ("rkc hybrid (adaptive)", jf.RKC(hybrid=True), 1e9)]
+               ("rkc (adaptive)", jf.RKC(), 1e9), ("rkc hybrid (adaptive)", jf.RKC(hybrid=True), 1e9),
+               ("tsit5 (adaptive)", jf.Tsit5(max_steps=200_000), 1e9)]
     rtols = [1e-4, 1e-7, 1e-10] if args.quick else [1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10]
     soft = jf.draw_soft(__import__("jax").random.PRNGKey(0), L, 0.1)
     data, rows = [], []
@@ -75,9 +78,9 @@ def main(argv=None):
         for label, solver, k_cap in methods:
             if k > k_cap:
                 continue
-            sol = jf._integrators.get_solver(solver)
+            sol = solver if isinstance(solver, jf.Tsit5) else jf._integrators.get_solver(solver)
             adaptive = sol.adaptive
-            bound = jf.stability_bound(k_max, sol)
+            bound = jf.stability_bound(k_max, sol) if hasattr(sol, "stability_limit") else float("nan")
             for f in (rtols if adaptive else factors):
                 dt = 1e-2 if adaptive else f * bound
                 extra = dict(solver=dataclasses.replace(sol, rtol=f), crossing="located") if adaptive else dict(solver=sol)
@@ -95,11 +98,11 @@ def main(argv=None):
                     cls = "ok" if cuts == order else "wrong cuts"
                 err = abs(float(res.sigma_max) / float(ref.sigma_max) - 1)
                 data.append(dict(method=label, k=k, dt=dt, dt_over_bound=f, bound=bound, cls=cls, status=status,
-                                 sigma_max_rel_error=err, steps=int(res.n_steps), wall_seconds=wall))
-                rows.append((label, f"{k:g}", f"{f:.2g}", f"{dt:.3g}", cls, f"{err:.1e}", int(res.n_steps)))
+                                 sigma_max_rel_error=err, steps=int(res.n_steps), evals=int(res.n_evals), wall_seconds=wall))
+                rows.append((label, f"{k:g}", f"{f:.2g}", f"{dt:.3g}", cls, f"{err:.1e}", int(res.n_steps), int(res.n_evals), f"{wall:.1f}"))
     total = time.perf_counter() - t_all
     print(f"{args.cols} x {args.rows}, r = 0.1, v_s = {args.vs}; reference RK4 at dt*/10; {total:.0f} s in all")
-    print(table(rows, ["method", "k", "dt/dt* (rkc: rtol)", "dt", "class", "err sigma_max", "steps"]))
+    print(table(rows, ["method", "k", "dt/dt* (rkc: rtol)", "dt", "class", "err sigma_max", "steps", "evals", "wall s"]))
     write_json("bench_stability", dict(machine=machine(), lattice=[args.cols, args.rows], vs=args.vs, runs=data))
     _figure(data, [m[0] for m in methods], args.figure)
 

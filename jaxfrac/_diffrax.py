@@ -1,97 +1,178 @@
-"""An independent run loop on diffrax: adaptive solvers between breaks, breaks as events.
+"""diffrax solvers between break events: a third run loop, host-driven, for the same Result.
 
-The model is the engines' (the same pure-JAX forces, :func:`jaxfrac._kernels.grid_eval`), the
-numerics are not: each interval between cuts is one ``diffrax.diffeqsolve`` of
-du/dt = v(u) (with the walls' work dE_s/dt = 2 H0 v_s sigma(u) as a second component, so
-E_s is integrated by the solver, not by the trapezoid rule on steps) that stops at the event
-max_alive s(u) = threshold, located by diffrax's root find on its dense output. At the event
-the crossing spring and every alive spring above the threshold are cut (MODEL.md), E_r and the
-break events are recorded, the walls' connectivity is tested on the dual forest, and the next
-solve starts from there. sigma_max is taken over the solver's accepted steps and the events.
+The model is the engines' (the same pure-JAX forces, :func:`jaxfrac._kernels.grid_eval`); the
+numerics are not. Each interval between cuts is one ``diffrax.diffeqsolve`` of du/dt = v(u)
+(with the walls' work dE_s/dt = 2 H0 v_s sigma(u) as a second component, so E_s is integrated
+by the solver, not by the trapezoid rule on steps) that stops at the event
+max_alive s(u) = threshold, located by optimistix's Newton on the solver's dense output (to
+1e-13 thr: ``crossing`` and ``crossing_tol`` do not apply). At the event the crossing spring
+and every alive spring above the threshold are cut (MODEL.md), E_r and the break events are
+recorded, the walls' connectivity is tested on the dual forest, and the next solve starts
+from there with the first step ``dt``. What the engines record, this loop records too, so a
+:class:`jaxfrac.Result` (and its HDF5 file) has the same fields and meaning:
 
-Solvers: ``"tsit5"`` (explicit, PID step control) and ``"kvaerno5"`` (implicit, ESDIRK, its
-chord-Newton iterations solving with a dense lineax LU of the Jacobian: fine for small
+* the stress-strain curve at every ``record_every`` of strain, from the dense output at the
+  exact mark (the engines: at the first step past it), and just before and after every cut;
+* sigma_max over the accepted steps and the events, refined between steps by the vertex of
+  the parabola through the best step and its neighbours;
+* snapshots at strain targets from the dense output at the exact strain; at stress targets at
+  the first accepted step (or event) whose mean stress reaches the target, by a second solve
+  of that interval up to that step;
+* n_steps (accepted, all intervals; n_redo equals it, as for every adaptive step), n_reject,
+  n_evals (steps x the solver's stages, Newton iterations not counted); energy_excess is not
+  measured (NaN): the guard is the engines'.
+
+Solvers: :class:`Tsit5` (explicit, PID step control) and :class:`Kvaerno5` (implicit, ESDIRK,
+its chord-Newton iterations solving with a dense lineax LU of the Jacobian: fine for small
 lattices, 2 N = 5050 unknowns at 51 x 50; a matrix-free GMRES did not trace through diffrax's
-event root find here). This path exists to check the engines' accuracy with
-another integrator and step control, and to show where implicit methods stand for this scene
-(NOTES 30); it is host-driven (one compiled solve per interval) and much slower than the
-engines.
+event root find here). Select them like the engines' methods: ``simulate(k, solver="tsit5")``,
+``run_ensemble(k, solver=jaxfrac.Tsit5(rtol=1e-10))``, ``jaxfrac run --solver tsit5``. This
+path checks the engines' accuracy with another integrator and step control and shows where
+implicit methods stand for this scene (benchmarks/NOTES.md 30); it is host-driven (one compiled
+solve per interval, float64 only, no jit / jvp / vmap over it, no sensitivities) and much
+slower than the engines.
 """
 
 from __future__ import annotations
 
 import functools
-from typing import NamedTuple
+import math
+from typing import Callable, ClassVar
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from . import _connectivity, _criteria, _kernels
-from ._errors import InputError
+from ._errors import InputError, StabilityError
 from ._lattice import Lattice
+from ._simulate import (BREAKS_FULL, CURVE_FULL, DISCONNECTED, MAX_STRAIN, STEP_COLLAPSED, TOO_MANY_CUTS,
+                        UNSTABLE)
 
-SOLVERS = ("tsit5", "kvaerno5")
-
-
-class DiffraxResult(NamedTuple):
-    """Observables of one run (same definitions as :class:`jaxfrac.Result`)."""
-
-    sigma_max: float
-    eps_max: float
-    n_cut: int
-    E_s: float
-    E_r: float
-    break_spring: np.ndarray  # spring indices in the order cut
-    break_time: np.ndarray
-    status: str  # "disconnected" or "max_strain"
-    n_steps: int  # accepted steps of the solver, all intervals
-    n_evals: int  # force evaluations counted by diffrax (num_steps x stages, + Newton/GMRES for implicit)
+#: The most curve marks a single solve can record (fewer if max_strain / record_every is less);
+#: an interval with more pending marks ends at the last of them and the next solve continues
+#: from there with its last step (no cut in between: the step sequence, and so the result,
+#: changes at the level of the tolerance).
+MARKS_PER_SOLVE = 16384
 
 
-def _solver(name: str, rtol: float, atol: float):
-    import diffrax
-    import lineax
+class DiffraxMethod(eqx.Module):
+    """A diffrax solver with a PID step-size controller between break events (see the module
+    docstring). rtol / atol (None: equal to rtol): the controller's tolerances (lengths in
+    l0); max_steps: the most steps of one solve between two cuts."""
 
-    if name == "tsit5":
-        return diffrax.Tsit5(), 6
-    if name == "kvaerno5":  # Newton (chord) iterations with a dense LU of the Jacobian (lineax)
-        root = diffrax.VeryChord(rtol=rtol, atol=atol, linear_solver=lineax.LU())
-        return diffrax.Kvaerno5(root_finder=root), 7
-    raise InputError(f"unknown diffrax solver {name!r}; choose one of {', '.join(SOLVERS)}")
+    name: ClassVar[str]
+    stages: ClassVar[int]  # force evaluations per step (for n_evals)
+    adaptive: ClassVar[bool] = True
+    kernel_code: ClassVar = None  # not a method of the engines
+    rtol: float = eqx.field(static=True, default=1e-9)
+    atol: float | None = eqx.field(static=True, default=None)
+    max_steps: int = eqx.field(static=True, default=1_000_000)
+
+    def __check_init__(self):
+        if not (self.rtol > 0 and (self.atol is None or self.atol > 0)):
+            raise ValueError(f"{self.name} needs rtol > 0 and atol > 0, got rtol={self.rtol!r}, atol={self.atol!r}")
+        if not (isinstance(self.max_steps, int) and self.max_steps >= 16):
+            raise ValueError(f"{self.name} max_steps must be an integer >= 16, got {self.max_steps!r}")
+
+    @property
+    def tolerances(self) -> tuple[float, float]:
+        return float(self.rtol), float(self.rtol if self.atol is None else self.atol)
+
+    def diffrax_solver(self):
+        raise NotImplementedError
 
 
-@functools.partial(jax.jit, static_argnames=("rtol", "atol", "lattice", "solver", "walls", "criterion", "max_steps"))
-def _interval(u0, E_s0, t0, t1, dt0, k, vs, thr, *, rtol, atol, lattice, solver, walls, criterion, max_steps):
-    """One solve from (u0, E_s0) at t0 until the first crossing (or t1): (t, u, E_s, the
-    largest mean wall stress over the accepted steps and its time, steps, whether it stopped
-    at an event)."""
+class Tsit5(DiffraxMethod):
+    """diffrax's Tsit5: explicit Runge-Kutta 5(4) (Tsitouras), 6 evaluations per step."""
+
+    name: ClassVar[str] = "tsit5"
+    stages: ClassVar[int] = 6
+
+    def diffrax_solver(self):
+        import diffrax
+
+        return diffrax.Tsit5()
+
+
+class Kvaerno5(DiffraxMethod):
+    """diffrax's Kvaerno5: implicit ESDIRK 5(4), its stages solved by chord Newton iterations
+    with a dense LU of the Jacobian (lineax); 7 stages per step."""
+
+    name: ClassVar[str] = "kvaerno5"
+    stages: ClassVar[int] = 7
+
+    def diffrax_solver(self):
+        import diffrax
+        import lineax
+
+        rtol, atol = self.tolerances
+        return diffrax.Kvaerno5(root_finder=diffrax.VeryChord(rtol=rtol, atol=atol, linear_solver=lineax.LU()))
+
+
+#: The diffrax methods by name (``solver="tsit5"`` etc.).
+METHODS = {cls.name: cls for cls in (Tsit5, Kvaerno5)}
+SOLVERS = tuple(METHODS)
+
+
+def get_method(solver) -> DiffraxMethod | None:
+    """The diffrax method ``solver`` names (or is), else None."""
+    if isinstance(solver, DiffraxMethod):
+        return solver
+    if isinstance(solver, str) and solver in METHODS:
+        return METHODS[solver]()
+    return None
+
+
+class _Setup(eqx.Module):
+    """What one sample's solves share (static: part of the compiled program)."""
+
+    lattice: Lattice = eqx.field(static=True)
+    method: DiffraxMethod = eqx.field(static=True)
+    walls: str = eqx.field(static=True)
+    criterion: str = eqx.field(static=True)
+    reading: str = eqx.field(static=True)
+
+    def evaluate(self, u, k, vs):
+        return _kernels.grid_eval(u, k, vs, lattice=self.lattice, walls=self.walls, criterion=self.criterion,
+                                  energy_reading=self.reading)
+
+
+@functools.partial(jax.jit, static_argnames=("setup", "event"))
+def _solve(setup: _Setup, u0, E_s0, t0, t1, dt0, k, vs, thr, t_marks, t_snaps, *, event: bool = True):
+    """One solve from (u0, E_s0) at t0 until the first crossing (or t1).
+
+    Returns a dict: t_end, u_end, E_s_end; the largest mean wall stress over the accepted
+    steps (refined between steps) and its time; the accepted steps' times and mean stresses
+    (inf / -inf past the last); the wall stresses at the mark times ``t_marks`` and the
+    positions at ``t_snaps`` (inf past the end); the solver's counts and result. ``event``:
+    stop at the first crossing (else run to t1)."""
     import diffrax
     import optimistix as optx
 
-    def evaluate(u):
-        return _kernels.grid_eval(u, k, vs, lattice=lattice, walls=walls, criterion=criterion)
+    rtol, atol = setup.method.tolerances
 
     def field(t, y, args):
         u, _ = y
-        ev = evaluate(u)
-        return ev.velocity, 2.0 * lattice.H0 * vs * jnp.mean(ev.sigma)
+        ev = setup.evaluate(u, k, vs)
+        return ev.velocity, 2.0 * setup.lattice.H0 * vs * jnp.mean(ev.sigma)
 
     def cond(t, y, args, **kw):
-        s = evaluate(y[0]).s
+        s = setup.evaluate(y[0], k, vs).s
         return thr - jnp.max(jnp.where(k > 0, s, -jnp.inf))
 
-    sol_, _ = _solver(solver, rtol, atol)
-    controller = diffrax.PIDController(rtol=rtol, atol=atol, pcoeff=0.2, icoeff=0.4)
-    sigma_of = lambda t, y, args: jnp.mean(evaluate(y[0]).sigma)  # noqa: E731
+    subs = (diffrax.SubSaveAt(steps=True, fn=lambda t, y, a: (t, jnp.mean(setup.evaluate(y[0], k, vs).sigma))),
+            diffrax.SubSaveAt(ts=t_marks, fn=lambda t, y, a: setup.evaluate(y[0], k, vs).sigma),
+            diffrax.SubSaveAt(ts=t_snaps, fn=lambda t, y, a: y[0]),
+            diffrax.SubSaveAt(t1=True))
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(field), sol_, t0, t1, dt0, (u0, E_s0), stepsize_controller=controller,
-        event=diffrax.Event(cond, optx.Newton(rtol=1e-13, atol=1e-13 * thr)),
-        saveat=diffrax.SaveAt(subs=(diffrax.SubSaveAt(steps=True, fn=lambda t, y, a: (t, sigma_of(t, y, a))),
-                                    diffrax.SubSaveAt(t1=True))),
-        max_steps=max_steps, throw=False)
-    (ts_steps, sig_steps), final = sol.ys
-    t_end = sol.ts[1][-1]
+        diffrax.ODETerm(field), setup.method.diffrax_solver(), t0, t1, dt0, (u0, E_s0),
+        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol, pcoeff=0.2, icoeff=0.4),
+        event=diffrax.Event(cond, optx.Newton(rtol=1e-13, atol=1e-13 * thr)) if event else None,
+        saveat=diffrax.SaveAt(subs=subs), max_steps=setup.method.max_steps, throw=False)
+    (ts_steps, sig_steps), sig_marks, u_snaps, final = sol.ys
+    t_end = sol.ts[3][-1]
     valid = jnp.isfinite(ts_steps)
     sig_steps = jnp.where(valid, sig_steps, -jnp.inf)
     i = jnp.argmax(sig_steps)
@@ -107,74 +188,206 @@ def _interval(u0, E_s0, t0, t1, dt0, k, vs, thr, *, rtol, atol, lattice, solver,
     b = (s3[1] - s3[0]) / jnp.where(interior, d1, 1.0) + a * d1  # slope at t3[1]
     shift = jnp.where(interior & (a < 0), jnp.clip(-b / (2 * jnp.where(a < 0, a, -1.0)), -d1, d2), 0.0)
     peak = jnp.where(interior & (a < 0), s3[1] + b * shift + a * shift**2, s3[1])
-    u_end, E_s_end = final[0][-1], final[1][-1]
-    event = sol.event_mask if sol.event_mask is not None else jnp.asarray(False)
-    return (t_end, u_end, E_s_end, peak, ts_steps[i] + shift, sol.stats["num_accepted_steps"],
-            sol.stats["num_steps"], jnp.asarray(event), (sol.result == diffrax.RESULTS.successful) | (sol.result == diffrax.RESULTS.event_occurred), sol.result._value)
+    n_acc = sol.stats["num_accepted_steps"]
+    last = jnp.maximum(n_acc - 1, 0)
+    h_last = jnp.where(n_acc >= 2, ts_steps[last] - ts_steps[jnp.maximum(last - 1, 0)], dt0)
+    ok = (sol.result == diffrax.RESULTS.successful) | (sol.result == diffrax.RESULTS.event_occurred)
+    return dict(t_end=t_end, u_end=final[0][-1], E_s_end=final[1][-1], peak=peak, t_peak=ts_steps[i] + shift,
+                ts_steps=ts_steps, sig_steps=sig_steps, sig_marks=sig_marks, u_snaps=u_snaps,
+                n_accepted=n_acc, n_steps=sol.stats["num_steps"], h_last=h_last,
+                event=jnp.asarray(False if sol.event_mask is None else sol.event_mask), ok=ok,
+                code=sol.result._value)
+
+
+def run_sample(k_springs, lattice: Lattice, opts, method: DiffraxMethod, report: Callable | None = None,
+               stop: Callable[[], bool] | None = None):
+    """One sample to complete fracture on diffrax: (the per-sample fields of a Result as NumPy
+    arrays, a reason string for a failed solve or None). ``opts``: a validated
+    :class:`jaxfrac.Options`. ``report(eps, n_cut)`` is called after every solve; ``stop()``
+    is polled there too and returns None (the sample abandoned) when it holds."""
+    from ._options import snapshot_order
+
+    lat = lattice
+    k = np.asarray(k_springs, float)
+    vs, thr, crit = float(opts.vs), float(opts.threshold_value), opts.criterion
+    setup = _Setup(lat, method, opts.walls, crit, opts.energy_reading)
+    alive = np.asarray(lat.initial_alive, bool).copy()
+    kg = lambda: jnp.asarray(lat.springs_to_grid(k * alive))  # noqa: E731
+    eps_of = lambda t: 2.0 * vs * t / lat.W0  # noqa: E731
+    t_of = lambda eps: eps * lat.W0 / (2.0 * vs)  # noqa: E731
+    t_max = t_of(float(opts.max_strain))
+    P, M, X = opts.curve_points, int(opts.max_breaks), int(opts.max_cuts_at_once)
+    re = float(opts.record_every)
+    K = int(min(MARKS_PER_SOLVE, math.ceil(float(opts.max_strain) / re) + 1))
+
+    u = jnp.zeros((2, lat.cols, lat.rows))
+    ev0 = setup.evaluate(u, kg(), vs)
+    sig0 = np.asarray(ev0.sigma)
+    t, E_s, E_r = 0.0, 0.0, 0.0
+    sigma_max, eps_max = float(sig0.mean()), 0.0
+    curve = [(0.0, sig0[0], sig0[1])]
+    next_mark = 1
+    breaks: list[tuple] = []  # (time, eps, sigma before the cut, energy released, spring)
+    snaps = snapshot_order(opts)
+    S = len(snaps)
+    snap_u = np.zeros((S, 2, lat.cols, lat.rows))
+    snap_alive = np.zeros((S, lat.n_springs), bool)
+    snap_at = np.full((2, S), np.nan)
+    taken = np.zeros(S, bool)
+    is_stress = np.array([kind == "stress" for _, kind in snaps], bool)
+    target = np.array([x for x, _ in snaps], float)
+    n_acc = n_all = evals = 0
+    parent, rank = _connectivity.initial_forest(lat)
+    status, reason, dt0 = None, None, float(opts.dt)
+
+    def take(i, u_snap, eps, sigma, alive_now):
+        snap_u[i], snap_alive[i], snap_at[:, i], taken[i] = u_snap, alive_now, (eps, sigma), True
+
+    while status is None:
+        marks = (next_mark + np.arange(K)) * re
+        t_marks = np.minimum(t_of(marks), t_max)
+        t1 = t_max if t_of(marks[-1]) >= t_max else float(t_marks[-1])
+        t_marks = np.maximum(t_marks, t)  # (never below t0; the marks ahead are > t anyway)
+        # the strain snapshots' exact times (one more entry: diffrax needs a non-empty ts)
+        t_snap = np.clip(np.append(np.where(~is_stress & ~taken, t_of(target), t1), t1), t, t1)
+        o = _solve(setup, u, jnp.asarray(E_s), jnp.asarray(t), jnp.asarray(t1), jnp.asarray(dt0), kg(),
+                   jnp.asarray(vs), jnp.asarray(thr), jnp.asarray(t_marks), jnp.asarray(t_snap))
+        o = jax.tree.map(np.asarray, o)
+        t0_solve, u0_solve = t, u
+        n_acc += int(o["n_accepted"])
+        n_all += int(o["n_steps"])
+        evals += int(o["n_steps"]) * method.stages
+        if not bool(o["ok"]):
+            status = STEP_COLLAPSED
+            reason = (f"diffrax {method.name} stopped at t = {t:g} (strain {eps_of(t):.4g}): result code "
+                      f"{int(o['code'])} (max_steps = {method.max_steps} per interval reached, or the step collapsed)")
+            break
+        if not np.all(np.isfinite(o["u_end"])):
+            status, reason = UNSTABLE, f"diffrax {method.name}: positions went non-finite at t = {t:g}"
+            break
+        t, u, E_s = float(o["t_end"]), jnp.asarray(o["u_end"]), float(o["E_s_end"])
+        # curve marks reached in this solve (the dense output at each mark)
+        reached = np.flatnonzero(t_of(marks) <= t + 1e-12 * max(t, 1.0))
+        for j in reached:
+            curve.append((float(marks[j]), float(o["sig_marks"][j, 0]), float(o["sig_marks"][j, 1])))
+        next_mark += len(reached)
+        if float(o["peak"]) > sigma_max:
+            sigma_max, eps_max = float(o["peak"]), eps_of(float(o["t_peak"]))
+        for i in np.flatnonzero(~taken & ~is_stress & (t_of(target) <= t)):
+            s_i = np.asarray(setup.evaluate(jnp.asarray(o["u_snaps"][i]), kg(), vs).sigma).mean()
+            take(i, o["u_snaps"][i], target[i], s_i, alive.copy())
+        # stress targets: the first accepted step that reached it, by a second solve up to it
+        for i in np.flatnonzero(~taken & is_stress):
+            hit = np.flatnonzero(np.isfinite(o["ts_steps"]) & (o["sig_steps"] >= target[i]))
+            if hit.size:
+                t_hit = float(o["ts_steps"][hit[0]])
+                r = _solve(setup, u0_solve, jnp.asarray(0.0), jnp.asarray(t0_solve), jnp.asarray(t_hit), jnp.asarray(dt0),
+                           kg(), jnp.asarray(vs), jnp.asarray(thr), jnp.full(K, t_hit),
+                           jnp.full(S + 1, t_hit), event=False)
+                take(i, np.asarray(r["u_end"]), eps_of(t_hit), float(o["sig_steps"][hit[0]]), alive.copy())
+        ev = setup.evaluate(u, kg(), vs)
+        sig_pre = np.asarray(ev.sigma)
+        if sig_pre.mean() > sigma_max:
+            sigma_max, eps_max = float(sig_pre.mean()), eps_of(t)
+        if bool(o["event"]):
+            s = np.asarray(lat.grid_to_springs(ev.s))
+            first = int(np.argmax(np.where(alive, s, -np.inf)))
+            cut = np.union1d(np.flatnonzero(alive & (s > thr)), [first])  # ascending, as the engines
+            if len(cut) > X:
+                status = TOO_MANY_CUTS
+                break
+            if len(breaks) + len(cut) > M:
+                status = BREAKS_FULL
+                break
+            for e in cut:
+                released = float(_criteria.released(crit, s[e], k[e]))
+                breaks.append((t, eps_of(t), float(sig_pre.mean()), released, int(e)))
+                E_r += released
+                alive[e] = False
+                _connectivity.host_union(parent, rank, *lat.spring_faces[e])
+            sig_post = np.asarray(setup.evaluate(u, kg(), vs).sigma)
+            curve += [(eps_of(t), sig_pre[0], sig_pre[1]), (eps_of(t), sig_post[0], sig_post[1])]
+            for i in np.flatnonzero(~taken & is_stress & (target <= sig_post.mean())):
+                take(i, np.asarray(u), eps_of(t), float(sig_post.mean()), alive.copy())
+            dt0 = float(opts.dt)  # the transient after a cut is resolved from dt again
+            if _connectivity.host_walls_disconnected(parent, lat):
+                status = DISCONNECTED
+        elif t >= t_max * (1 - 1e-12):
+            status = MAX_STRAIN
+        else:  # the solve ended at its last curve mark: the next continues with its step
+            dt0 = float(o["h_last"]) if float(o["h_last"]) > 0 else float(opts.dt)
+        if len(curve) > P:
+            curve, status = curve[:P], CURVE_FULL
+        if report is not None:
+            report(eps_of(t), len(breaks))
+        if stop is not None and status is None and stop():
+            return None, None
+
+    curve_a = np.full((3, P), np.nan)
+    curve_a[:, :len(curve)] = np.asarray(curve, float).T
+    br = np.full((4, M), np.nan)
+    spring = -np.ones(M, np.int32)
+    if breaks:
+        b = np.asarray(breaks, float)
+        br[:, :len(breaks)] = b[:, :4].T
+        spring[:len(breaks)] = b[:, 4].astype(np.int32)
+    grid_xy = lat.grid_xy
+    snap_xy = np.stack([lat.grid_to_particles(grid_xy + snap_u[i]) for i in range(S)]) if S else \
+        np.zeros((0, lat.n_particles, 2))
+    ij = lat.spring_ij
+    d = snap_xy[:, ij[:, 1], :] - snap_xy[:, ij[:, 0], :]
+    snap_tension = np.where(snap_alive, k[None] * (np.linalg.norm(d, axis=-1) - 1.0), 0.0)
+    i32 = lambda x: np.asarray(x, np.int32)  # noqa: E731
+    fields = dict(
+        sigma_max=np.float64(sigma_max), eps_max=np.float64(eps_max), n_cut=i32(len(breaks)), E_s=np.float64(E_s),
+        E_r=np.float64(E_r), n_steps=i32(n_acc), n_redo=i32(n_acc), n_evals=i32(evals + 1),
+        n_reject=i32(n_all - n_acc), status=i32(status), t_end=np.float64(t), eps_end=np.float64(eps_of(t)),
+        energy_excess=np.float64(np.nan), curve_eps=curve_a[0], curve_sigma_left=curve_a[1],
+        curve_sigma_right=curve_a[2], n_curve=i32(len(curve)), break_time=br[0], break_eps=br[1],
+        break_sigma=br[2], break_energy=br[3], break_spring=spring, alive=alive,
+        xy_end=lat.grid_to_particles(grid_xy + np.asarray(u)), k_springs=k, snap_eps=snap_at[0],
+        snap_sigma=snap_at[1], snap_taken=taken, snap_xy=snap_xy, snap_alive=snap_alive, snap_tension=snap_tension,
+        dt=np.float64(opts.dt), vs=np.float64(vs), threshold=np.float64(thr))
+    return fields, reason
+
+
+def check_usable(opts, traced: bool = False, tangents=None) -> None:
+    """Refuse, with the reason, what the diffrax path cannot do."""
+    name = opts.solver if isinstance(opts.solver, str) else opts.solver.name
+    if traced:
+        raise InputError(f"solver {name!r} runs a host-driven loop on diffrax: it cannot be traced (jit, vmap, "
+                         "jvp, grad); use an engine method (rk4, rkc) for derivatives")
+    if tangents:
+        raise InputError(f"sensitivities (tangents) need an engine method (rk4, rkc), not {name!r}")
+    if opts.dtype != "float64":
+        raise InputError(f"solver {name!r} runs in float64 only (its tolerances are set for it)")
+    if opts.backend == "ffi":
+        raise InputError(f"solver {name!r} runs on diffrax (pure JAX): use backend='xla' or 'auto'")
+    if not jax.config.jax_enable_x64:
+        raise InputError(f"solver {name!r} runs in float64: call jaxfrac.enable_x64() first")
+
+
+def failures(reasons: dict[int, str]) -> None:
+    """Raise for the samples whose solve failed (``reasons``: sample -> why)."""
+    if reasons:
+        first = next(iter(reasons.values()))
+        raise StabilityError(f"the diffrax solve failed in sample(s) {sorted(reasons)}: {first}; loosen rtol / atol "
+                             f"or raise max_steps")
 
 
 def simulate_diffrax(k_springs, lattice: Lattice | None = None, *, solver: str = "tsit5", rtol: float = 1e-9,
                      atol: float | None = None, vs: float = 1e-3, threshold: float = 1.0, walls: str = "free",
-                     max_strain: float = 2.0, dt0: float = 1e-2, max_cuts: int = 4096,
-                     max_steps: int = 1_000_000) -> DiffraxResult:
-    """Run one sample (spring constants (n_springs,), force criterion) to complete fracture with
-    a diffrax solver between breaks; see the module docstring. Units as the engines': time in
-    eta / k2, v_s in l0 k2 / eta, threshold in k2 l0."""
-    lattice = lattice or Lattice()
-    if solver not in SOLVERS:
-        raise InputError(f"unknown diffrax solver {solver!r}; choose one of {', '.join(SOLVERS)}")
-    if not jax.config.jax_enable_x64:
-        raise InputError("simulate_diffrax runs in float64: call jaxfrac.enable_x64() first")
-    k = np.asarray(k_springs, float)
-    if k.shape != (lattice.n_springs,) or not np.all(k > 0):
-        raise InputError(f"spring constants need shape ({lattice.n_springs},), all > 0")
-    atol = rtol if atol is None else atol
-    alive = np.asarray(lattice.initial_alive, bool).copy()
-    kg = lambda: jnp.asarray(lattice.springs_to_grid(k * alive))  # noqa: E731
-    C, n = lattice.cols, lattice.rows
-    u = jnp.zeros((2, C, n))
-    t, E_s, E_r = 0.0, 0.0, 0.0
-    t_max = max_strain * lattice.W0 / (2 * vs)
-    sigma_max, eps_max = 0.0, 0.0
-    order, times = [], []
-    steps = evals = 0
-    per_step = _solver(solver, rtol, atol)[1]
-    parent, rank = _connectivity.initial_forest(lattice)
-    status = "max_strain"
-    while True:
-        out = _interval(u, jnp.asarray(E_s), jnp.asarray(t), jnp.asarray(t_max), jnp.asarray(dt0), kg(),
-                        jnp.asarray(vs), jnp.asarray(threshold), rtol=float(rtol), atol=float(atol), lattice=lattice, solver=solver,
-                        walls=walls, criterion="force", max_steps=max_steps)
-        t_new, u, E_s_j, s_top, t_top, acc, nst, event, ok, code = out
-        if not bool(ok):
-            raise RuntimeError(f"diffrax solve failed at t = {t:g}: result code {int(code)} (max_steps {max_steps} or step collapse)")
-        t, E_s = float(t_new), float(E_s_j)
-        steps += int(acc)
-        evals += int(nst) * per_step
-        if float(s_top) > sigma_max:
-            sigma_max, eps_max = float(s_top), 2 * vs * float(t_top) / lattice.W0
-        ev = _kernels.grid_eval(u, kg(), vs, lattice=lattice, walls=walls, criterion="force")
-        sig_pre = float(jnp.mean(ev.sigma))
-        if sig_pre > sigma_max:
-            sigma_max, eps_max = sig_pre, 2 * vs * t / lattice.W0
-        if not bool(event):
-            break  # reached max_strain
-        s = np.asarray(lattice.grid_to_springs(ev.s))
-        s_alive = np.where(alive, s, -np.inf)
-        target = int(np.argmax(s_alive))
-        cut = np.flatnonzero(alive & (s > threshold))
-        cut = np.union1d(cut, [target])
-        for e in cut:  # ascending index, as the engines record them
-            order.append(int(e))
-            times.append(t)
-            E_r += float(_criteria.released("force", s[e], k[e]))
-            alive[e] = False
-            _connectivity.host_union(parent, rank, *lattice.spring_faces[e])
-        if _connectivity.host_walls_disconnected(parent, lattice):
-            status = "disconnected"
-            break
-        if len(order) >= max_cuts:
-            raise RuntimeError(f"more than max_cuts = {max_cuts} cuts")
-    return DiffraxResult(sigma_max, eps_max, len(order), E_s, E_r, np.asarray(order, int), np.asarray(times),
-                         status, steps, evals)
+                     max_strain: float = 2.0, dt0: float = 1e-2, max_steps: int = 1_000_000, **options):
+    """One sample on a diffrax solver: the same as ``jaxfrac.simulate(k, lattice,
+    solver=METHODS[solver](rtol, atol, max_steps), vs=..., dt=dt0, ...)``, kept for the
+    keywords it has always taken. Returns a :class:`jaxfrac.Result`."""
+    from ._run import simulate
 
+    if solver not in METHODS:
+        raise InputError(f"unknown diffrax solver {solver!r}; choose one of {', '.join(SOLVERS)}")
+    method = METHODS[solver](rtol=rtol, atol=atol, max_steps=max_steps)
+    return simulate(k_springs, lattice, solver=method, vs=vs, threshold=threshold, walls=walls, max_strain=max_strain,
+                    dt=dt0, **options)
+
+
+__all__ = ["Tsit5", "Kvaerno5", "DiffraxMethod", "simulate_diffrax", "run_sample", "METHODS", "SOLVERS"]

@@ -23,11 +23,12 @@ import time
 from pathlib import Path
 from typing import Callable
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _options, _sensitivity
+from . import _diffrax, _options, _sensitivity
 from ._lattice import Lattice
 from ._results import Result, lanes_to_result
 from ._run import _grid_lanes, check_result
@@ -182,6 +183,10 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
     lattice = lattice or Lattice()
     opts = _options.make_options(**options)
     solver, backend = _options.validate(opts)
+    if backend == "diffrax":
+        _diffrax.check_usable(opts, tangents=tangents)
+        return _diffrax_ensemble(k_springs, lattice, opts, solver, dt, vs, threshold, progress, check, checkpoint,
+                                 checkpoint_every, keep_checkpoint, stop)
     dtype = _options.resolve_dtype(opts.dtype)
     k_all = np.asarray(k_springs, float)
     k_max = _options.check_k(k_all, lattice, batched=True)
@@ -361,6 +366,106 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
     if check:
         check_result(out, opts, solver, k_max, dt=dts)
     return (out, sens) if T else out
+
+
+class _NoLanes(eqx.Module):
+    """The lane state of a diffrax ensemble's checkpoint: none (its samples run one at a time
+    and a checkpoint holds the finished ones)."""
+
+    none: np.ndarray
+
+
+def _diffrax_ensemble(k_springs, lattice, opts, method, dt, vs, threshold, progress, check, checkpoint,
+                      checkpoint_every, keep_checkpoint, stop):
+    """run_ensemble on a diffrax solver (jaxfrac._diffrax): the samples one after another,
+    with the same progress display, stop and checkpoints; a checkpoint holds the finished
+    samples (a resumed run starts the interrupted sample again from its beginning)."""
+    import dataclasses
+
+    k_all = np.asarray(k_springs, float)
+    _options.check_k(k_all, lattice, batched=True)
+    S = k_all.shape[0]
+    dts = _param_array(opts.dt if dt is None else dt, S, "dt")
+    vss = _param_array(opts.vs if vs is None else vs, S, "vs")
+    thrs = _param_array(opts.threshold_value if threshold is None else threshold, S, "threshold")
+    results: list[Result | None] = [None] * S
+    reasons: dict[int, str] = {}
+    head, template = None, _NoLanes(np.zeros(0))
+    if checkpoint is not None:
+        from . import _checkpoint
+
+        head = _checkpoint.header(opts, lattice, "diffrax", np.float64, 1, k_all, np.stack([dts, vss, thrs]))
+        if Path(checkpoint).exists():
+            ck = _checkpoint.load(checkpoint, head, template)
+            for j, i in enumerate(ck["done"]):
+                results[i] = ck["results"].sample(j)
+
+    def samples_done():
+        idx = [i for i, r in enumerate(results) if r is not None]
+        return idx, (_stack([results[i] for i in idx]) if idx else None)
+
+    def save_checkpoint():
+        idx, part = samples_done()
+        queue = [i for i in range(S) if results[i] is None]
+        _checkpoint.save(checkpoint, head, template, -np.ones(1, int), queue, np.zeros((1, lattice.n_springs)),
+                         np.zeros((4, 1)), idx, part)
+
+    report = Progress(S) if progress is True else (progress or None)
+    t0 = last_checkpoint = time.perf_counter()
+    eps_done = [float(r.eps_end) for r in results if r is not None]
+    halted = [False]
+
+    def halt():
+        halted[0] = bool(stop is not None and stop())
+        return halted[0]
+
+    try:
+        for i in range(S):
+            if results[i] is not None:
+                continue
+            if halt():
+                break
+            done = sum(r is not None for r in results)
+
+            def show(eps, n_cut, done=done):
+                if report:
+                    frac = (done + min(eps / (np.mean(eps_done) if eps_done else opts.max_strain), 0.95)) / S
+                    report(dict(done=done, running=1, eps_min=eps, eps_max=eps, n_cut=n_cut,
+                                elapsed=time.perf_counter() - t0, fraction=frac, bound=not eps_done))
+
+            o = dataclasses.replace(opts, dt=float(dts[i]), vs=float(vss[i]), threshold=float(thrs[i]))
+            fields, why = _diffrax.run_sample(k_all[i], lattice, o, method, report=show, stop=halt)
+            if fields is None:  # stopped in the middle of this sample
+                break
+            results[i] = Result(**fields)
+            eps_done.append(float(fields["eps_end"]))
+            if why:
+                reasons[i] = why
+            if checkpoint is not None and time.perf_counter() - last_checkpoint >= checkpoint_every:
+                save_checkpoint()
+                last_checkpoint = time.perf_counter()
+        if halted[0]:
+            if checkpoint is not None:
+                save_checkpoint()
+            idx, part = samples_done()
+            raise EnsembleInterrupted(part, idx, checkpoint)
+    except EnsembleInterrupted:
+        raise
+    except KeyboardInterrupt:
+        idx, part = samples_done()
+        if checkpoint is not None and idx:
+            save_checkpoint()
+        raise EnsembleInterrupted(part, idx, checkpoint if checkpoint and Path(checkpoint).exists() else None) from None
+    if report:
+        report(dict(done=S, running=0, eps_min=0.0, eps_max=0.0, n_cut=0, elapsed=time.perf_counter() - t0,
+                    fraction=1.0, bound=False))
+    out = _stack(results)
+    if checkpoint is not None and not keep_checkpoint:
+        _checkpoint.remove(checkpoint)
+    if check:
+        _diffrax.failures(reasons)
+        check_result(out, opts, method, None, dt=dts)
+    return out
 
 
 __all__ = ["run_ensemble", "Progress", "EnsembleInterrupted"]

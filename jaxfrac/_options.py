@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _criteria, _ffi, _kernels
+from . import _criteria, _diffrax, _ffi, _kernels
 from ._errors import InputError, StabilityError
 from ._integrators import RKC, Solver, get_solver
 from ._lattice import Lattice
@@ -40,11 +40,14 @@ class Options:
     when k (l - l0)^2 / 2 > e*; "full": when k (l - l0)^2 > e* (the paper's e* read without the
     1/2). E_r and break_energy are in the criterion's units (sums of k (l - l0)^2 under "full").
     walls: "free" | "clamped" | "compressible".
-    solver: "rk4" | "heun" | "euler" | "rkc" (or a Solver, e.g. jaxfrac.RKC(rtol=1e-9)).
-    "rkc" is adaptive: dt is then its first step and the cap on the step after every cut;
-    rtol / atol (None: the solver's own) set its error tolerances.
+    solver: "rk4" | "heun" | "euler" | "rkc" (or a Solver, e.g. jaxfrac.RKC(rtol=1e-9)), or
+    one of diffrax's, "tsit5" | "kvaerno5" (jaxfrac.Tsit5(rtol=...), jaxfrac.Kvaerno5(...):
+    a host-driven loop between break events, float64, not traceable; see jaxfrac._diffrax).
+    "rkc" and the diffrax solvers are adaptive: dt is then their first step and the cap on the
+    step after every cut; rtol / atol (None: the solver's own) set their error tolerances.
     crossing: "linear" (the paper's one redo step at the linearly interpolated crossing time)
-    or "located" (redo steps until the cut spring's s is within crossing_tol x threshold).
+    or "located" (redo steps until the cut spring's s is within crossing_tol x threshold); the
+    diffrax solvers locate every crossing as an event (to 1e-13 thr) and ignore both.
     max_strain: stop there if still connected.
     record_every: strain interval of the stress-strain curve.
     snapshot_strains / snapshot_stresses: save positions and alive springs at the first step
@@ -140,17 +143,21 @@ def validate(opts: Options) -> tuple[Solver, str]:
     if opts.walls not in _kernels.WALLS:
         raise InputError(f"unknown wall model {opts.walls!r}; choose one of {', '.join(_kernels.WALLS)}")
     try:
-        solver = get_solver(opts.solver)
+        method = _diffrax.get_method(opts.solver)
+        solver = method if method is not None else get_solver(opts.solver)
         if opts.rtol is not None or opts.atol is not None:
             if not solver.adaptive:
-                raise ValueError(f"rtol / atol apply to adaptive solvers (rkc), not {solver.name!r}")
+                raise ValueError(f"rtol / atol apply to adaptive solvers (rkc, tsit5, kvaerno5), not {solver.name!r}")
             # a new rtol also sets atol (atol = None follows rtol) unless atol is given too
             changes = {} if opts.rtol is None else dict(rtol=float(opts.rtol), atol=None)
             if opts.atol is not None:
                 changes["atol"] = float(opts.atol)
             solver = dataclasses.replace(solver, **changes)
     except ValueError as e:
-        raise InputError(str(e)) from None
+        msg = str(e)
+        if msg.startswith("unknown solver"):
+            msg = msg.replace(" (or pass", f", or diffrax's {', '.join(_diffrax.SOLVERS)} (or pass")
+        raise InputError(msg) from None
     if opts.crossing not in CROSSINGS:
         raise InputError(f"unknown crossing {opts.crossing!r}; choose one of {', '.join(CROSSINGS)}")
     if not (0 < float(opts.crossing_tol) < 1):
@@ -170,6 +177,9 @@ def validate(opts: Options) -> tuple[Solver, str]:
         if np.any(~np.isfinite(vals)):
             raise InputError(f"{name} must be finite numbers")
     resolve_dtype(opts.dtype)
+    if isinstance(solver, _diffrax.DiffraxMethod):
+        _diffrax.check_usable(opts)
+        return solver, "diffrax"
     if solver.kernel_code is None:  # a method the C kernel does not execute (yet): the JAX engine
         if opts.backend == "ffi":
             raise InputError(f"solver {solver.name!r} runs on the pure-JAX engine only: use backend='xla' "

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ._contract import CRITERIA, SOLVERS, WALLS
+from ._diffrax import SOLVERS as DIFFRAX_SOLVERS
 from ._options import RECOMMENDED
 
 
@@ -50,14 +51,17 @@ def _run_flags(r) -> None:
     r.add_argument("--threshold", type=_positive("threshold"), default=None,
                    help="breaking threshold (default 1 for force, 5 for energy)")
     r.add_argument("--walls", choices=list(WALLS), default="free")
-    r.add_argument("--solver", choices=list(SOLVERS), default="rkc",
+    r.add_argument("--solver", choices=list(SOLVERS) + list(DIFFRAX_SOLVERS), default="rkc",
                    help=f"time integrator: rkc (default: the recommended method, jaxfrac.RECOMMENDED: the adaptive "
                         f"{'hybrid ' if RECOMMENDED['solver'].hybrid else ''}Runge-Kutta-Chebyshev at rtol "
                         f"{RECOMMENDED['solver'].rtol:g} with {RECOMMENDED['crossing']} crossings; --dt is then its "
-                        "first step and its step after each cut), or rk4 (the paper's method, with --dt), heun, euler")
+                        "first step and its step after each cut), or rk4 (the paper's method, with --dt), heun, euler; "
+                        "or diffrax's tsit5 (explicit) or kvaerno5 (implicit), adaptive between break events located "
+                        "by diffrax's root find (much slower: the independent check)")
     r.add_argument("--rtol", type=_positive("rtol"), default=None,
-                   help=f"rkc: relative (and, unless --atol, absolute) error tolerance (default {RECOMMENDED['solver'].rtol:g})")
-    r.add_argument("--atol", type=_positive("atol"), default=None, help="rkc: absolute tolerance (lengths in l0)")
+                   help=f"rkc, tsit5, kvaerno5: relative (and, unless --atol, absolute) error tolerance (default "
+                        f"{RECOMMENDED['solver'].rtol:g} for rkc, 1e-9 for the diffrax solvers)")
+    r.add_argument("--atol", type=_positive("atol"), default=None, help="rkc, tsit5, kvaerno5: absolute tolerance (lengths in l0)")
     r.add_argument("--hybrid", action=argparse.BooleanOptionalAction, default=None,
                    help="rkc: RK4 with its embedded error estimate wherever the step lies within RK4's stability "
                         "interval (the post-cut transients), RKC2 elsewhere (default; --no-hybrid: RKC2 throughout)")
@@ -140,6 +144,15 @@ def _validate_run(a):
     if a.hybrid is not None and a.solver != "rkc":
         flag = "--hybrid" if a.hybrid else "--no-hybrid"
         raise SystemExit(f"jaxfrac: error: {flag} applies to --solver rkc, not {a.solver}")
+    if a.solver in DIFFRAX_SOLVERS:
+        if a.crossing is not None:
+            raise SystemExit(f"jaxfrac: error: --crossing does not apply to --solver {a.solver} (diffrax locates every "
+                             "crossing as an event)")
+        if a.float32:
+            raise SystemExit(f"jaxfrac: error: --solver {a.solver} runs in float64 only")
+        if a.sensitivity:
+            raise SystemExit(f"jaxfrac: error: --sensitivity needs an engine method (rkc, rk4, heun, euler), not "
+                             f"--solver {a.solver}")
 
 
 def _solver(a):
@@ -156,7 +169,8 @@ def _run_options(a) -> dict:
     """The run_ensemble keywords of a run or sweep command line."""
     return dict(vs=a.vs, dt=a.dt, threshold=a.threshold, criterion=a.criterion,
                 energy_reading=a.energy_reading, walls=a.walls, solver=_solver(a), rtol=a.rtol, atol=a.atol,
-                crossing=_crossing(a), crossing_tol=a.crossing_tol, max_strain=a.max_strain,
+                crossing="linear" if a.solver in DIFFRAX_SOLVERS else _crossing(a), crossing_tol=a.crossing_tol,
+                max_strain=a.max_strain,
                 record_every=a.record_every,
                 snapshot_strains=tuple(a.snapshot_strain), snapshot_stresses=tuple(a.snapshot_stress),
                 max_breaks=a.max_breaks, dtype="float32" if a.float32 else "float64", backend=a.backend)
@@ -164,20 +178,26 @@ def _run_options(a) -> dict:
 
 def _method_text(a) -> str:
     """The time integration in words, e.g. 'rk4 dt = 0.01, linear crossings'."""
-    if a.solver == "rkc":
-        rkc = _solver(a)
-        rtol = rkc.rtol if a.rtol is None else a.rtol
+    if a.solver == "rkc" or a.solver in DIFFRAX_SOLVERS:
+        method = _solver(a) if a.solver == "rkc" else None
+        rtol = (method.rtol if method else 1e-9) if a.rtol is None else a.rtol
         atol = rtol if a.atol is None else a.atol
-        step = f"rkc{' hybrid (RK4(3) where RK4 is stable)' if rkc.hybrid else ''} rtol = {rtol:g}, atol = {atol:g}, " \
-               f"first step {a.dt:g}"
+        name = f"rkc{' hybrid (RK4(3) where RK4 is stable)' if method.hybrid else ''}" if method else \
+            f"diffrax {a.solver}"
+        step = f"{name} rtol = {rtol:g}, atol = {atol:g}, first step {a.dt:g}"
     else:
         step = f"{a.solver} dt = {a.dt:g}"
+    if a.solver in DIFFRAX_SOLVERS:
+        return f"{step}, crossings as events (diffrax root find)"
     tol = f" to {a.crossing_tol:g} thr" if _crossing(a) == "located" else ""
     return f"{step}, {_crossing(a)} crossings{tol}"
 
 
 def _crossing(a) -> str:
-    """--crossing, or its default: located for the adaptive rkc, the paper's linear redo otherwise."""
+    """--crossing, or its default: located for the adaptive rkc, the paper's linear redo otherwise
+    (the diffrax solvers ignore it: "event" in the files they write)."""
+    if a.solver in DIFFRAX_SOLVERS:
+        return "event"
     return a.crossing or (RECOMMENDED["crossing"] if a.solver == "rkc" else "linear")
 
 

@@ -253,38 +253,108 @@ def _diffrax_case():
     return L, k, ref
 
 
-def _check_against_engine(r, ref, sigma_tol):
+def _check_against_engine(r, ref, sigma_tol, time_tol=1e-9):
     n = int(ref.n_cut)
-    assert r.status == "disconnected" and r.n_cut == n
-    assert np.array_equal(r.break_spring, np.asarray(ref.break_spring)[:n])
-    np.testing.assert_allclose(r.break_time, np.asarray(ref.break_time)[:n], rtol=1e-9)
-    assert abs(r.E_s / float(ref.E_s) - 1) < 1e-7 and abs(r.E_r / float(ref.E_r) - 1) < 1e-9
+    assert r.status_names() == ["disconnected"] and int(r.n_cut) == n
+    assert np.array_equal(np.asarray(r.break_spring)[:n], np.asarray(ref.break_spring)[:n])
+    np.testing.assert_allclose(np.asarray(r.break_time)[:n], np.asarray(ref.break_time)[:n], rtol=time_tol)
+    assert abs(float(r.E_s) / float(ref.E_s) - 1) < 1e-7 and abs(float(r.E_r) / float(ref.E_r) - 1) < 1e-9
     # sigma_max here is a spike in the transient just after a cut (~5e-3 time units wide), which
     # each integrator samples on its own steps: agreement to the width of that sampling
-    assert abs(r.sigma_max / float(ref.sigma_max) - 1) < sigma_tol
+    assert abs(float(r.sigma_max) / float(ref.sigma_max) - 1) < sigma_tol
+    # the same curve points: one per record_every of strain, two per cut
+    assert int(r.n_curve) == int(ref.n_curve)
 
 
-def test_diffrax_tsit5_between_break_events_agrees_with_the_engine():
+def test_diffrax_tsit5_between_break_events_agrees_with_the_engine(tmp_path):
     """An independent loop (diffrax Tsit5 with a PID controller between cuts, every cut an
-    event located by diffrax's root find, E_s integrated as an ODE component) against the
-    engine's converged RK4: the same cuts in the same order at the same times (1e-9), E_s to
-    1e-7 and E_r to 1e-9."""
-    from jaxfrac._diffrax import simulate_diffrax
-
+    event located by diffrax's root find, E_s integrated as an ODE component), selected like
+    any method (``simulate(solver=jf.Tsit5(...))``), against the engine's converged RK4: the
+    same cuts in the same order at the same times (1e-9), E_s to 1e-7, E_r to 1e-9. Its
+    stress-strain curve (the dense output at the marks, the wall stress before and after every
+    cut) integrates to its E_s, which the solver integrated separately; a snapshot at a strain
+    target holds the engine's positions there; its HDF5 file has the engine's datasets."""
     L, k, ref = _diffrax_case()
-    r = simulate_diffrax(k, L, solver="tsit5", rtol=1e-10, vs=1e-2)
+    e_snap = 0.5 * float(ref.eps_max)
+    r = jf.simulate(k, L, solver=jf.Tsit5(rtol=1e-10), vs=1e-2, snapshot_strains=(e_snap,))
     _check_against_engine(r, ref, 2e-5)
+    eps, sigma = r.curve()
+    assert np.all(np.diff(eps) >= 0)
+    integral = L.H0 * L.W0 * np.sum(0.5 * (sigma[1:] + sigma[:-1]) * np.diff(eps))
+    assert abs(integral / float(r.E_s) - 1) < 2e-4  # the trapezoid rule on marks 1e-4 apart
+    # the snapshot: the engine (adaptive steps landing on the target) at the same strain
+    eng = jf.simulate(k, L, vs=1e-2, solver=jf.RKC(rtol=1e-11), crossing="located", crossing_tol=1e-10,
+                      snapshot_strains=(e_snap,), backend=BACKENDS[-1])
+    assert bool(r.snap_taken[0]) and abs(float(r.snap_eps[0]) - e_snap) < 1e-12
+    assert np.array_equal(np.asarray(r.snap_alive), np.asarray(eng.snap_alive))
+    np.testing.assert_allclose(np.asarray(r.snap_xy), np.asarray(eng.snap_xy), atol=1e-7)
+    from jaxfrac import io
+
+    a, b = io.write_results(tmp_path / "d.h5", r, L), io.write_results(tmp_path / "e.h5", eng, L)
+    import h5py
+
+    with h5py.File(a) as fa, h5py.File(b) as fb:
+        assert set(fa) == set(fb)
+        assert all(fa[n].shape[:1] == fb[n].shape[:1] and fa[n].dtype.kind == fb[n].dtype.kind for n in fa)
+
+
+def test_diffrax_solvers_refuse_what_they_cannot_do(small):
+    """Clear errors, before anything runs, for what the host-driven diffrax loop cannot do."""
+    k = disorder(small, 0.1)
+    for kw, what in ((dict(dtype="float32"), "float64"), (dict(backend="ffi"), "backend"),
+                     (dict(solver="tsit5", rtol=-1.0), "rtol")):
+        with pytest.raises(jf.InputError, match=what):
+            jf.simulate(k, small, **{"solver": "tsit5", **kw})
+    with pytest.raises(jf.InputError, match="traced"):
+        jax.jvp(lambda x: jf.simulate(x, small, solver="tsit5").sigma_max, (jnp.asarray(k),), (jnp.ones_like(k),))
+    with pytest.raises(jf.InputError, match="engine method"):
+        jf.run_ensemble(k[None], small, solver="kvaerno5", tangents={"vs": jf.Tangent(vs=1.0)})
+    with pytest.raises(jf.InputError, match="tsit5, kvaerno5"):
+        jf.simulate(k, small, solver="dopri5")
+    from jaxfrac import cli
+
+    for flags, what in ((["--crossing", "located"], "does not apply"), (["--float32"], "float64"),
+                        (["--sensitivity", "vs"], "engine method")):
+        with pytest.raises(SystemExit, match=what):
+            cli.main(["run", "--solver", "tsit5", "--samples", "1", *flags])
+
+
+@pytest.mark.slow
+def test_diffrax_ensemble_resumes_and_follows_the_engine(tmp_path):
+    """run_ensemble on Tsit5: stopped after its first sample and resumed from the checkpoint,
+    it returns what an uninterrupted run returns, and each sample cuts the engine's springs in
+    the engine's order (a 7 x 6 lattice, three samples, fast walls)."""
+    from jaxfrac._ensemble import EnsembleInterrupted
+
+    L = jf.Lattice(7, 6)
+    ks = np.stack([disorder(L, 0.2, seed=s) for s in range(3)])
+    kw = dict(solver=jf.Tsit5(rtol=1e-10), vs=3e-2)
+    whole = jf.run_ensemble(ks, L, **kw)
+    ck = tmp_path / "run.ckpt"
+    done = [0]  # samples finished, as the progress reports reach the stop rule
+
+    with pytest.raises(EnsembleInterrupted) as e:
+        jf.run_ensemble(ks, L, checkpoint=ck, stop=lambda: done[0] >= 1,
+                        progress=lambda info: done.__setitem__(0, info["done"]), **kw)
+    assert e.value.indices == [0] and ck.exists()
+    again = jf.run_ensemble(ks, L, checkpoint=ck, **kw)
+    assert not ck.exists()
+    for name in ("sigma_max", "E_s", "E_r", "n_cut", "break_spring", "curve_eps"):
+        np.testing.assert_array_equal(np.asarray(getattr(again, name)), np.asarray(getattr(whole, name)))
+    eng = jf.run_ensemble(ks, L, vs=3e-2, dt=1e-3, crossing="located", crossing_tol=1e-10)
+    assert np.array_equal(np.asarray(whole.break_spring), np.asarray(eng.break_spring))
+    np.testing.assert_allclose(np.asarray(whole.E_r), np.asarray(eng.E_r), rtol=1e-8)
 
 
 @pytest.mark.slow
 def test_diffrax_kvaerno5_agrees_with_the_engine():
-    """The implicit Kvaerno5 (chord Newton, dense LU) in the same event loop: the same history
-    (about 90 s on 2 cores for 11 x 10: where implicit methods stand for this scene)."""
-    from jaxfrac._diffrax import simulate_diffrax
-
+    """The implicit Kvaerno5 (chord Newton, dense LU) in the same event loop: the same history,
+    the break times to 3e-7 (its Newton iterations stop at rtol = 1e-8: the first break comes
+    1.1e-7 early) (about 90 s on 2 cores for 11 x 10: where implicit methods stand for this
+    scene)."""
     L, k, ref = _diffrax_case()
-    r = simulate_diffrax(k, L, solver="kvaerno5", rtol=1e-8, vs=1e-2)
-    _check_against_engine(r, ref, 2e-5)
+    r = jf.simulate(k, L, solver=jf.Kvaerno5(rtol=1e-8), vs=1e-2)
+    _check_against_engine(r, ref, 2e-5, time_tol=3e-7)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
