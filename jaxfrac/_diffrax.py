@@ -4,8 +4,10 @@ The model is the engines' (the same pure-JAX forces, :func:`jaxfrac._kernels.gri
 numerics are not. Each interval between cuts is one ``diffrax.diffeqsolve`` of du/dt = v(u)
 (with the walls' work dE_s/dt = 2 H0 v_s sigma(u) as a second component, so E_s is integrated
 by the solver, not by the trapezoid rule on steps) that stops at the event
-max_alive s(u) = threshold, located by optimistix's Newton on the solver's dense output (to
-1e-13 thr: ``crossing`` and ``crossing_tol`` do not apply). At the event the crossing spring
+max_alive s(u) = threshold, located by bisection on the solver's dense output over the step
+that crossed (to 1e-12 thr and 1e-12 in time: ``crossing`` and ``crossing_tol`` do not apply;
+Newton's method from the step's end, diffrax's usual choice, failed to converge on stiff
+lattices, k >= 30, where the interpolant's rounding noise exceeds its tolerance). At the event the crossing spring
 and every alive spring above the threshold are cut (MODEL.md), E_r and the break events are
 recorded, the walls' connectivity is tested on the dual forest, and the next solve starts
 from there with the first step ``dt``. What the engines record, this loop records too, so a
@@ -19,7 +21,8 @@ from there with the first step ``dt``. What the engines record, this loop record
   the first accepted step (or event) whose mean stress reaches the target, by a second solve
   of that interval up to that step;
 * n_steps (accepted, all intervals; n_redo equals it, as for every adaptive step), n_reject,
-  n_evals (steps x the solver's stages, Newton iterations not counted); energy_excess is not
+  n_evals (steps x the solver's stages; neither the event's bisection nor Newton iterations
+  are counted); energy_excess is not
   measured (NaN): the guard is the engines'.
 
 Solvers: :class:`Tsit5` (explicit, PID step control) and :class:`Kvaerno5` (implicit, ESDIRK,
@@ -49,6 +52,10 @@ from ._errors import InputError, StabilityError
 from ._lattice import Lattice
 from ._simulate import (BREAKS_FULL, CURVE_FULL, DISCONNECTED, MAX_STRAIN, STEP_COLLAPSED, TOO_MANY_CUTS,
                         UNSTABLE)
+
+#: The event's location: |threshold - max_alive s| and the bracket in time below this (x thr
+#: and in time units).
+EVENT_TOL = 1e-12
 
 #: The most curve marks a single solve can record (fewer if max_strain / record_every is less);
 #: an interval with more pending marks ends at the last of them and the next solve continues
@@ -169,7 +176,8 @@ def _solve(setup: _Setup, u0, E_s0, t0, t1, dt0, k, vs, thr, t_marks, t_snaps, *
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(field), setup.method.diffrax_solver(), t0, t1, dt0, (u0, E_s0),
         stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol, pcoeff=0.2, icoeff=0.4),
-        event=diffrax.Event(cond, optx.Newton(rtol=1e-13, atol=1e-13 * thr)) if event else None,
+        # bracketed: the condition is > 0 at the step's start and <= 0 at its end (flip)
+        event=diffrax.Event(cond, optx.Bisection(rtol=1e-14, atol=EVENT_TOL * thr, flip=True)) if event else None,
         saveat=diffrax.SaveAt(subs=subs), max_steps=setup.method.max_steps, throw=False)
     (ts_steps, sig_steps), sig_marks, u_snaps, final = sol.ys
     t_end = sol.ts[3][-1]

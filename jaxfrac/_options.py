@@ -47,7 +47,7 @@ class Options:
     step after every cut; rtol / atol (None: the solver's own) set their error tolerances.
     crossing: "linear" (the paper's one redo step at the linearly interpolated crossing time)
     or "located" (redo steps until the cut spring's s is within crossing_tol x threshold); the
-    diffrax solvers locate every crossing as an event (to 1e-13 thr) and ignore both.
+    diffrax solvers locate every crossing as an event (to 1e-12 thr) and ignore both.
     max_strain: stop there if still connected.
     record_every: strain interval of the stress-strain curve.
     snapshot_strains / snapshot_stresses: save positions and alive springs at the first step

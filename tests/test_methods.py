@@ -347,6 +347,23 @@ def test_diffrax_ensemble_resumes_and_follows_the_engine(tmp_path):
 
 
 @pytest.mark.slow
+def test_diffrax_events_are_located_on_a_stiff_lattice():
+    """k = 1000 (7 x 6): explicit Tsit5 is held by its controller near its stability limit
+    (~8e4 steps), and the crossing is root-found on an interpolant whose rounding noise is
+    comparable to a tight tolerance (Newton from the step's end did not converge there). The
+    bracketed event still cuts the converged engine's springs in its order, E_r to 1e-9."""
+    L = jf.Lattice(7, 6)
+    k = disorder(L, 0.2, k=1000.0)
+    ref = jf.simulate(k, L, vs=3e-2, dt=jf.stability_bound(1000.0, jf.RK4()) / 10, crossing="located",
+                      crossing_tol=1e-10)
+    r = jf.simulate(k, L, vs=3e-2, solver=jf.Tsit5(rtol=1e-6))
+    n = int(ref.n_cut)
+    assert r.status_names() == ["disconnected"] and int(r.n_cut) == n
+    assert np.array_equal(np.asarray(r.break_spring)[:n], np.asarray(ref.break_spring)[:n])
+    assert abs(float(r.E_r) / float(ref.E_r) - 1) < 1e-9
+
+
+@pytest.mark.slow
 def test_diffrax_kvaerno5_agrees_with_the_engine():
     """The implicit Kvaerno5 (chord Newton, dense LU) in the same event loop: the same history,
     the break times to 3e-7 (its Newton iterations stop at rtol = 1e-8: the first break comes
