@@ -22,8 +22,11 @@ from there with the first step ``dt``. What the engines record, this loop record
   of that interval up to that step;
 * n_steps (accepted, all intervals; n_redo equals it, as for every adaptive step), n_reject,
   n_evals (steps x the solver's stages; neither the event's bisection nor Newton iterations
-  are counted); energy_excess is not
-  measured (NaN): the guard is the engines'.
+  are counted);
+* the engines' runtime guard, per accepted step: energy_excess is the largest
+  (dU - dE_s) / (U + |dE_s|) (dE_s, the walls' work, integrated by the solver), and a run
+  past ``energy_tol`` stops with status "unstable" (an explicit method past its stability
+  holds its error estimate down while its solution oscillates).
 
 Solvers: :class:`Tsit5` (explicit, PID step control) and :class:`Kvaerno5` (implicit, ESDIRK,
 its chord-Newton iterations solving with a dense lineax LU of the Jacobian: fine for small
@@ -169,7 +172,11 @@ def _solve(setup: _Setup, u0, E_s0, t0, t1, dt0, k, vs, thr, t_marks, t_snaps, *
         s = setup.evaluate(y[0], k, vs).s
         return thr - jnp.max(jnp.where(k > 0, s, -jnp.inf))
 
-    subs = (diffrax.SubSaveAt(steps=True, fn=lambda t, y, a: (t, jnp.mean(setup.evaluate(y[0], k, vs).sigma))),
+    def at_step(t, y, args):  # per accepted step: time, mean wall stress, elastic energy, E_s
+        ev = setup.evaluate(y[0], k, vs)
+        return t, jnp.mean(ev.sigma), ev.energy, y[1]
+
+    subs = (diffrax.SubSaveAt(steps=True, fn=at_step),
             diffrax.SubSaveAt(ts=t_marks, fn=lambda t, y, a: setup.evaluate(y[0], k, vs).sigma),
             diffrax.SubSaveAt(ts=t_snaps, fn=lambda t, y, a: y[0]),
             diffrax.SubSaveAt(t1=True))
@@ -179,10 +186,16 @@ def _solve(setup: _Setup, u0, E_s0, t0, t1, dt0, k, vs, thr, t_marks, t_snaps, *
         # bracketed: the condition is > 0 at the step's start and <= 0 at its end (flip)
         event=diffrax.Event(cond, optx.Bisection(rtol=1e-14, atol=EVENT_TOL * thr, flip=True)) if event else None,
         saveat=diffrax.SaveAt(subs=subs), max_steps=setup.method.max_steps, throw=False)
-    (ts_steps, sig_steps), sig_marks, u_snaps, final = sol.ys
+    (ts_steps, sig_steps, U_steps, Es_steps), sig_marks, u_snaps, final = sol.ys
     t_end = sol.ts[3][-1]
     valid = jnp.isfinite(ts_steps)
     sig_steps = jnp.where(valid, sig_steps, -jnp.inf)
+    # the engines' runtime guard: a gradient flow's energy falls by the dissipation, so a step
+    # whose energy rises by more than the walls' work (the change of E_s) is unstable
+    U_prev = jnp.concatenate([setup.evaluate(u0, k, vs).energy[None], U_steps[:-1]])
+    work = Es_steps - jnp.concatenate([jnp.asarray(E_s0)[None], Es_steps[:-1]])
+    excess = (U_steps - U_prev - work) / (U_prev + jnp.abs(work) + 1e-300)
+    energy_excess = jnp.max(jnp.where(valid & jnp.isfinite(excess), excess, -jnp.inf))
     i = jnp.argmax(sig_steps)
     # a smooth maximum between accepted steps: the vertex of the parabola through the best
     # step and its neighbours (the steps sample it only to O(h^2) in sigma)
@@ -202,9 +215,16 @@ def _solve(setup: _Setup, u0, E_s0, t0, t1, dt0, k, vs, thr, t_marks, t_snaps, *
     ok = (sol.result == diffrax.RESULTS.successful) | (sol.result == diffrax.RESULTS.event_occurred)
     return dict(t_end=t_end, u_end=final[0][-1], E_s_end=final[1][-1], peak=peak, t_peak=ts_steps[i] + shift,
                 ts_steps=ts_steps, sig_steps=sig_steps, sig_marks=sig_marks, u_snaps=u_snaps,
-                n_accepted=n_acc, n_steps=sol.stats["num_steps"], h_last=h_last,
+                n_accepted=n_acc, n_steps=sol.stats["num_steps"], h_last=h_last, energy_excess=energy_excess,
                 event=jnp.asarray(False if sol.event_mask is None else sol.event_mask), ok=ok,
                 code=sol.result._value)
+
+
+#: Why a diffrax solve stopped, by its result code (diffrax.RESULTS).
+_FAILURES = {1: "max_steps reached between two cuts",
+             7: "the break event's root find did not converge (the solution oscillates: a tolerance too loose "
+                "for an explicit method on this stiffness)",
+             8: "the break event's root find diverged", 10: "the step fell below its minimum"}
 
 
 def run_sample(k_springs, lattice: Lattice, opts, method: DiffraxMethod, report: Callable | None = None,
@@ -245,6 +265,7 @@ def run_sample(k_springs, lattice: Lattice, opts, method: DiffraxMethod, report:
     is_stress = np.array([kind == "stress" for _, kind in snaps], bool)
     target = np.array([x for x, _ in snaps], float)
     n_acc = n_all = evals = 0
+    energy_excess = -np.inf
     parent, rank = _connectivity.initial_forest(lat)
     status, reason, dt0 = None, None, float(opts.dt)
 
@@ -265,10 +286,16 @@ def run_sample(k_springs, lattice: Lattice, opts, method: DiffraxMethod, report:
         n_acc += int(o["n_accepted"])
         n_all += int(o["n_steps"])
         evals += int(o["n_steps"]) * method.stages
+        energy_excess = max(energy_excess, float(o["energy_excess"]))
         if not bool(o["ok"]):
             status = STEP_COLLAPSED
-            reason = (f"diffrax {method.name} stopped at t = {t:g} (strain {eps_of(t):.4g}): result code "
-                      f"{int(o['code'])} (max_steps = {method.max_steps} per interval reached, or the step collapsed)")
+            why = _FAILURES.get(int(o["code"]), "the step collapsed")
+            reason = (f"diffrax {method.name} stopped at t = {t:g} (strain {eps_of(t):.4g}): {why} (diffrax result "
+                      f"code {int(o['code'])}, max_steps = {method.max_steps} per interval)")
+            break
+        if energy_excess > float(opts.energy_tol):  # the guard (check_result says so)
+            status = UNSTABLE
+            t, u = float(o["t_end"]), jnp.asarray(o["u_end"])
             break
         if not np.all(np.isfinite(o["u_end"])):
             status, reason = UNSTABLE, f"diffrax {method.name}: positions went non-finite at t = {t:g}"
@@ -350,7 +377,7 @@ def run_sample(k_springs, lattice: Lattice, opts, method: DiffraxMethod, report:
         sigma_max=np.float64(sigma_max), eps_max=np.float64(eps_max), n_cut=i32(len(breaks)), E_s=np.float64(E_s),
         E_r=np.float64(E_r), n_steps=i32(n_acc), n_redo=i32(n_acc), n_evals=i32(evals + 1),
         n_reject=i32(n_all - n_acc), status=i32(status), t_end=np.float64(t), eps_end=np.float64(eps_of(t)),
-        energy_excess=np.float64(np.nan), curve_eps=curve_a[0], curve_sigma_left=curve_a[1],
+        energy_excess=np.float64(energy_excess), curve_eps=curve_a[0], curve_sigma_left=curve_a[1],
         curve_sigma_right=curve_a[2], n_curve=i32(len(curve)), break_time=br[0], break_eps=br[1],
         break_sigma=br[2], break_energy=br[3], break_spring=spring, alive=alive,
         xy_end=lat.grid_to_particles(grid_xy + np.asarray(u)), k_springs=k, snap_eps=snap_at[0],

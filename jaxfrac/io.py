@@ -14,7 +14,7 @@ criterion: "half", the elastic energy k (l - 1)^2 / 2 of the spring at its cut; 
 k (l - 1)^2. ``jaxfrac run`` adds ``method`` (the time integration in words) and ``crossing``
 ("linear", "located", or "event" for the diffrax solvers ``tsit5`` / ``kvaerno5``, whose files
 have the same datasets: their curve points at the strain marks are the dense output at the
-exact mark, and their ``energy_excess`` is NaN, not measured).
+exact mark, and their ``energy_excess`` is measured per accepted step of the solver).
 
 Per-sample datasets: ``sigma_max``, ``eps_max``, ``n_cut``, ``E_s``, ``E_r``, ``n_steps``,
 ``n_redo`` (steps not of length dt: refined ones, every step of an adaptive method),

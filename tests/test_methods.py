@@ -278,6 +278,7 @@ def test_diffrax_tsit5_between_break_events_agrees_with_the_engine(tmp_path):
     e_snap = 0.5 * float(ref.eps_max)
     r = jf.simulate(k, L, solver=jf.Tsit5(rtol=1e-10), vs=1e-2, snapshot_strains=(e_snap,))
     _check_against_engine(r, ref, 2e-5)
+    assert float(r.energy_excess) < 0  # every accepted step lost energy to the dissipation
     eps, sigma = r.curve()
     assert np.all(np.diff(eps) >= 0)
     integral = L.H0 * L.W0 * np.sum(0.5 * (sigma[1:] + sigma[:-1]) * np.diff(eps))
@@ -296,6 +297,19 @@ def test_diffrax_tsit5_between_break_events_agrees_with_the_engine(tmp_path):
     with h5py.File(a) as fa, h5py.File(b) as fb:
         assert set(fa) == set(fb)
         assert all(fa[n].shape[:1] == fb[n].shape[:1] and fa[n].dtype.kind == fb[n].dtype.kind for n in fa)
+
+
+def test_diffrax_explicit_solver_past_its_stability_is_stopped_by_the_guard(small):
+    """Explicit Tsit5 at a loose tolerance on a stiff lattice (k = 100): its error estimate
+    stays small while the stiff modes grow, which without a guard cuts wrong springs (the
+    stability map's cells). The engines' energy guard, applied to every accepted step (a step
+    of the gradient flow cannot gain more energy than the walls' work), stops it as unstable
+    before the first cut."""
+    k = disorder(small, 0.1, k=100.0)
+    with pytest.raises(jf.StabilityError, match="gained more energy than the walls"):
+        jf.simulate(k, small, vs=1e-2, solver=jf.Tsit5(rtol=1e-4))
+    r = jf.simulate(k, small, vs=1e-2, solver=jf.Tsit5(rtol=1e-4), check=False)
+    assert r.status_names() == ["unstable"] and int(r.n_cut) == 0 and float(r.energy_excess) > 1e-2
 
 
 def test_diffrax_solvers_refuse_what_they_cannot_do(small):
