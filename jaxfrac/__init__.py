@@ -27,6 +27,7 @@ from ._sensitivity import Tangent
 from ._simulate import STATUS_NAMES
 from ._static import StaticResponse, static_response
 from ._diffrax import Kvaerno5, Tsit5, simulate_diffrax
+from ._hosted import QuasiStatic
 from .quasistatic import QuasiStaticResult, quasistatic
 
 
@@ -38,7 +39,7 @@ def enable_x64(enable: bool = True) -> None:
 __all__ = [
     "Lattice", "draw_soft", "spring_constants", "ensemble_spring_constants", "simulate", "simulate_batch", "run_ensemble",
     "Progress", "Tangent", "elastic_response", "ElasticResponse", "static_response", "StaticResponse", "quasistatic",
-    "QuasiStaticResult", "sensitivity_map", "Sensitivity", "SensitivityInfo", "simulate_diffrax", "Tsit5", "Kvaerno5", "Result",
+    "QuasiStaticResult", "sensitivity_map", "Sensitivity", "SensitivityInfo", "simulate_diffrax", "Tsit5", "Kvaerno5", "QuasiStatic", "Result",
     "Options", "RECOMMENDED", "RK4", "RKC", "RKC2", "Euler", "Heun", "Solver", "stability_bound", "emt_k_star", "emt_youngs_modulus",
     "enable_x64", "STATUS_NAMES", "JaxfracError", "InputError", "StabilityError",
     "BufferOverflowError", "__version__",

@@ -50,8 +50,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _connectivity, _criteria, _kernels
-from ._errors import InputError, StabilityError
+from . import _connectivity, _criteria, _hosted, _kernels
+from ._errors import InputError
 from ._lattice import Lattice
 from ._simulate import (BREAKS_FULL, CURVE_FULL, DISCONNECTED, MAX_STRAIN, STEP_COLLAPSED, TOO_MANY_CUTS,
                         UNSTABLE)
@@ -67,7 +67,7 @@ EVENT_TOL = 1e-12
 MARKS_PER_SOLVE = 16384
 
 
-class DiffraxMethod(eqx.Module):
+class DiffraxMethod(_hosted.HostMethod):
     """A diffrax solver with a PID step-size controller between break events (see the module
     docstring). rtol / atol (None: equal to rtol): the controller's tolerances (lengths in
     l0); max_steps: the most steps of one solve between two cuts."""
@@ -75,7 +75,6 @@ class DiffraxMethod(eqx.Module):
     name: ClassVar[str]
     stages: ClassVar[int]  # force evaluations per step (for n_evals)
     adaptive: ClassVar[bool] = True
-    kernel_code: ClassVar = None  # not a method of the engines
     rtol: float = eqx.field(static=True, default=1e-9)
     atol: float | None = eqx.field(static=True, default=None)
     max_steps: int = eqx.field(static=True, default=1_000_000)
@@ -93,7 +92,11 @@ class DiffraxMethod(eqx.Module):
     def diffrax_solver(self):
         raise NotImplementedError
 
+    def run_sample(self, k_springs, lattice, opts, report=None, stop=None):
+        return run_sample(k_springs, lattice, opts, self, report, stop)
 
+
+@_hosted.register
 class Tsit5(DiffraxMethod):
     """diffrax's Tsit5: explicit Runge-Kutta 5(4) (Tsitouras), 6 evaluations per step."""
 
@@ -106,6 +109,7 @@ class Tsit5(DiffraxMethod):
         return diffrax.Tsit5()
 
 
+@_hosted.register
 class Kvaerno5(DiffraxMethod):
     """diffrax's Kvaerno5: implicit ESDIRK 5(4), its stages solved by chord Newton iterations
     with a dense LU of the Jacobian (lineax); 7 stages per step."""
@@ -124,15 +128,6 @@ class Kvaerno5(DiffraxMethod):
 #: The diffrax methods by name (``solver="tsit5"`` etc.).
 METHODS = {cls.name: cls for cls in (Tsit5, Kvaerno5)}
 SOLVERS = tuple(METHODS)
-
-
-def get_method(solver) -> DiffraxMethod | None:
-    """The diffrax method ``solver`` names (or is), else None."""
-    if isinstance(solver, DiffraxMethod):
-        return solver
-    if isinstance(solver, str) and solver in METHODS:
-        return METHODS[solver]()
-    return None
 
 
 class _Setup(eqx.Module):
@@ -384,30 +379,6 @@ def run_sample(k_springs, lattice: Lattice, opts, method: DiffraxMethod, report:
         snap_sigma=snap_at[1], snap_taken=taken, snap_xy=snap_xy, snap_alive=snap_alive, snap_tension=snap_tension,
         dt=np.float64(opts.dt), vs=np.float64(vs), threshold=np.float64(thr))
     return fields, reason
-
-
-def check_usable(opts, traced: bool = False, tangents=None) -> None:
-    """Refuse, with the reason, what the diffrax path cannot do."""
-    name = opts.solver if isinstance(opts.solver, str) else opts.solver.name
-    if traced:
-        raise InputError(f"solver {name!r} runs a host-driven loop on diffrax: it cannot be traced (jit, vmap, "
-                         "jvp, grad); use an engine method (rk4, rkc) for derivatives")
-    if tangents:
-        raise InputError(f"sensitivities (tangents) need an engine method (rk4, rkc), not {name!r}")
-    if opts.dtype != "float64":
-        raise InputError(f"solver {name!r} runs in float64 only (its tolerances are set for it)")
-    if opts.backend == "ffi":
-        raise InputError(f"solver {name!r} runs on diffrax (pure JAX): use backend='xla' or 'auto'")
-    if not jax.config.jax_enable_x64:
-        raise InputError(f"solver {name!r} runs in float64: call jaxfrac.enable_x64() first")
-
-
-def failures(reasons: dict[int, str]) -> None:
-    """Raise for the samples whose solve failed (``reasons``: sample -> why)."""
-    if reasons:
-        first = next(iter(reasons.values()))
-        raise StabilityError(f"the diffrax solve failed in sample(s) {sorted(reasons)}: {first}; loosen rtol / atol "
-                             f"or raise max_steps")
 
 
 def simulate_diffrax(k_springs, lattice: Lattice | None = None, *, solver: str = "tsit5", rtol: float = 1e-9,

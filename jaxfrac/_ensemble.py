@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _diffrax, _options, _sensitivity
+from . import _hosted, _options, _sensitivity
 from ._lattice import Lattice
 from ._results import Result, lanes_to_result
 from ._run import _grid_lanes, check_result
@@ -183,9 +183,9 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
     lattice = lattice or Lattice()
     opts = _options.make_options(**options)
     solver, backend = _options.validate(opts)
-    if backend == "diffrax":
-        _diffrax.check_usable(opts, tangents=tangents)
-        return _diffrax_ensemble(k_springs, lattice, opts, solver, dt, vs, threshold, progress, check, checkpoint,
+    if backend == "host":
+        _hosted.check_usable(opts, tangents=tangents)
+        return _host_ensemble(k_springs, lattice, opts, solver, dt, vs, threshold, progress, check, checkpoint,
                                  checkpoint_every, keep_checkpoint, stop)
     dtype = _options.resolve_dtype(opts.dtype)
     k_all = np.asarray(k_springs, float)
@@ -369,15 +369,15 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
 
 
 class _NoLanes(eqx.Module):
-    """The lane state of a diffrax ensemble's checkpoint: none (its samples run one at a time
+    """The lane state of a host method's checkpoint: none (its samples run one at a time
     and a checkpoint holds the finished ones)."""
 
     none: np.ndarray
 
 
-def _diffrax_ensemble(k_springs, lattice, opts, method, dt, vs, threshold, progress, check, checkpoint,
+def _host_ensemble(k_springs, lattice, opts, method, dt, vs, threshold, progress, check, checkpoint,
                       checkpoint_every, keep_checkpoint, stop):
-    """run_ensemble on a diffrax solver (jaxfrac._diffrax): the samples one after another,
+    """run_ensemble on a host method (jaxfrac._hosted): the samples one after another,
     with the same progress display, stop and checkpoints; a checkpoint holds the finished
     samples (a resumed run starts the interrupted sample again from its beginning)."""
     import dataclasses
@@ -394,7 +394,7 @@ def _diffrax_ensemble(k_springs, lattice, opts, method, dt, vs, threshold, progr
     if checkpoint is not None:
         from . import _checkpoint
 
-        head = _checkpoint.header(opts, lattice, "diffrax", np.float64, 1, k_all, np.stack([dts, vss, thrs]))
+        head = _checkpoint.header(opts, lattice, "host", np.float64, 1, k_all, np.stack([dts, vss, thrs]))
         if Path(checkpoint).exists():
             ck = _checkpoint.load(checkpoint, head, template)
             for j, i in enumerate(ck["done"]):
@@ -434,7 +434,7 @@ def _diffrax_ensemble(k_springs, lattice, opts, method, dt, vs, threshold, progr
                                 elapsed=time.perf_counter() - t0, fraction=frac, bound=not eps_done))
 
             o = dataclasses.replace(opts, dt=float(dts[i]), vs=float(vss[i]), threshold=float(thrs[i]))
-            fields, why = _diffrax.run_sample(k_all[i], lattice, o, method, report=show, stop=halt)
+            fields, why = method.run_sample(k_all[i], lattice, o, report=show, stop=halt)
             if fields is None:  # stopped in the middle of this sample
                 break
             results[i] = Result(**fields)
@@ -463,7 +463,7 @@ def _diffrax_ensemble(k_springs, lattice, opts, method, dt, vs, threshold, progr
     if checkpoint is not None and not keep_checkpoint:
         _checkpoint.remove(checkpoint)
     if check:
-        _diffrax.failures(reasons)
+        _hosted.failures(reasons)
         check_result(out, opts, method, None, dt=dts)
     return out
 

@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _criteria, _diffrax, _ffi, _kernels
+from . import _criteria, _diffrax, _ffi, _hosted, _kernels
 from ._errors import InputError, StabilityError
 from ._integrators import RKC, Solver, get_solver
 from ._lattice import Lattice
@@ -42,7 +42,8 @@ class Options:
     walls: "free" | "clamped" | "compressible".
     solver: "rk4" | "heun" | "euler" | "rkc" (or a Solver, e.g. jaxfrac.RKC(rtol=1e-9)), or
     one of diffrax's, "tsit5" | "kvaerno5" (jaxfrac.Tsit5(rtol=...), jaxfrac.Kvaerno5(...):
-    a host-driven loop between break events, float64, not traceable; see jaxfrac._diffrax).
+    a host-driven loop between break events, float64, not traceable; see jaxfrac._diffrax), or
+    "quasistatic" (jaxfrac.QuasiStatic(): the v_s -> 0 limit, equilibria at fixed walls).
     "rkc" and the diffrax solvers are adaptive: dt is then their first step and the cap on the
     step after every cut; rtol / atol (None: the solver's own) set their error tolerances.
     crossing: "linear" (the paper's one redo step at the linearly interpolated crossing time)
@@ -143,7 +144,7 @@ def validate(opts: Options) -> tuple[Solver, str]:
     if opts.walls not in _kernels.WALLS:
         raise InputError(f"unknown wall model {opts.walls!r}; choose one of {', '.join(_kernels.WALLS)}")
     try:
-        method = _diffrax.get_method(opts.solver)
+        method = _hosted.get_method(opts.solver)
         solver = method if method is not None else get_solver(opts.solver)
         if opts.rtol is not None or opts.atol is not None:
             if not solver.adaptive:
@@ -156,7 +157,7 @@ def validate(opts: Options) -> tuple[Solver, str]:
     except ValueError as e:
         msg = str(e)
         if msg.startswith("unknown solver"):
-            msg = msg.replace(" (or pass", f", or diffrax's {', '.join(_diffrax.SOLVERS)} (or pass")
+            msg = msg.replace(" (or pass", f", or the host methods {', '.join(_hosted.METHODS)} (or pass")
         raise InputError(msg) from None
     if opts.crossing not in CROSSINGS:
         raise InputError(f"unknown crossing {opts.crossing!r}; choose one of {', '.join(CROSSINGS)}")
@@ -177,9 +178,9 @@ def validate(opts: Options) -> tuple[Solver, str]:
         if np.any(~np.isfinite(vals)):
             raise InputError(f"{name} must be finite numbers")
     resolve_dtype(opts.dtype)
-    if isinstance(solver, _diffrax.DiffraxMethod):
-        _diffrax.check_usable(opts)
-        return solver, "diffrax"
+    if isinstance(solver, _hosted.HostMethod):
+        _hosted.check_usable(opts)
+        return solver, "host"
     if solver.kernel_code is None:  # a method the C kernel does not execute (yet): the JAX engine
         if opts.backend == "ffi":
             raise InputError(f"solver {solver.name!r} runs on the pure-JAX engine only: use backend='xla' "
@@ -210,7 +211,7 @@ def stability_message(dt: float, k_max: float, solver: Solver) -> str:
 
 def check_stability(opts: Options, solver: Solver, k_max) -> None:
     dt, km = _concrete(opts.dt), _concrete(k_max)
-    if not opts.check_stability or dt is None or km is None or solver.adaptive:
+    if not opts.check_stability or dt is None or km is None or solver.adaptive or getattr(solver, "hosted", False):
         return  # an adaptive method chooses its stages for stability at every step
     if dt > stability_bound(km, solver):
         raise StabilityError(stability_message(dt, km, solver) + "; use a smaller dt "

@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _diffrax, _options
+from . import _hosted, _options
 from ._errors import BufferOverflowError, StabilityError
 from ._lattice import Lattice
 from ._results import Result, lanes_to_result
@@ -123,8 +123,8 @@ def simulate_batch(k_springs, lattice: Lattice | None = None, *, max_steps: int 
     all are done; for large ensembles :func:`run_ensemble` schedules samples so that finished
     lanes are refilled and the batch does not wait for its slowest sample.
     """
-    if _diffrax.get_method(options.get("solver")) is not None:
-        return _diffrax_batch(k_springs, lattice, check, options)
+    if _hosted.get_method(options.get("solver")) is not None:
+        return _host_batch(k_springs, lattice, check, options)
     lattice, opts, solver, backend, dtype, k_max, spec, rec = _prepare(k_springs, lattice, True, options)
     S = np.shape(k_springs)[0]
     B = _options.lanes_for(S, backend)
@@ -137,24 +137,24 @@ def simulate_batch(k_springs, lattice: Lattice | None = None, *, max_steps: int 
     return res
 
 
-def _diffrax_batch(k_springs, lattice, check, options) -> Result:
-    """simulate_batch on a diffrax solver: the samples one after another (jaxfrac._diffrax)."""
+def _host_batch(k_springs, lattice, check, options) -> Result:
+    """simulate_batch on a host method (jaxfrac._hosted): the samples one after another."""
     lattice = lattice or Lattice()
     opts = _options.make_options(**options)
     method, _ = _options.validate(opts)
-    _diffrax.check_usable(opts, traced=_traced(k_springs, options.get("vs"), options.get("dt"),
+    _hosted.check_usable(opts, traced=_traced(k_springs, options.get("vs"), options.get("dt"),
                                                options.get("threshold")))
     k = np.asarray(k_springs, float)
     _options.check_k(k, lattice, batched=True)
     out, reasons = [], {}
     for i in range(k.shape[0]):
-        fields, why = _diffrax.run_sample(k[i], lattice, opts, method)
+        fields, why = method.run_sample(k[i], lattice, opts)
         out.append(fields)
         if why:
             reasons[i] = why
     res = Result(**{name: np.stack([f[name] for f in out]) for name in out[0]})
     if check:
-        _diffrax.failures(reasons)
+        _hosted.failures(reasons)
         check_result(res, opts, method, None)
     return res
 
@@ -197,8 +197,8 @@ def elastic_response(k_springs, lattice: Lattice | None = None, *, strain, n_ste
     lattice = lattice or Lattice()
     opts = _options.make_options(**options)
     solver, backend = _options.validate(opts)
-    if backend == "diffrax":
-        raise _options.InputError(f"elastic_response steps a fixed-step method; {solver.name!r} is a diffrax solver")
+    if backend == "host":
+        raise _options.InputError(f"elastic_response steps a fixed-step method; {solver.name!r} runs its own host loop")
     dtype = _options.resolve_dtype(opts.dtype)
     k_max = _options.check_k(k_springs, lattice, batched=False)
     if not isinstance(n_steps, (int, np.integer)) or n_steps < 1:

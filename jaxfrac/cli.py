@@ -14,7 +14,10 @@ import numpy as np
 
 from ._contract import CRITERIA, SOLVERS, WALLS
 from ._diffrax import SOLVERS as DIFFRAX_SOLVERS
+from ._hosted import METHODS as _HOST_METHODS
 from ._options import RECOMMENDED
+
+HOSTED = tuple(_HOST_METHODS)  # the host-driven methods: quasistatic and the diffrax solvers
 
 
 class _Parser(argparse.ArgumentParser):
@@ -51,13 +54,14 @@ def _run_flags(r) -> None:
     r.add_argument("--threshold", type=_positive("threshold"), default=None,
                    help="breaking threshold (default 1 for force, 5 for energy)")
     r.add_argument("--walls", choices=list(WALLS), default="free")
-    r.add_argument("--solver", choices=list(SOLVERS) + list(DIFFRAX_SOLVERS), default="rkc",
+    r.add_argument("--solver", choices=list(SOLVERS) + list(HOSTED), default="rkc",
                    help=f"time integrator: rkc (default: the recommended method, jaxfrac.RECOMMENDED: the adaptive "
                         f"{'hybrid ' if RECOMMENDED['solver'].hybrid else ''}Runge-Kutta-Chebyshev at rtol "
                         f"{RECOMMENDED['solver'].rtol:g} with {RECOMMENDED['crossing']} crossings; --dt is then its "
                         "first step and its step after each cut), or rk4 (the paper's method, with --dt), heun, euler; "
                         "or diffrax's tsit5 (explicit) or kvaerno5 (implicit), adaptive between break events located "
-                        "by diffrax's root find (much slower: the independent check)")
+                        "by diffrax's root find (much slower: the independent check); or quasistatic, the v_s -> 0 "
+                        "limit (equilibria at fixed walls; --vs then only sets the time axis)")
     r.add_argument("--rtol", type=_positive("rtol"), default=None,
                    help=f"rkc, tsit5, kvaerno5: relative (and, unless --atol, absolute) error tolerance (default "
                         f"{RECOMMENDED['solver'].rtol:g} for rkc, 1e-9 for the diffrax solvers)")
@@ -144,10 +148,10 @@ def _validate_run(a):
     if a.hybrid is not None and a.solver != "rkc":
         flag = "--hybrid" if a.hybrid else "--no-hybrid"
         raise SystemExit(f"jaxfrac: error: {flag} applies to --solver rkc, not {a.solver}")
-    if a.solver in DIFFRAX_SOLVERS:
+    if a.solver in HOSTED:
         if a.crossing is not None:
-            raise SystemExit(f"jaxfrac: error: --crossing does not apply to --solver {a.solver} (diffrax locates every "
-                             "crossing as an event)")
+            raise SystemExit(f"jaxfrac: error: --crossing does not apply to --solver {a.solver} (it locates every "
+                             "crossing itself)")
         if a.float32:
             raise SystemExit(f"jaxfrac: error: --solver {a.solver} runs in float64 only")
         if a.sensitivity:
@@ -169,7 +173,7 @@ def _run_options(a) -> dict:
     """The run_ensemble keywords of a run or sweep command line."""
     return dict(vs=a.vs, dt=a.dt, threshold=a.threshold, criterion=a.criterion,
                 energy_reading=a.energy_reading, walls=a.walls, solver=_solver(a), rtol=a.rtol, atol=a.atol,
-                crossing="linear" if a.solver in DIFFRAX_SOLVERS else _crossing(a), crossing_tol=a.crossing_tol,
+                crossing="linear" if a.solver in HOSTED else _crossing(a), crossing_tol=a.crossing_tol,
                 max_strain=a.max_strain,
                 record_every=a.record_every,
                 snapshot_strains=tuple(a.snapshot_strain), snapshot_stresses=tuple(a.snapshot_stress),
@@ -187,6 +191,8 @@ def _method_text(a) -> str:
         step = f"{name} rtol = {rtol:g}, atol = {atol:g}, first step {a.dt:g}"
     else:
         step = f"{a.solver} dt = {a.dt:g}"
+    if a.solver == "quasistatic":
+        return "quasi-static limit v_s -> 0 (equilibria at fixed walls, relaxation cascades; jaxfrac.QuasiStatic())"
     if a.solver in DIFFRAX_SOLVERS:
         return f"{step}, crossings as events (diffrax root find)"
     tol = f" to {a.crossing_tol:g} thr" if _crossing(a) == "located" else ""
@@ -196,7 +202,7 @@ def _method_text(a) -> str:
 def _crossing(a) -> str:
     """--crossing, or its default: located for the adaptive rkc, the paper's linear redo otherwise
     (the diffrax solvers ignore it: "event" in the files they write)."""
-    if a.solver in DIFFRAX_SOLVERS:
+    if a.solver in HOSTED:
         return "event"
     return a.crossing or (RECOMMENDED["crossing"] if a.solver == "rkc" else "linear")
 

@@ -12,9 +12,11 @@ Root attributes: ``format`` ("jaxfrac-results"), ``format_version``, ``jaxfrac_v
 "half") fixes the units of ``E_r``, ``break_energy`` and ``threshold`` under the energy
 criterion: "half", the elastic energy k (l - 1)^2 / 2 of the spring at its cut; "full",
 k (l - 1)^2. ``jaxfrac run`` adds ``method`` (the time integration in words) and ``crossing``
-("linear", "located", or "event" for the diffrax solvers ``tsit5`` / ``kvaerno5``, whose files
-have the same datasets: their curve points at the strain marks are the dense output at the
-exact mark, and their ``energy_excess`` is measured per accepted step of the solver).
+("linear", "located", or "event" for the host methods: the diffrax solvers ``tsit5`` /
+``kvaerno5``, whose curve points at the strain marks are the dense output at the exact mark
+and whose ``energy_excess`` is measured per accepted solver step; and ``quasistatic``, whose
+time is the wall displacement / (2 v_s), whose curve has a point per equilibrium, ``n_steps``
+its LU factorisations, and ``energy_excess`` NaN). Their files have the same datasets.
 
 Per-sample datasets: ``sigma_max``, ``eps_max``, ``n_cut``, ``E_s``, ``E_r``, ``n_steps``,
 ``n_redo`` (steps not of length dt: refined ones, every step of an adaptive method),

@@ -331,6 +331,10 @@ def test_diffrax_solvers_refuse_what_they_cannot_do(small):
                         (["--sensitivity", "vs"], "engine method")):
         with pytest.raises(SystemExit, match=what):
             cli.main(["run", "--solver", "tsit5", "--samples", "1", *flags])
+    for flags, what in ((["--rtol", "1e-6"], "rtol"), (["--crossing", "linear"], "does not apply"),
+                        (["--snapshot-strain", "0.01"], "snapshots")):
+        with pytest.raises(SystemExit, match=what):
+            cli.main(["run", "--solver", "quasistatic", "--samples", "1", *flags])
 
 
 @pytest.mark.slow

@@ -173,3 +173,36 @@ def test_bad_springs_are_refused(small):
         jf.quasistatic(np.where(np.arange(k.size) == 3, -1.0, k), small)
     with pytest.raises(jf.InputError, match="not traceable"):
         jax.jit(lambda kk: jf.quasistatic(kk, small).sigma_max)(k)
+
+
+def test_the_model_as_a_method_of_simulate_run_ensemble_and_the_files(small, tmp_path):
+    """``solver="quasistatic"`` (``jf.QuasiStatic()``) runs the model through simulate and
+    run_ensemble into the engines' Result and HDF5 datasets: the model's own answer (the same
+    cuts, strains, energies), its time axis the wall displacement over v_s. A dynamic run at a
+    finite wall speed is stronger (the viscous stress adds to the elastic one) and ends no
+    earlier than the model's equilibria do."""
+    from jaxfrac import io
+
+    ks = np.stack([disorder(small, 0.1, seed=s) for s in range(2)])
+    q = [jf.quasistatic(k, small) for k in ks]
+    ens = jf.run_ensemble(ks, small, solver=jf.QuasiStatic(), vs=1e-2)
+    r = jf.simulate(ks[0], small, solver="quasistatic", vs=1e-2)
+    assert float(r.sigma_max) == float(ens.sigma_max[0])
+    for i, qi in enumerate(q):
+        n = qi.n_cut
+        assert int(ens.n_cut[i]) == n and ens.status_names()[i] == qi.status == "disconnected"
+        assert np.array_equal(np.asarray(ens.break_spring[i])[:n], qi.break_spring)
+        for a, b in ((ens.sigma_max, qi.sigma_max), (ens.E_s, qi.E_s), (ens.E_r, qi.E_r)):
+            assert float(a[i]) == float(b)
+        np.testing.assert_allclose(np.asarray(ens.break_time[i])[:n], qi.break_eps * small.W0 / (2 * 1e-2), rtol=1e-14)
+    dyn = jf.simulate(ks[0], small, vs=1e-2)
+    assert float(dyn.sigma_max) > float(r.sigma_max)
+    a, b = io.write_results(tmp_path / "q.h5", ens, small), io.write_results(tmp_path / "d.h5", dyn, small)
+    import h5py
+
+    with h5py.File(a) as fa, h5py.File(b) as fb:
+        assert set(fa) == set(fb)
+    with pytest.raises(jf.InputError, match="snapshots"):
+        jf.simulate(ks[0], small, solver="quasistatic", snapshot_strains=(0.01,))
+    with pytest.raises(jf.InputError, match="rtol"):
+        jf.simulate(ks[0], small, solver="quasistatic", rtol=1e-6)

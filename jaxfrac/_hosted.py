@@ -1,0 +1,161 @@
+"""Methods the engines do not step: host-driven loops that return the engines' Result.
+
+A :class:`HostMethod` is selected like an engine method (``simulate(k, solver="tsit5")``,
+``run_ensemble(k, solver=jaxfrac.QuasiStatic())``, ``jaxfrac run --solver quasistatic``) but
+runs its own loop on the host, one sample after another, and fills every field of a
+:class:`jaxfrac.Result` (so the HDF5 file has the engines' datasets). Two families:
+
+* diffrax's solvers between break events (:mod:`jaxfrac._diffrax`: ``tsit5``, ``kvaerno5``);
+* the quasi-static limit v_s -> 0 (:class:`QuasiStatic`, :mod:`jaxfrac.quasistatic`):
+  equilibria at fixed wall positions, no time and no viscosity.
+
+What they cannot do is refused before anything runs (:func:`check_usable`): tracing (jit,
+vmap, jvp), sensitivities, float32, the C backend.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, ClassVar
+
+import equinox as eqx
+import jax
+import numpy as np
+
+from ._errors import InputError, StabilityError
+
+#: The host methods by name (filled by :func:`register`).
+METHODS: dict[str, type] = {}
+
+
+def register(cls):
+    METHODS[cls.name] = cls
+    return cls
+
+
+class HostMethod(eqx.Module):
+    """A method that runs its own host loop (see the module docstring)."""
+
+    name: ClassVar[str]
+    hosted: ClassVar[bool] = True
+    adaptive: ClassVar[bool] = False  # True: rtol / atol apply
+    kernel_code: ClassVar = None  # not a method of the engines
+
+    def run_sample(self, k_springs, lattice, opts, report: Callable | None = None,
+                   stop: Callable[[], bool] | None = None):
+        """One sample: (the per-sample fields of a Result as NumPy arrays, a reason string if
+        it failed, else None), or (None, None) if ``stop()`` held in the middle."""
+        raise NotImplementedError
+
+
+def get_method(solver) -> HostMethod | None:
+    """The host method ``solver`` names (or is), else None."""
+    if isinstance(solver, HostMethod):
+        return solver
+    if isinstance(solver, str) and solver in METHODS:
+        return METHODS[solver]()
+    return None
+
+
+def check_usable(opts, traced: bool = False, tangents=None) -> None:
+    """Refuse, with the reason, what a host method cannot do."""
+    name = opts.solver if isinstance(opts.solver, str) else opts.solver.name
+    if traced:
+        raise InputError(f"solver {name!r} runs a host-driven loop: it cannot be traced (jit, vmap, jvp, grad); "
+                         "use an engine method (rk4, rkc) for derivatives")
+    if tangents:
+        raise InputError(f"sensitivities (tangents) need an engine method (rk4, rkc), not {name!r}")
+    if opts.dtype != "float64":
+        raise InputError(f"solver {name!r} runs in float64 only")
+    if opts.backend == "ffi":
+        raise InputError(f"solver {name!r} runs on the host, not on the C kernel: use backend='xla' or 'auto'")
+    if not jax.config.jax_enable_x64:
+        raise InputError(f"solver {name!r} runs in float64: call jaxfrac.enable_x64() first")
+    if name == "quasistatic" and (len(np.ravel(opts.snapshot_strains)) or len(np.ravel(opts.snapshot_stresses))):
+        raise InputError("the quasi-static model takes no snapshots; use an engine method (or its final xy_end)")
+
+
+def failures(reasons: dict[int, str]) -> None:
+    """Raise for the samples whose run failed (``reasons``: sample -> why)."""
+    if reasons:
+        first = next(iter(reasons.values()))
+        raise StabilityError(f"the run failed in sample(s) {sorted(reasons)}: {first}")
+
+
+@register
+class QuasiStatic(HostMethod):
+    """The quasi-static limit v_s -> 0 (:func:`jaxfrac.quasistatic`) as a method: the same
+    Result as a dynamic run, with its time the wall displacement over the run's v_s
+    (t = eps W0 / (2 v_s)), n_steps the sparse LU factorisations (its cost), energy_excess NaN
+    (no dynamics to guard), no snapshots. ``cascade``, ``tol``, ``max_step``: as
+    :func:`jaxfrac.quasistatic` takes them; ``dt``, ``vs`` (but for the time axis),
+    ``crossing`` and ``record_every`` do not apply (the curve has a point at every equilibrium
+    of the loading, at most ``max_step`` apart in strain, and before and after every cut)."""
+
+    name: ClassVar[str] = "quasistatic"
+    cascade: str = eqx.field(static=True, default="relax")
+    tol: float = eqx.field(static=True, default=1e-10)
+    max_step: float = eqx.field(static=True, default=2e-3)
+
+    def run_sample(self, k_springs, lattice, opts, report=None, stop=None):
+        from .quasistatic import ConvergenceError, quasistatic
+        from ._simulate import BREAKS_FULL, CURVE_FULL, DISCONNECTED, MAX_STRAIN, STEP_COLLAPSED
+
+        k = np.asarray(k_springs, float)
+        P, M = opts.curve_points, int(opts.max_breaks)
+        vs, W0 = float(opts.vs), lattice.W0
+        try:
+            r = quasistatic(k, lattice, threshold=opts.threshold_value, criterion=opts.criterion,
+                               energy_reading=opts.energy_reading, walls=opts.walls, cascade=self.cascade,
+                               max_strain=float(opts.max_strain), max_cuts=M, tol=self.tol, max_step=self.max_step)
+        except ConvergenceError as e:
+            fields = _empty(lattice, k, opts, P, M)
+            fields["status"] = np.int32(STEP_COLLAPSED)
+            return fields, f"the quasi-static equilibrium did not converge: {e}"
+        status = {"disconnected": DISCONNECTED, "max_strain": MAX_STRAIN, "max_cuts": BREAKS_FULL}[r.status]
+        if r.status == "max_cuts" and r.n_cut < M:
+            status = BREAKS_FULL
+        n_curve = len(r.curve_eps)
+        if n_curve > P:
+            status, n_curve = CURVE_FULL, P
+        fields = _empty(lattice, k, opts, P, M)
+        n = int(r.n_cut)
+        t_of = lambda eps: np.asarray(eps, float) * W0 / (2.0 * vs)  # noqa: E731
+        eps_end = float(r.curve_eps[n_curve - 1]) if n_curve else 0.0
+        fields.update(
+            sigma_max=np.float64(r.sigma_max), eps_max=np.float64(r.eps_max), n_cut=np.int32(n),
+            E_s=np.float64(r.E_s), E_r=np.float64(r.E_r), n_steps=np.int32(r.n_factor), n_evals=np.int32(r.n_factor),
+            status=np.int32(status), t_end=np.float64(t_of(eps_end)), eps_end=np.float64(eps_end),
+            n_curve=np.int32(n_curve), alive=np.asarray(r.alive, bool), xy_end=np.asarray(r.xy_end, float))
+        for name, x in (("curve_eps", r.curve_eps), ("curve_sigma_left", r.curve_sigma_left),
+                        ("curve_sigma_right", r.curve_sigma_right)):
+            fields[name][:n_curve] = np.asarray(x, float)[:n_curve]
+        fields["break_time"][:n] = t_of(r.break_eps[:n])
+        fields["break_eps"][:n] = r.break_eps[:n]
+        fields["break_sigma"][:n] = r.break_sigma[:n]
+        fields["break_energy"][:n] = r.break_energy[:n]
+        fields["break_spring"][:n] = r.break_spring[:n]
+        if report is not None:
+            report(eps_end, n)
+        return fields, None
+
+
+def _empty(lattice, k, opts, P: int, M: int) -> dict:
+    """The fields of one sample's Result with nothing recorded (NaN, -1 and zero padding)."""
+    from ._options import snapshot_order
+
+    S = len(snapshot_order(opts))
+    i32, f64 = np.int32, np.float64
+    return dict(
+        sigma_max=f64(np.nan), eps_max=f64(np.nan), n_cut=i32(0), E_s=f64(0), E_r=f64(0), n_steps=i32(0),
+        n_redo=i32(0), n_evals=i32(0), n_reject=i32(0), status=i32(0), t_end=f64(0), eps_end=f64(0),
+        energy_excess=f64(np.nan), curve_eps=np.full(P, np.nan), curve_sigma_left=np.full(P, np.nan),
+        curve_sigma_right=np.full(P, np.nan), n_curve=i32(0), break_time=np.full(M, np.nan),
+        break_eps=np.full(M, np.nan), break_sigma=np.full(M, np.nan), break_energy=np.full(M, np.nan),
+        break_spring=-np.ones(M, np.int32), alive=np.asarray(lattice.initial_alive, bool).copy(),
+        xy_end=np.asarray(lattice.xy, float).copy(), k_springs=k, snap_eps=np.full(S, np.nan),
+        snap_sigma=np.full(S, np.nan), snap_taken=np.zeros(S, bool), snap_xy=np.zeros((S, lattice.n_particles, 2)),
+        snap_alive=np.zeros((S, lattice.n_springs), bool), snap_tension=np.zeros((S, lattice.n_springs)),
+        dt=f64(opts.dt), vs=f64(opts.vs), threshold=f64(opts.threshold_value))
+
+
+__all__ = ["HostMethod", "QuasiStatic", "METHODS", "get_method", "check_usable", "failures", "register"]
