@@ -123,7 +123,8 @@ def _figure(data, labels, path):
                         label=cls)
         if adaptive:
             ax.set_yscale("log")
-            ax.set_ylabel("rtol (stages cover 1.1 h rho at every step)", fontsize=8)
+            ax.set_ylabel("rtol (PID control only: not stabilised)" if label.startswith("tsit5")
+                          else "rtol (stages cover 1.1 h rho at every step)", fontsize=8)
         else:
             ax.axhline(1.0, color="k", lw=1, label="a-priori bound")
             ax.set_ylim(0.1, 2.2)

@@ -365,6 +365,23 @@ def test_diffrax_ensemble_resumes_and_follows_the_engine(tmp_path):
 
 
 @pytest.mark.slow
+def test_diffrax_solvers_converge_as_their_tolerance_falls():
+    """The smooth problem of the lattice (no cut: threshold 1e9, 7 x 6, to strain 0.02): the
+    final positions of Tsit5 and of Kvaerno5 converge, as rtol falls 1e-5 -> 1e-7 -> 1e-9, to
+    Tsit5 at rtol 1e-12, at least 5x per factor 100 (measured: Tsit5 180x then 44x; Kvaerno5
+    7.6x then 27x), and to within 10 rtol at 1e-9 (the two share no step: explicit against
+    implicit)."""
+    L = jf.Lattice(7, 6)
+    k = disorder(L, 0.2)
+    kw = dict(vs=1e-2, threshold=1e9, max_strain=0.02)
+    ref = np.asarray(jf.simulate(k, L, solver=jf.Tsit5(rtol=1e-12), **kw).xy_end)
+    for cls in (jf.Tsit5, jf.Kvaerno5):
+        errs = [np.abs(np.asarray(jf.simulate(k, L, solver=cls(rtol=rtol), **kw).xy_end) - ref).max()
+                for rtol in (1e-5, 1e-7, 1e-9)]
+        assert errs[0] > 5 * errs[1] > 25 * errs[2] and errs[2] < 1e-8, (cls.name, errs)
+
+
+@pytest.mark.slow
 def test_diffrax_events_are_located_on_a_stiff_lattice():
     """k = 1000 (7 x 6): explicit Tsit5 is held by its controller near its stability limit
     (~8e4 steps), and the crossing is root-found on an interpolant whose rounding noise is
