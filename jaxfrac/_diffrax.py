@@ -227,7 +227,7 @@ def run_sample(k_springs, lattice: Lattice, opts, method: DiffraxMethod, report:
     """One sample to complete fracture on diffrax: (the per-sample fields of a Result as NumPy
     arrays, a reason string for a failed solve or None). ``opts``: a validated
     :class:`jaxfrac.Options`. ``report(eps, n_cut)`` is called after every solve; ``stop()``
-    is polled there too and returns None (the sample abandoned) when it holds."""
+    is polled there too, and when it holds the sample is abandoned: (None, None)."""
     from ._options import snapshot_order
 
     lat = lattice

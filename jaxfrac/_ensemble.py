@@ -186,7 +186,7 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
     if backend == "host":
         _hosted.check_usable(opts, tangents=tangents)
         return _host_ensemble(k_springs, lattice, opts, solver, dt, vs, threshold, progress, check, checkpoint,
-                                 checkpoint_every, keep_checkpoint, stop)
+                              checkpoint_every, keep_checkpoint, stop)
     dtype = _options.resolve_dtype(opts.dtype)
     k_all = np.asarray(k_springs, float)
     k_max = _options.check_k(k_all, lattice, batched=True)
@@ -376,7 +376,7 @@ class _NoLanes(eqx.Module):
 
 
 def _host_ensemble(k_springs, lattice, opts, method, dt, vs, threshold, progress, check, checkpoint,
-                      checkpoint_every, keep_checkpoint, stop):
+                   checkpoint_every, keep_checkpoint, stop):
     """run_ensemble on a host method (jaxfrac._hosted): the samples one after another,
     with the same progress display, stop and checkpoints; a checkpoint holds the finished
     samples (a resumed run starts the interrupted sample again from its beginning)."""

@@ -89,7 +89,8 @@ class QuasiStatic(HostMethod):
     (no dynamics to guard), no snapshots. ``cascade``, ``tol``, ``max_step``: as
     :func:`jaxfrac.quasistatic` takes them; ``dt``, ``vs`` (but for the time axis),
     ``crossing`` and ``record_every`` do not apply (the curve has a point at every equilibrium
-    of the loading, at most ``max_step`` apart in strain, and before and after every cut)."""
+    of the loading, at most ``max_step`` apart in strain, and before and after every cut). A
+    sample runs to its end: ``run_ensemble``'s ``stop`` is polled between samples."""
 
     name: ClassVar[str] = "quasistatic"
     cascade: str = eqx.field(static=True, default="relax")
