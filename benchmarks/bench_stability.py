@@ -78,9 +78,10 @@ def main(argv=None):
         for label, solver, k_cap in methods:
             if k > k_cap:
                 continue
-            sol = solver if isinstance(solver, jf.Tsit5) else jf._integrators.get_solver(solver)
+            hosted = jf._hosted.get_method(solver)  # Tsit5: no a-priori bound
+            sol = hosted or jf._integrators.get_solver(solver)
             adaptive = sol.adaptive
-            bound = jf.stability_bound(k_max, sol) if hasattr(sol, "stability_limit") else float("nan")
+            bound = float("nan") if hosted else jf.stability_bound(k_max, sol)
             for f in (rtols if adaptive else factors):
                 dt = 1e-2 if adaptive else f * bound
                 extra = dict(solver=dataclasses.replace(sol, rtol=f), crossing="located") if adaptive else dict(solver=sol)

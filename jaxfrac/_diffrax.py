@@ -21,8 +21,10 @@ from there with the first step ``dt``. What the engines record, this loop record
   the first accepted step (or event) whose mean stress reaches the target, by a second solve
   of that interval up to that step;
 * n_steps (accepted, all intervals; n_redo equals it, as for every adaptive step), n_reject,
-  n_evals (steps x the solver's stages; neither the event's bisection nor Newton iterations
-  are counted);
+  n_evals: per step tried, the solver's stages and the two evaluations diffrax makes at every
+  step's end (the event's condition and the saved step's stress and energy), the same for
+  rejected steps; neither the event's bisection nor Kvaerno5's Newton iterations and
+  Jacobians are counted;
 * the engines' runtime guard, per accepted step: energy_excess is the largest
   (dU - dE_s) / (U + |dE_s|) (dE_s, the walls' work, integrated by the solver), and a run
   past ``energy_tol`` stops with status "unstable" (an explicit method past its stability
@@ -59,12 +61,6 @@ from ._simulate import (BREAKS_FULL, CURVE_FULL, DISCONNECTED, MAX_STRAIN, STEP_
 #: The event's location: |threshold - max_alive s| and the bracket in time below this (x thr
 #: and in time units).
 EVENT_TOL = 1e-12
-
-#: The most curve marks a single solve can record (fewer if max_strain / record_every is less);
-#: an interval with more pending marks ends at the last of them and the next solve continues
-#: from there with its last step (no cut in between: the step sequence, and so the result,
-#: changes at the level of the tolerance).
-MARKS_PER_SOLVE = 16384
 
 
 class DiffraxMethod(_hosted.HostMethod):
@@ -144,15 +140,23 @@ class _Setup(eqx.Module):
                                   energy_reading=self.reading)
 
 
+@functools.partial(jax.jit, static_argnums=0)
+def _evaluate(setup: _Setup, u, k, vs):
+    """The lattice at u (velocity, s, wall stresses, energy), compiled: the host loop's
+    evaluations outside the solves (the start, after each cut, at snapshots)."""
+    return setup.evaluate(u, k, vs)
+
+
 @functools.partial(jax.jit, static_argnames=("setup", "event"))
-def _solve(setup: _Setup, u0, E_s0, t0, t1, dt0, k, vs, thr, t_marks, t_snaps, *, event: bool = True):
+def _solve(setup: _Setup, u0, E_s0, t0, t1, dt0, k, vs, thr, t_marks, t_snaps, stress_targets, *, event: bool = True):
     """One solve from (u0, E_s0) at t0 until the first crossing (or t1).
 
-    Returns a dict: t_end, u_end, E_s_end; the largest mean wall stress over the accepted
-    steps (refined between steps) and its time; the accepted steps' times and mean stresses
-    (inf / -inf past the last); the wall stresses at the mark times ``t_marks`` and the
-    positions at ``t_snaps`` (inf past the end); the solver's counts and result. ``event``:
-    stop at the first crossing (else run to t1)."""
+    Returns a dict: t_end, u_end, E_s_end, and the wall stresses and criterion values there;
+    the largest mean wall stress over the accepted steps (refined between steps) and its time;
+    for each of ``stress_targets`` the first accepted step's time and mean stress at or above
+    it (inf if none); the wall stresses at the mark times ``t_marks`` and the positions at
+    ``t_snaps`` (inf past the end); the largest energy excess of a step; the solver's counts
+    and result. ``event``: stop at the first crossing (else run to t1)."""
     import diffrax
     import optimistix as optx
 
@@ -191,6 +195,9 @@ def _solve(setup: _Setup, u0, E_s0, t0, t1, dt0, k, vs, thr, t_marks, t_snaps, *
     work = Es_steps - jnp.concatenate([jnp.asarray(E_s0)[None], Es_steps[:-1]])
     excess = (U_steps - U_prev - work) / (U_prev + jnp.abs(work) + 1e-300)
     energy_excess = jnp.max(jnp.where(valid & jnp.isfinite(excess), excess, -jnp.inf))
+    reach = valid[None] & (sig_steps[None] >= stress_targets[:, None])  # (targets, steps)
+    first = jnp.argmax(reach, axis=1)
+    t_hit = jnp.where(jnp.any(reach, axis=1), ts_steps[first], jnp.inf)
     i = jnp.argmax(sig_steps)
     # a smooth maximum between accepted steps: the vertex of the parabola through the best
     # step and its neighbours (the steps sample it only to O(h^2) in sigma)
@@ -205,12 +212,12 @@ def _solve(setup: _Setup, u0, E_s0, t0, t1, dt0, k, vs, thr, t_marks, t_snaps, *
     shift = jnp.where(interior & (a < 0), jnp.clip(-b / (2 * jnp.where(a < 0, a, -1.0)), -d1, d2), 0.0)
     peak = jnp.where(interior & (a < 0), s3[1] + b * shift + a * shift**2, s3[1])
     n_acc = sol.stats["num_accepted_steps"]
-    last = jnp.maximum(n_acc - 1, 0)
-    h_last = jnp.where(n_acc >= 2, ts_steps[last] - ts_steps[jnp.maximum(last - 1, 0)], dt0)
+    end = setup.evaluate(final[0][-1], k, vs)  # the state reached (before any cut)
     ok = (sol.result == diffrax.RESULTS.successful) | (sol.result == diffrax.RESULTS.event_occurred)
     return dict(t_end=t_end, u_end=final[0][-1], E_s_end=final[1][-1], peak=peak, t_peak=ts_steps[i] + shift,
-                ts_steps=ts_steps, sig_steps=sig_steps, sig_marks=sig_marks, u_snaps=u_snaps,
-                n_accepted=n_acc, n_steps=sol.stats["num_steps"], h_last=h_last, energy_excess=energy_excess,
+                t_hit=t_hit, sig_hit=sig_steps[first], sig_marks=sig_marks, u_snaps=u_snaps,
+                n_accepted=n_acc, n_steps=sol.stats["num_steps"], energy_excess=energy_excess,
+                sigma_end=end.sigma, s_end=end.s,
                 event=jnp.asarray(False if sol.event_mask is None else sol.event_mask), ok=ok,
                 code=sol.result._value)
 
@@ -241,10 +248,10 @@ def run_sample(k_springs, lattice: Lattice, opts, method: DiffraxMethod, report:
     t_max = t_of(float(opts.max_strain))
     P, M, X = opts.curve_points, int(opts.max_breaks), int(opts.max_cuts_at_once)
     re = float(opts.record_every)
-    K = int(min(MARKS_PER_SOLVE, math.ceil(float(opts.max_strain) / re) + 1))
+    K = math.ceil(float(opts.max_strain) / re) + 1  # every mark a run can reach, in one buffer
 
     u = jnp.zeros((2, lat.cols, lat.rows))
-    ev0 = setup.evaluate(u, kg(), vs)
+    ev0 = _evaluate(setup, u, kg(), vs)
     sig0 = np.asarray(ev0.sigma)
     t, E_s, E_r = 0.0, 0.0, 0.0
     sigma_max, eps_max = float(sig0.mean()), 0.0
@@ -268,19 +275,20 @@ def run_sample(k_springs, lattice: Lattice, opts, method: DiffraxMethod, report:
         snap_u[i], snap_alive[i], snap_at[:, i], taken[i] = u_snap, alive_now, (eps, sigma), True
 
     while status is None:
+        # the pending marks (those past max_strain, padding, at t_max: read only if reached)
         marks = (next_mark + np.arange(K)) * re
         t_marks = np.minimum(t_of(marks), t_max)
-        t1 = t_max if t_of(marks[-1]) >= t_max else float(t_marks[-1])
-        t_marks = np.maximum(t_marks, t)  # (never below t0; the marks ahead are > t anyway)
-        # the strain snapshots' exact times (one more entry: diffrax needs a non-empty ts)
-        t_snap = np.clip(np.append(np.where(~is_stress & ~taken, t_of(target), t1), t1), t, t1)
-        o = _solve(setup, u, jnp.asarray(E_s), jnp.asarray(t), jnp.asarray(t1), jnp.asarray(dt0), kg(),
-                   jnp.asarray(vs), jnp.asarray(thr), jnp.asarray(t_marks), jnp.asarray(t_snap))
+        # the strain snapshots' exact times and the stress targets (one more entry each:
+        # diffrax needs a non-empty ts)
+        t_snap = np.clip(np.append(np.where(~is_stress & ~taken, t_of(target), t_max), t_max), t, t_max)
+        stress = np.append(np.where(is_stress & ~taken, target, np.inf), np.inf)
+        o = _solve(setup, u, jnp.asarray(E_s), jnp.asarray(t), jnp.asarray(t_max), jnp.asarray(dt0), kg(),
+                   jnp.asarray(vs), jnp.asarray(thr), jnp.asarray(t_marks), jnp.asarray(t_snap), jnp.asarray(stress))
         o = jax.tree.map(np.asarray, o)
         t0_solve, u0_solve = t, u
         n_acc += int(o["n_accepted"])
         n_all += int(o["n_steps"])
-        evals += int(o["n_steps"]) * method.stages
+        evals += int(o["n_steps"]) * (method.stages + 2)
         energy_excess = max(energy_excess, float(o["energy_excess"]))
         if not bool(o["ok"]):
             status = STEP_COLLAPSED
@@ -304,23 +312,21 @@ def run_sample(k_springs, lattice: Lattice, opts, method: DiffraxMethod, report:
         if float(o["peak"]) > sigma_max:
             sigma_max, eps_max = float(o["peak"]), eps_of(float(o["t_peak"]))
         for i in np.flatnonzero(~taken & ~is_stress & (t_of(target) <= t)):
-            s_i = np.asarray(setup.evaluate(jnp.asarray(o["u_snaps"][i]), kg(), vs).sigma).mean()
+            s_i = np.asarray(_evaluate(setup, jnp.asarray(o["u_snaps"][i]), kg(), vs).sigma).mean()
             take(i, o["u_snaps"][i], target[i], s_i, alive.copy())
         # stress targets: the first accepted step that reached it, by a second solve up to it
-        for i in np.flatnonzero(~taken & is_stress):
-            hit = np.flatnonzero(np.isfinite(o["ts_steps"]) & (o["sig_steps"] >= target[i]))
-            if hit.size:
-                t_hit = float(o["ts_steps"][hit[0]])
-                r = _solve(setup, u0_solve, jnp.asarray(0.0), jnp.asarray(t0_solve), jnp.asarray(t_hit), jnp.asarray(dt0),
-                           kg(), jnp.asarray(vs), jnp.asarray(thr), jnp.full(K, t_hit),
-                           jnp.full(S + 1, t_hit), event=False)
-                take(i, np.asarray(r["u_end"]), eps_of(t_hit), float(o["sig_steps"][hit[0]]), alive.copy())
-        ev = setup.evaluate(u, kg(), vs)
-        sig_pre = np.asarray(ev.sigma)
+        for i in np.flatnonzero(~taken & is_stress & np.isfinite(o["t_hit"][:S])):
+            t_hit = float(o["t_hit"][i])
+            # (one mark and one snapshot time, both at t_hit: nothing else to save)
+            r = _solve(setup, u0_solve, jnp.asarray(0.0), jnp.asarray(t0_solve), jnp.asarray(t_hit), jnp.asarray(dt0),
+                       kg(), jnp.asarray(vs), jnp.asarray(thr), jnp.full(1, t_hit), jnp.full(1, t_hit),
+                       jnp.full(1, jnp.inf), event=False)
+            take(i, np.asarray(r["u_end"]), eps_of(t_hit), float(o["sig_hit"][i]), alive.copy())
+        sig_pre = o["sigma_end"]
         if sig_pre.mean() > sigma_max:
             sigma_max, eps_max = float(sig_pre.mean()), eps_of(t)
         if bool(o["event"]):
-            s = np.asarray(lat.grid_to_springs(ev.s))
+            s = np.asarray(lat.grid_to_springs(o["s_end"]))
             first = int(np.argmax(np.where(alive, s, -np.inf)))
             cut = np.union1d(np.flatnonzero(alive & (s > thr)), [first])  # ascending, as the engines
             if len(cut) > X:
@@ -335,17 +341,15 @@ def run_sample(k_springs, lattice: Lattice, opts, method: DiffraxMethod, report:
                 E_r += released
                 alive[e] = False
                 _connectivity.host_union(parent, rank, *lat.spring_faces[e])
-            sig_post = np.asarray(setup.evaluate(u, kg(), vs).sigma)
+            sig_post = np.asarray(_evaluate(setup, u, kg(), vs).sigma)
             curve += [(eps_of(t), sig_pre[0], sig_pre[1]), (eps_of(t), sig_post[0], sig_post[1])]
             for i in np.flatnonzero(~taken & is_stress & (target <= sig_post.mean())):
                 take(i, np.asarray(u), eps_of(t), float(sig_post.mean()), alive.copy())
             dt0 = float(opts.dt)  # the transient after a cut is resolved from dt again
             if _connectivity.host_walls_disconnected(parent, lat):
                 status = DISCONNECTED
-        elif t >= t_max * (1 - 1e-12):
+        else:  # no event: the solve reached t1 = t_max
             status = MAX_STRAIN
-        else:  # the solve ended at its last curve mark: the next continues with its step
-            dt0 = float(o["h_last"]) if float(o["h_last"]) > 0 else float(opts.dt)
         if len(curve) > P:
             curve, status = curve[:P], CURVE_FULL
         if report is not None:
@@ -353,31 +357,28 @@ def run_sample(k_springs, lattice: Lattice, opts, method: DiffraxMethod, report:
         if stop is not None and status is None and stop():
             return None, None
 
-    curve_a = np.full((3, P), np.nan)
-    curve_a[:, :len(curve)] = np.asarray(curve, float).T
-    br = np.full((4, M), np.nan)
-    spring = -np.ones(M, np.int32)
-    if breaks:
+    fields = _hosted.empty_fields(lat, k, opts, P, M)
+    n = len(breaks)
+    if n:
         b = np.asarray(breaks, float)
-        br[:, :len(breaks)] = b[:, :4].T
-        spring[:len(breaks)] = b[:, 4].astype(np.int32)
-    grid_xy = lat.grid_xy
-    snap_xy = np.stack([lat.grid_to_particles(grid_xy + snap_u[i]) for i in range(S)]) if S else \
-        np.zeros((0, lat.n_particles, 2))
-    ij = lat.spring_ij
-    d = snap_xy[:, ij[:, 1], :] - snap_xy[:, ij[:, 0], :]
-    snap_tension = np.where(snap_alive, k[None] * (np.linalg.norm(d, axis=-1) - 1.0), 0.0)
-    i32 = lambda x: np.asarray(x, np.int32)  # noqa: E731
-    fields = dict(
-        sigma_max=np.float64(sigma_max), eps_max=np.float64(eps_max), n_cut=i32(len(breaks)), E_s=np.float64(E_s),
+        for j, name in enumerate(("break_time", "break_eps", "break_sigma", "break_energy")):
+            fields[name][:n] = b[:, j]
+        fields["break_spring"][:n] = b[:, 4].astype(np.int32)
+    for j, name in enumerate(("curve_eps", "curve_sigma_left", "curve_sigma_right")):
+        fields[name][:len(curve)] = np.asarray(curve, float)[:, j]
+    if S:
+        snap_xy = np.stack([lat.grid_to_particles(lat.grid_xy + snap_u[i]) for i in range(S)])
+        d = snap_xy[:, lat.spring_ij[:, 1], :] - snap_xy[:, lat.spring_ij[:, 0], :]
+        fields.update(snap_xy=snap_xy, snap_alive=snap_alive, snap_eps=snap_at[0], snap_sigma=snap_at[1],
+                      snap_taken=taken,
+                      snap_tension=np.where(snap_alive, k[None] * (np.linalg.norm(d, axis=-1) - 1.0), 0.0))
+    i32 = np.int32
+    fields.update(
+        sigma_max=np.float64(sigma_max), eps_max=np.float64(eps_max), n_cut=i32(n), E_s=np.float64(E_s),
         E_r=np.float64(E_r), n_steps=i32(n_acc), n_redo=i32(n_acc), n_evals=i32(evals + 1),
         n_reject=i32(n_all - n_acc), status=i32(status), t_end=np.float64(t), eps_end=np.float64(eps_of(t)),
-        energy_excess=np.float64(energy_excess), curve_eps=curve_a[0], curve_sigma_left=curve_a[1],
-        curve_sigma_right=curve_a[2], n_curve=i32(len(curve)), break_time=br[0], break_eps=br[1],
-        break_sigma=br[2], break_energy=br[3], break_spring=spring, alive=alive,
-        xy_end=lat.grid_to_particles(grid_xy + np.asarray(u)), k_springs=k, snap_eps=snap_at[0],
-        snap_sigma=snap_at[1], snap_taken=taken, snap_xy=snap_xy, snap_alive=snap_alive, snap_tension=snap_tension,
-        dt=np.float64(opts.dt), vs=np.float64(vs), threshold=np.float64(thr))
+        energy_excess=np.float64(energy_excess), n_curve=i32(len(curve)), alive=alive,
+        xy_end=lat.grid_to_particles(lat.grid_xy + np.asarray(u)))
     return fields, reason
 
 

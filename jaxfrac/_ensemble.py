@@ -142,6 +142,12 @@ def _stack(results: list[Result]) -> Result:
     return jax.tree.map(lambda *xs: np.stack(xs), *results)
 
 
+def _finished(results: list) -> tuple[list[int], Result | None]:
+    """(indices, their Results stacked, or None) of the samples finished so far."""
+    idx = [i for i, r in enumerate(results) if r is not None]
+    return idx, (_stack([results[i] for i in idx]) if idx else None)
+
+
 def _param_array(x, S, name, positive=True):
     a = np.broadcast_to(np.asarray(x, float), (S,)).copy()
     if np.any(~np.isfinite(a)) or (positive and np.any(a <= 0)):
@@ -184,9 +190,10 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
     opts = _options.make_options(**options)
     solver, backend = _options.validate(opts)
     if backend == "host":
-        _hosted.check_usable(opts, tangents=tangents)
-        return _host_ensemble(k_springs, lattice, opts, solver, dt, vs, threshold, progress, check, checkpoint,
-                              checkpoint_every, keep_checkpoint, stop)
+        _hosted.check_call(solver, tangents=tangents)
+        return _host_ensemble(k_springs, lattice, opts, solver, dt=dt, vs=vs, threshold=threshold, progress=progress,
+                              check=check, checkpoint=checkpoint, checkpoint_every=checkpoint_every,
+                              keep_checkpoint=keep_checkpoint, stop=stop)
     dtype = _options.resolve_dtype(opts.dtype)
     k_all = np.asarray(k_springs, float)
     k_max = _options.check_k(k_all, lattice, batched=True)
@@ -278,9 +285,7 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
             par = to_params()
 
     def samples_done():
-        """(indices, their Results stacked, or None) of the samples done so far."""
-        idx = [i for i, r in enumerate(results) if r is not None]
-        return idx, (_stack([results[i] for i in idx]) if idx else None)
+        return _finished(results)
 
     def save_checkpoint():
         extra = None
@@ -375,8 +380,8 @@ class _NoLanes(eqx.Module):
     none: np.ndarray
 
 
-def _host_ensemble(k_springs, lattice, opts, method, dt, vs, threshold, progress, check, checkpoint,
-                   checkpoint_every, keep_checkpoint, stop):
+def _host_ensemble(k_springs, lattice, opts, method, *, dt=None, vs=None, threshold=None, progress=False, check=True,
+                   checkpoint=None, checkpoint_every=60.0, keep_checkpoint=False, stop=None):
     """run_ensemble on a host method (jaxfrac._hosted): the samples one after another,
     with the same progress display, stop and checkpoints; a checkpoint holds the finished
     samples (a resumed run starts the interrupted sample again from its beginning)."""
@@ -401,8 +406,7 @@ def _host_ensemble(k_springs, lattice, opts, method, dt, vs, threshold, progress
                 results[i] = ck["results"].sample(j)
 
     def samples_done():
-        idx = [i for i, r in enumerate(results) if r is not None]
-        return idx, (_stack([results[i] for i in idx]) if idx else None)
+        return _finished(results)
 
     def save_checkpoint():
         idx, part = samples_done()

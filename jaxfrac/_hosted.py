@@ -9,8 +9,8 @@ runs its own loop on the host, one sample after another, and fills every field o
 * the quasi-static limit v_s -> 0 (:class:`QuasiStatic`, :mod:`jaxfrac.quasistatic`):
   equilibria at fixed wall positions, no time and no viscosity.
 
-What they cannot do is refused before anything runs (:func:`check_usable`): tracing (jit,
-vmap, jvp), sensitivities, float32, the C backend.
+What they cannot do is refused before anything runs (:func:`check_options`,
+:func:`check_call`): tracing (jit, vmap, jvp), sensitivities, float32, the C backend.
 """
 
 from __future__ import annotations
@@ -36,8 +36,8 @@ class HostMethod(eqx.Module):
     """A method that runs its own host loop (see the module docstring)."""
 
     name: ClassVar[str]
-    hosted: ClassVar[bool] = True
     adaptive: ClassVar[bool] = False  # True: rtol / atol apply
+    snapshots: ClassVar[bool] = True  # takes snapshots (snapshot_strains / snapshot_stresses)
     kernel_code: ClassVar = None  # not a method of the engines
 
     def run_sample(self, k_springs, lattice, opts, report: Callable | None = None,
@@ -56,22 +56,25 @@ def get_method(solver) -> HostMethod | None:
     return None
 
 
-def check_usable(opts, traced: bool = False, tangents=None) -> None:
-    """Refuse, with the reason, what a host method cannot do."""
-    name = opts.solver if isinstance(opts.solver, str) else opts.solver.name
-    if traced:
-        raise InputError(f"solver {name!r} runs a host-driven loop: it cannot be traced (jit, vmap, jvp, grad); "
-                         "use an engine method (rk4, rkc) for derivatives")
-    if tangents:
-        raise InputError(f"sensitivities (tangents) need an engine method (rk4, rkc), not {name!r}")
+def check_options(opts, method: HostMethod) -> None:
+    """Refuse the run options a host method cannot take (called by ``_options.validate``)."""
     if opts.dtype != "float64":
-        raise InputError(f"solver {name!r} runs in float64 only")
+        raise InputError(f"solver {method.name!r} runs in float64 only")
     if opts.backend == "ffi":
-        raise InputError(f"solver {name!r} runs on the host, not on the C kernel: use backend='xla' or 'auto'")
+        raise InputError(f"solver {method.name!r} runs on the host, not on the C kernel: use backend='xla' or 'auto'")
     if not jax.config.jax_enable_x64:
-        raise InputError(f"solver {name!r} runs in float64: call jaxfrac.enable_x64() first")
-    if name == "quasistatic" and (len(np.ravel(opts.snapshot_strains)) or len(np.ravel(opts.snapshot_stresses))):
-        raise InputError("the quasi-static model takes no snapshots; use an engine method (or its final xy_end)")
+        raise InputError(f"solver {method.name!r} runs in float64: call jaxfrac.enable_x64() first")
+    if not method.snapshots and (len(np.ravel(opts.snapshot_strains)) or len(np.ravel(opts.snapshot_stresses))):
+        raise InputError(f"solver {method.name!r} takes no snapshots; use an engine method (or the final xy_end)")
+
+
+def check_call(method: HostMethod, traced: bool = False, tangents=None) -> None:
+    """Refuse what a host method cannot be asked for by the entry points: tracing, tangents."""
+    if traced:
+        raise InputError(f"solver {method.name!r} runs a host-driven loop: it cannot be traced (jit, vmap, jvp, "
+                         "grad); use an engine method (rk4, rkc) for derivatives")
+    if tangents:
+        raise InputError(f"sensitivities (tangents) need an engine method (rk4, rkc), not {method.name!r}")
 
 
 def failures(reasons: dict[int, str]) -> None:
@@ -93,6 +96,7 @@ class QuasiStatic(HostMethod):
     sample runs to its end: ``run_ensemble``'s ``stop`` is polled between samples."""
 
     name: ClassVar[str] = "quasistatic"
+    snapshots: ClassVar[bool] = False
     cascade: str = eqx.field(static=True, default="relax")
     tol: float = eqx.field(static=True, default=1e-10)
     max_step: float = eqx.field(static=True, default=2e-3)
@@ -109,7 +113,7 @@ class QuasiStatic(HostMethod):
                                energy_reading=opts.energy_reading, walls=opts.walls, cascade=self.cascade,
                                max_strain=float(opts.max_strain), max_cuts=M, tol=self.tol, max_step=self.max_step)
         except ConvergenceError as e:
-            fields = _empty(lattice, k, opts, P, M)
+            fields = empty_fields(lattice, k, opts, P, M)
             fields["status"] = np.int32(STEP_COLLAPSED)
             return fields, f"the quasi-static equilibrium did not converge: {e}"
         status = {"disconnected": DISCONNECTED, "max_strain": MAX_STRAIN, "max_cuts": BREAKS_FULL}[r.status]
@@ -118,7 +122,7 @@ class QuasiStatic(HostMethod):
         n_curve = len(r.curve_eps)
         if n_curve > P:
             status, n_curve = CURVE_FULL, P
-        fields = _empty(lattice, k, opts, P, M)
+        fields = empty_fields(lattice, k, opts, P, M)
         n = int(r.n_cut)
         t_of = lambda eps: np.asarray(eps, float) * W0 / (2.0 * vs)  # noqa: E731
         eps_end = float(r.curve_eps[n_curve - 1]) if n_curve else 0.0
@@ -140,7 +144,7 @@ class QuasiStatic(HostMethod):
         return fields, None
 
 
-def _empty(lattice, k, opts, P: int, M: int) -> dict:
+def empty_fields(lattice, k, opts, P: int, M: int) -> dict:
     """The fields of one sample's Result with nothing recorded (NaN, -1 and zero padding)."""
     from ._options import snapshot_order
 
@@ -159,4 +163,5 @@ def _empty(lattice, k, opts, P: int, M: int) -> dict:
         dt=f64(opts.dt), vs=f64(opts.vs), threshold=f64(opts.threshold_value))
 
 
-__all__ = ["HostMethod", "QuasiStatic", "METHODS", "get_method", "check_usable", "failures", "register"]
+__all__ = ["HostMethod", "QuasiStatic", "METHODS", "get_method", "check_options", "check_call", "failures", "register",
+           "empty_fields"]

@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _criteria, _diffrax, _ffi, _hosted, _kernels
+from . import _criteria, _diffrax, _ffi, _hosted, _kernels  # noqa: F401  (_diffrax registers its methods)
 from ._errors import InputError, StabilityError
 from ._integrators import RKC, Solver, get_solver
 from ._lattice import Lattice
@@ -179,7 +179,7 @@ def validate(opts: Options) -> tuple[Solver, str]:
             raise InputError(f"{name} must be finite numbers")
     resolve_dtype(opts.dtype)
     if isinstance(solver, _hosted.HostMethod):
-        _hosted.check_usable(opts)
+        _hosted.check_options(opts, solver)
         return solver, "host"
     if solver.kernel_code is None:  # a method the C kernel does not execute (yet): the JAX engine
         if opts.backend == "ffi":
@@ -211,7 +211,7 @@ def stability_message(dt: float, k_max: float, solver: Solver) -> str:
 
 def check_stability(opts: Options, solver: Solver, k_max) -> None:
     dt, km = _concrete(opts.dt), _concrete(k_max)
-    if not opts.check_stability or dt is None or km is None or solver.adaptive or getattr(solver, "hosted", False):
+    if not opts.check_stability or dt is None or km is None or solver.adaptive or isinstance(solver, _hosted.HostMethod):
         return  # an adaptive method chooses its stages for stability at every step
     if dt > stability_bound(km, solver):
         raise StabilityError(stability_message(dt, km, solver) + "; use a smaller dt "

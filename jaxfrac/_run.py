@@ -138,25 +138,14 @@ def simulate_batch(k_springs, lattice: Lattice | None = None, *, max_steps: int 
 
 
 def _host_batch(k_springs, lattice, check, options) -> Result:
-    """simulate_batch on a host method (jaxfrac._hosted): the samples one after another."""
+    """simulate_batch on a host method (jaxfrac._hosted): run_ensemble's host loop."""
+    from ._ensemble import _host_ensemble
+
     lattice = lattice or Lattice()
     opts = _options.make_options(**options)
     method, _ = _options.validate(opts)
-    _hosted.check_usable(opts, traced=_traced(k_springs, options.get("vs"), options.get("dt"),
-                                               options.get("threshold")))
-    k = np.asarray(k_springs, float)
-    _options.check_k(k, lattice, batched=True)
-    out, reasons = [], {}
-    for i in range(k.shape[0]):
-        fields, why = method.run_sample(k[i], lattice, opts)
-        out.append(fields)
-        if why:
-            reasons[i] = why
-    res = Result(**{name: np.stack([f[name] for f in out]) for name in out[0]})
-    if check:
-        _hosted.failures(reasons)
-        check_result(res, opts, method, None)
-    return res
+    _hosted.check_call(method, traced=_traced(k_springs, options.get("vs"), options.get("dt"), options.get("threshold")))
+    return _host_ensemble(k_springs, lattice, opts, method, check=check)
 
 
 def simulate(k_springs, lattice: Lattice | None = None, *, max_steps: int | None = None,

@@ -276,7 +276,8 @@ def test_diffrax_tsit5_between_break_events_agrees_with_the_engine(tmp_path):
     target holds the engine's positions there; its HDF5 file has the engine's datasets."""
     L, k, ref = _diffrax_case()
     e_snap = 0.5 * float(ref.eps_max)
-    r = jf.simulate(k, L, solver=jf.Tsit5(rtol=1e-10), vs=1e-2, snapshot_strains=(e_snap,))
+    s_snap = 0.6 * float(ref.sigma_max)
+    r = jf.simulate(k, L, solver=jf.Tsit5(rtol=1e-10), vs=1e-2, snapshot_strains=(e_snap,), snapshot_stresses=(s_snap,))
     _check_against_engine(r, ref, 2e-5)
     assert float(r.energy_excess) < 0  # every accepted step lost energy to the dissipation
     eps, sigma = r.curve()
@@ -287,8 +288,15 @@ def test_diffrax_tsit5_between_break_events_agrees_with_the_engine(tmp_path):
     eng = jf.simulate(k, L, vs=1e-2, solver=jf.RKC(rtol=1e-11), crossing="located", crossing_tol=1e-10,
                       snapshot_strains=(e_snap,), backend=BACKENDS[-1])
     assert bool(r.snap_taken[0]) and abs(float(r.snap_eps[0]) - e_snap) < 1e-12
-    assert np.array_equal(np.asarray(r.snap_alive), np.asarray(eng.snap_alive))
-    np.testing.assert_allclose(np.asarray(r.snap_xy), np.asarray(eng.snap_xy), atol=1e-7)
+    assert np.array_equal(np.asarray(r.snap_alive)[:1], np.asarray(eng.snap_alive))
+    np.testing.assert_allclose(np.asarray(r.snap_xy)[:1], np.asarray(eng.snap_xy), atol=1e-7)
+    # the stress snapshot: at the first accepted step past the target, its positions carrying
+    # the recorded stress (an independent force sum on the edge list)
+    from jaxfrac import _kernels
+
+    assert bool(r.snap_taken[1]) and s_snap <= float(r.snap_sigma[1]) < 1.01 * s_snap
+    xy, alive = np.asarray(r.snap_xy[1]), np.asarray(r.snap_alive[1])
+    assert np.isclose(np.mean(_kernels.edge_wall_stress(xy, k * alive, L)), float(r.snap_sigma[1]), rtol=1e-9)
     from jaxfrac import io
 
     a, b = io.write_results(tmp_path / "d.h5", r, L), io.write_results(tmp_path / "e.h5", eng, L)
