@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _contract
+from . import _contract, _ffi
 from ._simulate import H_COLLAPSE, LaneState, _by_name
 
 #: Tangent directions one engine call carries (the kernel's NTMAX; it is built for 1 and 3:
@@ -37,20 +37,21 @@ _HELD_FIXED = ("energy_excess", "h", "rho")
 
 
 def fold_rows(x, n: int):
-    """(..., C, n, S) lane layout -> (S, ..., C, R, 8) fold layout, R = ceil(n / 8): each
-    sample one contiguous block in which lane l holds rows l R .. l R + R - 1 (rows past n
-    are zero: no particle, no spring)."""
-    R = -(-n // 8)
-    x = jnp.pad(x, [(0, 0)] * (x.ndim - 2) + [(0, 8 * R - n), (0, 0)])
-    x = x.reshape(x.shape[:-2] + (8, R, x.shape[-1]))  # (..., C, 8, R, S)
-    return jnp.moveaxis(jnp.moveaxis(x, -3, -1), -2, 0)  # (S, ..., C, R, 8)
+    """(..., C, n, S) lane layout -> (S, ..., C, R, L) fold layout, L = ``_ffi.lanes()`` (8 or
+    4), R = ceil(n / L): each sample one contiguous block in which lane l holds rows
+    l R .. l R + R - 1 (rows past n are zero: no particle, no spring)."""
+    L = _ffi.lanes()
+    R = -(-n // L)
+    x = jnp.pad(x, [(0, 0)] * (x.ndim - 2) + [(0, L * R - n), (0, 0)])
+    x = x.reshape(x.shape[:-2] + (L, R, x.shape[-1]))  # (..., C, L, R, S)
+    return jnp.moveaxis(jnp.moveaxis(x, -3, -1), -2, 0)  # (S, ..., C, R, L)
 
 
 def unfold_rows(x, n: int):
     """Inverse of :func:`fold_rows`."""
-    R = x.shape[-2]
-    x = jnp.moveaxis(jnp.moveaxis(x, 0, -1), -2, -3)  # (..., C, 8, R, S)
-    x = x.reshape(x.shape[:-3] + (8 * R, x.shape[-1]))
+    R, L = x.shape[-2:]
+    x = jnp.moveaxis(jnp.moveaxis(x, 0, -1), -2, -3)  # (..., C, L, R, S)
+    x = x.reshape(x.shape[:-3] + (L * R, x.shape[-1]))
     return x[..., :n, :]
 
 
@@ -154,8 +155,8 @@ def run_lanes_c(spec, rec, par, st: LaneState, max_steps, stop_on_finish=False):
     :func:`jaxfrac._simulate.step_lanes` (lanes are independent, so where the engine stops a
     sample does not change its result). Returns (state, iterations).
 
-    The engine runs each sample as one group spread over the 8 SIMD lanes (the fold layout:
-    rows in blocks per lane), so every sample runs at full speed whatever the others do, idle
+    The engine runs each sample as one group spread over the SIMD lanes (8 or 4,
+    ``_ffi.lanes()``; the fold layout: rows in blocks per lane), so every sample runs at full speed whatever the others do, idle
     lanes cost nothing, and the 2 threads share out the samples. ``jax.jvp`` / ``jax.jacfwd``
     run the engine with tangents (see the module's docstring); reverse mode is not available.
     """

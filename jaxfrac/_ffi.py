@@ -1,7 +1,8 @@
 """Build, load and register the C++ CPU kernel (``csrc/kernel.cc``) with XLA's FFI.
 
 The kernel is compiled on first use with the machine's C++ compiler (``$CXX``, else ``c++``),
-``-O3 -march=native`` (``$JAXFRAC_MARCH`` overrides the target), against the FFI headers that ship with jaxlib, and cached in
+``-O3 -march=native`` (``$JAXFRAC_MARCH`` overrides the target) for the SIMD width of that
+target (:func:`lanes`), against the FFI headers that ship with jaxlib, and cached in
 ``$JAXFRAC_CACHE`` (default ``~/.cache/jaxfrac``) under a name that hashes the source, the
 generated ``contract.h`` (:mod:`jaxfrac._contract`: the codes and layouts the kernel shares with
 the JAX loop), the jaxlib version, the flags and the CPU's feature flags. Without a compiler, jaxfrac falls back to
@@ -27,10 +28,37 @@ import jaxlib
 from . import _contract
 
 _SOURCE = Path(__file__).with_name("csrc") / "kernel.cc"
+def _march() -> str:
+    return os.environ.get("JAXFRAC_MARCH", "native")
+
+
 def _flags() -> list[str]:
     """Compiler flags; ``$JAXFRAC_MARCH`` picks the target (default: this machine)."""
-    march = os.environ.get("JAXFRAC_MARCH", "native")
-    return ["-O3", f"-march={march}", "-ffp-contract=off", "-std=c++17", "-shared", "-fPIC"]
+    return ["-O3", f"-march={_march()}", "-ffp-contract=off", "-std=c++17", "-shared", "-fPIC",
+            f"-DJAXFRAC_LANES={lanes()}"]
+
+
+def lanes() -> int:
+    """SIMD lanes per group of the kernel for this target: 8 where it has AVX-512 (8 doubles fill
+    one register), else 4 (on AVX2 a vector of 8 doubles is two registers, and the compiler passes
+    and spills it through memory: the kernel ran 4-5x slower; benchmarks/NOTES.md, entry 39).
+    ``$JAXFRAC_LANES`` (4 or 8) overrides the choice (the tests run both layouts on one machine).
+    The Python side's layouts (``_engine_c.fold_rows``, ``_options.lanes_for``) follow this value,
+    and :func:`load` checks it against the library's own (``jaxfrac_lanes``)."""
+    if "lanes" not in _state:
+        forced = os.environ.get("JAXFRAC_LANES")
+        if forced is not None:
+            if forced not in ("4", "8"):
+                raise ValueError(f"JAXFRAC_LANES must be 4 or 8, not {forced!r}")
+            _state["lanes"] = int(forced)
+        else:
+            try:  # the target's predefined macros: does it have AVX-512?
+                macros = subprocess.run([os.environ.get("CXX", "c++"), f"-march={_march()}", "-dM", "-E", "-x", "c++",
+                                         os.devnull], capture_output=True, text=True, timeout=60).stdout
+            except (OSError, subprocess.SubprocessError):
+                macros = ""  # no compiler: no kernel either (build() says so)
+            _state["lanes"] = 8 if "__AVX512F__" in macros else 4
+    return _state["lanes"]
 _TARGETS = ("jaxfrac_step_f64", "jaxfrac_step_f32", "jaxfrac_eval_f64", "jaxfrac_eval_f32",
             "jaxfrac_run_f64", "jaxfrac_run_f32", "jaxfrac_run_tan_f64", "jaxfrac_run_tan_f32")
 _lock = threading.Lock()
@@ -125,6 +153,9 @@ def load() -> None:
         try:
             lib = ctypes.CDLL(str(build()))
             check_rules(lib)  # a kernel whose rules differ from _criteria's is never registered
+            if lib.jaxfrac_lanes() != lanes():
+                raise KernelUnavailable(f"the kernel was built for {lib.jaxfrac_lanes()} lanes, the layouts are for "
+                                        f"{lanes()}; rebuild the kernel from this source")
             for name in _TARGETS:
                 jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(getattr(lib, name)), platform="cpu")
         except (KernelUnavailable, OSError, AttributeError) as e:

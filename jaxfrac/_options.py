@@ -276,5 +276,8 @@ def lane_params(opts: Options, B: int, dtype) -> LaneParams:
 
 
 def lanes_for(n_samples: int, backend: str) -> int:
-    """Lanes of a batch: the C kernel computes groups of 8."""
-    return max(8, -(-n_samples // 8) * 8) if backend == "ffi" else max(1, n_samples)
+    """Lanes of a batch: the C kernel computes groups of ``_ffi.lanes()`` (8 or 4)."""
+    if backend != "ffi":
+        return max(1, n_samples)
+    g = _ffi.lanes()
+    return max(g, -(-n_samples // g) * g)

@@ -1,7 +1,7 @@
 """The run: lane state, one time step with crossing-time refinement and cutting, the loop.
 
-A *lane* holds one sample; a batch of B lanes (B a multiple of 8 on the C kernel) advances in
-lock step, every array with the lane axis last. One step of every running lane:
+A *lane* holds one sample; a batch of B lanes (on the C kernel B a multiple of its 8 or 4
+lanes per group) advances in lock step, every array with the lane axis last. One step of every running lane:
 
 1. trial step of the solver from (u, v) with the full dt;
 2. lanes where some alive spring went above threshold redo the step from the same start with

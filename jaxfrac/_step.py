@@ -5,9 +5,10 @@ compute the same thing:
 
 * ``"xla"``: the pure-JAX reference (:mod:`jaxfrac._kernels` + :mod:`jaxfrac._integrators`),
   vmapped over the lane axis;
-* ``"ffi"``: the C++ kernel (B a multiple of 8), whose derivatives (``jax.jvp``, and through
-  transposition ``jax.grad``) are those of the reference, via ``jax.custom_jvp``: primal values
-  from the kernel, tangents from differentiating the reference at the same discrete outcome.
+* ``"ffi"``: the C++ kernel (B a multiple of its 8 or 4 lanes, ``_ffi.lanes()``), whose
+  derivatives (``jax.jvp``, and through transposition ``jax.grad``) are those of the reference,
+  via ``jax.custom_jvp``: primal values from the kernel, tangents from differentiating the
+  reference at the same discrete outcome.
 
 A trial step from (u0, v0 = velocity at u0) with step h also reports the first threshold
 crossing of each sample: how many alive springs have s > thr at u1, the fraction

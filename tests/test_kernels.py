@@ -134,32 +134,66 @@ def test_c_kernel_float32_close_to_float64():
     assert np.allclose(e32.v, e64.v, atol=2e-5) and np.allclose(e32.sigma, e64.sigma, atol=2e-5)
 
 
-@pytest.mark.slow  # a second kernel build (~40 s); where the machine lacks AVX-512 the default build is this one
-@pytest.mark.skipif("ffi" not in BACKENDS or __import__("platform").machine() != "x86_64",
-                    reason="C kernel unavailable, or not an x86-64 machine")
-def test_portable_build_matches_reference(tmp_path):
-    """The kernel built without AVX-512 (portable vector code: 1/sqrt instead of rsqrt14 +
-    Newton) gives the same step, and the same whole run, as the pure-JAX reference."""
+@pytest.mark.slow  # a second kernel build (~50 s)
+@pytest.mark.skipif("ffi" not in BACKENDS, reason="C kernel unavailable")
+def test_other_lane_width_matches_reference(tmp_path):
+    """The kernel built for the other lane width than this machine's (4 lanes per group where
+    it has AVX-512, and then for AVX2 as a laptop's build is; 8 where it has not) gives the same
+    trial step, the same whole run and the same engine derivatives as the pure-JAX reference:
+    both lane and fold layouts at both widths (the rows per lane, the padding and the lane
+    rotations at the blocks' edges all differ)."""
+    import os
+    import platform
+    import subprocess
+    import sys
+
+    from jaxfrac import _ffi
+
+    other = 12 - _ffi.lanes()
+    code = (
+        "import numpy as np, jaxfrac as jf, sys\n"
+        "sys.path.insert(0, 'tests')\n"
+        f"import jaxfrac._ffi as f; assert f.lanes() == {other}\n"
+        "from test_kernels import test_c_kernel_matches_reference as t\n"
+        "from test_sensitivities import test_engine_derivative_equals_the_jax_loop as d\n"
+        "jf.enable_x64()\n"
+        "t('compressible', 'force', jf.RK4()); t('free', 'energy', jf.RK4())\n"
+        "L = jf.Lattice(8, 6); k = np.where(np.random.default_rng(0).random(L.n_springs) < 0.3, 1.0, 10.0)\n"
+        "a = jf.simulate(k, L, vs=2e-2, backend='ffi'); b = jf.simulate(k, L, vs=2e-2, backend='xla')\n"
+        "assert np.array_equal(a.break_spring, b.break_spring) and np.isclose(a.E_s, b.E_s, rtol=1e-10)\n"
+        "d('recommended')\n"
+        "print('built', f.library_path(), f._state['lib'].jaxfrac_lanes())\n"
+    )
+    env = {**os.environ, "JAXFRAC_LANES": str(other), "JAXFRAC_CACHE": str(tmp_path)}
+    if other == 4 and platform.machine() == "x86_64":
+        env["JAXFRAC_MARCH"] = "x86-64-v3"  # AVX2 and FMA, no AVX-512
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=root, timeout=900)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert str(tmp_path) in out.stdout and out.stdout.split()[-1] == str(other)
+
+
+def test_lane_width_is_checked_when_the_kernel_loads(tmp_path):
+    """A library built for another lane width than the layouts (a stale or hand-made build)
+    is refused when it loads, before any handler is registered; a bad JAXFRAC_LANES is an error."""
     import os
     import subprocess
     import sys
 
-    code = (
-        "import numpy as np, jaxfrac as jf, sys\n"
-        "sys.path.insert(0, 'tests')\n"
-        "from test_kernels import test_c_kernel_matches_reference as t\n"
-        "jf.enable_x64()\n"
-        "t('compressible', 'force', jf.RK4())\n"
-        "L = jf.Lattice(8, 6); k = np.where(np.random.default_rng(0).random(L.n_springs) < 0.3, 1.0, 10.0)\n"
-        "a = jf.simulate(k, L, vs=2e-2, backend='ffi'); b = jf.simulate(k, L, vs=2e-2, backend='xla')\n"
-        "assert np.array_equal(a.break_spring, b.break_spring) and np.isclose(a.E_s, b.E_s, rtol=1e-10)\n"
-        "import jaxfrac._ffi as f; print('built', f.library_path())\n"
-    )
-    env = {**os.environ, "JAXFRAC_MARCH": "x86-64-v3", "JAXFRAC_CACHE": str(tmp_path)}
+    code = ("import jaxfrac._ffi as f\n"
+            "lib = f.build()  # this machine's library (cached by the session)\n"
+            "f._state['lanes'] = 12 - f.lanes()  # and the Python layouts of the other width\n"
+            "f.build = lambda verbose=False: lib\n"
+            "try:\n    f.load()\nexcept f.KernelUnavailable as e:\n    print('refused:', e)\n")
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=root, timeout=600)
-    assert out.returncode == 0, out.stderr[-3000:]
-    assert str(tmp_path) in out.stdout
+    env = {**os.environ}
+    if "ffi" in BACKENDS:
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=root, timeout=600)
+        assert "refused: the kernel was built for" in out.stdout, out.stdout + out.stderr[-2000:]
+    env["JAXFRAC_LANES"] = "16"
+    out = subprocess.run([sys.executable, "-c", "import jaxfrac._ffi as f; f.lanes()"], capture_output=True, text=True,
+                         env=env, cwd=root, timeout=600)
+    assert out.returncode != 0 and "JAXFRAC_LANES must be 4 or 8" in out.stderr
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -219,7 +253,7 @@ def test_concurrent_first_builds_on_a_shared_cache_compile_once(tmp_path):
                               text=True, env=env, cwd=root) for _ in range(2)]
     outs = [p.communicate(timeout=300) for p in procs]
     assert all(p.returncode == 0 for p in procs), [e[-2000:] for _, e in outs]
-    calls = log.read_text().splitlines()
+    calls = [c for c in log.read_text().splitlines() if " -dM -E " not in c]  # not the lane-count queries
     assert len(calls) == 3, calls  # two halves and one link: a single build
     libs = {o.strip() for o, _ in outs}
     assert len(libs) == 1 and [p.name for p in cache.glob("*.so")] == [os.path.basename(libs.pop())]

@@ -1,5 +1,7 @@
 // Stand-alone timing of the jaxfrac kernel's group step (no JAX, one thread), in both layouts:
-// lanes (8 samples per group) and fold (one sample spread over the 8 lanes).
+// lanes (L samples per group) and fold (one sample spread over the L lanes). L is 8 with
+// AVX-512 and 4 without, as jaxfrac/_ffi.py builds the kernel; add -DJAXFRAC_LANES=8 (or 4) to
+// the build command to time the other width.
 // Build (the kernel includes contract.h, generated from jaxfrac/_contract.py):
 //   python -c "import jaxfrac._contract as c; c.write_header('build'); c.write_rkc_table('build', 16)" && \
 //   c++ -O3 -march=native -ffp-contract=off -std=c++17 -DJAXFRAC_NO_FFI -I build benchmarks/csrc/kernel_bench.cc \

@@ -1,10 +1,11 @@
 // jaxfrac CPU kernel: the spring lattice of MODEL.md, time-stepped in SIMD registers.
 //
 // Two data layouts, one set of sweep routines (template parameter FOLD):
-// * lanes: arrays (P, C, n, B), B a multiple of 8; eight consecutive samples form a group and
-//   every vector operation handles the same spring of eight samples (no masks, no gathers).
+// * lanes: arrays (P, C, n, B), B a multiple of L (L = 8 or 4 lanes per group, see below); L
+//   consecutive samples form a group and every vector operation handles the same spring of L
+//   samples (no masks, no gathers).
 //   Used by the trial-step and evaluation handlers below (the JAX loop and derivatives).
-// * fold: one sample per group, arrays (samples, P, C, ceil(n/8), 8): lane l holds rows
+// * fold: one sample per group, arrays (samples, P, C, ceil(n/L), L): lane l holds rows
 //   l*R .. l*R+R-1 of every column; springs that cross a block boundary take their far end
 //   from the next lane by a lane rotation. Used by the engine, which runs whole simulations.
 //
@@ -48,13 +49,25 @@
 namespace ffi = xla::ffi;
 #endif
 
-#if defined(__AVX512F__)
+#if defined(__AVX__) || defined(__AVX512F__)
 #include <immintrin.h>
+#endif
+
+// Lanes per group: 8 where 8 doubles fill one register (AVX-512), 4 otherwise (AVX2: a 64-byte
+// vector there is two registers, and passing or spilling it goes through memory). Chosen by
+// jaxfrac/_ffi.py (lanes()), which passes it as -DJAXFRAC_LANES; the Python layouts follow it.
+#ifndef JAXFRAC_LANES
+#if defined(__AVX512F__)
+#define JAXFRAC_LANES 8
+#else
+#define JAXFRAC_LANES 4
+#endif
 #endif
 
 namespace {
 
-constexpr int L = 8;  // lanes per group
+constexpr int L = JAXFRAC_LANES;
+static_assert(L == 4 || L == 8, "JAXFRAC_LANES must be 4 or 8");
 
 template <class T>
 struct VecOf {
@@ -98,13 +111,21 @@ inline bool any_lane(M m) {
 template <class T>
 inline V<T> rot_down(V<T> v) {
   typedef typename VecOf<std::conditional_t<sizeof(T) == 8, int64_t, int32_t>>::type I;
+#if JAXFRAC_LANES == 8
   const I idx = {1, 2, 3, 4, 5, 6, 7, 8};
+#else
+  const I idx = {1, 2, 3, 4};
+#endif
   return __builtin_shuffle(v, V<T>{}, idx);
 }
 template <class T>
 inline V<T> rot_up(V<T> v) {
   typedef typename VecOf<std::conditional_t<sizeof(T) == 8, int64_t, int32_t>>::type I;
+#if JAXFRAC_LANES == 8
   const I idx = {8, 0, 1, 2, 3, 4, 5, 6};
+#else
+  const I idx = {4, 0, 1, 2};
+#endif
   return __builtin_shuffle(v, V<T>{}, idx);
 }
 template <class T>
@@ -116,47 +137,70 @@ inline T hsum(V<T> v) {
 
 // Fused multiply-add a*b + c and c - a*b, where the hardware has them. Used explicitly (the
 // kernel is compiled with -ffp-contract=off), so a given expression always rounds the same way.
+// The intrinsics follow the register a vector fills: 8 doubles (512 bits), 4 doubles or 8
+// floats (256), 4 floats (128).
 inline V<double> fmadd(V<double> a, V<double> b, V<double> c) {
-#if defined(__AVX512F__)
+#if JAXFRAC_LANES == 8 && defined(__AVX512F__)
   return (V<double>)_mm512_fmadd_pd((__m512d)a, (__m512d)b, (__m512d)c);
+#elif JAXFRAC_LANES == 4 && defined(__FMA__)
+  return (V<double>)_mm256_fmadd_pd((__m256d)a, (__m256d)b, (__m256d)c);
 #else
   return a * b + c;
 #endif
 }
 inline V<double> fnmadd(V<double> a, V<double> b, V<double> c) {
-#if defined(__AVX512F__)
+#if JAXFRAC_LANES == 8 && defined(__AVX512F__)
   return (V<double>)_mm512_fnmadd_pd((__m512d)a, (__m512d)b, (__m512d)c);
+#elif JAXFRAC_LANES == 4 && defined(__FMA__)
+  return (V<double>)_mm256_fnmadd_pd((__m256d)a, (__m256d)b, (__m256d)c);
 #else
   return c - a * b;
 #endif
 }
 inline V<float> fmadd(V<float> a, V<float> b, V<float> c) {
-#if defined(__AVX512F__) && defined(__AVX512VL__)
+#if JAXFRAC_LANES == 8 && defined(__FMA__)
   return (V<float>)_mm256_fmadd_ps((__m256)a, (__m256)b, (__m256)c);
+#elif JAXFRAC_LANES == 4 && defined(__FMA__)
+  return (V<float>)_mm_fmadd_ps((__m128)a, (__m128)b, (__m128)c);
 #else
   return a * b + c;
 #endif
 }
 inline V<float> fnmadd(V<float> a, V<float> b, V<float> c) {
-#if defined(__AVX512F__) && defined(__AVX512VL__)
+#if JAXFRAC_LANES == 8 && defined(__FMA__)
   return (V<float>)_mm256_fnmadd_ps((__m256)a, (__m256)b, (__m256)c);
+#elif JAXFRAC_LANES == 4 && defined(__FMA__)
+  return (V<float>)_mm_fnmadd_ps((__m128)a, (__m128)b, (__m128)c);
 #else
   return c - a * b;
 #endif
 }
 
-// 1/sqrt(q) to full precision, for q > 0 (see sq_length).
-inline V<double> inv_sqrt(V<double> q) {
-#if defined(__AVX512F__)
-  V<double> y = (V<double>)_mm512_rsqrt14_pd((__m512d)q);  // relative error < 2^-14
-  // One fourth-order correction (benchmarks/NOTES.md, entry 18): with e = 1 - q y^2,
-  // 1/sqrt(q) = y (1 - e)^(-1/2) = y (1 + e/2 + 3e^2/8 + 5e^3/16) + O(y e^4), e^4 < 2^-56.
-  // Fewer operations and a shorter chain than two Newton steps, and more accurate (max. relative
-  // error 1.3e-16 against 2.7e-16).
+// 1/sqrt(q) to full precision from an estimate y of relative error < 2^-14 (AVX-512's rsqrt14):
+// one fourth-order correction (benchmarks/NOTES.md, entry 18). With e = 1 - q y^2,
+// 1/sqrt(q) = y (1 - e)^(-1/2) = y (1 + e/2 + 3e^2/8 + 5e^3/16) + O(y e^4), e^4 < 2^-56.
+// Fewer operations and a shorter chain than two Newton steps, and more accurate (max. relative
+// error 1.3e-16 against 2.7e-16).
+[[maybe_unused]] inline V<double> refine_rsqrt14(V<double> q, V<double> y) {
   V<double> e = fnmadd(q, y * y, splat(1.0));
   V<double> p = fmadd(e, splat(0.3125), splat(0.375));
   p = fmadd(e, p, splat(0.5));
   return fmadd(y, e * p, y);
+}
+[[maybe_unused]] inline V<float> refine_rsqrt14(V<float> q, V<float> y) {  // one Newton step
+  V<float> h = q * 0.5f;
+  return y * fnmadd(h, y * y, splat(1.5f));
+}
+
+// 1/sqrt(q) to full precision, for q > 0 (see sq_length): AVX-512's estimate and a correction;
+// without AVX-512, the correctly rounded square root and division of the vector unit.
+inline V<double> inv_sqrt(V<double> q) {
+#if JAXFRAC_LANES == 8 && defined(__AVX512F__)
+  return refine_rsqrt14(q, (V<double>)_mm512_rsqrt14_pd((__m512d)q));
+#elif JAXFRAC_LANES == 4 && defined(__AVX512F__) && defined(__AVX512VL__)
+  return refine_rsqrt14(q, (V<double>)_mm256_rsqrt14_pd((__m256d)q));
+#elif JAXFRAC_LANES == 4 && defined(__AVX__)
+  return (V<double>)_mm256_div_pd(_mm256_set1_pd(1.0), _mm256_sqrt_pd((__m256d)q));
 #else
   V<double> r;
   for (int i = 0; i < L; i++) r[i] = 1.0 / std::sqrt(q[i]);
@@ -164,12 +208,14 @@ inline V<double> inv_sqrt(V<double> q) {
 #endif
 }
 inline V<float> inv_sqrt(V<float> q) {
-#if defined(__AVX512F__) && defined(__AVX512VL__)
-  V<float> y = (V<float>)_mm256_rsqrt14_ps((__m256)q);
-  V<float> h = q * 0.5f, c = {};
-  c += 1.5f;
-  y = y * fnmadd(h, y * y, c);
-  return y;
+#if JAXFRAC_LANES == 8 && defined(__AVX512F__) && defined(__AVX512VL__)
+  return refine_rsqrt14(q, (V<float>)_mm256_rsqrt14_ps((__m256)q));
+#elif JAXFRAC_LANES == 4 && defined(__AVX512F__) && defined(__AVX512VL__)
+  return refine_rsqrt14(q, (V<float>)_mm_rsqrt14_ps((__m128)q));
+#elif JAXFRAC_LANES == 8 && defined(__AVX__)
+  return (V<float>)_mm256_div_ps(_mm256_set1_ps(1.0f), _mm256_sqrt_ps((__m256)q));
+#elif JAXFRAC_LANES == 4 && defined(__AVX__)
+  return (V<float>)_mm_div_ps(_mm_set1_ps(1.0f), _mm_sqrt_ps((__m128)q));
 #else
   V<float> r;
   for (int i = 0; i < L; i++) r[i] = 1.0f / std::sqrt(q[i]);
@@ -1258,7 +1304,7 @@ inline bool group_active(const int32_t* active, int g) {
 }
 
 // ---------------------------------------------------------------------------------------
-// The engine: whole runs in C. Each group of 8 lanes loops on its own: trial step, refined
+// The engine: whole runs in C. Each group of L lanes loops on its own: trial step, refined
 // redo for lanes whose springs crossed the threshold, cuts (with events, the dual forest and
 // the disconnection test), the observables and the stop rules. It mirrors
 // jaxfrac/_simulate.py::step_lanes operation for operation (tests compare the two).
@@ -1891,7 +1937,7 @@ ffi::Error Step(ffi::ThreadPool pool, ffi::Buffer<DT> u0b, ffi::Buffer<DT> v0b, 
   using T = ffi::NativeType<DT>;
   auto dims = u0b.dimensions();
   if (dims.size() != 4 || dims[0] != 2 || dims[3] % L != 0)
-    return ffi::Error::InvalidArgument("jaxfrac_step: u0 must have shape (2, C, n, 8*G)");
+    return ffi::Error::InvalidArgument("jaxfrac_step: u0 must have shape (2, C, n, L*G), L = jaxfrac_lanes()");
   Dims<T> d{int(dims[1]), int(dims[2]), dims[3], int(dims[3] / L)};
   Geo G{d.C, d.n, d.n};
   const T *u0p = u0b.typed_data(), *v0p = v0b.typed_data(), *kp = kb.typed_data();
@@ -1937,7 +1983,7 @@ ffi::Error Eval(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> kb, ff
   using T = ffi::NativeType<DT>;
   auto dims = ub.dimensions();
   if (dims.size() != 4 || dims[0] != 2 || dims[3] % L != 0)
-    return ffi::Error::InvalidArgument("jaxfrac_eval: u must have shape (2, C, n, 8*G)");
+    return ffi::Error::InvalidArgument("jaxfrac_eval: u must have shape (2, C, n, L*G), L = jaxfrac_lanes()");
   Dims<T> d{int(dims[1]), int(dims[2]), dims[3], int(dims[3] / L)};
   Geo G{d.C, d.n, d.n};
   const T *up = ub.typed_data(), *kp = kb.typed_data(), *vsp = vsb.typed_data();
@@ -1996,7 +2042,7 @@ ffi::Error run_engine(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> 
   using T = ffi::NativeType<DT>;
   auto dims = ub.dimensions();
   if (dims.size() != 5 || dims[1] != 2 || dims[4] != L)
-    return ffi::Error::InvalidArgument("jaxfrac_run: u must have shape (samples, 2, C, n/8, 8)");
+    return ffi::Error::InvalidArgument("jaxfrac_run: u must have shape (samples, 2, C, ceil(n/L), L), L = jaxfrac_lanes()");
   if (uo->typed_data() != ub.typed_data())
     return ffi::Error::InvalidArgument("jaxfrac_run: the state must be updated in place (aliased)");
   // the packed rows must have the contract's layout (jaxfrac/_contract.py)
@@ -2224,6 +2270,10 @@ JAXFRAC_RUN_TAN(jaxfrac_run_tan_f32, ffi::F32)
 #endif
 
 #if !defined(JAXFRAC_PART) || JAXFRAC_PART == 64  // once per library
+// The lanes per group this library was built for (JAXFRAC_LANES), for jaxfrac/_ffi.py's check
+// that its layouts (jaxfrac/_ffi.py lanes()) are the kernel's.
+extern "C" int jaxfrac_lanes() { return L; }
+
 // The breaking rules as the engine computes them, for jaxfrac/_ffi.py's check against
 // jaxfrac/_criteria.py: for n springs of constants k and lengths len under criterion (kind,
 // coef), s_out = quantity(len, k) and rel_out = released(s, k) (float64; returns 0).
