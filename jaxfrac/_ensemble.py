@@ -88,8 +88,10 @@ class Progress:
             eta = "0s"
         elif f is not None and f > self.f0:
             eta = f"{'<' if info.get('bound') else '~'}{el * (1 - f) / (f - self.f0):.0f}s"
-        line = (f"  samples {info['done']}/{self.total} | running {info['running']} | "
-                f"strain {info['eps_min']:.4f}-{info['eps_max']:.4f} | cut {info['n_cut']} | "
+        # strain and cuts of the running samples (none once all are done)
+        now_running = (f"strain {info['eps_min']:.4f}-{info['eps_max']:.4f} | cut {info['n_cut']} | "
+                       if info["running"] else "")
+        line = (f"  samples {info['done']}/{self.total} | running {info['running']} | {now_running}"
                 f"{el:.0f}s elapsed, {eta} left")
         if self.tty:
             self.stream.write("\r" + line + "   " + ("\n" if final else ""))

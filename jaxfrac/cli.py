@@ -300,6 +300,10 @@ def cmd_run(a) -> int:
             raise SystemExit("jaxfrac: error: --sensitivity k1/k2 needs the (r, k) disorder, not --k-file")
         tangents = {p: _sensitivity.for_parameter(p, None if a.k_file else soft, k) for p in params}
     attrs = _attrs(a, a.r if not a.k_file else "k-file", a.k if not a.k_file else "k-file", a.k)
+    # the backend that runs (and the C kernel's lanes per group: its two builds agree to rounding)
+    attrs["backend"] = "host" if a.solver in HOSTED else jf._ffi.resolve_backend(a.backend)
+    if attrs["backend"] == "ffi":
+        attrs["kernel_lanes"] = jf._ffi.lanes()
     from jaxfrac._options import snapshot_targets
 
     snap_target, snap_kind = snapshot_targets(options["snapshot_strains"], options["snapshot_stresses"])

@@ -6,7 +6,7 @@ Root attributes: ``format`` ("jaxfrac-results"), ``format_version``, ``jaxfrac_v
 ``created`` (UTC ISO time), the lattice (``cols``, ``rows``, ``crack``, ``crack_length``
 (-1: the default round(0.4 n)), ``n_crack``,
 ``n_particles``, ``n_springs``, ``H0``, ``W0``), the run options (``criterion``,
-``energy_reading``, ``walls``, ``solver``, ``backend``, ``dtype``, ``record_every``,
+``energy_reading``, ``walls``, ``solver``, ``dtype``, ``record_every``,
 ``max_strain``, ...), and whatever the caller adds (``r``, ``k``, ``seed``, ``command``...).
 ``status_names``: JSON of the codes. ``energy_reading`` ("half" or "full"; files without it are
 "half") fixes the units of ``E_r``, ``break_energy`` and ``threshold`` under the energy
@@ -16,7 +16,10 @@ k (l - 1)^2. ``jaxfrac run`` adds ``method`` (the time integration in words) and
 ``kvaerno5``, whose curve points at the strain marks are the dense output at the exact mark
 and whose ``energy_excess`` is measured per accepted solver step; and ``quasistatic``, whose
 time is the wall displacement / (2 v_s), whose curve has a point per equilibrium, ``n_steps``
-its LU factorisations, and ``energy_excess`` NaN). Their files have the same datasets.
+its LU factorisations, and ``energy_excess`` NaN). Their files have the same datasets. It also
+adds ``backend``, the one that ran ("ffi", "xla", or "host" for those methods), and on "ffi"
+``kernel_lanes``, the C kernel's lanes per group (8 with AVX-512, else 4; results of the two
+builds agree to rounding, not bit for bit).
 
 Per-sample datasets: ``sigma_max``, ``eps_max``, ``n_cut``, ``E_s``, ``E_r``, ``n_steps``,
 ``n_redo`` (steps not of length dt: refined ones, every step of an adaptive method),

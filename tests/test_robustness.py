@@ -82,7 +82,7 @@ def test_progress_off_a_terminal_is_plain_lines_with_a_time_left(small):
     text = buf.getvalue()
     lines = text.splitlines()
     assert "\r" not in text and text.endswith("\n") and len(lines) > 3
-    assert lines[-1].startswith("  samples 3/3")
+    assert lines[-1].startswith("  samples 3/3 | running 0 | ") and "strain" not in lines[-1]
     before = [ln for ln in lines if ln.startswith("  samples 0/3")]
     assert before and all("? left" not in ln for ln in before)  # estimated before any sample ends
     buf = _io.StringIO()  # every 30 s: a short run prints its last line only

@@ -231,6 +231,7 @@ def test_cli_sensitivities_are_written_and_summarised(tmp_path):
     assert "dsigma_max/dk1" in p.stdout and "dE_r/dthreshold" in p.stdout
     f = io.read_results(out)
     assert f.attrs["sensitivities"] == "k1,threshold"
+    assert f.attrs["backend"] == "ffi" and f.attrs["kernel_lanes"] == jf._ffi.lanes()  # provenance of the floats
     L = f.lattice
     soft = ensemble_soft(0, L, 0.1, 3)
     for i in range(3):
