@@ -28,7 +28,10 @@ import jaxlib
 from . import _contract
 
 _SOURCE = Path(__file__).with_name("csrc") / "kernel.cc"
+
+
 def _march() -> str:
+    """The compiler's target, ``$JAXFRAC_MARCH`` (default: this machine)."""
     return os.environ.get("JAXFRAC_MARCH", "native")
 
 
@@ -59,6 +62,8 @@ def lanes() -> int:
                 macros = ""  # no compiler: no kernel either (build() says so)
             _state["lanes"] = 8 if "__AVX512F__" in macros else 4
     return _state["lanes"]
+
+
 _TARGETS = ("jaxfrac_step_f64", "jaxfrac_step_f32", "jaxfrac_eval_f64", "jaxfrac_eval_f32",
             "jaxfrac_run_f64", "jaxfrac_run_f32", "jaxfrac_run_tan_f64", "jaxfrac_run_tan_f32")
 _lock = threading.Lock()
