@@ -61,8 +61,9 @@ def main(argv=None):
     redo = np.asarray(res.n_redo, float)
     total = steps.sum()
     # Work of a refined step: the redo (a second trial step) plus two full evaluations for the
-    # cut (each ~1/4 step); the group of 8 lanes pays it when any of its lanes crosses.
-    refine_share = (redo.sum() * 1.5) / total * 8 / 8
+    # cut (each ~1/4 step); in the engine's fold layout each sample is its own group, so only
+    # the sample that crosses pays it.
+    refine_share = (redo.sum() * 1.5) / total
     data = dict(
         machine=machine(), lattice=[args.cols, args.rows], samples=args.samples, r=args.r, k=args.k,
         vs=args.vs, lanes=args.lanes, wall_seconds=wall, setup_seconds=t1 - t0 - build,
