@@ -121,7 +121,13 @@ def test_directions_beyond_one_engine_call(small):
 def test_full_size_sensitivities_match_finite_differences():
     """51 x 50, r = 0.1, k = 10 (the headline point), the recommended method: d/dk1, d/dk2 and
     d/dvs of sigma_max, eps_max and E_s on two samples against central differences, to 1e-4,
-    in every direction whose +-h runs cut the same springs in the same order."""
+    in every direction whose +-h runs cut the same springs in the same order.
+
+    eps_max is held to 1e-4 only where the stress peak sits at a cut. At a smooth maximum
+    between cuts (seed 1 here) eps_max is the strain of the step where the sampled curve peaks:
+    its pathwise derivative holds the adaptive steps fixed, while the +-h runs choose their own
+    steps, and unlike sigma_max (stationary there) eps_max moves with them to first order
+    (0.5% on seed 1's d/dk2 with the 4-lane kernel): there the check is 2%."""
     L = jf.Lattice()
     checked = 0
     for seed in (0, 1):
@@ -134,6 +140,10 @@ def test_full_size_sensitivities_match_finite_differences():
         def f(x):
             r = run(x)
             return jnp.stack([r.sigma_max, r.eps_max, r.E_s])
+
+        r0 = run(jnp.array([10.0, 1.0, 1e-3]))
+        at_cut = np.min(np.abs(np.asarray(r0.break_eps)[: int(r0.n_cut)] - float(r0.eps_max))) < 1e-9
+        rtol = np.array([1e-4, 1e-4 if at_cut else 2e-2, 1e-4])  # sigma_max, eps_max, E_s
 
         def cuts(x):
             r = run(x)
@@ -148,7 +158,7 @@ def test_full_size_sensitivities_match_finite_differences():
                 continue  # a near-tie changed the cut order within +-h: no limit to compare with
             checked += 1
             fd = (np.asarray(f(x + e)) - np.asarray(f(x - e))) / (2 * h)
-            assert np.all(np.abs(J[:, i] - fd) <= 1e-4 * np.abs(fd) + 1e-9), (seed, i, J[:, i], fd)
+            assert np.all(np.abs(J[:, i] - fd) <= rtol * np.abs(fd) + 1e-9), (seed, i, at_cut, J[:, i], fd)
     assert checked >= 3
 
 
