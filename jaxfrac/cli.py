@@ -216,7 +216,7 @@ def _attrs(a, r, k, k1) -> dict:
                 command="jaxfrac " + " ".join(sys.argv[1:]), complete=True)
 
 
-def _check_early(a, options: dict, out: Path) -> None:
+def _check_early(a, options: dict, out: Path) -> str:
     """Refuse, before anything runs, the options and outputs that would otherwise fail only
     at the end: invalid run options, a time step past the stability bound, an output (or its
     figure) that cannot be written."""
@@ -225,7 +225,7 @@ def _check_early(a, options: dict, out: Path) -> None:
 
     try:
         opts = _options.make_options(**options)
-        solver, _ = _options.validate(opts)
+        solver, backend = _options.validate(opts)
         if not a.k_file:
             _options.check_stability(opts, solver, max(a.k, 1.0))
         io.check_writable(out)
@@ -233,6 +233,7 @@ def _check_early(a, options: dict, out: Path) -> None:
             io.check_writable(out.with_suffix(".png"))
     except jf.JaxfracError as e:
         raise SystemExit(f"jaxfrac: error: {e}") from None
+    return backend
 
 
 def _summary(res, lattice, sens=None, stream=sys.stdout):
@@ -269,7 +270,7 @@ def cmd_run(a) -> int:
         raise SystemExit(f"jaxfrac: error: {e}") from None
     options = _run_options(a)
     out = Path(a.out or f"results/run_r{a.r:g}_k{a.k:g}.h5")
-    _check_early(a, options, out)
+    backend = _check_early(a, options, out)
     if a.k_file:
         try:
             k = np.load(a.k_file)
@@ -301,8 +302,8 @@ def cmd_run(a) -> int:
         tangents = {p: _sensitivity.for_parameter(p, None if a.k_file else soft, k) for p in params}
     attrs = _attrs(a, a.r if not a.k_file else "k-file", a.k if not a.k_file else "k-file", a.k)
     # the backend that runs (and the C kernel's lanes per group: its two builds agree to rounding)
-    attrs["backend"] = "host" if a.solver in HOSTED else jf._ffi.resolve_backend(a.backend)
-    if attrs["backend"] == "ffi":
+    attrs["backend"] = backend
+    if backend == "ffi":
         attrs["kernel_lanes"] = jf._ffi.lanes()
     from jaxfrac._options import snapshot_targets
 
