@@ -141,23 +141,23 @@ def test_full_size_sensitivities_match_finite_differences():
             r = run(x)
             return jnp.stack([r.sigma_max, r.eps_max, r.E_s])
 
-        r0 = run(jnp.array([10.0, 1.0, 1e-3]))
-        at_cut = np.min(np.abs(np.asarray(r0.break_eps)[: int(r0.n_cut)] - float(r0.eps_max))) < 1e-9
-        rtol = np.array([1e-4, 1e-4 if at_cut else 2e-2, 1e-4])  # sigma_max, eps_max, E_s
-
-        def cuts(x):
-            r = run(x)
-            return tuple(np.asarray(r.break_spring)[: int(r.n_cut)])
+        def observed(r):  # the observables and the cut order of one run
+            return np.array([r.sigma_max, r.eps_max, r.E_s]), tuple(np.asarray(r.break_spring)[: int(r.n_cut)])
 
         x = jnp.array([10.0, 1.0, 1e-3])
+        r0 = run(x)
+        _, cuts0 = observed(r0)
+        at_cut = np.min(np.abs(np.asarray(r0.break_eps)[: int(r0.n_cut)] - float(r0.eps_max))) < 1e-9
+        rtol = np.array([1e-4, 1e-4 if at_cut else 2e-2, 1e-4])  # sigma_max, eps_max, E_s
         J = np.asarray(jax.jacfwd(f)(x))
         for i in range(3):
             h = 1e-5 * float(x[i])
             e = jnp.zeros(3).at[i].set(h)
-            if not cuts(x + e) == cuts(x) == cuts(x - e):
+            (fp, cp), (fm, cm) = observed(run(x + e)), observed(run(x - e))
+            if not cp == cuts0 == cm:
                 continue  # a near-tie changed the cut order within +-h: no limit to compare with
             checked += 1
-            fd = (np.asarray(f(x + e)) - np.asarray(f(x - e))) / (2 * h)
+            fd = (fp - fm) / (2 * h)
             assert np.all(np.abs(J[:, i] - fd) <= rtol * np.abs(fd) + 1e-9), (seed, i, at_cut, J[:, i], fd)
     assert checked >= 3
 
