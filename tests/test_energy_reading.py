@@ -13,7 +13,7 @@ import pytest
 import jaxfrac as jf
 from jaxfrac import _criteria, io
 
-from conftest import BACKENDS, disorder
+from conftest import BACKENDS, BACKENDS_XLA_SLOW, disorder
 
 
 def test_quantity_and_released_energy_under_both_readings():
@@ -39,8 +39,7 @@ def _cuts(res):
     return np.asarray(res.break_spring)[: int(res.n_cut)]
 
 
-@pytest.mark.parametrize("backend", [pytest.param(b, marks=pytest.mark.slow) if b == "xla" and len(BACKENDS) > 1 else b
-                                     for b in BACKENDS])  # the JAX loop's run: slow (the engines agree elsewhere)
+@pytest.mark.parametrize("backend", BACKENDS_XLA_SLOW)
 def test_uniform_lattice_readings_match_the_force_rule(backend):
     """In a uniform lattice (every k = 10) k (l - 1)^2 > e is k (l - 1) > sqrt(k e) under tension,
     so the force rule at sigma* = 1 (an independent code path: no energy coefficient) must cut
@@ -64,7 +63,7 @@ def test_uniform_lattice_readings_match_the_force_rule(backend):
     assert np.isclose(float(force.E_r), n * 0.05, rtol=2e-3)
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", BACKENDS_XLA_SLOW)
 def test_disordered_run_under_both_readings(backend):
     """Every cut's recorded energy is at (the crossing spring) or above (springs cut with it) the
     threshold, in the criterion's units; E_r is their sum; and "full" at e is "half" at e / 2 with

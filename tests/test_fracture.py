@@ -6,7 +6,7 @@ import pytest
 
 import jaxfrac as jf
 
-from conftest import BACKENDS, disorder
+from conftest import BACKENDS, BACKENDS_XLA_SLOW, disorder
 
 
 def _cut_tension(res):
@@ -172,7 +172,7 @@ def test_float32_runs_close_to_float64(small):
     assert abs(float(b.eps_max) / float(a.eps_max) - 1) < 1e-2
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", BACKENDS_XLA_SLOW)
 def test_simultaneous_stops_follow_the_contract_order(small, backend):
     """The cut that disconnects the walls also overfills the break buffer: both engines report
     break_buffer_full (the stop rule of jaxfrac/_contract.py tries it before disconnected), with

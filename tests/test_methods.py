@@ -9,7 +9,7 @@ import pytest
 import jaxfrac as jf
 from jaxfrac._simulate import spectral_bound, stages_for
 
-from conftest import BACKENDS, disorder
+from conftest import BACKENDS, BACKENDS_XLA_SLOW, disorder
 
 
 # y' = lam y + (0, 1): a stiff and a slow mode, with the exact solution from y(0) = (1, 1)
@@ -191,7 +191,7 @@ def test_rkc_matches_the_converged_reference_with_far_fewer_evaluations():
     assert int(hyb.n_evals) < int(rkc.n_evals), (int(hyb.n_evals), int(rkc.n_evals))
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", BACKENDS_XLA_SLOW)
 def test_located_crossings_cut_at_the_threshold(small, backend):
     """Force rule: a cut spring's released energy is s^2 / 2k, so s at every cut instant is
     known. With located crossings, at every instant one cut spring sits within crossing_tol of
@@ -417,7 +417,7 @@ def test_diffrax_kvaerno5_agrees_with_the_engine():
     _check_against_engine(r, ref, 2e-5, time_tol=3e-7)
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", BACKENDS_XLA_SLOW)
 def test_adaptive_steps_land_on_snapshot_targets(small, backend):
     """Adaptive steps grow to many time units between breaks; a snapshot must still be taken
     where asked: at the strain target exactly, and at the stress target to the accuracy of a

@@ -14,7 +14,7 @@ import pytest
 import jaxfrac as jf
 from jaxfrac import io
 
-from conftest import disorder
+from conftest import BACKENDS_XLA_SLOW, disorder
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -113,7 +113,7 @@ def _equal_results(a, b):
         assert np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), f.name
 
 
-@pytest.mark.parametrize("backend", ["xla", "ffi"])
+@pytest.mark.parametrize("backend", BACKENDS_XLA_SLOW)
 def test_run_ensemble_resumes_from_its_checkpoint_to_the_bit(small, tmp_path, backend):
     """Stopped twice (mid-sample, with some samples finished and some queued), resumed from
     the checkpoint each time: the same Result, every field to the bit, as without a stop."""

@@ -14,7 +14,7 @@ import jaxfrac as jf
 from jaxfrac import _options, _run, _step
 from jaxfrac._simulate import init_lanes
 
-from conftest import BACKENDS, disorder
+from conftest import BACKENDS, BACKENDS_XLA_SLOW, disorder
 from reference_model import Model
 
 # 11 x 10 at v_s = 2e-2: ~20 cuts in 4e3-9e3 steps, so the NumPy model runs in seconds.
@@ -76,7 +76,7 @@ def test_E_s_is_the_work_of_the_walls(small, references, backend):
     assert abs(float(res.E_s) - ref.W) < 3e-6 * ref.W
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", BACKENDS_XLA_SLOW)
 def test_E_s_is_the_trapezoid_of_the_curve_recorded_at_every_step(small, backend):
     """With a curve point at every step (and before and after every cut), H0 W0 times the
     trapezoid of (eps, sigma) over the recorded curve is E_s to rounding."""
@@ -95,7 +95,7 @@ def test_E_s_is_the_trapezoid_of_the_curve_recorded_at_every_step(small, backend
 COMPRESSION = {"force": dict(r=0.1, k=50.0, threshold=1.0), "energy": dict(r=0.3, k=10.0, threshold=0.05)}
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", BACKENDS_XLA_SLOW)
 @pytest.mark.parametrize("criterion", list(COMPRESSION))
 def test_no_spring_is_cut_in_compression(criterion, backend):
     """The positions at the instant of every cut (a snapshot at each break's strain) give each
@@ -122,7 +122,7 @@ def test_no_spring_is_cut_in_compression(criterion, backend):
     assert (s * alive).min() < -1.05 * p["threshold"]  # while others are compressed past it
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", BACKENDS_XLA_SLOW)
 def test_an_exact_tie_goes_to_the_lowest_index(backend):
     """A uniform lattice at rest, pulled: in the first step, springs at the walls in the same
     local situation (displacements from rest, same neighbourhood) see the same arithmetic, so
