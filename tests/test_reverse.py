@@ -53,19 +53,18 @@ def test_rk4_reverse_equals_forward_mode_finite_differences_and_the_scaling_iden
     p = (jnp.asarray(k), 2e-2, 1.0, 1e-2)  # k, vs, threshold, dt
     np.testing.assert_allclose(s.value, np.asarray(f(*p)), rtol=1e-13)  # the normal run's observables
 
-    # forward mode along random directions of k: <grad, d> = jvp (one jvp program for all)
-    rng = np.random.default_rng(0)
-    for _ in range(3):
-        d = rng.normal(size=k.shape)
-        _, jv = jax.jvp(f, p, (jnp.asarray(d), 0.0, 0.0, 0.0))
-        np.testing.assert_allclose(s.grad @ d, np.asarray(jv), rtol=1e-8, atol=1e-12)
-
-    # Scaling: k -> c k, vs -> c vs, threshold -> c threshold, dt -> dt / c is the same discrete
-    # run in rescaled time, with every observable times c (degree 1). So, by Euler,
+    # forward mode along random directions of k: <grad, d> = jvp; and the scaling identity:
+    # k -> c k, vs -> c vs, threshold -> c threshold, dt -> dt / c is the same discrete run in
+    # rescaled time, with every observable times c (degree 1), so by Euler
     #   <grad_k, k> = value - (vs d/dvs + thr d/dthr - dt d/ddt) value,
-    # the second term one jvp in the three run parameters.
-    _, rest = jax.jvp(f, p, (jnp.zeros_like(p[0]), 2e-2, 1.0, -1e-2))
-    np.testing.assert_allclose(s.grad @ k, s.value - np.asarray(rest), rtol=1e-9)
+    # the second term a jvp in the three run parameters. All four directions in one vmapped jvp.
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(3,) + k.shape)
+    dk = jnp.concatenate([jnp.asarray(d), jnp.zeros((1,) + k.shape)])
+    scalars = [jnp.array([0.0, 0.0, 0.0, x]) for x in (2e-2, 1.0, -1e-2)]  # d vs, d threshold, d dt
+    jv = np.asarray(jax.vmap(lambda *t: jax.jvp(f, p, t)[1])(dk, *scalars))  # (direction, observable)
+    np.testing.assert_allclose(s.grad @ d.T, jv[:3].T, rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(s.grad @ k, s.value - jv[3], rtol=1e-9)
 
     # springs of the initial crack: exactly zero
     crack = ~np.asarray(L.initial_alive)

@@ -49,8 +49,11 @@ def test_engine_derivative_equals_the_jax_loop(case):
     soft = jf.draw_soft(jax.random.PRNGKey(3), lat, 0.25)
     x = X0 if case != "rk4-energy-free" else X0.at[3].set(0.05)
     fc, fx = (_observables(lat, soft, b, **kw) for b in ("ffi", "xla"))
-    Jc, Jx = np.asarray(jax.jacfwd(fc)(x)), np.asarray(jax.jacfwd(fx)(x))
-    assert np.allclose(fc(x), fx(x), rtol=1e-10, atol=1e-12)
+    Jc = np.asarray(jax.jacfwd(fc)(x))
+    # the JAX loop's values and jacfwd from one program (its primal is not batched)
+    yx, Jx = jax.vmap(lambda v: jax.jvp(fx, (x,), (v,)), out_axes=(None, 1))(jnp.eye(x.size))
+    Jx = np.asarray(Jx)
+    assert np.allclose(fc(x), yx, rtol=1e-10, atol=1e-12)
     scale = np.abs(Jx).max(axis=1, keepdims=True)  # per observable
     assert np.all(np.abs(Jc - Jx) <= 1e-8 * scale + 1e-12), (Jc, Jx)
     assert np.abs(Jc).max() > 1e-2
