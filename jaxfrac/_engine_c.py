@@ -158,8 +158,8 @@ def run_lanes_c(spec, rec, par, st: LaneState, max_steps, stop_on_finish=False):
     The engine runs each sample as one group spread over the SIMD lanes (8 or 4,
     ``_ffi.lanes()``; the fold layout: rows in blocks per lane), so every sample runs at full
     speed whatever the others do, idle lanes cost nothing, and the 2 threads share out the
-    samples. ``jax.jvp`` / ``jax.jacfwd``
-    run the engine with tangents (see the module's docstring); reverse mode is not available.
+    samples. ``jax.jvp`` / ``jax.jacfwd`` run the engine with tangents (see the module's
+    docstring); reverse mode is not available.
     """
     return _run(spec, rec, par, st, max_steps, jnp.asarray(stop_on_finish, jnp.int32))
 

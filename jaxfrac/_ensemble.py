@@ -167,9 +167,10 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
     ``dt``, ``vs``, ``threshold`` may be per-sample arrays (else the options' scalars), so one
     call can mix (r, k) points with different time steps. ``lanes``: batch width (rounded to a
     multiple of the kernel's 8 or 4 lanes on the C kernel). ``progress``: True for the
-    :class:`Progress` display on stderr, or a callable receiving a dict (done, running, eps_min, eps_max, n_cut, elapsed,
-    fraction: the estimated fraction of the work done or None, bound: whether the time left it
-    implies is an upper bound; see :func:`work_fraction`).
+    :class:`Progress` display on stderr, or a callable receiving a dict (done, running,
+    eps_min, eps_max, n_cut, elapsed, fraction: the estimated fraction of the work done or
+    None, bound: whether the time left it implies is an upper bound; see
+    :func:`work_fraction`).
     Returns a :class:`Result` with one entry per sample, in input order.
 
     ``checkpoint``: a path. If the file exists, the run resumes from it (it must be a

@@ -219,7 +219,8 @@ def _attrs(a, r, k, k1) -> dict:
 def _check_early(a, options: dict, out: Path) -> str:
     """Refuse, before anything runs, the options and outputs that would otherwise fail only
     at the end: invalid run options, a time step past the stability bound, an output (or its
-    figure) that cannot be written."""
+    figure) that cannot be written. Returns the backend that will run ("ffi", "xla" or "host",
+    as ``_options.validate`` resolves it)."""
     import jaxfrac as jf
     from jaxfrac import _options, io
 

@@ -140,12 +140,14 @@ def test_full_size_sensitivities_match_finite_differences():
             return jf.simulate(jf.spring_constants(soft, x[0], x[1]), L, vs=x[2], solver=jf.RKC(rtol=1e-11),
                                crossing="located", crossing_tol=1e-12)
 
-        def f(x):
-            r = run(x)
+        def values(r):  # sigma_max, eps_max, E_s of one run
             return jnp.stack([r.sigma_max, r.eps_max, r.E_s])
 
+        def f(x):
+            return values(run(x))
+
         def observed(r):  # the observables and the cut order of one run
-            return np.array([r.sigma_max, r.eps_max, r.E_s]), tuple(np.asarray(r.break_spring)[: int(r.n_cut)])
+            return np.asarray(values(r)), tuple(np.asarray(r.break_spring)[: int(r.n_cut)])
 
         x = jnp.array([10.0, 1.0, 1e-3])
         r0 = run(x)
