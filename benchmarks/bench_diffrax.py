@@ -43,7 +43,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
 
     import jaxfrac as jf
-    from jaxfrac._disorder import ensemble_soft
+    from jaxfrac.physics.disorder import ensemble_soft
 
     jf.enable_x64()
     L = jf.Lattice(args.cols, args.rows)

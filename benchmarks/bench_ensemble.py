@@ -48,7 +48,7 @@ def main(argv=None):
     import jaxfrac as jf
 
     tb = time.perf_counter()
-    jf._ffi.build()
+    jf.engine.kernel.build()
     build = time.perf_counter() - tb
 
     jf.enable_x64()

@@ -2,7 +2,7 @@
 
     python benchmarks/bench_lanes.py [--samples 2] [--cols 51 --rows 50] [--repeats 3]
 
-The kernel's lane count L (``jaxfrac._ffi.lanes()``) is 8 where the CPU has AVX-512 and 4
+The kernel's lane count L (``jaxfrac.engine.kernel.lanes()``) is 8 where the CPU has AVX-512 and 4
 otherwise; ``$JAXFRAC_LANES`` forces either. One process loads one kernel, so each measurement
 is a subprocess with ``JAXFRAC_LANES`` set (the two libraries are built once, into a shared
 cache, before any timing), the two widths alternating ``--repeats`` times; the table gives the
@@ -40,7 +40,7 @@ def worker(args) -> dict:
     import jaxfrac as jf
 
     jf.enable_x64()
-    assert jf._ffi.lanes() == int(os.environ["JAXFRAC_LANES"])
+    assert jf.engine.kernel.lanes() == int(os.environ["JAXFRAC_LANES"])
     L = jf.Lattice(args.cols, args.rows)
     K = jf.ensemble_spring_constants(0, L, 0.1, 10.0, args.samples)
     out = {}
@@ -65,7 +65,7 @@ def run_worker(lanes: int, args, cache: str, build_only: bool = False) -> dict:
     cmd = [sys.executable, __file__, "--worker", "--samples", str(args.samples), "--cols", str(args.cols),
            "--rows", str(args.rows)]
     if build_only:
-        cmd = [sys.executable, "-c", "import jaxfrac._ffi as f; f.load()"]
+        cmd = [sys.executable, "-c", "import jaxfrac.engine.kernel as f; f.load()"]
     p = subprocess.run(cmd, env=env, capture_output=True, text=True)
     if p.returncode != 0:
         raise RuntimeError(f"worker with {lanes} lanes failed:\n{p.stderr[-3000:]}")

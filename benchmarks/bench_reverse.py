@@ -40,9 +40,9 @@ def main(argv=None):
     ap.add_argument("--into", type=int, default=2000, help="steps into the run before timing")
     a = ap.parse_args(argv)
     jf.enable_x64()
-    from jaxfrac import _options
-    from jaxfrac._reverse import _block_vjp, _init, _primal_block, _reversible, _small_buffers, _split
-    from jaxfrac._run import _prepare
+    from jaxfrac.run import options as _options
+    from jaxfrac.run.reverse import _block_vjp, _init, _primal_block, _reversible, _small_buffers, _split
+    from jaxfrac.run.prepare import prepare as _prepare
 
     L = jf.Lattice(a.cols, a.rows)
     k = jnp.asarray(jf.ensemble_spring_constants(0, L, 0.1, 10.0, 1)[0])

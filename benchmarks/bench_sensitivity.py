@@ -47,8 +47,8 @@ def main(argv=None):
     import jax
 
     import jaxfrac as jf
-    from jaxfrac import _sensitivity
-    from jaxfrac._disorder import ensemble_soft
+    from jaxfrac.run import sensitivities as _sensitivity
+    from jaxfrac.physics.disorder import ensemble_soft
 
     jf.enable_x64()
     L = jf.Lattice(args.cols, args.rows)

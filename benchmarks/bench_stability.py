@@ -78,8 +78,8 @@ def main(argv=None):
         for label, solver, k_cap in methods:
             if k > k_cap:
                 continue
-            hosted = jf._hosted.get_method(solver)  # Tsit5: no a-priori bound
-            sol = hosted or jf._integrators.get_solver(solver)
+            hosted = jf.engine.hosted.get_method(solver)  # Tsit5: no a-priori bound
+            sol = hosted or jf.methods.integrators.get_solver(solver)
             adaptive = sol.adaptive
             bound = float("nan") if hosted else jf.stability_bound(k_max, sol)
             for f in (rtols if adaptive else factors):

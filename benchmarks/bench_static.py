@@ -61,7 +61,7 @@ def main(argv=None):
     import jax.numpy as jnp
 
     import jaxfrac as jf
-    from jaxfrac import _static
+    from jaxfrac.physics import static as _static
     from static_reference import static_response as reference_response
 
     jf.enable_x64()

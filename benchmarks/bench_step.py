@@ -134,7 +134,7 @@ def main(argv=None):
     import jax.numpy as jnp
 
     import jaxfrac as jf
-    from jaxfrac._step import StepSpec, evaluate, trial_step
+    from jaxfrac.engine.step import StepSpec, evaluate, trial_step
 
     jf.enable_x64()
     L = jf.Lattice()
@@ -188,12 +188,12 @@ def main(argv=None):
         return median_time(lambda: jax.block_until_ready(run(u, v)), rep) / n / B
 
     rows["jax-grid"] = lanes_bench("xla", 32, 3 if args.quick else 10)
-    if jf._ffi.available():
+    if jf.engine.kernel.available():
         rows["c-kernel"] = lanes_bench("ffi", 32, 100 if args.quick else 400)
         rows["c-kernel-1"] = lanes_bench("ffi", 8, 100 if args.quick else 400)
         # the whole loop in C: 32 samples for a fixed number of iterations (no breaks yet)
-        from jaxfrac import _options
-        from jaxfrac._ensemble import _advance, _init
+        from jaxfrac.run import options as _options
+        from jaxfrac.run.ensemble import _advance, _init
 
         opts = _options.make_options(vs=vs, dt=dt)
         solver, backend = _options.validate(opts)

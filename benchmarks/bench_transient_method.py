@@ -43,7 +43,7 @@ def build(L, walls="free", criterion="force"):
     import jax
     import jax.numpy as jnp
 
-    from jaxfrac import _kernels
+    from jaxfrac.physics import forces as _kernels
 
     @jax.jit
     def evaluate(u, k, vs):
@@ -59,7 +59,7 @@ def run(L, k_grid, vs, method, rtol, n_cuts, thr=1.0, dt=1e-2, tol=1e-6):
     import jax.numpy as jnp
 
     import jaxfrac as jf
-    from jaxfrac._simulate import spectral_bound
+    from jaxfrac.engine.loop import spectral_bound
 
     evaluate = _EVAL[id(L)]
     rkc = jf.RKC(rtol=rtol or 1e-9, max_stages=64)  # (the reference uses only its stability table)
@@ -174,7 +174,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
 
     import jaxfrac as jf
-    from jaxfrac._disorder import ensemble_soft
+    from jaxfrac.physics.disorder import ensemble_soft
 
     jf.enable_x64()
     L = jf.Lattice(args.cols, args.rows)

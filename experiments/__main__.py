@@ -69,8 +69,8 @@ def main(argv=None) -> int:
     if a.finished_only and names != ["size"]:
         ap.error("--finished-only is supported for 'size' only")
     extra = dict(finished_only=True) if a.finished_only else {}
-    from jaxfrac._ensemble import EnsembleInterrupted
-    from jaxfrac._signals import GracefulStop
+    from jaxfrac.run.ensemble import EnsembleInterrupted
+    from jaxfrac.run.signals import GracefulStop
 
     from . import _common
 

@@ -144,7 +144,7 @@ def run_point(p: Point, out: Path, progress=True):
     interrupted point resumes where it was, with the same results to the bit."""
     import jaxfrac as jf
     from jaxfrac import io
-    from jaxfrac._options import snapshot_targets
+    from jaxfrac.run.options import snapshot_targets
 
     path = point_path(out, p)
     if path.exists():
@@ -205,7 +205,7 @@ def _run_on_cluster(points, out: Path, progress: bool) -> None:
     """Run the points (none on disk) on CLIENT's cluster; each file is written as run_point writes it."""
     import jaxfrac as jf
     from jaxfrac import io, sweep
-    from jaxfrac._options import snapshot_targets
+    from jaxfrac.run.options import snapshot_targets
 
     by = {}
     for p in points:

@@ -433,7 +433,7 @@ def summarise_standin(path: Path) -> dict:
 
 def design_masks(scale, samples):
     import jaxfrac as jf
-    from jaxfrac._disorder import ensemble_soft
+    from jaxfrac.physics.disorder import ensemble_soft
 
     p = Point("k", 0.1, K_TARGET, scale)
     L = jf.Lattice(scale.cols, scale.rows)
@@ -453,7 +453,8 @@ def design_eval(k1, soft, lattice, scale, path: Path | None = None, tangent=True
     the pathwise d sigma_max / d k1 (with ``tangent``), the cut sequences, and safety checks.
     Cached in ``path`` (written with the sensitivities)."""
     import jaxfrac as jf
-    from jaxfrac import _sensitivity, io
+    from jaxfrac import io
+    from jaxfrac.run import sensitivities as _sensitivity
 
     from . import _common
     from .k_dependence import dt_for

@@ -91,7 +91,7 @@ def measure(scale, out: Path, progress: bool = True) -> Path:
     for j, (i, h) in enumerate(zip(springs, steps)):
         ks[2 * j, i] += h
         ks[2 * j + 1, i] -= h
-    fd_backend = "ffi" if jf._ffi.available() else "xla"
+    fd_backend = "ffi" if jf.engine.kernel.available() else "xla"
     t0 = time.perf_counter()
     runs = jf.run_ensemble(jnp.asarray(ks), lattice, backend=fd_backend, **opts)
     t_fd = time.perf_counter() - t0

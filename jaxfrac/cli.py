@@ -12,10 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ._contract import CRITERIA, SOLVERS, WALLS
-from ._diffrax import SOLVERS as DIFFRAX_SOLVERS
-from ._hosted import METHODS as _HOST_METHODS
-from ._options import RECOMMENDED
+from .engine.contract import CRITERIA, SOLVERS, WALLS
+from .engine.diffrax_loop import SOLVERS as DIFFRAX_SOLVERS
+from .engine.hosted import METHODS as _HOST_METHODS
+from .run.options import RECOMMENDED
 
 HOSTED = tuple(_HOST_METHODS)  # the host-driven methods: quasistatic and the diffrax solvers
 
@@ -79,14 +79,15 @@ def _run_flags(r) -> None:
     r.add_argument("--max-strain", type=_positive("max-strain"), default=2.0)
     r.add_argument("--record-every", type=_positive("record-every"), default=1e-4,
                    help="strain interval of the recorded curve (default 1e-4)")
-    r.add_argument("--snapshot-strain", type=float, action="append", default=[],
-                   help="save positions at this strain (repeatable)")
-    r.add_argument("--snapshot-stress", type=float, action="append", default=[],
-                   help="save positions when the stress first reaches this value (repeatable)")
+    r.add_argument("--snapshot-strain", type=_positive("snapshot-strain"), action="append", default=[],
+                   help="save positions at this strain (> 0, repeatable)")
+    r.add_argument("--snapshot-stress", type=_positive("snapshot-stress"), action="append", default=[],
+                   help="save positions when the stress first reaches this value (> 0, repeatable)")
     r.add_argument("--max-breaks", type=int, default=2048)
     r.add_argument("--float32", action="store_true", help="compute in float32 (default float64)")
     r.add_argument("--backend", choices=["auto", "ffi", "xla"], default="auto")
     r.add_argument("--lanes", type=int, default=32, help="samples computed side by side (default 32)")
+    r.add_argument("--no-plot", action="store_true", help="do not write the PNG figure of each results file")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -108,7 +109,6 @@ def _parser() -> argparse.ArgumentParser:
                         "(repeatable): k1 (the hard springs' constant, --k), k2 (the soft ones'), vs, "
                         "threshold, dt (fixed-step solvers); written as d/PARAM/NAME per sample, the cut "
                         "order held fixed (forward mode, carried by the engine)")
-    r.add_argument("--no-plot", action="store_true", help="do not write the PNG figure")
     r.add_argument("--quiet", action="store_true", help="no progress display")
     r.add_argument("--progress-every", type=_positive("progress-every"), default=30.0,
                    help="when stderr is not a terminal: seconds between progress lines (default 30)")
@@ -222,7 +222,8 @@ def _check_early(a, options: dict, out: Path) -> str:
     figure) that cannot be written. Returns the backend that will run ("ffi", "xla" or "host",
     as ``_options.validate`` resolves it)."""
     import jaxfrac as jf
-    from jaxfrac import _options, io
+    from jaxfrac import io
+    from jaxfrac.run import options as _options
 
     try:
         opts = _options.make_options(**options)
@@ -261,7 +262,7 @@ def cmd_run(a) -> int:
     _validate_run(a)
     import jaxfrac as jf
     from jaxfrac import io, plot
-    from jaxfrac._ensemble import EnsembleInterrupted, Progress, run_ensemble
+    from jaxfrac.run.ensemble import EnsembleInterrupted, Progress, run_ensemble
 
     if not a.float32:
         jf.enable_x64()
@@ -277,7 +278,7 @@ def cmd_run(a) -> int:
             k = np.load(a.k_file)
         except (OSError, ValueError) as e:
             raise SystemExit(f"jaxfrac: error: cannot read --k-file {a.k_file}: {e}") from None
-        from jaxfrac._disorder import check_spring_constants
+        from jaxfrac.physics.disorder import check_spring_constants
 
         try:
             k = check_spring_constants(k, lattice)
@@ -288,14 +289,14 @@ def cmd_run(a) -> int:
         source = f"k-file {a.k_file}"
     else:
         S = 30 if a.samples is None else a.samples
-        from jaxfrac._disorder import ensemble_soft
+        from jaxfrac.physics.disorder import ensemble_soft
 
         soft = ensemble_soft(a.seed, lattice, a.r, S, exact=a.exact_count)
         k = np.where(soft, 1.0, float(a.k))
         source = f"r = {a.r}, k = {a.k}, seed {a.seed}"
     tangents = None
     if a.sensitivity:
-        from jaxfrac import _sensitivity
+        from jaxfrac.run import sensitivities as _sensitivity
 
         params = list(dict.fromkeys(a.sensitivity))
         if a.k_file and {"k1", "k2"} & set(params):
@@ -305,16 +306,16 @@ def cmd_run(a) -> int:
     # the backend that runs (and the C kernel's lanes per group: its two builds agree to rounding)
     attrs["backend"] = backend
     if backend == "ffi":
-        attrs["kernel_lanes"] = jf._ffi.lanes()
-    from jaxfrac._options import snapshot_targets
+        attrs["kernel_lanes"] = jf.engine.kernel.lanes()
+    from jaxfrac.run.options import snapshot_targets
 
     snap_target, snap_kind = snapshot_targets(options["snapshot_strains"], options["snapshot_stresses"])
     print(f"jaxfrac {jf.__version__}: {len(k)} samples on a {lattice.cols} x {lattice.rows} lattice "
           f"({lattice.n_particles} particles, {lattice.n_springs} springs), {source}, "
           f"v_s = {a.vs:g}, {_method_text(a)}, {a.criterion} criterion"
           f"{' (' + a.energy_reading + ' reading)' if a.criterion == 'energy' else ''}, {a.walls} walls")
-    from jaxfrac import _checkpoint
-    from jaxfrac._signals import GracefulStop
+    from jaxfrac.run import checkpoint as _checkpoint
+    from jaxfrac.run.signals import GracefulStop
 
     ckpt = Path(str(out) + ".ckpt")
     if ckpt.exists():
@@ -425,6 +426,10 @@ def cmd_sweep(a) -> int:
         rf = io.read_results(paths[p])
         print(f"  r = {p.r:<6g} k = {p.k:<6g} sigma_max = {np.mean(rf['sigma_max']):.5g}  "
               f"N_cut = {np.mean(rf['n_cut']):.5g}  {paths[p]}")
+        if not a.no_plot:  # the figure jaxfrac run draws for the same point
+            from jaxfrac import plot
+
+            plot.figure_results(rf, 0, Path(paths[p]).with_suffix(".png"))
     return 0
 
 

@@ -79,7 +79,7 @@ def _lattice(p: SweepPoint):
 
 def spring_constants(p: SweepPoint, start: int, stop: int) -> np.ndarray:
     """Spring constants of samples start..stop-1 of a point (the convention of ``jaxfrac run``)."""
-    from ._disorder import ensemble_spring_constants
+    from .physics.disorder import ensemble_spring_constants
 
     return ensemble_spring_constants(p.seed, _lattice(p), p.r, p.k, stop - start, exact=p.exact, start=start)
 
@@ -155,7 +155,7 @@ def run_sweep(points, out_dir, client, *, block: int = 8, attrs=None, progress=T
     if not todo:
         return paths
     if write is None:
-        from ._options import snapshot_targets
+        from .run.options import snapshot_targets
 
         def write(p, res):
             o = dict(p.options)

@@ -20,7 +20,7 @@ def disorder(lattice, r, k=10.0, seed=0):
     return np.asarray(jf.spring_constants(soft, k, 1.0))
 
 
-BACKENDS = ["xla"] + (["ffi"] if jf._ffi.available() else [])
+BACKENDS = ["xla"] + (["ffi"] if jf.engine.kernel.available() else [])
 
 # The backends as a test's parameters where the pure-JAX loop's run of a rule is the dear part:
 # with the C kernel built the "xla" case is slow, since the default suite checks the two engines

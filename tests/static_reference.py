@@ -1,5 +1,5 @@
 """Reference for the quasi-static linear response: the SciPy implementation that jaxfrac used
-before its differentiable solve (jaxfrac/_static.py), kept verbatim as an independent check.
+before its differentiable solve (jaxfrac/physics/static.py), kept verbatim as an independent check.
 
 It assembles the full (2N x 2N) stiffness matrix with SciPy, reduces it to the free dofs and
 solves with ``scipy.sparse.linalg.spsolve``; it shares no code with the JAX solve except the

@@ -41,7 +41,7 @@ def test_jvp_matches_finite_differences():
 def test_c_kernel_derivative_rule_matches_reference():
     """jvp of one C-kernel trial step (custom rule) equals jvp of the pure-JAX step, including
     the crossing time of the first spring over threshold, and matches finite differences."""
-    from jaxfrac._step import StepSpec, evaluate, trial_step
+    from jaxfrac.engine.step import StepSpec, evaluate, trial_step
 
     L = jf.Lattice(11, 10)
     rng = np.random.default_rng(7)

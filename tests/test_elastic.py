@@ -71,7 +71,7 @@ def test_rk4_agrees_with_an_independent_adaptive_integrator():
     import diffrax
     import jax.numpy as jnp
 
-    from jaxfrac import _kernels
+    from jaxfrac.physics import forces as _kernels
 
     L = jf.Lattice(11, 10)
     k = disorder(L, 0.3, seed=8)

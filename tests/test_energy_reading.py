@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 import jaxfrac as jf
-from jaxfrac import _criteria, io
+from jaxfrac import io
+from jaxfrac.physics import criteria as _criteria
 
 from conftest import BACKENDS, BACKENDS_XLA_SLOW, disorder
 

@@ -120,14 +120,16 @@ def test_c_engine_equals_the_jax_loop(small):
     while_loop with the same C trial step: the same discrete history, floats to rounding."""
     import dataclasses
 
-    from jaxfrac import _options, _run
+    from jaxfrac.run import options as _options
+    from jaxfrac.run import prepare as _prepare
+    from jaxfrac.run import simulate as _run
 
     ks = np.stack([disorder(small, 0.3, seed=20 + s) for s in range(3)])
     kw = dict(backend="ffi", vs=1e-2, snapshot_stresses=(0.2,), snapshot_strains=(0.02,))
-    lattice, opts, solver, backend, dtype, k_max, spec, rec = _run._prepare(ks, small, True, kw)
+    lattice, opts, solver, backend, dtype, k_max, spec, rec = _prepare.prepare(ks, small, True, kw)
     assert spec.engine == "c"
     par = _options.lane_params(opts, 8, dtype)
-    kg = _run._grid_lanes(small, ks, 8, dtype)
+    kg = _prepare.grid_lanes(small, ks, 8, dtype)
     active = np.arange(8) < 3
     a = _run._run_batch(spec, rec, par, kg, active, 10**7, 3)
     b = _run._run_batch(dataclasses.replace(spec, engine="jax"), rec, par, kg, active, 10**7, 3)
@@ -175,7 +177,7 @@ def test_float32_runs_close_to_float64(small):
 @pytest.mark.parametrize("backend", BACKENDS_XLA_SLOW)
 def test_simultaneous_stops_follow_the_contract_order(small, backend):
     """The cut that disconnects the walls also overfills the break buffer: both engines report
-    break_buffer_full (the stop rule of jaxfrac/_contract.py tries it before disconnected), with
+    break_buffer_full (the stop rule of jaxfrac/engine/contract.py tries it before disconnected), with
     the walls disconnected and the cuts before it kept."""
     k = disorder(small, 0.3, seed=6)
     full = jf.simulate(k, small, vs=1e-2, backend=backend)

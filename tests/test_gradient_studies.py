@@ -69,7 +69,7 @@ def test_design_ascent_step_raises_the_measured_objective(lattice):
     """From k = 1.5 at r = 0.1 (4 fixed masks): the pathwise mean slope is positive, the proposed
     step raises k, and the ensemble mean sigma_max measured there is higher (the step is
     accepted); the step obeys the trust radius."""
-    from jaxfrac._disorder import ensemble_soft
+    from jaxfrac.physics.disorder import ensemble_soft
 
     soft = ensemble_soft(7, lattice, 0.1, SMALL.samples)
     st = dataclasses.replace(gs.Settings(), k0=1.5, design_iterations=2, delta0=0.4)

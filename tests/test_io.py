@@ -81,7 +81,7 @@ def test_cli_run_and_plot(tmp_path):
 def test_snapshot_tensions_are_the_forces_at_the_snapshot(small, tmp_path):
     """Snapshots at a stress: the recorded tensions are the spring forces at those positions,
     the mean wall stress they imply is the recorded one, and no alive spring exceeds sigma*."""
-    from jaxfrac import _kernels
+    from jaxfrac.physics import forces as _kernels
 
     k = disorder(small, 0.3, seed=2)
     res = jf.simulate(k, small, vs=1e-2, snapshot_stresses=(0.3,))

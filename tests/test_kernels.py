@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 import jaxfrac as jf
-from jaxfrac import _kernels
-from jaxfrac._step import StepSpec, evaluate, trial_step
+from jaxfrac.physics import forces as _kernels
+from jaxfrac.engine.step import StepSpec, evaluate, trial_step
 
 from conftest import BACKENDS
 
@@ -61,9 +61,9 @@ def test_wall_models():
 def test_energy_criterion_quantity():
     k = jnp.array([1.0, 10.0, 10.0])
     length = jnp.array([1.5, 1.1, 0.9])
-    s = jf._criteria.quantity("energy", k, length)
+    s = jf.physics.criteria.quantity("energy", k, length)
     assert np.allclose(s, [0.125, 0.05, -0.05])  # signed: compression negative
-    assert np.allclose(jf._criteria.quantity("force", k, length), [0.5, 1.0, -1.0])
+    assert np.allclose(jf.physics.criteria.quantity("force", k, length), [0.5, 1.0, -1.0])
 
 
 @pytest.mark.skipif("ffi" not in BACKENDS, reason="C kernel unavailable")
@@ -147,13 +147,13 @@ def test_other_lane_width_matches_reference(tmp_path):
     import subprocess
     import sys
 
-    from jaxfrac import _ffi
+    from jaxfrac.engine import kernel as _ffi
 
     other = 12 - _ffi.lanes()
     code = (
         "import numpy as np, jaxfrac as jf, sys\n"
         "sys.path.insert(0, 'tests')\n"
-        f"import jaxfrac._ffi as f; assert f.lanes() == {other}\n"
+        f"import jaxfrac.engine.kernel as f; assert f.lanes() == {other}\n"
         "from test_kernels import test_c_kernel_matches_reference as t\n"
         "from test_sensitivities import test_engine_derivative_equals_the_jax_loop as d\n"
         "jf.enable_x64()\n"
@@ -180,7 +180,7 @@ def test_lane_width_is_checked_when_the_kernel_loads(tmp_path):
     import subprocess
     import sys
 
-    code = ("import jaxfrac._ffi as f\n"
+    code = ("import jaxfrac.engine.kernel as f\n"
             "lib = f.build()  # this machine's library (cached by the session)\n"
             "f._state['lanes'] = 12 - f.lanes()  # and the Python layouts of the other width\n"
             "f.build = lambda verbose=False: lib\n"
@@ -191,7 +191,7 @@ def test_lane_width_is_checked_when_the_kernel_loads(tmp_path):
         out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=root, timeout=600)
         assert "refused: the kernel was built for" in out.stdout, out.stdout + out.stderr[-2000:]
     env["JAXFRAC_LANES"] = "16"
-    out = subprocess.run([sys.executable, "-c", "import jaxfrac._ffi as f; f.lanes()"], capture_output=True, text=True,
+    out = subprocess.run([sys.executable, "-c", "import jaxfrac.engine.kernel as f; f.lanes()"], capture_output=True, text=True,
                          env=env, cwd=root, timeout=600)
     assert out.returncode != 0 and "JAXFRAC_LANES must be 4 or 8" in out.stderr
 
@@ -246,7 +246,7 @@ def test_concurrent_first_builds_on_a_shared_cache_compile_once(tmp_path):
                     "while [ $# -gt 0 ]; do if [ \"$1\" = -o ]; then echo built > \"$2\"; fi; shift; done\n")
     fake.chmod(0o755)
     cache = tmp_path / "cache"
-    code = "import jaxfrac._ffi as f; print(f.build())\n"
+    code = "import jaxfrac.engine.kernel as f; print(f.build())\n"
     env = {**os.environ, "CXX": str(fake), "JAXFRAC_CACHE": str(cache)}
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     procs = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -261,13 +261,14 @@ def test_concurrent_first_builds_on_a_shared_cache_compile_once(tmp_path):
 
 @pytest.mark.skipif("ffi" not in BACKENDS, reason="C kernel unavailable")
 def test_kernel_breaking_rules_are_checked_against_their_python_statement():
-    """The kernel's criterion quantity and released energy equal jaxfrac._criteria's on the
+    """The kernel's criterion quantity and released energy equal jaxfrac.physics.criteria's on the
     probe springs (the check run when the kernel loads), and a Python rule changed by a factor
     -- the force rule's released energy s^2 / k instead of s^2 / 2k, the energy rule's quantity
     unsigned -- is refused by that check, which names the rule."""
     import types
 
-    from jaxfrac import _criteria, _ffi
+    from jaxfrac.physics import criteria as _criteria
+    from jaxfrac.engine import kernel as _ffi
 
     _ffi.load()
     lib = _ffi._state["lib"]

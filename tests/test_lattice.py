@@ -9,7 +9,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 import jaxfrac as jf
-from jaxfrac import _connectivity
+from jaxfrac.physics import connectivity as _connectivity
 
 
 def test_default_counts_and_crack():

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import jaxfrac as jf
-from jaxfrac._simulate import spectral_bound, stages_for
+from jaxfrac.engine.loop import spectral_bound, stages_for
 
 from conftest import BACKENDS, BACKENDS_XLA_SLOW, disorder
 
@@ -126,7 +126,7 @@ def test_spectral_bound_holds_on_a_stretched_disordered_lattice(small):
     run = jf.simulate(k, small, vs=1e-2)
     target = 0.95 * float(run.sigma_max)
     res = jf.simulate(k, small, vs=1e-2, snapshot_stresses=(target,))
-    from jaxfrac import _kernels
+    from jaxfrac.physics import forces as _kernels
 
     xy = np.asarray(res.snap_xy[0])
     alive = np.asarray(res.snap_alive[0])
@@ -292,7 +292,7 @@ def test_diffrax_tsit5_between_break_events_agrees_with_the_engine(tmp_path):
     np.testing.assert_allclose(np.asarray(r.snap_xy)[:1], np.asarray(eng.snap_xy), atol=1e-7)
     # the stress snapshot: at the first accepted step past the target, its positions carrying
     # the recorded stress (an independent force sum on the edge list)
-    from jaxfrac import _kernels
+    from jaxfrac.physics import forces as _kernels
 
     assert bool(r.snap_taken[1]) and s_snap <= float(r.snap_sigma[1]) < 1.01 * s_snap
     xy, alive = np.asarray(r.snap_xy[1]), np.asarray(r.snap_alive[1])
@@ -350,7 +350,7 @@ def test_diffrax_ensemble_resumes_and_follows_the_engine(tmp_path):
     """run_ensemble on Tsit5: stopped after its first sample and resumed from the checkpoint,
     it returns what an uninterrupted run returns, and each sample cuts the engine's springs in
     the engine's order (a 7 x 6 lattice, three samples, fast walls)."""
-    from jaxfrac._ensemble import EnsembleInterrupted
+    from jaxfrac.run.ensemble import EnsembleInterrupted
 
     L = jf.Lattice(7, 6)
     ks = np.stack([disorder(L, 0.2, seed=s) for s in range(3)])

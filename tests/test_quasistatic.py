@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import jaxfrac as jf
-from jaxfrac.quasistatic import ConvergenceError, equilibrium  # noqa: F401  (public names)
+from jaxfrac.methods.quasistatic import ConvergenceError, equilibrium  # noqa: F401  (public names)
 from reference_model import Model
 
 from conftest import disorder

@@ -100,8 +100,8 @@ def test_adjoint_rkc_step_is_the_transpose_of_its_jvp():
     """One RKC step (variable stages per lane) of the pure-JAX engine: the VJP of AdjointRKC
     against the JVP of RKC, <w, J v> both ways, with respect to positions, velocities, spring
     constants and the step size."""
-    from jaxfrac._reverse import AdjointRKC
-    from jaxfrac._step import StepSpec, evaluate, trial_step
+    from jaxfrac.run.reverse import AdjointRKC
+    from jaxfrac.engine.step import StepSpec, evaluate, trial_step
 
     L = jf.Lattice(8, 6)
     rng = np.random.default_rng(2)

@@ -35,7 +35,7 @@ def test_results_file_mode_follows_the_umask(small, tmp_path, umask, mode):
         os.umask(old)
     assert stat.S_IMODE(path.stat().st_mode) == mode
     assert [p.name for p in tmp_path.iterdir()] == ["a.h5"]
-    from jaxfrac._ensemble import EnsembleInterrupted
+    from jaxfrac.run.ensemble import EnsembleInterrupted
 
     old = os.umask(umask)
     try:  # a checkpoint too
@@ -74,7 +74,7 @@ def test_stability_bound_is_refused_before_the_run(tmp_path):
 def test_progress_off_a_terminal_is_plain_lines_with_a_time_left(small):
     import io as _io
 
-    from jaxfrac._ensemble import Progress
+    from jaxfrac.run.ensemble import Progress
 
     ks = np.stack([disorder(small, 0.2, seed=s) for s in range(3)])
     buf = _io.StringIO()
@@ -91,7 +91,7 @@ def test_progress_off_a_terminal_is_plain_lines_with_a_time_left(small):
 
 
 def test_work_fraction_from_the_strain_reached():
-    from jaxfrac._ensemble import END_OVER_PEAK, work_fraction
+    from jaxfrac.run.ensemble import END_OVER_PEAK, work_fraction
 
     # nothing finished, nobody past the peak: bounded by max_strain
     f, bound = work_fraction(4, [], [0.1, 0.1], [0.1, 0.1], [1.0, 1.0], [1.0, 1.0], 2.0)
@@ -117,9 +117,9 @@ def _equal_results(a, b):
 def test_run_ensemble_resumes_from_its_checkpoint_to_the_bit(small, tmp_path, backend):
     """Stopped twice (mid-sample, with some samples finished and some queued), resumed from
     the checkpoint each time: the same Result, every field to the bit, as without a stop."""
-    if backend == "ffi" and not jf._ffi.available():
+    if backend == "ffi" and not jf.engine.kernel.available():
         pytest.skip("no C kernel")
-    from jaxfrac._ensemble import EnsembleInterrupted
+    from jaxfrac.run.ensemble import EnsembleInterrupted
 
     ks = np.stack([disorder(small, 0.3, seed=s) for s in range(5)])
     kw = dict(vs=1e-2, lanes=2, backend=backend, chunk_seconds=0.005)
@@ -141,7 +141,7 @@ def test_run_ensemble_resumes_from_its_checkpoint_to_the_bit(small, tmp_path, ba
 
 
 def test_a_mismatched_or_corrupt_checkpoint_is_refused_and_kept(small, tmp_path):
-    from jaxfrac._ensemble import EnsembleInterrupted
+    from jaxfrac.run.ensemble import EnsembleInterrupted
 
     ks = np.stack([disorder(small, 0.3, seed=s) for s in range(3)])
     ck = tmp_path / "run.ckpt"
@@ -150,7 +150,7 @@ def test_a_mismatched_or_corrupt_checkpoint_is_refused_and_kept(small, tmp_path)
     before = ck.read_bytes()
     cases = [(dict(vs=1e-2, max_strain=1.0), "options"), (dict(vs=2e-2), "v_s"),
              (dict(vs=1e-2, k=ks * 1.5), "spring constants")]
-    if jf._ffi.available():
+    if jf.engine.kernel.available():
         cases.append((dict(vs=1e-2, backend="xla"), "backend"))
     for kw, word in cases:
         with pytest.raises(jf.InputError, match=word) as e:
@@ -268,7 +268,7 @@ def test_cli_second_signal_exits_at_once_leaving_complete_files(tmp_path):
 def test_an_experiment_point_resumes_mid_point(tmp_path, monkeypatch):
     sys.path.insert(0, str(ROOT))
     from experiments import _common
-    from jaxfrac._ensemble import EnsembleInterrupted
+    from jaxfrac.run.ensemble import EnsembleInterrupted
 
     p = _common.Point("sigma_r", 0.3, 10.0, _common.QUICK)
     ref = _common.run_point(p, tmp_path / "ref", progress=False)

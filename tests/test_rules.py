@@ -11,8 +11,10 @@ import numpy as np
 import pytest
 
 import jaxfrac as jf
-from jaxfrac import _options, _run, _step
-from jaxfrac._simulate import init_lanes
+from jaxfrac.run import options as _options
+from jaxfrac.run import prepare as _prepare
+from jaxfrac.engine import step as _step
+from jaxfrac.engine.loop import init_lanes
 
 from conftest import BACKENDS, BACKENDS_XLA_SLOW, disorder
 from reference_model import Model
@@ -134,11 +136,11 @@ def test_an_exact_tie_goes_to_the_lowest_index(backend):
     k = np.full(L.n_springs, 10.0)
     thr = 1e-10  # ~1/4 of the energy a wall spring reaches in the first step
     kw = dict(criterion="energy", threshold=thr, backend=backend, max_breaks=4)
-    lattice, opts, solver, be, dtype, k_max, spec, rec = _run._prepare(k, L, False, kw)
+    lattice, opts, solver, be, dtype, k_max, spec, rec = _prepare.prepare(k, L, False, kw)
     B = _options.lanes_for(1, be)
     par = _options.lane_params(opts, B, dtype)
     on = np.ones(B, bool)
-    st = init_lanes(spec, rec, par, _run._grid_lanes(L, k[None], B, dtype), on)  # at rest, crack cut
+    st = init_lanes(spec, rec, par, _prepare.grid_lanes(L, k[None], B, dtype), on)  # at rest, crack cut
     trial = _step.trial_step(spec.step, st.u, st.v, st.k, par.dt, par.vs, par.threshold, on)
     s1 = L.grid_to_springs(np.asarray(_step.evaluate(spec.step, trial.u, st.k, par.vs, on).s)[..., 0])
     tied = np.flatnonzero(s1 == s1.max())

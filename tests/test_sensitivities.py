@@ -1,4 +1,4 @@
-"""Sensitivities from the C engine (forward mode carried in the kernel, jaxfrac/_engine_c.py):
+"""Sensitivities from the C engine (forward mode carried in the kernel, jaxfrac/engine/c_engine.py):
 against the pure-JAX loop's derivative of the same run, against finite differences, and
 against an exact scaling law of the model."""
 
@@ -102,7 +102,7 @@ def test_scaling_law_of_the_model(small):
 def test_directions_beyond_one_engine_call(small):
     """jacfwd packs directions MAX_TANGENTS per engine call: nine directions (three calls) give
     the same columns as one jvp each."""
-    from jaxfrac._engine_c import MAX_TANGENTS
+    from jaxfrac.engine.c_engine import MAX_TANGENTS
 
     soft = jf.draw_soft(jax.random.PRNGKey(3), small, 0.25)
     k0 = jnp.asarray(jf.spring_constants(soft, 10.0, 1.0))
@@ -168,7 +168,7 @@ def test_full_size_sensitivities_match_finite_differences():
 
 
 def _ensemble_case(small, n=6):
-    from jaxfrac import _sensitivity
+    from jaxfrac.run import sensitivities as _sensitivity
 
     softs = np.stack([np.asarray(jf.draw_soft(jax.random.PRNGKey(10 + s), small, 0.25)) for s in range(n)])
     ks = np.where(softs, 1.0, 10.0)
@@ -196,7 +196,7 @@ def test_ensemble_sensitivities_equal_each_samples_derivative(small):
 @pytest.mark.slow
 def test_ensemble_sensitivities_on_the_jax_loop(small):
     """The pure-JAX loop's ensemble (2 lanes, refilled) gives the C engine's sensitivities."""
-    from jaxfrac import _sensitivity
+    from jaxfrac.run import sensitivities as _sensitivity
 
     softs, ks, _ = _ensemble_case(small)
     three = {p: _sensitivity.for_parameter(p, softs[:3], ks[:3]) for p in ("k1", "k2", "vs")}
@@ -209,7 +209,7 @@ def test_ensemble_sensitivities_on_the_jax_loop(small):
 def test_ensemble_sensitivities_survive_an_interruption(small, tmp_path):
     """Stopped with some samples done and others in flight, resumed from the checkpoint: the
     sensitivities are those of an uninterrupted run, to the bit."""
-    from jaxfrac._ensemble import EnsembleInterrupted
+    from jaxfrac.run.ensemble import EnsembleInterrupted
 
     softs, ks, tangents = _ensemble_case(small)
     kw = dict(vs=2e-2, lanes=2, chunk_seconds=0.005, tangents=tangents)
@@ -235,7 +235,7 @@ def test_cli_sensitivities_are_written_and_summarised(tmp_path):
     from pathlib import Path
 
     from jaxfrac import io
-    from jaxfrac._disorder import ensemble_soft
+    from jaxfrac.physics.disorder import ensemble_soft
 
     out = tmp_path / "s.h5"
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
@@ -246,7 +246,7 @@ def test_cli_sensitivities_are_written_and_summarised(tmp_path):
     assert "dsigma_max/dk1" in p.stdout and "dE_r/dthreshold" in p.stdout
     f = io.read_results(out)
     assert f.attrs["sensitivities"] == "k1,threshold"
-    assert f.attrs["backend"] == "ffi" and f.attrs["kernel_lanes"] == jf._ffi.lanes()  # provenance of the floats
+    assert f.attrs["backend"] == "ffi" and f.attrs["kernel_lanes"] == jf.engine.kernel.lanes()  # provenance of the floats
     L = f.lattice
     soft = ensemble_soft(0, L, 0.1, 3)
     for i in range(3):

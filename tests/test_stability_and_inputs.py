@@ -26,7 +26,7 @@ def test_stability_limits_come_from_the_method_tables():
     real-axis limit is the known 2.785293563405282."""
     from fractions import Fraction as F
 
-    from jaxfrac._integrators import stability_polynomial
+    from jaxfrac.methods.integrators import stability_polynomial
 
     assert stability_polynomial(jf.Heun.a, jf.Heun.b) == [1, 1, F(1, 2)]
     assert stability_polynomial(jf.RK4.a, jf.RK4.b) == [1, 1, F(1, 2), F(1, 6), F(1, 24)]
@@ -64,7 +64,7 @@ def test_an_unstable_run_stops_with_an_error_not_garbage(small, solver, factor):
     """Past the bound the run goes unstable; without the a-priori check the energy guard stops
     it (an unstable run breaks springs long before anything turns NaN)."""
     k = np.full(small.n_springs, 10.0)
-    dt = factor * jf.stability_bound(10.0, jf._integrators.get_solver(solver))
+    dt = factor * jf.stability_bound(10.0, jf.methods.integrators.get_solver(solver))
     with pytest.raises(jf.StabilityError) as e:
         jf.simulate(k, small, vs=1e-2, dt=dt, solver=solver, check_stability=False)
     assert "unstable" in str(e.value) and f"{dt:g}" in str(e.value)
@@ -75,7 +75,7 @@ def test_an_unstable_run_stops_with_an_error_not_garbage(small, solver, factor):
 @pytest.mark.parametrize("solver", ["rk4", "heun"])
 def test_just_inside_the_bound_runs_cleanly(small, solver):
     k = np.full(small.n_springs, 10.0)
-    dt = 0.9 * jf.stability_bound(10.0, jf._integrators.get_solver(solver))
+    dt = 0.9 * jf.stability_bound(10.0, jf.methods.integrators.get_solver(solver))
     res = jf.simulate(k, small, vs=1e-2, dt=dt, solver=solver)
     assert res.status_names() == ["disconnected"] and float(res.energy_excess) < 1e-3
 
@@ -87,6 +87,8 @@ BAD = [
     (dict(max_breaks=0), "max_breaks"), (dict(dtype="float16"), "dtype"),
     (dict(criterion="energy", energy_reading="third"), "energy_reading"),
     (dict(energy_reading="full"), "energy criterion only"),
+    # a snapshot target at or below zero would be taken at the first step, not where asked
+    (dict(snapshot_strains=(-0.01,)), "snapshot_strains"), (dict(snapshot_stresses=(0.0,)), "snapshot_stresses"),
 ]
 
 
@@ -124,7 +126,7 @@ def test_float64_default_needs_x64_enabled_explicitly():
     (["--cols", "3"], "cols"), (["--criterion", "stress"], "criterion"), (["--bogus"], "unrecognized"),
     (["--samples", "0"], "--samples"), (["--k-file", "/nonexistent.npy"], "k-file"),
     (["--energy-reading", "full"], "--energy-reading"), (["--criterion", "energy", "--energy-reading", "x"], "energy-reading"),
-    (["--solver", "rk4", "--hybrid"], "--hybrid"),
+    (["--solver", "rk4", "--hybrid"], "--hybrid"), (["--snapshot-strain", "-0.01"], "--snapshot-strain"),
 ])
 def test_cli_bad_input_one_line_no_traceback(args, word, tmp_path):
     out = subprocess.run([sys.executable, "-m", "jaxfrac.cli", "run", "--out", str(tmp_path / "x.h5"), *args],

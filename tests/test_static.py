@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 import jaxfrac as jf
-from jaxfrac import _static
+from jaxfrac.physics import static as _static
 from static_reference import static_response as reference_response
 
 from conftest import disorder

@@ -1,9 +1,9 @@
 // Stand-alone timing of the jaxfrac kernel's group step (no JAX, one thread), in both layouts:
 // lanes (L samples per group) and fold (one sample spread over the L lanes). L is 8 with
-// AVX-512 and 4 without, as jaxfrac/_ffi.py builds the kernel; add -DJAXFRAC_LANES=8 (or 4) to
+// AVX-512 and 4 without, as jaxfrac/engine/kernel.py builds the kernel; add -DJAXFRAC_LANES=8 (or 4) to
 // the build command to time the other width.
-// Build (the kernel includes contract.h, generated from jaxfrac/_contract.py):
-//   python -c "import jaxfrac._contract as c; c.write_header('build'); c.write_rkc_table('build', 16)" && \
+// Build (the kernel includes contract.h, generated from jaxfrac/engine/contract.py):
+//   python -c "import jaxfrac.engine.contract as c; c.write_header('build'); c.write_rkc_table('build', 16)" && \
 //   c++ -O3 -march=native -ffp-contract=off -std=c++17 -DJAXFRAC_NO_FFI -I build benchmarks/csrc/kernel_bench.cc \
 //          -o build/kernel_bench
 #include <algorithm>
@@ -15,7 +15,7 @@
 #include <string>
 #include <type_traits>
 
-#include "../../jaxfrac/csrc/kernel.cc"
+#include "../../jaxfrac/engine/csrc/kernel.cc"
 #include "rkc_table.h"  // RKC_MAX_STAGES and RKC_TABLE: jaxfrac.RKC(max_stages=16).table()
 
 // Storage in whole vectors, 64-byte aligned as the engine's XLA buffers and the kernel's own
@@ -90,7 +90,7 @@ double time_steps(int C, int n, int steps, int solver) {
 int main(int argc, char** argv) {
   int C = argc > 1 ? atoi(argv[1]) : 51, n = argc > 2 ? atoi(argv[2]) : 50;
   int steps = argc > 3 ? atoi(argv[3]) : 200;
-  // the Solver codes of contract.h (generated from jaxfrac/_contract.py), never literals
+  // the Solver codes of contract.h (generated from jaxfrac/engine/contract.py), never literals
   const std::pair<int, const char*> solvers[] = {{RK4, "rk4"}, {HEUN, "heun"}, {EULER, "euler"}};
   for (auto [solver, name] : solvers) {
     double lanes = time_steps<false>(C, n, steps, solver), fold = time_steps<true>(C, n, steps, solver);

@@ -1,16 +1,20 @@
 """The contract between the two engines, said once: codes, packed-row layouts, the stop rule.
 
-The JAX loop (:mod:`jaxfrac._simulate`) and the C engine (``csrc/kernel.cc``) must agree on
+The JAX loop (:mod:`jaxfrac.engine.loop`) and the C engine (``csrc/kernel.cc``) must agree on
 every status code, on the order of the rows in which the lane state crosses the FFI boundary,
 on the wall, criterion and solver codes, and on the order in which the stop rules are tried.
 Each of these is a tuple here. Python reads the tuples; the C kernel includes
-:func:`header`, generated from them at build time (:mod:`jaxfrac._ffi` writes it beside the
+:func:`header`, generated from them at build time (:mod:`jaxfrac.engine.kernel` writes it beside the
 compiled source and hashes it into the library's cache key), so no code is restated by hand.
 """
 
 from __future__ import annotations
 
 import os
+
+from ..methods import integrators as _integrators
+from ..physics import criteria as _criteria
+from ..physics import forces as _forces
 
 #: Why a lane stopped (index = code). "running" lanes are stepped; "idle" lanes hold no sample.
 STATUS = ("running", "disconnected", "max_strain", "curve_buffer_full", "break_buffer_full",
@@ -32,20 +36,25 @@ CONTROL_ROWS = ("max_steps", "stop_on_finish", "crossing", "crossing_iters", "n_
 #: The method's settings (floats): an adaptive method's tolerances, stage margin, growth cap,
 #: largest step, collapse limit (a fraction of dt), the located crossing's tolerance (a fraction
 #: of thr), and the stability interval below which a hybrid RKC's step is RK4(3) (0: never).
-METHOD_ROWS = ("rtol", "atol", "margin", "facmax", "h_max", "h_collapse", "crossing_tol", "rk4_limit")
-#: How a crossing is refined (jaxfrac/_simulate.py::_advance).
+METHOD_ROWS = ("rtol", "atol", "margin", "facmax", "h_max", "h_collapse", "crossing_tol", "rk4_limit", "facmin",
+               "safety", "error_exponent", "rk4_error_exponent")
+#: How a crossing is refined (jaxfrac/engine/loop.py::_advance).
 CROSSINGS = ("linear", "located")
 #: Rows of the recorded break events (time, strain, mean stress before the cut, energy released)
 #: and of the stress-strain curve.
 BREAK_ROWS = ("time", "eps", "sigma", "energy")
 CURVE_ROWS = ("eps", "sigma_left", "sigma_right")
 
-#: Codes of the wall models, breaking criteria and fixed-step solvers (each solver's table of
-#: coefficients is in :mod:`jaxfrac._integrators`; the header carries it to the C kernel).
-WALLS = ("free", "clamped", "compressible")
-CRITERIA = ("force", "energy")
-SOLVERS = ("euler", "heun", "rk4", "rkc")
+#: Codes of the wall models, breaking criteria and kernel methods: each said where its rule is
+#: (:mod:`jaxfrac.physics.forces`, :mod:`jaxfrac.physics.criteria`,
+#: :mod:`jaxfrac.methods.integrators`, which also holds each method's coefficients); the header
+#: carries them to the C kernel.
+WALLS = _forces.WALLS
+CRITERIA = _criteria.CRITERIA
+SOLVERS = _integrators.KERNEL_SOLVERS
 MAX_STAGES = 4  # the C kernel's wavefront has room for this many stages
+#: The most tangent directions one engine call carries (more are split over several calls).
+MAX_TANGENTS = 3
 
 
 def code(table: tuple[str, ...], name: str) -> int:
@@ -73,7 +82,7 @@ def _enum(name: str, table: tuple[str, ...], prefix: str = "", count: str | None
 
 def _solver_tables() -> list[str]:
     """Each fixed-step method's stage table as C arrays of {numerator, denominator}."""
-    from ._integrators import FIXED_STEP as METHODS  # the tables live with the Python step
+    METHODS = _integrators.FIXED_STEP  # the tables live with the Python step
 
     def rows(qs, width):
         qs = list(qs) + [0] * (width - len(qs))
@@ -84,7 +93,7 @@ def _solver_tables() -> list[str]:
     assert all(m.stages <= MAX_STAGES for m in methods)
     return [
         f"constexpr int MAX_STAGES = {MAX_STAGES};",
-        "// Fixed-step methods (jaxfrac/_integrators.py): Y_{j+1} = y0 + h a_j k_j, y1 = y0 + sum h b_j k_j,",
+        "// Fixed-step methods (jaxfrac/methods/integrators.py): Y_{j+1} = y0 + h a_j k_j, y1 = y0 + sum h b_j k_j,",
         "// each coefficient {numerator, denominator}, one row per Solver code.",
         f"constexpr int SOLVER_STAGES[] = {{{', '.join(str(m.stages) for m in methods)}}};",
         "constexpr int SOLVER_A[][MAX_STAGES - 1][2] = {"
@@ -100,13 +109,14 @@ def header() -> str:
     args = ", ".join(f"bool {x}" for x in STOP_ORDER)
     chain = " : ".join(f"{x} ? {_c(x)}" for x in STOP_ORDER) + " : RUNNING"
     lines = [
-        "// Generated from jaxfrac/_contract.py when the kernel is built: do not edit.",
+        "// Generated from jaxfrac/engine/contract.py when the kernel is built: do not edit.",
         "#pragma once",
         _enum("Walls", WALLS),
         _enum("Criterion", CRITERIA),
         _enum("Solver", SOLVERS),
         *_solver_tables(),
         _enum("Status", STATUS),
+        f"constexpr int NTMAX = {MAX_TANGENTS};  // the most tangent directions of one engine call",
         _enum("FloatRow", FLOAT_ROWS, "F_", "NF"),
         _enum("IntRow", INT_ROWS, "I_", "NI"),
         _enum("ParamRow", PARAM_ROWS, "P_", "NP"),
@@ -114,10 +124,10 @@ def header() -> str:
         _enum("ControlRow", CONTROL_ROWS, "CTL_", "NCTL"),
         _enum("MethodRow", METHOD_ROWS, "M_", "NM"),
         _enum("CrossingRule", CROSSINGS, "X_"),
-        f"constexpr int RKC_TABLE_COLS = 5;  // RKC.table(): (mu~_1 | 1 - mu - nu, mu, nu, mu~, gamma~)",
+        "constexpr int RKC_TABLE_COLS = 5;  // RKC.table(): (mu~_1 | 1 - mu - nu, mu, nu, mu~, gamma~)",
         _enum("BreakRow", BREAK_ROWS, "B_", "NB"),
         _enum("CurveRow", CURVE_ROWS, "C_", "NC"),
-        "// The stop rule: the first condition that holds, in jaxfrac/_contract.py's STOP_ORDER.",
+        "// The stop rule: the first condition that holds, in jaxfrac/engine/contract.py's STOP_ORDER.",
         f"inline int stop_status({args}) {{ return {chain}; }}",
         "",
     ]
@@ -137,9 +147,7 @@ def write_header(directory) -> str:
 def write_rkc_table(directory, max_stages: int = 16) -> str:
     """Write ``rkc_table.h`` (the RKC stage table as a C array) for the stand-alone kernel
     benchmark, which has no Python to pass it as data."""
-    from ._integrators import RKC
-
-    tab = RKC(max_stages=max_stages).table()
+    tab = _integrators.RKC(max_stages=max_stages).table()
     os.makedirs(directory, exist_ok=True)
     path = os.path.join(directory, "rkc_table.h")
     with open(path, "w") as f:

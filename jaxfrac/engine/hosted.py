@@ -5,8 +5,8 @@ A :class:`HostMethod` is selected like an engine method (``simulate(k, solver="t
 runs its own loop on the host, one sample after another, and fills every field of a
 :class:`jaxfrac.Result` (so the HDF5 file has the engines' datasets). Two families:
 
-* diffrax's solvers between break events (:mod:`jaxfrac._diffrax`: ``tsit5``, ``kvaerno5``);
-* the quasi-static limit v_s -> 0 (:class:`QuasiStatic`, :mod:`jaxfrac.quasistatic`):
+* diffrax's solvers between break events (:mod:`jaxfrac.engine.diffrax_loop`: ``tsit5``, ``kvaerno5``);
+* the quasi-static limit v_s -> 0 (:class:`QuasiStatic`, :mod:`jaxfrac.methods.quasistatic`):
   equilibria at fixed wall positions, no time and no viscosity.
 
 What they cannot do is refused before anything runs (:func:`check_options`,
@@ -21,7 +21,9 @@ import equinox as eqx
 import jax
 import numpy as np
 
-from ._errors import InputError, StabilityError
+from .._errors import InputError, StabilityError
+from ..methods.quasistatic import ConvergenceError, quasistatic
+from .state import BREAKS_FULL, CURVE_FULL, DISCONNECTED, MAX_STRAIN, STEP_COLLAPSED, snapshot_order
 
 #: The host methods by name (filled by :func:`register`).
 METHODS: dict[str, type] = {}
@@ -102,9 +104,6 @@ class QuasiStatic(HostMethod):
     max_step: float = eqx.field(static=True, default=2e-3)
 
     def run_sample(self, k_springs, lattice, opts, report=None, stop=None):
-        from .quasistatic import ConvergenceError, quasistatic
-        from ._simulate import BREAKS_FULL, CURVE_FULL, DISCONNECTED, MAX_STRAIN, STEP_COLLAPSED
-
         k = np.asarray(k_springs, float)
         P, M = opts.curve_points, int(opts.max_breaks)
         vs, W0 = float(opts.vs), lattice.W0
@@ -146,8 +145,6 @@ class QuasiStatic(HostMethod):
 
 def empty_fields(lattice, k, opts, P: int, M: int) -> dict:
     """The fields of one sample's Result with nothing recorded (NaN, -1 and zero padding)."""
-    from ._options import snapshot_order
-
     S = len(snapshot_order(opts))
     i32, f64 = np.int32, np.float64
     return dict(

@@ -14,6 +14,8 @@ import signal
 import sys
 import threading
 
+from .. import _files
+
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
@@ -42,9 +44,7 @@ class GracefulStop:
                          f"finished samples written); send it again to exit at once\n")
             stream.flush()
             return
-        from . import io
-
-        for tmp in list(io._PENDING):
+        for tmp in list(_files._PENDING):
             try:
                 os.unlink(tmp)
             except OSError:

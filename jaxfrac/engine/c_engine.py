@@ -1,7 +1,7 @@
-"""The C engine behind ``jax.ffi``: whole runs of :func:`jaxfrac._simulate.step_lanes` in the
+"""The C engine behind ``jax.ffi``: whole runs of :func:`jaxfrac.engine.loop.step_lanes` in the
 kernel, the fold layout it uses, and its forward-mode derivative.
 
-:func:`run_lanes_c` is :func:`jaxfrac._simulate.run_lanes` with the loop inside the C kernel
+:func:`run_lanes_c` is :func:`jaxfrac.engine.loop.run_lanes` with the loop inside the C kernel
 (``csrc/kernel.cc::run_group``). Its ``jax.jvp`` runs the same engine with the tangents carried
 beside the state (``run_group<T, true>``), so sensitivities cost a small multiple of the run
 instead of the pure-JAX loop's ~40x. The derivative is the pathwise one, the same the JAX loop
@@ -24,12 +24,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _contract, _ffi
-from ._simulate import H_COLLAPSE, LaneState, _by_name
+from ..physics.forces import WALL_CODE
+from . import contract as _contract
+from . import kernel as _ffi
+from .state import H_COLLAPSE, LaneState, _by_name
+from .step import _criterion_attrs
 
 #: Tangent directions one engine call carries (the kernel's NTMAX; it is built for 1 and 3:
 #: two directions run as three, the third zero).
-MAX_TANGENTS = 3
+MAX_TANGENTS = _contract.MAX_TANGENTS
 _ENGINE_COUNTS = (1, 3)
 
 #: Float rows whose tangents the engine does not carry (see the module's docstring).
@@ -61,7 +64,10 @@ def _method_rows(spec, dtype):
     rtol, atol = sol.tolerances if sol.adaptive else (1.0, 1.0)
     return _by_name(_contract.METHOD_ROWS, rtol=rtol, atol=atol, margin=getattr(sol, "margin", 1.0),
                     facmax=getattr(sol, "facmax", 1.0), h_max=getattr(sol, "h_max", 1.0), h_collapse=H_COLLAPSE,
-                    crossing_tol=spec.crossing_tol, rk4_limit=getattr(sol, "rk4_limit", 0.0)).astype(dtype)
+                    crossing_tol=spec.crossing_tol, rk4_limit=getattr(sol, "rk4_limit", 0.0),
+                    facmin=getattr(sol, "facmin", 1.0), safety=getattr(sol, "safety", 1.0),
+                    error_exponent=getattr(sol, "error_exponent", 1.0),
+                    rk4_error_exponent=getattr(sol, "rk4_error_exponent", 1.0)).astype(dtype)
 
 
 def _method_table(spec):
@@ -82,9 +88,6 @@ def _float_rows(st: LaneState, dtype, held=None):
 
 def _pack(spec, rec, par, st: LaneState, max_steps, stop_on_finish):
     """(state arrays, constant arrays, attributes) of one engine call."""
-    from ._kernels import WALL_CODE
-    from ._step import _criterion_attrs
-
     lat, tab = spec.lattice, spec._tables
     n = lat.rows
     dtype = st.u.dtype
@@ -134,8 +137,6 @@ def _suffix(dtype) -> str:
 
 
 def _primal(spec, rec, par, st, max_steps, stop_on_finish):
-    from . import _ffi
-
     _ffi.load()
     state, consts, attrs = _pack(spec, rec, par, st, max_steps, stop_on_finish)
     out_types = [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in state] + [jax.ShapeDtypeStruct((), jnp.int32)]
@@ -151,8 +152,8 @@ def _run(spec, rec, par, st, max_steps, stop_on_finish):
 
 
 def run_lanes_c(spec, rec, par, st: LaneState, max_steps, stop_on_finish=False):
-    """:func:`jaxfrac._simulate.run_lanes` inside the C kernel, with the same operations as
-    :func:`jaxfrac._simulate.step_lanes` (lanes are independent, so where the engine stops a
+    """:func:`jaxfrac.engine.loop.run_lanes` inside the C kernel, with the same operations as
+    :func:`jaxfrac.engine.loop.step_lanes` (lanes are independent, so where the engine stops a
     sample does not change its result). Returns (state, iterations).
 
     The engine runs each sample as one group spread over the SIMD lanes (8 or 4,

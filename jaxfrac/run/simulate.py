@@ -2,7 +2,7 @@
 
 Both are pure functions of their inputs (spring constants, wall speed, threshold, dt), so
 ``jax.jvp`` / ``jax.jacfwd`` pass through them; for the scheduled, load-balanced ensemble with
-progress and checkpoints see :mod:`jaxfrac._ensemble`.
+progress and checkpoints see :mod:`jaxfrac.run.ensemble`.
 """
 
 from __future__ import annotations
@@ -14,12 +14,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _hosted, _options
-from ._errors import BufferOverflowError, StabilityError
-from ._lattice import Lattice
-from ._results import Result, lanes_to_result
-from ._simulate import (BREAKS_FULL, CURVE_FULL, H_COLLAPSE, STEP_COLLAPSED, TOO_MANY_CUTS, UNSTABLE,
-                        LaneParams, Recording, RunSpec, init_lanes, run_lanes)
+from ..engine import hosted as _hosted
+from . import options as _options
+from ..physics.disorder import check_k
+from ..physics.lattice import Lattice
+from ..engine.results import Result, lanes_to_result
+from ..engine.loop import init_lanes, run_lanes
+from ..engine.state import LaneParams, Recording, RunSpec
+from ..engine.step import evaluate, trial_step
+from .ensemble import host_ensemble
+from .prepare import check_result, default_max_steps, grid_lanes, is_traced, prepare
 
 
 @functools.partial(jax.jit, static_argnums=(0, 6))
@@ -27,85 +31,6 @@ def _run_batch(spec: RunSpec, rec: Recording, par: LaneParams, k_grid, active, m
     st = init_lanes(spec, rec, par, k_grid, active)
     st, _ = run_lanes(spec, rec, par, st, max_steps)
     return lanes_to_result(spec, st, par, k_grid, np.arange(n_samples))
-
-
-def check_result(res: Result, opts: _options.Options, solver, k_max, dt=None) -> None:
-    """Raise on runs that did not finish cleanly (only for concrete results).
-
-    ``dt``: the time step(s) the run used, per sample or one value (default: ``opts.dt``)."""
-    try:
-        status = np.atleast_1d(np.asarray(res.status))
-        excess = np.atleast_1d(np.asarray(res.energy_excess))
-    except (TypeError, jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
-        return
-    bad = lambda code: np.flatnonzero(status == code)  # noqa: E731
-    if len(bad(UNSTABLE)):
-        idx = bad(UNSTABLE)
-        guarded = excess[idx] > float(opts.energy_tol)
-        parts = []
-        if guarded.any():
-            parts.append(f"a step gained more energy than the walls put in, in sample(s) {idx[guarded].tolist()}")
-        if not guarded.all():
-            parts.append(f"positions went non-finite before the energy guard fired, in sample(s) "
-                         f"{idx[~guarded].tolist()} (if dt is well inside the bound, this is not a "
-                         f"time-step instability: please report it)")
-        msg = "run went unstable: " + "; ".join(parts)
-        km = _options._concrete(k_max)
-        dts = np.broadcast_to(np.asarray(opts.dt if dt is None else dt, float), status.shape)
-        if km is not None:
-            msg += "; " + _options.stability_message(float(dts[idx].max()), km, solver).replace("is past", "vs")
-        raise StabilityError(msg)
-    if len(bad(STEP_COLLAPSED)):
-        raise StabilityError(
-            f"the adaptive step collapsed (below {H_COLLAPSE:g} dt) in sample(s) {bad(STEP_COLLAPSED).tolist()}: "
-            f"the error control rejected every step it tried; loosen rtol / atol (solver {solver.name!r})")
-    for code, what, fix in (
-        (BREAKS_FULL, "break-event buffer", "max_breaks"),
-        (CURVE_FULL, "stress-strain curve buffer", "max_curve (or a larger record_every)"),
-        (TOO_MANY_CUTS, "buffer of springs cut at one instant", "max_cuts_at_once"),
-    ):
-        if len(bad(code)):
-            raise BufferOverflowError(f"the {what} filled up in sample(s) {bad(code).tolist()}; "
-                                      f"increase {fix} (the run stopped there; no data was dropped silently)")
-
-
-def _traced(*xs) -> bool:
-    return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(xs))
-
-
-def _prepare(k, lattice, batched, kw):
-    lattice = lattice or Lattice()
-    # Traced inputs (jvp, jacfwd, jit, vmap) run on the C engine too where it is available: its
-    # jvp carries the tangents in the kernel (jaxfrac/_engine_c.py). backend="xla" runs the
-    # pure-JAX loop (its derivatives are the same, about 20-40x slower).
-    traced = _traced(k, kw.get("vs"), kw.get("dt"), kw.get("threshold"))
-    opts = _options.make_options(**kw)
-    solver, backend = _options.validate(opts)
-    dtype = _options.resolve_dtype(opts.dtype)
-    k_max = _options.check_k(k, lattice, batched=batched)  # None if traced
-    if k_max is not None:
-        _options.check_stability(opts, solver, k_max)
-    spec, rec = _options.build(opts, lattice, solver, backend, traced)
-    return lattice, opts, solver, backend, dtype, k_max, spec, rec
-
-
-def _grid_lanes(lattice: Lattice, k, B: int, dtype):
-    """(S, n_springs) canonical constants -> (3, C, n, B) grid lanes (extra lanes copy sample 0)."""
-    k = jnp.asarray(k, dtype)
-    S = k.shape[0]
-    if B > S:
-        k = jnp.concatenate([k, jnp.broadcast_to(k[:1], (B - S, k.shape[1]))])
-    flat = jnp.zeros((B, 3 * lattice.cols * lattice.rows), dtype).at[:, lattice.spring_grid_index].set(k)
-    return jnp.moveaxis(flat.reshape(B, 3, lattice.cols, lattice.rows), 0, -1)
-
-
-def _default_max_steps(opts, lattice):
-    """Enough steps to reach max_strain with full steps, plus room for the refined ones."""
-    dt, vs, me = (_options._concrete(x) for x in (opts.dt, opts.vs, opts.max_strain))
-    if None in (dt, vs, me):
-        return 2**31 - 1
-    n = me * lattice.W0 / (2 * vs * dt)
-    return int(min(2**31 - 1, 1.01 * n + 4 * opts.max_breaks + 100))
 
 
 def simulate_batch(k_springs, lattice: Lattice | None = None, *, max_steps: int | None = None,
@@ -125,27 +50,25 @@ def simulate_batch(k_springs, lattice: Lattice | None = None, *, max_steps: int 
     """
     if _hosted.get_method(options.get("solver")) is not None:
         return _host_batch(k_springs, lattice, check, options)
-    lattice, opts, solver, backend, dtype, k_max, spec, rec = _prepare(k_springs, lattice, True, options)
+    lattice, opts, solver, backend, dtype, k_max, spec, rec = prepare(k_springs, lattice, True, options)
     S = np.shape(k_springs)[0]
     B = _options.lanes_for(S, backend)
     par = _options.lane_params(opts, B, dtype)
     active = np.arange(B) < S
-    ms = _default_max_steps(opts, lattice) if max_steps is None else int(max_steps)
-    res = _run_batch(spec, rec, par, _grid_lanes(lattice, k_springs, B, dtype), active, ms, S)
+    ms = default_max_steps(opts, lattice) if max_steps is None else int(max_steps)
+    res = _run_batch(spec, rec, par, grid_lanes(lattice, k_springs, B, dtype), active, ms, S)
     if check:
         check_result(res, opts, solver, k_max)
     return res
 
 
 def _host_batch(k_springs, lattice, check, options) -> Result:
-    """simulate_batch on a host method (jaxfrac._hosted): run_ensemble's host loop."""
-    from ._ensemble import _host_ensemble
-
+    """simulate_batch on a host method (jaxfrac.engine.hosted): run_ensemble's host loop."""
     lattice = lattice or Lattice()
     opts = _options.make_options(**options)
     method, _ = _options.validate(opts)
-    _hosted.check_call(method, traced=_traced(k_springs, options.get("vs"), options.get("dt"), options.get("threshold")))
-    return _host_ensemble(k_springs, lattice, opts, method, check=check)
+    _hosted.check_call(method, traced=is_traced(k_springs, options.get("vs"), options.get("dt"), options.get("threshold")))
+    return host_ensemble(k_springs, lattice, opts, method, check=check)
 
 
 def simulate(k_springs, lattice: Lattice | None = None, *, max_steps: int | None = None,
@@ -157,7 +80,7 @@ def simulate(k_springs, lattice: Lattice | None = None, *, max_steps: int | None
     including across breaks.
     """
     k = jnp.asarray(k_springs)
-    _options.check_k(k, lattice or Lattice(), batched=False)
+    check_k(k, lattice or Lattice(), batched=False)
     res = simulate_batch(k[None], lattice, max_steps=max_steps, check=check, **options)
     return res.sample(0)
 
@@ -189,7 +112,7 @@ def elastic_response(k_springs, lattice: Lattice | None = None, *, strain, n_ste
     if backend == "host":
         raise _options.InputError(f"elastic_response steps a fixed-step method; {solver.name!r} runs its own host loop")
     dtype = _options.resolve_dtype(opts.dtype)
-    k_max = _options.check_k(k_springs, lattice, batched=False)
+    k_max = check_k(k_springs, lattice, batched=False)
     if not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
         raise _options.InputError(f"n_steps must be a positive integer, got {n_steps!r}")
     _options._positive("strain", strain)
@@ -200,15 +123,13 @@ def elastic_response(k_springs, lattice: Lattice | None = None, *, strain, n_ste
         _options.check_stability(_options.make_options(**{**options, "dt": float(h)}), solver, k_max)
     spec, _ = _options.build(opts, lattice, solver, backend)
     B = _options.lanes_for(1, backend)
-    k_grid = _grid_lanes(lattice, jnp.asarray(k_springs, dtype)[None], B, dtype)
+    k_grid = grid_lanes(lattice, jnp.asarray(k_springs, dtype)[None], B, dtype)
     thr = jnp.full((B,), opts.threshold_value, dtype)
     return _elastic_scan(spec, k_grid, jnp.broadcast_to(vs, (B,)), thr, jnp.broadcast_to(h, (B,)), int(n_steps))
 
 
 @functools.partial(jax.jit, static_argnums=(0, 5))
 def _elastic_scan(spec: RunSpec, k_grid, vsb, thr, hb, n_steps: int) -> ElasticResponse:
-    from ._step import evaluate, trial_step
-
     lattice = spec.lattice
     B, dtype = k_grid.shape[-1], k_grid.dtype
     k_grid = k_grid * jnp.asarray(spec._tables["initial_alive_grid"], dtype)[..., None]

@@ -10,12 +10,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _criteria, _diffrax, _ffi, _hosted, _kernels  # noqa: F401  (_diffrax registers its methods)
-from ._errors import InputError, StabilityError
-from ._integrators import RKC, Solver, get_solver
-from ._lattice import Lattice
-from ._simulate import CROSSINGS, LAMBDA_FACTOR, LaneParams, Recording, RunSpec
-from ._step import StepSpec
+from ..physics import criteria as _criteria
+from ..engine import diffrax_loop as _diffrax  # noqa: F401  (registers the diffrax methods)
+from ..engine import kernel as _ffi
+from ..engine import hosted as _hosted
+from ..physics import forces as _kernels
+from .._errors import InputError, StabilityError
+from ..methods.integrators import RKC, Solver, get_solver, stability_bound
+from ..physics.lattice import Lattice
+from ..engine.state import CROSSINGS, LaneParams, Recording, RunSpec, snapshot_order
+from ..physics.lattice import LAMBDA_FACTOR
+from ..engine.step import StepSpec
 
 
 #: The recommended method: the run options (``run_ensemble`` / ``simulate`` keywords) of the
@@ -42,7 +47,7 @@ class Options:
     walls: "free" | "clamped" | "compressible".
     solver: "rk4" | "heun" | "euler" | "rkc" (or a Solver, e.g. jaxfrac.RKC(rtol=1e-9)), or
     one of diffrax's, "tsit5" | "kvaerno5" (jaxfrac.Tsit5(rtol=...), jaxfrac.Kvaerno5(...):
-    a host-driven loop between break events, float64, not traceable; see jaxfrac._diffrax), or
+    a host-driven loop between break events, float64, not traceable; see jaxfrac.engine.diffrax_loop), or
     "quasistatic" (jaxfrac.QuasiStatic(): the v_s -> 0 limit, equilibria at fixed walls).
     "rkc" and the diffrax solvers are adaptive: dt is then their first step and the cap on the
     step after every cut; rtol / atol (None: the solver's own) set their error tolerances.
@@ -175,8 +180,9 @@ def validate(opts: Options) -> tuple[Solver, str]:
         raise InputError(f"max_curve must be an integer >= 2, got {opts.max_curve!r}")
     for name in ("snapshot_strains", "snapshot_stresses"):
         vals = np.asarray(getattr(opts, name), float).ravel()
-        if np.any(~np.isfinite(vals)):
-            raise InputError(f"{name} must be finite numbers")
+        if np.any(~np.isfinite(vals)) or np.any(vals <= 0):
+            raise InputError(f"{name} must be positive finite numbers (a target at or below 0 would be "
+                             f"reached at the first step), got {vals.tolist()}")
     resolve_dtype(opts.dtype)
     if isinstance(solver, _hosted.HostMethod):
         _hosted.check_options(opts, solver)
@@ -194,10 +200,6 @@ def validate(opts: Options) -> tuple[Solver, str]:
         raise InputError(f"backend='ffi' is unavailable: {e}") from None
     return solver, backend
 
-
-def stability_bound(k_max: float, solver: Solver, eta: float = 1.0) -> float:
-    """Largest stable dt: stability_limit / lambda_max with lambda_max <= 6 k_max / eta."""
-    return solver.stability_limit / (LAMBDA_FACTOR * k_max / eta)
 
 
 def stability_message(dt: float, k_max: float, solver: Solver) -> str:
@@ -217,22 +219,6 @@ def check_stability(opts: Options, solver: Solver, k_max) -> None:
         raise StabilityError(stability_message(dt, km, solver) + "; use a smaller dt "
                              "(or check_stability=False to run past the bound anyway)")
 
-
-def check_k(k, lattice: Lattice, *, batched: bool):
-    """Shape (n_springs,) or (samples, n_springs), finite and > 0 (when concrete)."""
-    shape = np.shape(k)
-    want = "(samples, n_springs)" if batched else "(n_springs,)"
-    ok = (len(shape) == (2 if batched else 1)) and shape[-1] == lattice.n_springs
-    if not ok:
-        raise InputError(f"spring constants need shape {want} with n_springs = {lattice.n_springs} "
-                         f"for a {lattice.cols} x {lattice.rows} lattice; got {shape}")
-    try:
-        arr = np.asarray(k, float)
-    except (TypeError, jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
-        return None
-    if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
-        raise InputError("spring constants must be finite and > 0")
-    return float(arr.max())
 
 
 def build(opts: Options, lattice: Lattice, solver: Solver, backend: str,
@@ -262,11 +248,6 @@ def snapshot_targets(snapshot_strains=(), snapshot_stresses=()) -> tuple[list[fl
     order = snapshot_order(make_options(snapshot_strains=snapshot_strains, snapshot_stresses=snapshot_stresses))
     return [t for t, _ in order], [kind for _, kind in order]
 
-
-def snapshot_order(opts: Options) -> list[tuple[float, str]]:
-    """The snapshots' (target, "strain" | "stress") in the order of the snap_* arrays."""
-    return ([(float(x), "strain") for x in np.ravel(opts.snapshot_strains)]
-            + [(float(x), "stress") for x in np.ravel(opts.snapshot_stresses)])
 
 
 def lane_params(opts: Options, B: int, dtype) -> LaneParams:

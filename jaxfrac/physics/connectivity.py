@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._lattice import Lattice
+from .lattice import Lattice
 
 
 def forest_depth(lattice: Lattice) -> int:

@@ -13,7 +13,7 @@
 // g = k (1 - 1/|d|), force g d on the first endpoint and -g d on the second; wall columns move
 // at -/+ vs in x and, in y, with the mean force (free), not at all (clamped), or per particle
 // (compressible). Criterion quantity s: tension k(|d|-1) or signed energy c k(|d|-1)||d|-1|
-// (c, the energy rule's reading, passed in from jaxfrac/_criteria.py). Wall stress: sum of
+// (c, the energy rule's reading, passed in from jaxfrac/physics/criteria.py). Wall stress: sum of
 // g |d_x| over the diagonals at a wall, divided by H0 = n - 1.
 //
 // Handlers, each for float32 and float64:
@@ -21,15 +21,15 @@
 //     lane -> u1, v1, sigma, energy at u1, and the first threshold crossing (count, fraction
 //     of the step by linear interpolation of s, spring index; ties to the lowest index).
 //   jaxfrac_eval_*: velocity, s of every spring, sigma and energy at u.
-//   jaxfrac_run_*: the engine: up to max_steps iterations of jaxfrac/_simulate.py's
+//   jaxfrac_run_*: the engine: up to max_steps iterations of jaxfrac/engine/loop.py's
 //     step_lanes for every sample (trial step, refined redo, cuts with the dual forest,
 //     observables, stop rules), in place on the state arrays.
 //
 // Every code and layout shared with the JAX loop (status codes and the stop rule's order, the
 // packed rows of the lane state, wall/criterion/solver codes) comes from contract.h, generated
-// from jaxfrac/_contract.py at build time: none is restated here.
+// from jaxfrac/engine/contract.py at build time: none is restated here.
 //
-// Compiled at first use by jaxfrac/_ffi.py with -O3 -march=native -ffp-contract=off (so that
+// Compiled at first use by jaxfrac/engine/kernel.py with -O3 -march=native -ffp-contract=off (so that
 // the same expression always rounds the same way; fused multiply-adds are written explicitly).
 
 #include <algorithm>
@@ -55,7 +55,7 @@ namespace ffi = xla::ffi;
 
 // Lanes per group: 8 where 8 doubles fill one register (AVX-512), 4 otherwise (AVX2: a 64-byte
 // vector there is two registers, and passing or spilling it goes through memory). Chosen by
-// jaxfrac/_ffi.py (lanes()), which passes it as -DJAXFRAC_LANES; the Python layouts follow it.
+// jaxfrac/engine/kernel.py (lanes()), which passes it as -DJAXFRAC_LANES; the Python layouts follow it.
 #ifndef JAXFRAC_LANES
 #if defined(__AVX512F__)
 #define JAXFRAC_LANES 8
@@ -272,7 +272,7 @@ struct Geo {
 };
 
 #include "contract.h"  // the codes, row layouts, method tables and stop rule (see the top)
-// The breaking rule, as jaxfrac/_criteria.py states it: kind (a Criterion code of contract.h) and, for the
+// The breaking rule, as jaxfrac/physics/criteria.py states it: kind (a Criterion code of contract.h) and, for the
 // energy rule, the coefficient c of s = c k (l - 1) |l - 1| (the reading: 1/2 or 1).
 struct Crit {
   int kind;
@@ -314,8 +314,8 @@ inline W quantity(W len, W k, Crit criterion) {
 }
 
 // Energy released by cutting a spring of constant k whose criterion quantity is s, in the
-// criterion's units: s^2 / 2k (force rule), |s| (energy rule). jaxfrac/_criteria.py::released
-// is the statement of the rule; jaxfrac/_ffi.py checks this one against it (and quantity above
+// criterion's units: s^2 / 2k (force rule), |s| (energy rule). jaxfrac/physics/criteria.py::released
+// is the statement of the rule; jaxfrac/engine/kernel.py checks this one against it (and quantity above
 // against _criteria.quantity) through jaxfrac_probe_rules when it loads the kernel.
 template <class T>
 inline T energy_released(T s, T k, Crit criterion) {
@@ -369,7 +369,7 @@ T* scratch(size_t size) {
 // like the forces in F, per direction; finalize applies the walls' constraint to them (x: -/+ dvs,
 // y: the mean (free), zero (clamped) or as is (compressible)). With FULL, the tangents of the
 // wall stresses and the energy.
-constexpr int NTMAX = 3;  // the most directions one engine carries (jaxfrac/_engine_c.py MAX_TANGENTS)
+// NTMAX, the most directions one engine call carries, is contract.h's (jaxfrac/engine/contract.py MAX_TANGENTS)
 
 // Whether a direction's spring-constant tangents dk are zero everywhere (the tangents of v_s,
 // threshold and dt): the sweeps then skip dk's loads and terms. A cut sets a spring's k and dk
@@ -779,7 +779,7 @@ V<T>* tan_rolling(int nt, int n) {
 }
 
 // One trial step of one group: (u0, v0) -> (u1, v1) and everything measured at u1, by the
-// fixed-step method `solver`: the table of jaxfrac/_integrators.py (SOLVER_STAGES, SOLVER_A,
+// fixed-step method `solver`: the table of jaxfrac/methods/integrators.py (SOLVER_STAGES, SOLVER_A,
 // SOLVER_B in contract.h), executed as the JAX step executes it:
 //   ys2 = u0 + h a1 k1, ys3 = u0 + h a2 k2, ..., inc = h b1 k1 + h b2 k2 + ... (accumulated in
 //   that order), u1 = u0 + inc; one stage (Euler): u1 = u0 + h b1 k1.
@@ -787,7 +787,7 @@ V<T>* tan_rolling(int nt, int n) {
 // b = 1/6, 1/3, 1/3, 1/6. The stages run as a wavefront: at time tau, stage 2 advances column
 // tau, stage 3 column tau-1, ..., and the final evaluation at u1 column tau-(S-1) (each needs
 // its input one column ahead of what it finalizes), so only a handful of columns are in cache.
-// With `emb` (RK4 only, fold layout: a hybrid RKC's step, jaxfrac/_integrators.py::RKC), also
+// With `emb` (RK4 only, fold layout: a hybrid RKC's step, jaxfrac/methods/integrators.py::RKC), also
 // RK4's embedded third-order estimate est = (h/6) (k4 - f(u1)) in the adaptive norm (RMS over the
 // 2 n_particles components, weights atol + rtol max(|u0|, |u1|)), into out.err.
 template <class T>
@@ -989,7 +989,7 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
   for (int l = 0; l < L; l++) out.nonfinite[l] = FOLD ? any_lane(flag) : flag[l] != 0;
 }
 
-// One s-stage RKC2 step of one group (jaxfrac/_integrators.py::RKC, its table row `row`:
+// One s-stage RKC2 step of one group (jaxfrac/methods/integrators.py::RKC, its table row `row`:
 // row[0] = mu~_1, row[5 j ..] = (1 - mu_j - nu_j, mu_j, nu_j, mu~_j, gamma~_j) for j = 2..s):
 //   Y_1 = u0 + mu~_1 h v0,
 //   Y_j = (1 - mu_j - nu_j) u0 + mu_j Y_{j-1} + nu_j Y_{j-2} + mu~_j h f(Y_{j-1}) + gamma~_j h v0,
@@ -1307,7 +1307,7 @@ inline bool group_active(const int32_t* active, int g) {
 // The engine: whole runs in C. Each group of L lanes loops on its own: trial step, refined
 // redo for lanes whose springs crossed the threshold, cuts (with events, the dual forest and
 // the disconnection test), the observables and the stop rules. It mirrors
-// jaxfrac/_simulate.py::step_lanes operation for operation (tests compare the two).
+// jaxfrac/engine/loop.py::step_lanes operation for operation (tests compare the two).
 
 template <class T>
 struct Engine {
@@ -1422,7 +1422,7 @@ int run_group(const Engine<T>& E, int g, int budget) {
   };
   bool running_at_entry[NS];
   for (int s = 0; s < NS; s++) running_at_entry[s] = is(I_STATUS, s) == RUNNING;
-  // RKC (jaxfrac/_simulate.py::stages_for): the fewest stages whose stability interval covers
+  // RKC (jaxfrac/engine/loop.py::stages_for): the fewest stages whose stability interval covers
   // margin h rho, h first shortened to h_max and to what the largest covers
   auto limit = [&](int st) { return E.rkc[(size_t(st) * (E.rkc_stages + 1)) * RKC_TABLE_COLS + 2]; };
   // a hybrid RKC's step is RK4(3) where margin h rho lies within RK4's interval (rk4_limit > 0)
@@ -1445,7 +1445,7 @@ int run_group(const Engine<T>& E, int g, int budget) {
   int it = 0;
   for (; it < budget; it++) {
     if (E.stop_on_finish && E.finished->load(std::memory_order_relaxed)) break;
-    // ---- trial step (jaxfrac/_simulate.py::_advance): the method's step from the state; an
+    // ---- trial step (jaxfrac/engine/loop.py::_advance): the method's step from the state; an
     // adaptive method's error control accepts or rejects it and proposes the next step
     static_assert(NS == 1, "the step below advances one sample per group");
     const bool adaptive = E.solver == RKC;
@@ -1471,7 +1471,7 @@ int run_group(const Engine<T>& E, int g, int budget) {
         row = E.rkc + size_t(stages) * (E.rkc_stages + 1) * RKC_TABLE_COLS;
         if (hh != h0) dhh = nullptr;  // shortened to a bound: a constant
       }
-      // a hybrid's RK4(3) step (jaxfrac/_integrators.py::RKC.uses_rk4): RK4 with its estimate
+      // a hybrid's RK4(3) step (jaxfrac/methods/integrators.py::RKC.uses_rk4): RK4 with its estimate
       const bool rk4 = adaptive && uses_rk4(hh);
       const int solver = rk4 ? int(RK4) : E.solver, n_evals = rk4 ? SOLVER_STAGES[RK4] : stages;
       const Embedded<T> emb{E.method[M_RTOL], E.method[M_ATOL], E.n_particles};
@@ -1525,10 +1525,11 @@ int run_group(const Engine<T>& E, int g, int budget) {
       if (adaptive && running[s]) {
         const bool finite = !out.nonfinite[s] && std::isfinite(out.err);
         accepted[s] = finite && out.err <= T(1);
-        const T e = finite ? out.err : T(1);  // the estimate's order: h^4 for RK4(3), h^3 for RKC2
-        const T grow = uses_rk4(h_try[s]) ? std::pow(e, T(-1.0 / 4.0)) : std::pow(e, T(-1.0 / 3.0));
-        T fac = std::min(std::max(T(0.8) * grow, T(0.2)), E.method[M_FACMAX]);
-        h_next[s] = h_try[s] * (finite ? fac : T(0.2));
+        // the controller (jaxfrac/methods/integrators.py, RKC.step_factor): its constants are rows
+        const T e = finite ? out.err : T(1);
+        const T grow = std::pow(e, -E.method[uses_rk4(h_try[s]) ? M_RK4_ERROR_EXPONENT : M_ERROR_EXPONENT]);
+        T fac = std::min(std::max(E.method[M_SAFETY] * grow, E.method[M_FACMIN]), E.method[M_FACMAX]);
+        h_next[s] = h_try[s] * (finite ? fac : E.method[M_FACMIN]);
       }
       crossed[s] = accepted[s] && out.cross.count[s] > 0;
       any_crossed |= crossed[s];
@@ -1607,7 +1608,7 @@ int run_group(const Engine<T>& E, int g, int budget) {
       for (int t = 0; t < nt; t++) dh[t] = dhh[t];
     }
     // ---- an adaptive step that passes a pending snapshot target (no cut in it) is redone once,
-    // to the linearly interpolated time of the first target (jaxfrac/_simulate.py::_land_on_snapshots)
+    // to the linearly interpolated time of the first target (jaxfrac/engine/loop.py::_land_on_snapshots)
     if (adaptive && E.S > 0 && accepted[0] && !crossed[0]) {
       const int64_t slot0 = g * NS;
       const T t_old = T(is(I_N_FULL, 0)) * dt[0] + fs(F_T_PART, 0);
@@ -2045,7 +2046,7 @@ ffi::Error run_engine(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> 
     return ffi::Error::InvalidArgument("jaxfrac_run: u must have shape (samples, 2, C, ceil(n/L), L), L = jaxfrac_lanes()");
   if (uo->typed_data() != ub.typed_data())
     return ffi::Error::InvalidArgument("jaxfrac_run: the state must be updated in place (aliased)");
-  // the packed rows must have the contract's layout (jaxfrac/_contract.py)
+  // the packed rows must have the contract's layout (jaxfrac/engine/contract.py)
   const int64_t samples = dims[0];
   auto rows_ok = [&](auto dims, int64_t rows, int64_t cols) {
     return dims.size() == 2 && dims[0] == rows && dims[1] == cols;
@@ -2056,7 +2057,7 @@ ffi::Error run_engine(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> 
       breaksb.dimensions()[0] != NB || curveb.dimensions()[0] != NC || methodb.dimensions().size() != 1 ||
       methodb.dimensions()[0] != NM || rkcb.dimensions().size() != 3 || rkcb.dimensions()[0] != rkcb.dimensions()[1] ||
       rkcb.dimensions()[2] != RKC_TABLE_COLS || rkcb.dimensions()[0] < 3)
-    return ffi::Error::InvalidArgument("jaxfrac_run: packed rows do not match jaxfrac/_contract.py");
+    return ffi::Error::InvalidArgument("jaxfrac_run: packed rows do not match jaxfrac/engine/contract.py");
   Engine<T> E;
   E.G = Geo{int(dims[2]), int(dims[3]), int(rows)};
   E.B = dims[0];  // samples = groups; per-sample arrays have this many columns
@@ -2091,7 +2092,7 @@ ffi::Error run_engine(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> 
   std::vector<int> iters(groups, 0);
   parallel_slices(pool, groups, E.max_steps, 256, [&](int g, int budget) {
     // the number of directions is a template constant (its loops unroll): engines for 1 and 3
-    // (jaxfrac/_engine_c.py pads 2 directions to 3; each instantiation adds ~5 s to the build)
+    // (jaxfrac/engine/c_engine.py pads 2 directions to 3; each instantiation adds ~5 s to the build)
     int it = !tan ? run_group<T, 0>(E, g, budget) : E.nt == 1 ? run_group<T, 1>(E, g, budget) : run_group<T, 3>(E, g, budget);
     iters[g] += it;
     return it;
@@ -2253,7 +2254,7 @@ ffi::Error RunTan(JAXFRAC_RUN_PARAMS, ffi::Buffer<DT> dub, ffi::Buffer<DT> dvb, 
                                 JAXFRAC_RUN_BIND_ATTRS JAXFRAC_RUN_BIND_RETS(DT)                       \
                                 .Ret<ffi::Buffer<DT>>().Ret<ffi::Buffer<DT>>().Ret<ffi::Buffer<DT>>().Ret<ffi::Buffer<DT>>().Ret<ffi::Buffer<DT>>().Ret<ffi::Buffer<DT>>());
 
-// JAXFRAC_PART = 64 or 32 compiles the handlers of one precision only: jaxfrac/_ffi.py builds
+// JAXFRAC_PART = 64 or 32 compiles the handlers of one precision only: jaxfrac/engine/kernel.py builds
 // the two halves in parallel and links them into one library. Undefined: both.
 #if !defined(JAXFRAC_PART) || JAXFRAC_PART == 64
 JAXFRAC_STEP(jaxfrac_step_f64, ffi::F64)
@@ -2270,12 +2271,12 @@ JAXFRAC_RUN_TAN(jaxfrac_run_tan_f32, ffi::F32)
 #endif
 
 #if !defined(JAXFRAC_PART) || JAXFRAC_PART == 64  // once per library
-// The lanes per group this library was built for (JAXFRAC_LANES), for jaxfrac/_ffi.py's check
-// that its layouts (jaxfrac/_ffi.py lanes()) are the kernel's.
+// The lanes per group this library was built for (JAXFRAC_LANES), for jaxfrac/engine/kernel.py's check
+// that its layouts (jaxfrac/engine/kernel.py lanes()) are the kernel's.
 extern "C" int jaxfrac_lanes() { return L; }
 
-// The breaking rules as the engine computes them, for jaxfrac/_ffi.py's check against
-// jaxfrac/_criteria.py: for n springs of constants k and lengths len under criterion (kind,
+// The breaking rules as the engine computes them, for jaxfrac/engine/kernel.py's check against
+// jaxfrac/physics/criteria.py: for n springs of constants k and lengths len under criterion (kind,
 // coef), s_out = quantity(len, k) and rel_out = released(s, k) (float64; returns 0).
 extern "C" int jaxfrac_probe_rules(int kind, double coef, int n, const double* len, const double* k, double* s_out,
                                    double* rel_out) {

@@ -1,6 +1,6 @@
 """Scheduled ensembles: many samples through a fixed set of lanes, refilled as they finish.
 
-The lane state is advanced in chunks by the jitted loop of :mod:`jaxfrac._simulate`. Between
+The lane state is advanced in chunks by the jitted loop of :mod:`jaxfrac.engine.loop`. Between
 chunks the host
 
 * collects the results of lanes that finished and refills them with pending samples, so that
@@ -8,7 +8,7 @@ chunks the host
 * reports progress (samples done, strain reached, springs cut, time left).
 
 On the C backend the engine runs every sample as its own group spread over the SIMD lanes
-(see :func:`jaxfrac._engine_c.run_lanes_c`), so a finished or idle lane costs nothing and the
+(see :func:`jaxfrac.engine.c_engine.run_lanes_c`), so a finished or idle lane costs nothing and the
 last, slowest sample runs at full speed: the total tracks the sum of the samples' steps.
 
 Samples are independent: every sample's result is the same (to the bit, on a given backend)
@@ -28,11 +28,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _hosted, _options, _sensitivity
-from ._lattice import Lattice
-from ._results import Result, lanes_to_result
-from ._run import _grid_lanes, check_result
-from ._simulate import RUNNING, LaneParams, LaneState, Recording, RunSpec, init_lanes, run_lanes, strain
+from ..engine import hosted as _hosted
+from . import options as _options
+from . import sensitivities as _sensitivity
+from ..physics.disorder import check_k
+from ..physics.lattice import Lattice
+from ..engine.results import Result, lanes_to_result
+from .prepare import check_result, grid_lanes
+from ..engine.loop import init_lanes, run_lanes
+from ..engine.state import RUNNING, LaneParams, LaneState, Recording, RunSpec, strain
+from . import checkpoint as _checkpoint
 
 
 @functools.partial(jax.jit, static_argnums=(0,))
@@ -179,14 +184,14 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
     ``checkpoint_every`` seconds and on ``stop``, and the file is removed when the run
     completes (unless ``keep_checkpoint``). A resumed run returns the same Result, to the bit
     on the same backend, as an uninterrupted one: every sample continues from its exact state.
-    Format: :mod:`jaxfrac._checkpoint`.
+    Format: :mod:`jaxfrac.run.checkpoint`.
     ``stop``: polled between chunks; when it returns True the run writes its checkpoint (if
     any) and raises :class:`EnsembleInterrupted` with the finished samples.
 
     ``tangents``: {name: :class:`jaxfrac.Tangent`} directions of differentiation (see
-    :mod:`jaxfrac._sensitivity`); then the call returns ``(result, sensitivities)``,
+    :mod:`jaxfrac.run.sensitivities`); then the call returns ``(result, sensitivities)``,
     ``sensitivities[name][field]`` the per-sample derivative of ``field`` (one of
-    ``jaxfrac._sensitivity.FIELDS``) along that direction, in input order. The derivative is the
+    ``jaxfrac.run.sensitivities.FIELDS``) along that direction, in input order. The derivative is the
     pathwise one (the cut order held fixed); on the C backend the engine carries the tangents.
     """
     lattice = lattice or Lattice()
@@ -194,12 +199,12 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
     solver, backend = _options.validate(opts)
     if backend == "host":
         _hosted.check_call(solver, tangents=tangents)
-        return _host_ensemble(k_springs, lattice, opts, solver, dt=dt, vs=vs, threshold=threshold, progress=progress,
+        return host_ensemble(k_springs, lattice, opts, solver, dt=dt, vs=vs, threshold=threshold, progress=progress,
                               check=check, checkpoint=checkpoint, checkpoint_every=checkpoint_every,
                               keep_checkpoint=keep_checkpoint, stop=stop)
     dtype = _options.resolve_dtype(opts.dtype)
     k_all = np.asarray(k_springs, float)
-    k_max = _options.check_k(k_all, lattice, batched=True)
+    k_max = check_k(k_all, lattice, batched=True)
     S = k_all.shape[0]
     dts = _param_array(opts.dt if dt is None else dt, S, "dt")
     vss = _param_array(opts.vs if vs is None else vs, S, "vs")
@@ -249,7 +254,7 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
     def tangent_lanes():
         """The lanes' tangent parameters (LaneParams, leading axis the directions) and grid k."""
         dpar = LaneParams(*(jnp.asarray(dp_lanes[:, i], dtype) for i in range(4)))
-        return dpar, jnp.stack([_grid_lanes(lattice, dk_lanes[t], B, dtype) for t in range(T)])
+        return dpar, jnp.stack([grid_lanes(lattice, dk_lanes[t], B, dtype) for t in range(T)])
 
     def init(mask):
         if not T:
@@ -258,13 +263,11 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
 
     first = list(range(min(B, S)))
     assign(first)
-    kg = _grid_lanes(lattice, k_lanes, B, dtype)
+    kg = grid_lanes(lattice, k_lanes, B, dtype)
     par = to_params()
     st, dst = init(lane_sample >= 0)
     head = None
     if checkpoint is not None:
-        from . import _checkpoint
-
         head = _checkpoint.header(opts, lattice, backend, dtype, B, k_all, np.stack([dts, vss, thrs]),
                                   {name: np.concatenate([dk_all[t].ravel(), dq_all[t].ravel()])
                                    for t, name in enumerate(names)} if T else None)
@@ -284,7 +287,7 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
                 for name in names:
                     for f in _sensitivity.FIELDS:
                         sens[name][f][:] = ex[f"d.{name}.{f}"]
-            kg = _grid_lanes(lattice, k_lanes, B, dtype)
+            kg = grid_lanes(lattice, k_lanes, B, dtype)
             par = to_params()
 
     def samples_done():
@@ -344,7 +347,7 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
                     assign(refill)
                     mask = np.zeros(B, bool)
                     mask[refill] = True
-                    kg = _grid_lanes(lattice, k_lanes, B, dtype)
+                    kg = grid_lanes(lattice, k_lanes, B, dtype)
                     par = to_params()
                     fresh, dfresh = init(mask)
                     st = _merge(jnp.asarray(mask), fresh, st)
@@ -383,15 +386,15 @@ class _NoLanes(eqx.Module):
     none: np.ndarray
 
 
-def _host_ensemble(k_springs, lattice, opts, method, *, dt=None, vs=None, threshold=None, progress=False, check=True,
+def host_ensemble(k_springs, lattice, opts, method, *, dt=None, vs=None, threshold=None, progress=False, check=True,
                    checkpoint=None, checkpoint_every=60.0, keep_checkpoint=False, stop=None):
-    """run_ensemble on a host method (jaxfrac._hosted): the samples one after another,
+    """run_ensemble on a host method (jaxfrac.engine.hosted): the samples one after another,
     with the same progress display, stop and checkpoints; a checkpoint holds the finished
     samples (a resumed run starts the interrupted sample again from its beginning)."""
     import dataclasses
 
     k_all = np.asarray(k_springs, float)
-    _options.check_k(k_all, lattice, batched=True)
+    check_k(k_all, lattice, batched=True)
     S = k_all.shape[0]
     dts = _param_array(opts.dt if dt is None else dt, S, "dt")
     vss = _param_array(opts.vs if vs is None else vs, S, "vs")
@@ -400,8 +403,6 @@ def _host_ensemble(k_springs, lattice, opts, method, *, dt=None, vs=None, thresh
     reasons: dict[int, str] = {}
     head, template = None, _NoLanes(np.zeros(0))
     if checkpoint is not None:
-        from . import _checkpoint
-
         head = _checkpoint.header(opts, lattice, "host", np.float64, 1, k_all, np.stack([dts, vss, thrs]))
         if Path(checkpoint).exists():
             ck = _checkpoint.load(checkpoint, head, template)

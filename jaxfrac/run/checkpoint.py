@@ -12,7 +12,7 @@ of the (samples, n_springs) float64 spring constants: seeds, r, k or a k-file al
 through them), ``params_sha256`` (of the per-sample dt, v_s and threshold) and ``tangents``
 (the names of the sensitivity directions and the SHA-256 of their arrays; "" without).
 
-Datasets: ``state/<field>`` every field of the lane state (:class:`jaxfrac._simulate.LaneState`,
+Datasets: ``state/<field>`` every field of the lane state (:class:`jaxfrac.engine.loop.LaneState`,
 lane axis last, exactly as in memory); ``lane_sample`` (B,) the sample in each lane (-1: idle);
 ``queue`` the samples not started yet, in the order they will start; ``k_lanes`` (B, n_springs)
 and ``p_lanes`` (4, B: dt, v_s, threshold, max_strain) the lanes' parameters; ``done`` the
@@ -37,8 +37,10 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from . import __version__
-from ._errors import InputError
+from .._errors import InputError
+from .._files import atomic_h5
+from .._version import __version__
+from ..engine.results import Result
 
 FORMAT = "jaxfrac-checkpoint"
 FORMAT_VERSION = 3
@@ -74,9 +76,7 @@ def _fields(obj) -> dict:
 def save(path, head: dict, state, lane_sample, queue, k_lanes, p_lanes, done, results, extra=None) -> None:
     """Write a checkpoint atomically (``results``: a stacked Result of the ``done`` samples, or
     None; ``extra``: {name: array}, the sensitivities' state)."""
-    from . import io
-
-    with io.atomic_h5(path, FORMAT, FORMAT_VERSION, ".tmp") as f:
+    with atomic_h5(path, FORMAT, FORMAT_VERSION, ".tmp") as f:
         for k, v in head.items():
             f.attrs[k] = v
         for name, a in _fields(state).items():
@@ -99,8 +99,6 @@ def load(path, head: dict, state_template):
     """Read a checkpoint of the run described by ``head``; returns a dict (state, lane_sample,
     queue, k_lanes, p_lanes, done, results) with the state rebuilt like ``state_template``.
     Raises InputError (leaving the file alone) if it cannot be read or belongs to another run."""
-    from ._results import Result
-
     path = Path(path)
     keep = "; it is left as it is: remove it to start afresh"
     try:

@@ -2,7 +2,7 @@
 
 Two independent formulations of the same physics:
 
-* :func:`grid_eval` on the grid layout of :mod:`jaxfrac._lattice` (fixed-offset neighbour
+* :func:`grid_eval` on the grid layout of :mod:`jaxfrac.physics.lattice` (fixed-offset neighbour
   arrays; the reference for the C kernel, the fallback backend, and what derivatives use);
 * :func:`edge_forces` on the canonical spring table (gather positions per spring, scatter-add
   forces): general, slow, and the cross-check for the grid kernel.
@@ -22,17 +22,13 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from . import _contract, _criteria
-from ._lattice import LOWER, UPPER, VERTICAL, Lattice
+from . import criteria as _criteria
+from .lattice import LOWER, UPPER, VERTICAL, Lattice
 
-WALLS = _contract.WALLS
-WALL_CODE = {name: _contract.code(WALLS, name) for name in WALLS}
-
-
-def check_walls(walls: str) -> str:
-    if walls not in WALLS:
-        raise ValueError(f"unknown wall model {walls!r}; choose one of {', '.join(WALLS)}")
-    return walls
+#: The wall models, in the order of their codes (the C kernel's ``Walls`` enum is generated
+#: from this tuple by :mod:`jaxfrac.engine.contract`).
+WALLS = ("free", "clamped", "compressible")
+WALL_CODE = {name: i for i, name in enumerate(WALLS)}
 
 
 class Eval(NamedTuple):

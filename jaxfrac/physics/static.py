@@ -38,8 +38,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._errors import InputError
-from ._lattice import Lattice
+from .._errors import InputError
+from .disorder import check_k
+from .lattice import Lattice
 
 WALL_MODELS = ("compressible", "clamped", "free")
 
@@ -222,8 +223,6 @@ def _extensions(st: _Structure, k_springs):
 
 
 def _check(k_springs, lattice, walls):
-    from ._options import check_k
-
     if isinstance(k_springs, Lattice):
         raise InputError("static_response takes (k_springs, lattice): spring constants first")
     if not isinstance(lattice, Lattice):

@@ -15,30 +15,25 @@ criterion's own units: |s| at the cut under the energy rule (so E_r = sum of c k
 the elastic energy k (l - l0)^2 / 2 = s^2 / 2k under the force rule. Lengths in units of l0 = 1.
 
 The functions use only arithmetic and ``abs``, so they take JAX and NumPy arrays alike (NumPy
-in, NumPy out: the quasi-static model, :mod:`jaxfrac.quasistatic`, calls them on the host).
+in, NumPy out: the quasi-static model, :mod:`jaxfrac.methods.quasistatic`, calls them on the host).
 
 This module is the one statement of the rule: the C kernel receives the criterion's code and the
 coefficient c from here and computes s = (k (l - 1) c) |l - 1| and the released energy with the
-same operations; :func:`jaxfrac._ffi.check_rules` compares the kernel's two functions with
+same operations; :func:`jaxfrac.engine.kernel.check_rules` compares the kernel's two functions with
 :func:`quantity` and :func:`released` on probe springs whenever it loads the kernel.
 """
 
 from __future__ import annotations
 
-from . import _contract
-
-CRITERIA = _contract.CRITERIA
-CRITERION_CODE = {name: _contract.code(CRITERIA, name) for name in CRITERIA}
+#: The breaking rules, in the order of their codes (the C kernel's ``Criterion`` enum is
+#: generated from this tuple by :mod:`jaxfrac.engine.contract`).
+CRITERIA = ("force", "energy")
+CRITERION_CODE = {name: i for i, name in enumerate(CRITERIA)}
 #: c in s = c k (l - 1) |l - 1| for each reading (exact powers of two: the two readings' s differ
 #: by exactly a factor of two in floating point).
 ENERGY_COEFFICIENT = {"half": 0.5, "full": 1.0}
 ENERGY_READINGS = tuple(ENERGY_COEFFICIENT)
 
-
-def check_criterion(kind: str) -> str:
-    if kind not in CRITERIA:
-        raise ValueError(f"unknown criterion {kind!r}; choose one of {', '.join(CRITERIA)}")
-    return kind
 
 
 def energy_coefficient(reading: str) -> float:

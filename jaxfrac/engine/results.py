@@ -15,9 +15,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _contract
-from ._lattice import Lattice
-from ._simulate import IDLE, RUNNING, STATUS_NAMES, LaneParams, LaneState, RunSpec, strain
+from . import contract as _contract
+from ..physics.lattice import Lattice
+from .state import IDLE, RUNNING, STATUS_NAMES, LaneParams, LaneState, RunSpec, strain
 
 
 class Result(eqx.Module):

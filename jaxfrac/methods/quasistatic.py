@@ -8,12 +8,12 @@ directly, with no time and no viscosity:
    and the alive springs' elastic energy U is minimised over the free degrees of freedom
    (Newton's method on the full nonlinear springs, Hessian k e e^T + (T/l)(1 - e e^T) per
    spring, one sparse LU factorisation (SuperLU) per iteration). The walls are those of the
-   dynamic engine (:func:`jaxfrac._kernels.wall_velocity`): ``"free"`` walls keep their x and
+   dynamic engine (:func:`jaxfrac.physics.forces.wall_velocity`): ``"free"`` walls keep their x and
    move rigidly in y (one vertical unknown per wall; at equilibrium the total vertical spring
    force on each wall vanishes, which is where the engine's common-mean vertical velocity
    stops), ``"clamped"`` walls are fixed in y, ``"compressible"`` wall particles each move in y.
    The degrees of freedom and the prescribed displacement are the linear static solve's
-   (:mod:`jaxfrac._static`), so the two models share their wall conventions.
+   (:mod:`jaxfrac.physics.static`), so the two models share their wall conventions.
 2. **The next cut.** From an equilibrium with every alive spring below threshold the strain is
    raised by continuation (tangent predictor dq/deps = -H^-1 dg/deps, Newton corrector), with
    the step predicted from every spring's linearised approach to the threshold; once a step
@@ -21,7 +21,7 @@ directly, with no time and no viscosity:
    f(eps) = max over alive springs of s - threshold, each evaluation an equilibrium, until the
    bracket is narrower than ``tol`` relative in eps. The spring is cut at the bracket's upper end
    (where it is at, or by less than the bracket's width above, its threshold): the lowest index
-   of the springs at the maximum, as the engine breaks a tie (:func:`jaxfrac._simulate._cut`).
+   of the springs at the maximum, as the engine breaks a tie (:func:`jaxfrac.engine.loop._cut`).
 3. **The cascade at fixed walls.** After a cut the strain stays fixed until no alive spring is
    above threshold. Three rules:
 
@@ -43,7 +43,7 @@ directly, with no time and no viscosity:
    sample, "one" leaves the engine's sequence at the third cut (another crack branch, sigma_max
    16% off), "relax" follows the engine's sequence at v_s = 1e-3 and 3e-4 (benchmarks/NOTES.md).
 4. **The end**: the cut that disconnects the walls (the dual union-find of
-   :mod:`jaxfrac._connectivity`), ``max_strain``, or ``max_cuts``.
+   :mod:`jaxfrac.physics.connectivity`), ``max_strain``, or ``max_cuts``.
 
 Snaps. A cut can leave the previous equilibrium unstable, so that the next one is far away.
 Each Newton step is accepted only if it lowers U (to rounding) and moves no particle by more
@@ -59,7 +59,7 @@ not converge within ``max_newton`` iterations raises :class:`ConvergenceError`.
 Observables, as the dynamic engine defines them (MODEL.md, :class:`jaxfrac.Result`): sigma is
 the mean of the two walls' stresses (equal at equilibrium), sigma_max its maximum over the run
 (it is reached just before a cut), eps_max the strain there; E_r sums, over the cut springs,
-the energy each releases (:func:`jaxfrac._criteria.released` of its criterion value at the
+the energy each releases (:func:`jaxfrac.physics.criteria.released` of its criterion value at the
 cut); E_s = H0 W0 int sigma d eps over the loading, which for a sequence of equilibria is
 exactly the sum of the elastic energy gained on every loading segment (the walls' work; the
 vertical wall force vanishes at equilibrium); the stress drops at fixed strain add nothing. The
@@ -80,9 +80,12 @@ import time
 
 import numpy as np
 
-from . import _connectivity, _criteria, _static
-from ._errors import InputError, JaxfracError
-from ._lattice import Lattice
+from ..physics import connectivity as _connectivity
+from ..physics import criteria as _criteria
+from ..physics import static as _static
+from .._errors import InputError, JaxfracError
+from ..physics.disorder import check_k
+from ..physics.lattice import Lattice
 
 CASCADE_RULES = ("one", "all", "relax")
 STATUS = ("disconnected", "max_strain", "max_cuts")
@@ -92,7 +95,7 @@ MAX_MOVE = 0.5
 
 
 class ConvergenceError(JaxfracError):
-    """An equilibrium solve did not converge (see the snap handling of :mod:`jaxfrac.quasistatic`)."""
+    """An equilibrium solve did not converge (see the snap handling of :mod:`jaxfrac.methods.quasistatic`)."""
 
 
 # --------------------------------------------------------------------------------- mechanics
@@ -100,7 +103,7 @@ class _Mechanics:
     """Energy, gradient and Hessian of the spring network over the free unknowns q.
 
     Full displacements u (2N,) = eps u_c + P q: u_c the walls' displacement per unit strain and P
-    the map of unknowns to particle dofs, both from :mod:`jaxfrac._static` (a free wall's
+    the map of unknowns to particle dofs, both from :mod:`jaxfrac.physics.static` (a free wall's
     vertical dofs share one unknown; the left wall's vertical position is held, removing the
     rigid vertical translation). Spring vectors are d = d0 + u_b - u_a (d0 the reference
     vector), which keeps their rounding at that of the displacements.
@@ -378,8 +381,6 @@ class Equilibrium:
 
 # ------------------------------------------------------------------------------------- input
 def _check(k_springs, lattice, walls, criterion, energy_reading, threshold, tol):
-    from ._options import check_k
-
     if isinstance(k_springs, Lattice):
         raise InputError("quasistatic takes (k_springs, lattice): spring constants first")
     if not isinstance(lattice, Lattice):

@@ -11,7 +11,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-from ._lattice import Lattice
+from .._errors import InputError
+from .lattice import Lattice
 
 
 def check_fraction(r) -> float:
@@ -83,3 +84,21 @@ def check_spring_constants(k, lattice: Lattice) -> np.ndarray:
     if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
         raise ValueError("explicit spring constants must be finite and > 0")
     return arr
+
+
+def check_k(k, lattice: Lattice, *, batched: bool):
+    """Shape (n_springs,) or (samples, n_springs), finite and > 0 (when concrete)."""
+    shape = np.shape(k)
+    want = "(samples, n_springs)" if batched else "(n_springs,)"
+    ok = (len(shape) == (2 if batched else 1)) and shape[-1] == lattice.n_springs
+    if not ok:
+        raise InputError(f"spring constants need shape {want} with n_springs = {lattice.n_springs} "
+                         f"for a {lattice.cols} x {lattice.rows} lattice; got {shape}")
+    try:
+        arr = np.asarray(k, float)
+    except (TypeError, jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
+        return None
+    if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+        raise InputError("spring constants must be finite and > 0")
+    return float(arr.max())
+

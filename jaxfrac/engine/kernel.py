@@ -4,7 +4,7 @@ The kernel is compiled on first use with the machine's C++ compiler (``$CXX``, e
 ``-O3 -march=native`` (``$JAXFRAC_MARCH`` overrides the target) for the SIMD width of that
 target (:func:`lanes`), against the FFI headers that ship with jaxlib, and cached in
 ``$JAXFRAC_CACHE`` (default ``~/.cache/jaxfrac``) under a name that hashes the source, the
-generated ``contract.h`` (:mod:`jaxfrac._contract`: the codes and layouts the kernel shares with
+generated ``contract.h`` (:mod:`jaxfrac.engine.contract`: the codes and layouts the kernel shares with
 the JAX loop), the jaxlib version, the flags and the CPU's feature flags. Without a compiler, jaxfrac falls back to
 the pure-JAX backend (``backend="xla"``) with a warning.
 """
@@ -25,7 +25,11 @@ from pathlib import Path
 import jax
 import jaxlib
 
-from . import _contract
+import numpy as np
+
+from .._errors import JaxfracError
+from ..physics import criteria as _criteria
+from . import contract as _contract
 
 _SOURCE = Path(__file__).with_name("csrc") / "kernel.cc"
 
@@ -70,7 +74,7 @@ _lock = threading.Lock()
 _state: dict = {}
 
 
-class KernelUnavailable(RuntimeError):
+class KernelUnavailable(JaxfracError, RuntimeError):
     """The C++ kernel could not be built or loaded."""
 
 
@@ -172,17 +176,13 @@ def load() -> None:
 
 
 def check_rules(lib, criteria=None) -> None:
-    """The kernel's breaking rules against their one statement, :mod:`jaxfrac._criteria`: on
+    """The kernel's breaking rules against their one statement, :mod:`jaxfrac.physics.criteria`: on
     probe springs (stretched, compressed, at rest; both constants' scales) under every criterion
     and energy reading, the kernel's criterion quantity s and released energy (through
     ``jaxfrac_probe_rules``, the functions the engine itself calls) must equal
     ``_criteria.quantity`` and ``_criteria.released`` to rounding (1e-14 relative). Raises
     :class:`KernelUnavailable` naming the rule that differs. ``criteria``: the Python module to
-    check against (default :mod:`jaxfrac._criteria`; tests pass a changed one)."""
-    import numpy as np
-
-    from . import _criteria
-
+    check against (default :mod:`jaxfrac.physics.criteria`; tests pass a changed one)."""
     criteria = criteria or _criteria
     length = np.array([1.3, 1.05, 1.0 + 1e-9, 1.0, 0.97, 0.6, 2.5, 1.2])
     k = np.array([10.0, 1.0, 3.7, 10.0, 1.0, 50.0, 0.25, 1e3])
@@ -200,7 +200,7 @@ def check_rules(lib, criteria=None) -> None:
             for name, c_val, py_val in (("quantity", s, s_py), ("released", rel, rel_py)):
                 if not np.allclose(c_val, py_val, rtol=1e-14, atol=0.0):
                     raise KernelUnavailable(
-                        f"the C kernel's {name} rule ({kind}, reading {reading!r}) differs from jaxfrac._criteria."
+                        f"the C kernel's {name} rule ({kind}, reading {reading!r}) differs from jaxfrac.physics.criteria."
                         f"{name}: {c_val.tolist()} against {py_val.tolist()}; rebuild the kernel from this source")
 
 

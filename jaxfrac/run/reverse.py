@@ -4,7 +4,7 @@ to every spring constant, by checkpointed adjoint recomputation of the pure-JAX 
 ``jax.grad`` cannot pass through :func:`jaxfrac.simulate`: its loop is a ``lax.while_loop``,
 whose trip count is decided at run time. This module splits the run in two:
 
-1. **Primal.** The run on the pure-JAX engine (:func:`jaxfrac._simulate.run_lanes`, the same
+1. **Primal.** The run on the pure-JAX engine (:func:`jaxfrac.engine.loop.run_lanes`, the same
    ``step_lanes`` as ``simulate(..., backend="xla")``), advanced K iterations at a time; the lane
    state at the start of every block of K iterations is kept (a *checkpoint*), and the number of
    loop iterations N is counted. Only the state that decides the observables and the stop rules
@@ -38,7 +38,7 @@ pass through; the recomputation replaces them, with the same floats:
 
 * RKC's stage loop: the solver is swapped for :class:`AdjointRKC`, the same recurrence with a
   custom VJP (the adjoint recurrence over the recomputed stages).
-* The located crossing (``crossing="located"``, :func:`jaxfrac._simulate._locate`): it runs as
+* The located crossing (``crossing="located"``, :func:`jaxfrac.engine.loop._locate`): it runs as
   it is, on values without derivatives, and the crossing time is differentiated by the implicit
   function theorem (:func:`_locate_implicit`), i.e. the derivative of the exact crossing. Forward
   mode differentiates the regula falsi iterates instead; the two differ by ~1e-3 relative at
@@ -46,8 +46,8 @@ pass through; the recomputation replaces them, with the same floats:
   linear rule (the paper's, the default) has no loop: there reverse and forward mode agree to
   rounding.
 
-``step_lanes`` itself is not copied: its code and ``_advance``'s are bound to a private
-namespace in which ``_locate`` is :func:`_locate_implicit` (:func:`_reversible_step_lanes`).
+``step_lanes`` itself is not copied: its *locate* phase takes the crossing rule as a strategy,
+and reverse mode passes :func:`_locate_implicit` (``_step_lanes``).
 """
 
 from __future__ import annotations
@@ -64,12 +64,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _options
-from ._errors import InputError
-from ._lattice import Lattice
-from . import _simulate
-from ._integrators import RKC, _combination
-from ._simulate import RUNNING, STATUS_NAMES, LaneState, RunSpec, init_lanes, run_lanes
+from . import options as _options
+from .._errors import InputError
+from ..physics.disorder import check_k
+from ..physics.lattice import Lattice
+from ..engine import loop as _simulate
+from ..methods.integrators import RKC, _combination
+from ..engine.loop import init_lanes, run_lanes
+from ..engine.results import lanes_to_result
+from ..engine.state import RUNNING, STATUS_NAMES, LaneState, RunSpec
+from .prepare import check_result, default_max_steps, grid_lanes, prepare
 
 #: The observables whose gradient :func:`sensitivity_map` computes (fields of the lane state).
 OBSERVABLES = ("sigma_max", "E_s", "E_r")
@@ -164,10 +168,8 @@ def _block_vjp(spec: RunSpec, rec, par, st: LaneState, K: int, remat: str, ct):
 def _init_vjp(spec: RunSpec, rec, par, k_springs, active, ct, lattice: Lattice):
     """The cotangents ct (m, ...) of the initial state's float leaves pulled back to the
     canonical spring constants: (m, n_springs)."""
-    from ._run import _grid_lanes
-
     def f(k):
-        st = init_lanes(spec, rec, par, _grid_lanes(lattice, k[None], 1, k.dtype), active)
+        st = init_lanes(spec, rec, par, grid_lanes(lattice, k[None], 1, k.dtype), active)
         return _split(st)[0]
 
     out, vjp = jax.vjp(f, k_springs)
@@ -177,9 +179,7 @@ def _init_vjp(spec: RunSpec, rec, par, k_springs, active, ct, lattice: Lattice):
 @functools.partial(jax.jit, static_argnums=(0, 5))
 def _init(spec: RunSpec, rec, par, k_springs, active, lattice: Lattice):
     """The initial state of one lane from canonical spring constants (n_springs,)."""
-    from ._run import _grid_lanes
-
-    return init_lanes(spec, rec, par, _grid_lanes(lattice, k_springs[None], 1, k_springs.dtype), active)
+    return init_lanes(spec, rec, par, grid_lanes(lattice, k_springs[None], 1, k_springs.dtype), active)
 
 
 def _nbytes(tree) -> int:
@@ -224,12 +224,10 @@ def sensitivity_map(k_springs, lattice: Lattice | None = None, *, observable="si
         raise InputError(f"remat must be 'block' or 'step', got {remat!r}")
     if options.get("backend", "auto") not in ("auto", "xla"):
         raise InputError("sensitivity_map runs the pure-JAX engine: backend must be 'auto' or 'xla'")
-    from ._run import _default_max_steps, _prepare
-
     lattice = lattice or Lattice()
     k = jnp.asarray(k_springs)
-    _options.check_k(k, lattice, batched=False)
-    lattice, opts, solver, backend, dtype, k_max, spec, rec = _prepare(k[None], lattice, True,
+    check_k(k, lattice, batched=False)
+    lattice, opts, solver, backend, dtype, k_max, spec, rec = prepare(k[None], lattice, True,
                                                                       {**options, "backend": "xla"})
     if getattr(solver, "hybrid", False):
         raise InputError("sensitivity_map does not run a hybrid RKC (its RK4 steps have no adjoint here): "
@@ -239,7 +237,7 @@ def sensitivity_map(k_springs, lattice: Lattice | None = None, *, observable="si
     par = _options.lane_params(opts, 1, dtype)
     active = np.ones(1, bool)
     k = jnp.asarray(k, dtype)
-    max_steps = _default_max_steps(opts, lattice)
+    max_steps = default_max_steps(opts, lattice)
     if block is None:  # sqrt of the full-step count to the run's typical end (~ 1/10 of max_strain)
         dt, vs = float(opts.dt), float(opts.vs)
         est = 0.1 * float(opts.max_strain) * lattice.W0 / (2 * vs * dt)
@@ -267,9 +265,6 @@ def sensitivity_map(k_springs, lattice: Lattice | None = None, *, observable="si
     if status == "running":
         raise InputError(f"the run did not end within {max_steps} steps (max_strain = {opts.max_strain:g})")
     if status not in ("disconnected", "max_strain"):
-        from ._results import lanes_to_result
-        from ._run import check_result
-
         check_result(lanes_to_result(small, final, par, _init(small, rec, par, k, active, lattice).k, [0]),
                      opts, solver, k_max)
 
@@ -400,7 +395,7 @@ _rkc_step.defvjp(_rkc_step_fwd, _rkc_step_bwd)
 
 
 def _locate_implicit(spec: RunSpec, st: LaneState, par, step, crossed, h_try, trial):
-    """The located crossing (:func:`jaxfrac._simulate._locate`, run as it is on values without
+    """The located crossing (:func:`jaxfrac.engine.loop._locate`, run as it is on values without
     derivatives) with the derivative of its crossing time h from the implicit function theorem:
     g(h; start) = s_a(u(h; start)) - thr, s_a the criterion quantity of the target spring a after
     a step h from the step's start, is held at its located value, so
@@ -427,32 +422,9 @@ def _locate_implicit(spec: RunSpec, st: LaneState, par, step, crossed, h_try, tr
     return _simulate._select(crossed, out, trial), h_d, a, evals
 
 
-def _rebind(fn, namespace: dict):
-    """``fn``'s code with its global names looked up in ``namespace`` (nothing is changed in
-    fn's own module)."""
-    import types
-
-    return types.FunctionType(fn.__code__, namespace, fn.__name__, fn.__defaults__, fn.__closure__)
-
-
-def _reversible_step_lanes():
-    """:func:`jaxfrac._simulate.step_lanes` itself, with its located crossing (``_locate``,
-    called from ``_advance``) replaced by :func:`_locate_implicit`. The code objects are the
-    module's own, bound to a private copy of its namespace: one step function, not two."""
-    def names(code):  # the global names a function's code (nested functions included) uses
-        inner = [names(c) for c in code.co_consts if hasattr(c, "co_names")]
-        return set(code.co_names).union(*inner)
-
-    for fn, name in ((_simulate.step_lanes, "_advance"), (_simulate._advance, "_locate")):
-        if name not in names(fn.__code__):
-            raise RuntimeError(f"jaxfrac._simulate.{fn.__name__} no longer calls {name}: update jaxfrac._reverse")
-    ns = dict(vars(_simulate))
-    ns["_locate"] = _locate_implicit
-    ns["_advance"] = _rebind(_simulate._advance, ns)
-    return _rebind(_simulate.step_lanes, ns)
-
-
-_step_lanes = _reversible_step_lanes()
+#: :func:`jaxfrac.engine.loop.step_lanes` itself, with the located crossing rule of its *locate*
+#: phase (:func:`jaxfrac.engine.loop._locate`) replaced by :func:`_locate_implicit`.
+_step_lanes = functools.partial(_simulate.step_lanes, rule=_locate_implicit)
 
 
 def _reversible(spec: RunSpec) -> RunSpec:

@@ -1,6 +1,6 @@
 """diffrax solvers between break events: a third run loop, host-driven, for the same Result.
 
-The model is the engines' (the same pure-JAX forces, :func:`jaxfrac._kernels.grid_eval`); the
+The model is the engines' (the same pure-JAX forces, :func:`jaxfrac.physics.forces.grid_eval`); the
 numerics are not. Each interval between cuts is one ``diffrax.diffeqsolve`` of du/dt = v(u)
 (with the walls' work dE_s/dt = 2 H0 v_s sigma(u) as a second component, so E_s is integrated
 by the solver, not by the trapezoid rule on steps) that stops at the event
@@ -52,11 +52,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _connectivity, _criteria, _hosted, _kernels
-from ._errors import InputError
-from ._lattice import Lattice
-from ._simulate import (BREAKS_FULL, CURVE_FULL, DISCONNECTED, MAX_STRAIN, STEP_COLLAPSED, TOO_MANY_CUTS,
-                        UNSTABLE)
+from ..physics import connectivity as _connectivity
+from ..physics import criteria as _criteria
+from . import hosted as _hosted
+from ..physics import forces as _kernels
+from ..physics.lattice import Lattice
+from .state import (BREAKS_FULL, CURVE_FULL, DISCONNECTED, MAX_STRAIN, STEP_COLLAPSED, TOO_MANY_CUTS, snapshot_order,
+                     UNSTABLE)
 
 #: The event's location: |threshold - max_alive s| and the bracket in time below this (x thr
 #: and in time units).
@@ -235,8 +237,6 @@ def run_sample(k_springs, lattice: Lattice, opts, method: DiffraxMethod, report:
     arrays, a reason string for a failed solve or None). ``opts``: a validated
     :class:`jaxfrac.Options`. ``report(eps, n_cut)`` is called after every solve; ``stop()``
     is polled there too, and when it holds the sample is abandoned: (None, None)."""
-    from ._options import snapshot_order
-
     lat = lattice
     k = np.asarray(k_springs, float)
     vs, thr, crit = float(opts.vs), float(opts.threshold_value), opts.criterion
@@ -382,19 +382,5 @@ def run_sample(k_springs, lattice: Lattice, opts, method: DiffraxMethod, report:
     return fields, reason
 
 
-def simulate_diffrax(k_springs, lattice: Lattice | None = None, *, solver: str = "tsit5", rtol: float = 1e-9,
-                     atol: float | None = None, vs: float = 1e-3, threshold: float = 1.0, walls: str = "free",
-                     max_strain: float = 2.0, dt0: float = 1e-2, max_steps: int = 1_000_000, **options):
-    """One sample on a diffrax solver: the same as ``jaxfrac.simulate(k, lattice,
-    solver=METHODS[solver](rtol, atol, max_steps), vs=..., dt=dt0, ...)``, kept for the
-    keywords it has always taken. Returns a :class:`jaxfrac.Result`."""
-    from ._run import simulate
 
-    if solver not in METHODS:
-        raise InputError(f"unknown diffrax solver {solver!r}; choose one of {', '.join(SOLVERS)}")
-    method = METHODS[solver](rtol=rtol, atol=atol, max_steps=max_steps)
-    return simulate(k_springs, lattice, solver=method, vs=vs, threshold=threshold, walls=walls, max_strain=max_strain,
-                    dt=dt0, **options)
-
-
-__all__ = ["Tsit5", "Kvaerno5", "DiffraxMethod", "simulate_diffrax", "run_sample", "METHODS", "SOLVERS"]
+__all__ = ["Tsit5", "Kvaerno5", "DiffraxMethod", "run_sample", "METHODS", "SOLVERS"]

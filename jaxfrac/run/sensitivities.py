@@ -6,7 +6,7 @@ disorder are the hard and soft springs' indicators), of the wall speed ``vs``, o
 or of the time step ``dt`` (fixed-step methods only: an adaptive method's step sizes are held
 fixed). :func:`jaxfrac.run_ensemble` with ``tangents={name: Tangent}`` advances, chunk by chunk,
 the lane state with ``jax.jvp`` of the loop, vmapped over the directions; on the C backend
-the engine carries them (jaxfrac/_engine_c.py, up to three per engine call), so the three
+the engine carries them (jaxfrac/engine/c_engine.py, up to three per engine call), so the three
 sensitivities cost about twice the run. Refilled lanes start from the tangent of the initial
 state; finished lanes give the tangents of :data:`FIELDS`.
 
@@ -24,8 +24,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._results import lanes_to_result
-from ._simulate import LaneParams, LaneState, init_lanes, run_lanes
+from ..engine.results import lanes_to_result
+from ..engine.loop import init_lanes, run_lanes
+from ..engine.state import LaneParams, LaneState
 
 #: The per-sample observables whose sensitivities an ensemble returns (Result's names).
 FIELDS = ("sigma_max", "eps_max", "E_s", "E_r", "eps_end", "t_end")

@@ -3,7 +3,7 @@
 Arrays are batch-last ("lanes"): fields (P, C, n, B), per-sample values (B,). Two backends
 compute the same thing:
 
-* ``"xla"``: the pure-JAX reference (:mod:`jaxfrac._kernels` + :mod:`jaxfrac._integrators`),
+* ``"xla"``: the pure-JAX reference (:mod:`jaxfrac.physics.forces` + :mod:`jaxfrac.methods.integrators`),
   vmapped over the lane axis;
 * ``"ffi"``: the C++ kernel (B a multiple of its 8 or 4 lanes, ``_ffi.lanes()``), whose
   derivatives (``jax.jvp``, and through transposition ``jax.grad``) are those of the reference,
@@ -26,9 +26,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _criteria, _ffi, _kernels
-from ._integrators import Solver
-from ._lattice import Lattice
+from ..physics import criteria as _criteria
+from . import kernel as _ffi
+from ..physics import forces as _kernels
+from ..methods.integrators import Solver
+from ..physics.lattice import Lattice
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,7 +42,7 @@ class StepSpec:
     walls: str = "free"
     criterion: str = "force"
     backend: str = "xla"
-    energy_reading: str = "half"  # the energy criterion's reading (jaxfrac._criteria)
+    energy_reading: str = "half"  # the energy criterion's reading (jaxfrac.physics.criteria)
 
 
 class StepOut(NamedTuple):

@@ -1,55 +1,44 @@
-"""The run: lane state, one time step with crossing-time refinement and cutting, the loop.
+"""The pure-JAX engine: one step of every lane as five named phases, and the loop over them.
 
-A *lane* holds one sample; a batch of B lanes (on the C kernel B a multiple of its 8 or 4
-lanes per group) advances in lock step, every array with the lane axis last. One step of every running lane:
+A *lane* holds one sample (:class:`jaxfrac.engine.state.LaneState`); a batch of B lanes
+advances in lock step, every array with the lane axis last. One step (:func:`step_lanes`) is
 
-1. trial step of the solver from (u, v) with the full dt;
-2. lanes where some alive spring went above threshold redo the step from the same start with
-   h = frac * dt, frac the linear-interpolation crossing time of the first such spring (the
-   paper's refinement; done under one ``lax.cond`` for the whole batch, so steps without a
-   crossing anywhere pay nothing for it);
-3. in those lanes the crossing spring is cut, together with any alive spring already above
-   threshold at the new time (cut at once, MODEL.md), events are recorded and the dual forest
-   is updated; the walls are tested for disconnection;
-4. observables: E_s by the trapezoid rule on (eps, sigma), sigma_max, the curve at every
-   ``record_every`` of strain and at every break (just before and just after the cut),
-   snapshots; stop rules.
+1. :func:`advance`: the trial step of the method from (u, v), its error estimate, whether it is
+   accepted, the controller's next step (:class:`Trial`);
+2. :func:`locate`: lanes where some alive spring went above threshold redo the step from the
+   same start to end at the crossing: the paper's one redo at the linearly interpolated
+   crossing time, or the crossing located to ``crossing_tol`` (regula falsi, :func:`_locate`;
+   a strategy the phase takes, so reverse mode swaps in its own); an adaptive step that passes
+   a snapshot target is landed on it; the clock advances (:class:`Step`). Redo steps run under
+   one ``lax.cond`` for the whole batch, so steps without a crossing anywhere pay nothing;
+3. :func:`cut`: in those lanes the crossing spring is cut, together with any alive spring
+   already above threshold at the new time (cut at once, MODEL.md), events are recorded and
+   the dual forest is updated; the walls are tested for disconnection (:class:`Cuts`);
+4. :func:`observe`: E_s by the trapezoid rule on (eps, sigma), sigma_max, the energy guard, the
+   curve at every ``record_every`` of strain and at every break (just before and just after
+   the cut), snapshots (:class:`Observed`);
+5. :func:`stop`: the first stop rule of the contract's STOP_ORDER that holds.
 
-Everything here is a pure function of the state; the loop is a ``lax.while_loop``.
+The C engine (``csrc/kernel.cc``) runs the same phases in the same order. Everything here is a
+pure function of the state; the loop is a ``lax.while_loop``.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-from . import _connectivity, _contract, _criteria, _kernels
-from ._lattice import Lattice
-from ._step import StepSpec, evaluate, trial_step
-
-# Lane status codes (jaxfrac/_contract.py, shared with the C engine).
-STATUS_NAMES = dict(enumerate(_contract.STATUS))
-(RUNNING, DISCONNECTED, MAX_STRAIN, CURVE_FULL, BREAKS_FULL, UNSTABLE, TOO_MANY_CUTS, IDLE,
- STEP_COLLAPSED) = (
-    _contract.code(_contract.STATUS, name) for name in (
-        "running", "disconnected", "max_strain", "curve_buffer_full", "break_buffer_full", "unstable",
-        "too_many_cuts_at_once", "idle", "step_collapsed"))
-
-#: The bound |lambda| <= 6 k_max / eta on the eigenvalues of the linearised dynamics of this
-#: lattice at rest (each particle has at most six springs, whose directions satisfy
-#: sum e e^T = 3 I, so the stiffness G^T diag(k) G has lambda_max <= 6 k_max).
-LAMBDA_FACTOR = 6.0
-
-#: An adaptive method stops (status "step_collapsed") when its step falls below this fraction
-#: of the run's dt.
-H_COLLAPSE = 1e-9
-
-CROSSINGS = _contract.CROSSINGS
+from ..physics import connectivity as _connectivity
+from ..physics import criteria as _criteria
+from ..physics import forces as _kernels
+from ..physics.lattice import LAMBDA_FACTOR
+from . import contract as _contract
+from .c_engine import run_lanes_c
+from .state import H_COLLAPSE, IDLE, RUNNING, LaneParams, LaneState, Recording, RunSpec, _by_name, stop_status, strain
+from .step import StepOut, evaluate, trial_step
 
 
 def spectral_bound(k_max, threshold, criterion: str, reading: str = "half"):
@@ -57,126 +46,8 @@ def spectral_bound(k_max, threshold, criterion: str, reading: str = "half"):
     6 (k_max + T_max). A spring's Hessian is k e e^T + (T / l)(1 - e e^T); the first term sums
     to at most 6 k_max over the lattice, the second (the geometric stiffness of tension T) to at
     most 6 T_max / l <= 6 T_max, T_max the largest tension below the threshold
-    (:func:`jaxfrac._criteria.max_tension`); compressed springs only lower it."""
+    (:func:`jaxfrac.physics.criteria.max_tension`); compressed springs only lower it."""
     return LAMBDA_FACTOR * (k_max + _criteria.max_tension(criterion, k_max, threshold, reading))
-
-
-def stop_status(**conditions):
-    """The stop rule: the code of the first condition in ``_contract.STOP_ORDER`` that holds
-    (per lane), else RUNNING. Takes one boolean array per name of STOP_ORDER."""
-    if set(conditions) != set(_contract.STOP_ORDER):
-        raise TypeError(f"stop_status needs exactly {_contract.STOP_ORDER}")
-    order = _contract.STOP_ORDER
-    return jnp.select([conditions[name] for name in order],
-                      [_contract.code(_contract.STATUS, name) for name in order], RUNNING)
-
-
-@dataclasses.dataclass(frozen=True)
-class RunSpec:
-    """Static configuration of a run (hashable: part of the compiled program).
-
-    max_curve: points in the stress-strain buffer; max_breaks: break events;
-    n_snapshots: snapshot slots; max_cuts_at_once: springs cut at one instant (more stops the
-    run with TOO_MANY_CUTS). engine: "jax" (the loop below, differentiable) or "c" (the same
-    loop inside the C kernel, :func:`run_lanes_c`; forward only).
-    """
-
-    step: StepSpec
-    max_curve: int
-    max_breaks: int
-    n_snapshots: int = 0
-    max_cuts_at_once: int = 8
-    engine: str = "jax"
-    crossing: str = "linear"  # "linear": the paper's one redo; "located": to crossing_tol (see _locate)
-    crossing_tol: float = 1e-6  # located: |s - thr| <= crossing_tol thr for the cut spring
-    crossing_iters: int = 50  # located: at most this many redo steps per crossing
-
-    @property
-    def lattice(self) -> Lattice:
-        return self.step.lattice
-
-    @functools.cached_property
-    def _tables(self):
-        lat = self.lattice
-        g2c = -np.ones(3 * lat.cols * lat.rows, np.int32)
-        g2c[lat.spring_grid_index] = np.arange(lat.n_springs, dtype=np.int32)
-        faces = np.zeros((3 * lat.cols * lat.rows, 2), np.int32)
-        faces[lat.spring_grid_index] = lat.spring_faces
-        alive = lat.springs_to_grid(lat.initial_alive.astype(float))
-        parent, rank = _connectivity.initial_forest(lat)
-        return dict(grid_to_canon=g2c, grid_faces=faces, initial_alive_grid=alive, parent=parent,
-                    rank=rank, depth=_connectivity.forest_depth(lat))
-
-
-class LaneParams(eqx.Module):
-    """Per-lane physical and numerical parameters, each of shape (B,)."""
-
-    dt: jax.Array
-    vs: jax.Array
-    threshold: jax.Array
-    max_strain: jax.Array
-
-
-class Recording(eqx.Module):
-    """What to record, shared by all lanes: curve interval in strain, snapshot triggers.
-
-    snap_target (S,): strain (snap_is_stress False) or mean stress (True) at which the first
-    step reaching it saves positions and the alive mask. energy_tol: a step whose energy gain
-    beyond the walls' work exceeds this fraction of (U + |W|) marks the run unstable.
-    """
-
-    record_every: jax.Array
-    snap_target: jax.Array
-    snap_is_stress: jax.Array
-    energy_tol: jax.Array
-
-
-class LaneState(eqx.Module):
-    """The state of B lanes; every field has the lane axis last."""
-
-    u: jax.Array  # (2, C, n, B) displacements from the reference lattice
-    v: jax.Array  # (2, C, n, B) velocities at u
-    k: jax.Array  # (3, C, n, B) spring constants, 0 for cut springs (alive = k > 0)
-    n_full: jax.Array  # (B,) full steps taken (steps of length dt)
-    n_redo: jax.Array  # (B,) other steps: refined (shortened) ones, every step of an adaptive method
-    t_part: jax.Array  # (B,) time advanced by refined steps; t = n_full dt + t_part
-    sigma: jax.Array  # (2, B) wall stresses now (after any cut)
-    energy: jax.Array  # (B,) elastic energy now
-    sigma_max: jax.Array  # (B,)
-    eps_max: jax.Array  # (B,)
-    E_s: jax.Array  # (B,)
-    E_r: jax.Array  # (B,)
-    energy_excess: jax.Array  # (B,) max over steps of (dU - W) / (U + |W|) (see step)
-    h: jax.Array  # (B,) adaptive methods: the next step to try (fixed-step methods: dt)
-    rho: jax.Array  # (B,) spectral-radius bound of the lane (spectral_bound)
-    n_evals: jax.Array  # (B,) force evaluations (lattice sweeps) done
-    n_reject: jax.Array  # (B,) adaptive methods: steps rejected by the error control
-    n_cut: jax.Array  # (B,)
-    next_mark: jax.Array  # (B,) next curve mark (in units of record_every)
-    status: jax.Array  # (B,)
-    parent: jax.Array  # (m, B) dual forest
-    rank: jax.Array  # (m, B)
-    curve: jax.Array  # (3, P, B): eps, sigma_left, sigma_right
-    n_curve: jax.Array  # (B,)
-    breaks: jax.Array  # (4, M, B): time, eps, sigma (mean, before the cut), energy released
-    break_spring: jax.Array  # (M, B) canonical spring index
-    snap_u: jax.Array  # (S, 2, C, n, B)
-    snap_alive: jax.Array  # (S, 3, C, n, B) bool
-    snap_at: jax.Array  # (2, S, B): eps and mean sigma when taken
-    snap_taken: jax.Array  # (S, B) bool
-
-    def time(self, params: LaneParams):
-        return self.n_full * params.dt + self.t_part
-
-
-def strain(t, vs, lattice: Lattice):
-    """eps = (|X_r - X_l| - W0) / W0 with the walls moving out at vs each."""
-    return 2.0 * vs * t / lattice.W0
-
-
-def _by_name(table: tuple[str, ...], **rows):
-    """Stack per-lane rows in the order of one of ``_contract``'s row tables."""
-    return jnp.stack([rows[name] for name in table])
 
 
 def _curve_point(eps, sigma):
@@ -261,8 +132,8 @@ def _cut(spec: RunSpec, s, k, parent, rank, target, crossed, thr, n_cut, breaks,
     disconnected = crossed & _connectivity.walls_disconnected(parent, spec.lattice, tab["depth"])
     overflow = n_cut + count > spec.max_breaks
     too_many = count > X
-    return (k, parent, rank, n_new, jnp.sum(released, 0), breaks, break_spring, disconnected,
-            overflow, too_many)
+    return Cuts(k, parent, rank, n_new, jnp.sum(released, 0), breaks, break_spring, disconnected, overflow, too_many,
+                None, None, None)
 
 
 def stages_for(solver, h, rho):
@@ -362,44 +233,125 @@ def _redo(step, mask, h, out, evals):
     return jax.lax.cond(jnp.any(mask), redo, lambda _: (out, jnp.zeros_like(evals)), None)
 
 
-def _advance(spec: RunSpec, par: LaneParams, st: LaneState, running):
-    """The trial step and the location of a crossing: (out, h, crossed, target, accepted,
-    evaluations, next h). ``accepted``: the step advances the lane (always, for fixed steps)."""
+class Trial(eqx.Module):
+    """The *advance* phase's result: each running lane's trial step, its error and acceptance."""
+
+    out: StepOut  # the state after the trial step
+    h: jax.Array  # (B,) its length (0 where the lane does not run)
+    accepted: jax.Array  # (B,) bool: the step advances the lane (always, for a fixed step)
+    evals: jax.Array  # (B,) force evaluations spent
+    h_next: jax.Array  # (B,) the next step to try (an adaptive method's controller; else st.h)
+
+
+class Step(eqx.Module):
+    """Where each lane's step ends (*locate* and snapshot landing) and the clock after it."""
+
+    out: StepOut  # the state at the step's end, before any cut
+    h: jax.Array  # (B,) the step's length
+    crossed: jax.Array  # (B,) bool: the step ends at a spring's crossing (a cut follows)
+    target: jax.Array  # (B,) that spring (grid index)
+    running: jax.Array  # (B,) bool: the lane advances (its trial step was accepted)
+    evals: jax.Array  # (B,) force evaluations spent in the step
+    h_next: jax.Array  # (B,) the next step to try
+    n_full: jax.Array  # (B,) the clock after the step (t = n_full dt + t_part)
+    n_redo: jax.Array
+    t_part: jax.Array
+    t_new: jax.Array  # (B,) the time at the step's end
+    eps_old: jax.Array  # (B,) strain at the step's start
+    eps_new: jax.Array  # (B,) and at its end
+
+
+class Cuts(eqx.Module):
+    """The *cut* phase's result: the springs and forest after the cuts, what was recorded."""
+
+    k: jax.Array  # (3, C, n, B) spring constants, 0 for cut springs
+    parent: jax.Array  # (m, B) the dual forest
+    rank: jax.Array
+    n_cut: jax.Array  # (B,)
+    released: jax.Array  # (B,) energy released by this step's cuts
+    breaks: jax.Array  # (4, M, B) break events
+    break_spring: jax.Array  # (M, B)
+    disconnected: jax.Array  # (B,) bool: the walls are disconnected now
+    overflow: jax.Array  # (B,) bool: the break buffer is full
+    too_many: jax.Array  # (B,) bool: more springs crossed at once than max_cuts_at_once
+    v: jax.Array  # (2, C, n, B) velocities after the cuts
+    sigma: jax.Array  # (2, B) wall stresses after the cuts
+    energy: jax.Array  # (B,) elastic energy after the cuts
+
+
+class Observed(eqx.Module):
+    """The *observe* phase's result: the observables, the curve and the snapshots after a step."""
+
+    E_s: jax.Array
+    sigma_max: jax.Array
+    eps_max: jax.Array
+    excess: jax.Array  # (B,) this step's energy gain beyond the walls' work, relative (the guard)
+    energy_excess: jax.Array  # (B,) its maximum over the run
+    next_mark: jax.Array
+    curve: jax.Array
+    n_curve: jax.Array
+    curve_full: jax.Array  # (B,) bool: the curve buffer cannot take this step's points
+    snap_u: jax.Array
+    snap_alive: jax.Array
+    snap_at: jax.Array
+    snap_taken: jax.Array
+
+
+def advance(spec: RunSpec, par: LaneParams, st: LaneState, running) -> Trial:
+    """Phase 1, *advance*: the trial step of every running lane (fixed steps: dt; an adaptive
+    method: the step its controller proposed, shortened to what its stages cover), its error
+    estimate, whether it is accepted, and the next step (:meth:`jaxfrac.RKC.step_factor`)."""
     sol = spec.step.solver
-    dt = par.dt
     step = _stepper(spec, st, par)
     if sol.adaptive:  # step sizes are decisions, held fixed under differentiation (C engine alike)
         _, h_try = stages_for(sol, st.h, st.rho)
         h_full = jnp.where(running, jax.lax.stop_gradient(h_try), 0.0)
     else:
-        h_full = jnp.where(running, dt, 0.0)
+        h_full = jnp.where(running, par.dt, 0.0)
     trial, evals = step(h_full, running)
     evals = jnp.where(running, evals, 0)
     if sol.adaptive:
         finite = (trial.nonfinite == 0) & jnp.isfinite(trial.err)
         accepted = running & finite & (trial.err <= 1.0)
-        e = jnp.where(finite, trial.err, 1.0)
-        # the error's order: h^3 for RKC2's estimate, h^4 for a hybrid's RK4(3) step
-        grow = jnp.where(sol.uses_rk4(h_full, st.rho), e ** (-1.0 / 4.0), e ** (-1.0 / 3.0))
-        fac = jnp.clip(0.8 * grow, 0.2, sol.facmax)
-        h_next = jax.lax.stop_gradient(h_full * jnp.where(finite, fac, 0.2))
+        fac = sol.step_factor(trial.err, finite, sol.uses_rk4(h_full, st.rho))
+        h_next = jax.lax.stop_gradient(h_full * fac)
     else:
         accepted, h_next = running, st.h
-    crossed = accepted & (trial.n_cross > 0)
+    return Trial(trial, h_full, accepted, evals, h_next)
+
+
+def locate(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState, trial: Trial, rule=None) -> Step:
+    """Phase 2, *locate*: in the lanes whose accepted step crossed the threshold, the step is
+    redone to end at the crossing: the paper's one linear redo (``crossing="linear"``) or
+    ``rule`` (``crossing="located"``; default :func:`_locate`, regula falsi to crossing_tol;
+    reverse mode passes its implicit-derivative version). After a cut an adaptive method's next
+    step is at most dt. A step without a cut that passes a snapshot target is landed on it
+    (:func:`_land_on_snapshots`); then the clock is advanced."""
+    sol = spec.step.solver
+    step = _stepper(spec, st, par)
+    h_full, evals = trial.h, trial.evals
+    crossed = trial.accepted & (trial.out.n_cross > 0)
     if spec.crossing == "linear":
-        h = jnp.where(crossed, trial.frac * h_full, h_full)
-        out, ev = _redo(step, crossed, h, trial, evals)
-        target = trial.arg
+        h = jnp.where(crossed, trial.out.frac * h_full, h_full)
+        out, ev = _redo(step, crossed, h, trial.out, evals)
+        target = trial.out.arg
     else:
-        def locate(_):
-            o, hh, a, ev = _locate(spec, st, par, step, crossed, h_full, trial)
+        rule = rule or _locate
+
+        def located(_):
+            o, hh, a, ev = rule(spec, st, par, step, crossed, h_full, trial.out)
             return o, jnp.where(crossed, hh, h_full), a, ev
 
         out, h, target, ev = jax.lax.cond(
-            jnp.any(crossed), locate, lambda _: (trial, h_full, trial.arg, jnp.zeros_like(evals)), None)
+            jnp.any(crossed), located, lambda _: (trial.out, h_full, trial.out.arg, jnp.zeros_like(evals)), None)
+    evals = evals + ev
+    h_next = trial.h_next
     if sol.adaptive:  # after a cut the next step starts again from at most dt
-        h_next = jax.lax.stop_gradient(jnp.where(crossed, jnp.minimum(h_next, dt), h_next))
-    return out, h, crossed, target, accepted, evals + ev, h_next
+        h_next = jax.lax.stop_gradient(jnp.where(crossed, jnp.minimum(h_next, par.dt), h_next))
+    running = trial.accepted
+    if sol.adaptive and spec.n_snapshots:
+        out, h, evals = _land_on_snapshots(spec, rec, par, st, out, h, crossed, running, evals)
+    return _clock(spec, par, st, out, h, crossed, target, running, evals, h_next)
 
 
 def _land_on_snapshots(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState, out, h, crossed,
@@ -421,19 +373,10 @@ def _land_on_snapshots(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneS
     return out, h_hit, evals + ev
 
 
-def step_lanes(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState) -> LaneState:
-    """Advance every running lane by one (possibly refined) step; an adaptive method's lane
-    whose trial step is rejected stays where it is, with a shorter next step."""
-    lat = spec.lattice
-    adaptive = spec.step.solver.adaptive
-    running_in = st.status == RUNNING
-    dt = par.dt
-    out, h, crossed, target, accepted, evals, h_next = _advance(spec, par, st, running_in)
-    running = accepted  # the lanes that advance (all running lanes, for a fixed step)
-    if adaptive and spec.n_snapshots:
-        out, h, evals = _land_on_snapshots(spec, rec, par, st, out, h, crossed, running, evals)
-
-    if adaptive:
+def _clock(spec: RunSpec, par: LaneParams, st: LaneState, out, h, crossed, target, running, evals, h_next) -> Step:
+    """The step with the clock advanced: a fixed step counts a full step of dt unless it was cut
+    short at a crossing (then its h is added to t_part); every adaptive step adds its h."""
+    if spec.step.solver.adaptive:
         n_full = st.n_full
         n_redo = st.n_redo + running.astype(jnp.int32)
         t_part = st.t_part + jnp.where(running, h, 0.0)
@@ -441,97 +384,136 @@ def step_lanes(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState) ->
         n_full = st.n_full + (running & ~crossed).astype(jnp.int32)
         n_redo = st.n_redo + crossed.astype(jnp.int32)
         t_part = st.t_part + jnp.where(crossed, h, 0.0)
-    t_old = st.time(par)
-    t_new = n_full * dt + t_part
-    eps_old, eps_new = strain(t_old, par.vs, lat), strain(t_new, par.vs, lat)
-    sig_pre = out.sigma
-    mean_pre = jnp.mean(sig_pre, 0)
+    lat = spec.lattice
+    t_new = n_full * par.dt + t_part
+    eps_old, eps_new = strain(st.time(par), par.vs, lat), strain(t_new, par.vs, lat)
+    return Step(out, h, crossed, target, running, evals, h_next, n_full, n_redo, t_part, t_new, eps_old, eps_new)
 
-    # ---- cuts (only when some lane crossed)
+
+def cut(spec: RunSpec, par: LaneParams, st: LaneState, step: Step) -> Cuts:
+    """Phase 3, *cut*: in the crossed lanes, the target spring and every alive spring above the
+    threshold at the step's end are cut (:func:`_cut`: events recorded, the dual forest
+    updated, the walls tested for disconnection); then the lattice is evaluated again for the
+    velocities, stresses and energy after the cuts. One ``lax.cond`` for the batch: steps
+    without a crossing anywhere pay nothing."""
+    out, crossed = step.out, step.crossed
+    mean_pre = jnp.mean(out.sigma, 0)
+
     def cut_all(_):
         ev = evaluate(spec.step, out.u, st.k, par.vs, crossed)
-        res = _cut(spec, ev.s, st.k, st.parent, st.rank, target, crossed, par.threshold, st.n_cut,
-                   st.breaks, st.break_spring, t_new, eps_new, mean_pre)
-        k, parent, rank, n_cut, released, breaks, break_spring, disc, overflow, too_many = res
-        post = evaluate(spec.step, out.u, k, par.vs, crossed)
-        return (k, parent, rank, n_cut, released, breaks, break_spring, disc, overflow, too_many,
-                jnp.where(crossed, post.v, out.v), jnp.where(crossed, post.sigma, sig_pre),
-                jnp.where(crossed, post.energy, out.energy))
+        c = _cut(spec, ev.s, st.k, st.parent, st.rank, step.target, crossed, par.threshold, st.n_cut,
+                 st.breaks, st.break_spring, step.t_new, step.eps_new, mean_pre)
+        post = evaluate(spec.step, out.u, c.k, par.vs, crossed)
+        return dataclasses.replace(c, v=jnp.where(crossed, post.v, out.v), sigma=jnp.where(crossed, post.sigma, out.sigma),
+                                   energy=jnp.where(crossed, post.energy, out.energy))
 
     def no_cut(_):
         f = jnp.zeros_like(crossed)
-        return (st.k, st.parent, st.rank, st.n_cut, jnp.zeros_like(st.E_r), st.breaks,
-                st.break_spring, f, f, f, out.v, sig_pre, out.energy)
+        return Cuts(st.k, st.parent, st.rank, st.n_cut, jnp.zeros_like(st.E_r), st.breaks, st.break_spring, f, f, f,
+                    out.v, out.sigma, out.energy)
 
-    (k, parent, rank, n_cut, released, breaks, break_spring, disc, overflow, too_many, v_new,
-     sig_post, energy_post) = jax.lax.cond(jnp.any(crossed), cut_all, no_cut, None)
+    return jax.lax.cond(jnp.any(crossed), cut_all, no_cut, None)
 
-    # ---- observables
+
+def observe(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState, step: Step, cuts: Cuts) -> Observed:
+    """Phase 4, *observe*: E_s by the trapezoid rule on (eps, mean sigma) with the stress before
+    the cut, sigma_max and eps_max, the energy guard, the curve (a point at every record_every
+    of strain, and just before and after every cut), the snapshots."""
+    lat, running, out = spec.lattice, step.running, step.out
+    eps_old, eps_new = step.eps_old, step.eps_new
+    sig_pre, sig_post = out.sigma, cuts.sigma
+    mean_pre = jnp.mean(sig_pre, 0)
     mean_old = jnp.mean(st.sigma, 0)
     E_s = st.E_s + jnp.where(running, lat.H0 * lat.W0 * 0.5 * (mean_old + mean_pre) * (eps_new - eps_old), 0.0)
     higher = running & (mean_pre > st.sigma_max)
-    sigma_max = jnp.where(higher, mean_pre, st.sigma_max)
-    eps_max = jnp.where(higher, eps_new, st.eps_max)
     # Gradient flow: U(t+h) - U(t) = (wall work) - (dissipation) <= wall work. A step that gains
     # clearly more energy than the walls put in is numerically unstable: an unstable run does
     # not go non-finite first, it breaks springs until the walls disconnect, so this is the
     # runtime guard (stable runs stay near -1e-4; 5% past the RK4 bound gives ~0.2).
-    work = lat.H0 * par.vs * h * 0.5 * (jnp.sum(st.sigma, 0) + jnp.sum(sig_pre, 0))
+    work = lat.H0 * par.vs * step.h * 0.5 * (jnp.sum(st.sigma, 0) + jnp.sum(sig_pre, 0))
     excess = (out.energy - st.energy - work) / (st.energy + jnp.abs(work) + 1e-300)
-    energy_excess = jnp.where(running, jnp.maximum(st.energy_excess, excess), st.energy_excess)
-
-    # ---- curve: at each mark of record_every in strain, and before/after every cut
+    # the curve: at each mark of record_every in strain, and before/after every cut
+    crossed = step.crossed
     mark = running & (eps_new >= st.next_mark * rec.record_every)
-    next_mark = jnp.where(mark, jnp.floor(eps_new / rec.record_every).astype(jnp.int32) + 1, st.next_mark)
     n_pts = crossed.astype(jnp.int32) + (crossed | mark).astype(jnp.int32)
-    curve_full = running & (st.n_curve + n_pts > spec.max_curve)
-
     lanes = jnp.arange(crossed.shape[0])
     i_pre = jnp.where(crossed, st.n_curve, spec.max_curve)
     i_post = jnp.where(crossed | mark, st.n_curve + crossed, spec.max_curve)
     curve = st.curve.at[:, i_pre, lanes].set(_curve_point(eps_new, sig_pre), mode="drop")
     curve = curve.at[:, i_post, lanes].set(_curve_point(eps_new, sig_post), mode="drop")
-    n_curve = jnp.minimum(st.n_curve + n_pts, spec.max_curve)
+    snap_u, snap_alive, snap_at, snap_taken = _snapshots(spec, rec, st, step, cuts)
+    return Observed(
+        E_s=E_s, sigma_max=jnp.where(higher, mean_pre, st.sigma_max), eps_max=jnp.where(higher, eps_new, st.eps_max),
+        excess=excess, energy_excess=jnp.where(running, jnp.maximum(st.energy_excess, excess), st.energy_excess),
+        next_mark=jnp.where(mark, jnp.floor(eps_new / rec.record_every).astype(jnp.int32) + 1, st.next_mark),
+        curve=curve, n_curve=jnp.minimum(st.n_curve + n_pts, spec.max_curve),
+        curve_full=running & (st.n_curve + n_pts > spec.max_curve),
+        snap_u=snap_u, snap_alive=snap_alive, snap_at=snap_at, snap_taken=snap_taken)
 
-    # ---- snapshots
-    mean_post = jnp.mean(sig_post, 0)
-    if spec.n_snapshots:
-        value = jnp.where(rec.snap_is_stress[:, None], mean_post[None], eps_new[None])
-        trig = running[None] & ~st.snap_taken & (value >= rec.snap_target[:, None])
 
-        def snap(args):
-            su, sa, sat = args
-            t5 = trig[:, None, None, None, :]
-            su = jnp.where(t5, out.u[None], su)
-            sa = jnp.where(t5, (k > 0)[None], sa)
-            sat = jnp.where(trig[None], jnp.stack([jnp.broadcast_to(eps_new, trig.shape),
-                                                   jnp.broadcast_to(mean_post, trig.shape)]), sat)
-            return su, sa, sat
+def _snapshots(spec: RunSpec, rec: Recording, st: LaneState, step: Step, cuts: Cuts):
+    """(snap_u, snap_alive, snap_at, snap_taken) after the step: the positions and alive mask
+    of each lane at the first step whose strain (or mean stress after the cut) reaches a
+    pending target."""
+    if not spec.n_snapshots:
+        return st.snap_u, st.snap_alive, st.snap_at, st.snap_taken
+    mean_post = jnp.mean(cuts.sigma, 0)
+    eps_new = step.eps_new
+    value = jnp.where(rec.snap_is_stress[:, None], mean_post[None], eps_new[None])
+    trig = step.running[None] & ~st.snap_taken & (value >= rec.snap_target[:, None])
 
-        snap_u, snap_alive, snap_at = jax.lax.cond(jnp.any(trig), snap, lambda a: a,
-                                                   (st.snap_u, st.snap_alive, st.snap_at))
-        snap_taken = st.snap_taken | trig
+    def snap(args):
+        su, sa, sat = args
+        t5 = trig[:, None, None, None, :]
+        su = jnp.where(t5, step.out.u[None], su)
+        sa = jnp.where(t5, (cuts.k > 0)[None], sa)
+        sat = jnp.where(trig[None], jnp.stack([jnp.broadcast_to(eps_new, trig.shape),
+                                               jnp.broadcast_to(mean_post, trig.shape)]), sat)
+        return su, sa, sat
+
+    snap_u, snap_alive, snap_at = jax.lax.cond(jnp.any(trig), snap, lambda a: a,
+                                               (st.snap_u, st.snap_alive, st.snap_at))
+    return snap_u, snap_alive, snap_at, st.snap_taken | trig
+
+
+def stop(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState, step: Step, cuts: Cuts, obs: Observed):
+    """Phase 5, *stop*: each lane's status after the step, the first stop rule of
+    :data:`jaxfrac.engine.contract.STOP_ORDER` that holds (lanes not running keep theirs)."""
+    running_in, running = st.status == RUNNING, step.running
+    unstable = running & ((step.out.nonfinite > 0) | (obs.excess > rec.energy_tol))
+    if spec.step.solver.adaptive:
+        collapsed = running_in & (step.h_next < H_COLLAPSE * par.dt)
     else:
-        snap_u, snap_alive, snap_at, snap_taken = st.snap_u, st.snap_alive, st.snap_at, st.snap_taken
+        collapsed = jnp.zeros_like(running)
+    status = stop_status(unstable=unstable, step_collapsed=collapsed, too_many_cuts_at_once=cuts.too_many,
+                         break_buffer_full=cuts.overflow, curve_buffer_full=obs.curve_full,
+                         disconnected=cuts.disconnected, max_strain=running & (step.eps_new >= par.max_strain))
+    return jnp.where(running_in, status, st.status).astype(jnp.int32)
 
-    # ---- stop rules (first matching wins)
-    unstable = running & ((out.nonfinite > 0) | (excess > rec.energy_tol))
-    collapsed = running_in & (h_next < H_COLLAPSE * dt) if adaptive else jnp.zeros_like(running)
-    status = stop_status(unstable=unstable, step_collapsed=collapsed, too_many_cuts_at_once=too_many,
-                         break_buffer_full=overflow, curve_buffer_full=curve_full, disconnected=disc,
-                         max_strain=running & (eps_new >= par.max_strain))
-    status = jnp.where(running_in, status, st.status).astype(jnp.int32)
+
+def step_lanes(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState, rule=None) -> LaneState:
+    """One step of every running lane, as the five phases (the C engine runs the same phases,
+    with the same names, in ``csrc/kernel.cc``): advance -> locate -> cut -> observe -> stop.
+    An adaptive method's lane whose trial step is rejected stays where it is, with a shorter
+    next step. ``rule``: the located crossing's rule (see :func:`locate`)."""
+    running_in = st.status == RUNNING
+    trial = advance(spec, par, st, running_in)
+    step = locate(spec, rec, par, st, trial, rule)
+    cuts = cut(spec, par, st, step)
+    obs = observe(spec, rec, par, st, step, cuts)
+    status = stop(spec, rec, par, st, step, cuts, obs)
+    running = step.running
     keep = lambda new, old: jnp.where(running, new, old)  # noqa: E731
     return LaneState(
-        u=jnp.where(running, out.u, st.u), v=jnp.where(running, v_new, st.v), k=k,
-        n_full=n_full, n_redo=n_redo, t_part=t_part, sigma=keep(sig_post, st.sigma),
-        energy=keep(energy_post, st.energy), sigma_max=sigma_max, eps_max=eps_max, E_s=E_s,
-        E_r=st.E_r + released, energy_excess=energy_excess, h=jnp.where(running_in, h_next, st.h), rho=st.rho,
-        n_evals=st.n_evals + evals + 2 * crossed.astype(jnp.int32),
-        n_reject=st.n_reject + (running_in & ~running).astype(jnp.int32), n_cut=n_cut, next_mark=next_mark,
-        status=status, parent=parent, rank=rank, curve=curve, n_curve=n_curve, breaks=breaks,
-        break_spring=break_spring, snap_u=snap_u, snap_alive=snap_alive, snap_at=snap_at,
-        snap_taken=snap_taken,
+        u=keep(step.out.u, st.u), v=keep(cuts.v, st.v), k=cuts.k,
+        n_full=step.n_full, n_redo=step.n_redo, t_part=step.t_part, sigma=keep(cuts.sigma, st.sigma),
+        energy=keep(cuts.energy, st.energy), sigma_max=obs.sigma_max, eps_max=obs.eps_max, E_s=obs.E_s,
+        E_r=st.E_r + cuts.released, energy_excess=obs.energy_excess, h=jnp.where(running_in, step.h_next, st.h),
+        rho=st.rho, n_evals=st.n_evals + step.evals + 2 * step.crossed.astype(jnp.int32),
+        n_reject=st.n_reject + (running_in & ~running).astype(jnp.int32), n_cut=cuts.n_cut,
+        next_mark=obs.next_mark, status=status, parent=cuts.parent, rank=cuts.rank, curve=obs.curve,
+        n_curve=obs.n_curve, breaks=cuts.breaks, break_spring=cuts.break_spring, snap_u=obs.snap_u,
+        snap_alive=obs.snap_alive, snap_at=obs.snap_at, snap_taken=obs.snap_taken,
     )
 
 
@@ -540,8 +522,6 @@ def run_lanes(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState, max
     """Step until no lane runs, ``max_steps`` iterations passed, or (``stop_on_finish``) a lane
     that was running at entry has finished. Returns (state, iterations)."""
     if spec.engine == "c":
-        from ._engine_c import run_lanes_c
-
         return run_lanes_c(spec, rec, par, st, max_steps, stop_on_finish)
     running0 = st.status == RUNNING
 

@@ -38,6 +38,12 @@ SQRT3_2 = math.sqrt(3.0) / 2.0
 VERTICAL, LOWER, UPPER = 0, 1, 2
 
 
+#: The bound |lambda| <= 6 k_max / eta on the eigenvalues of the linearised dynamics of this
+#: lattice at rest (each particle has at most six springs, whose directions satisfy
+#: sum e e^T = 3 I, so the stiffness G^T diag(k) G has lambda_max <= 6 k_max).
+LAMBDA_FACTOR = 6.0
+
+
 def _strip_columns(C: int) -> tuple[np.ndarray, np.ndarray]:
     """Odd and even column of each strip s = 0..C-2 (strip s lies between columns s and s+1)."""
     s = np.arange(C - 1)
