@@ -50,7 +50,7 @@ def main(argv=None):
     ref, _ = run("rk4", 1.25e-3)
     order = [list(ref.break_spring[i, : ref.n_cut[i]]) for i in range(args.samples)]
     rows, data = [], []
-    bounds = {s: jf.stability_bound(10.0, jf.methods.integrators.get_solver(s)) for s in ("rk4", "heun", "euler")}
+    bounds = {s: jf.stability_bound(10.0, jf.methods.base.get_method(s)) for s in ("rk4", "heun", "euler")}
     sweeps = (("rk4", [0.045, 0.04, 0.02, 0.01, 0.005, 0.0025]), ("heun", [0.035, 0.03, 0.02, 0.01, 0.005, 0.0025]),
               ("euler", [0.03, 0.02, 0.01, 0.005, 0.0025, 0.00125]))
     for solver, dts in sweeps:

@@ -78,10 +78,9 @@ def main(argv=None):
         for label, solver, k_cap in methods:
             if k > k_cap:
                 continue
-            hosted = jf.engine.hosted.get_method(solver)  # Tsit5: no a-priori bound
-            sol = hosted or jf.methods.integrators.get_solver(solver)
+            sol = jf.methods.base.get_method(solver)
             adaptive = sol.adaptive
-            bound = float("nan") if hosted else jf.stability_bound(k_max, sol)
+            bound = float("nan") if sol.host else jf.stability_bound(k_max, sol)  # Tsit5: no a-priori bound
             for f in (rtols if adaptive else factors):
                 dt = 1e-2 if adaptive else f * bound
                 extra = dict(solver=dataclasses.replace(sol, rtol=f), crossing="located") if adaptive else dict(solver=sol)

@@ -12,12 +12,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .engine.contract import CRITERIA, SOLVERS, WALLS
 from .engine.diffrax_loop import SOLVERS as DIFFRAX_SOLVERS
-from .engine.hosted import METHODS as _HOST_METHODS
-from .run.options import RECOMMENDED
+from .engine.kernel import BACKENDS
+from .engine.state import CROSSINGS
+from .methods.base import METHODS, names
+from .physics.criteria import CRITERIA, ENERGY_READINGS
+from .physics.forces import WALLS
+from .run.options import RECOMMENDED, Options
 
-HOSTED = tuple(_HOST_METHODS)  # the host-driven methods: quasistatic and the diffrax solvers
+HOSTED = names(host=True)  # the host-driven methods: quasistatic and the diffrax solvers
 
 
 class _Parser(argparse.ArgumentParser):
@@ -39,22 +42,25 @@ def _positive(name):
 
 
 def _run_flags(r) -> None:
-    """The flags that fix the runs of a point (shared by run and sweep)."""
+    """The flags that fix the runs of a point (shared by run and sweep). Their defaults and
+    choices are read from :class:`jaxfrac.Options` and the tables the options are checked
+    against (criteria, readings, walls, crossings, backends, the method registry)."""
+    o = Options()
     r.add_argument("--samples", type=int, default=None, help="disorder samples (default 30)")
     r.add_argument("--seed", type=int, default=0, help="PRNG seed; sample i uses fold_in(PRNGKey(seed), i)")
     r.add_argument("--exact-count", action="store_true", help="exactly round(r N) soft springs per sample")
-    r.add_argument("--vs", type=_positive("vs"), default=1e-3, help="wall speed (default 1e-3)")
-    r.add_argument("--dt", type=_positive("dt"), default=1e-2, help="time step (default 1e-2)")
+    r.add_argument("--vs", type=_positive("vs"), default=o.vs, help=f"wall speed (default {o.vs:g})")
+    r.add_argument("--dt", type=_positive("dt"), default=o.dt, help=f"time step (default {o.dt:g})")
     r.add_argument("--cols", type=int, default=51, help="columns C (default 51)")
     r.add_argument("--rows", type=int, default=50, help="rows n (default 50)")
-    r.add_argument("--criterion", choices=list(CRITERIA), default="force")
-    r.add_argument("--energy-reading", choices=["half", "full"], default="half",
+    r.add_argument("--criterion", choices=list(CRITERIA), default=o.criterion)
+    r.add_argument("--energy-reading", choices=list(ENERGY_READINGS), default=o.energy_reading,
                    help="energy criterion: break when k (l - l0)^2 / 2 > e* ('half', MODEL.md, default) "
                         "or when k (l - l0)^2 > e* ('full'); E_r is counted in the same units")
     r.add_argument("--threshold", type=_positive("threshold"), default=None,
                    help="breaking threshold (default 1 for force, 5 for energy)")
-    r.add_argument("--walls", choices=list(WALLS), default="free")
-    r.add_argument("--solver", choices=list(SOLVERS) + list(HOSTED), default="rkc",
+    r.add_argument("--walls", choices=list(WALLS), default=o.walls)
+    r.add_argument("--solver", choices=list(METHODS), default="rkc",
                    help=f"time integrator: rkc (default: the recommended method, jaxfrac.RECOMMENDED: the adaptive "
                         f"{'hybrid ' if RECOMMENDED['solver'].hybrid else ''}Runge-Kutta-Chebyshev at rtol "
                         f"{RECOMMENDED['solver'].rtol:g} with {RECOMMENDED['crossing']} crossings; --dt is then its "
@@ -69,23 +75,23 @@ def _run_flags(r) -> None:
     r.add_argument("--hybrid", action=argparse.BooleanOptionalAction, default=None,
                    help="rkc: RK4 with its embedded error estimate wherever the step lies within RK4's stability "
                         "interval (the post-cut transients), RKC2 elsewhere (default; --no-hybrid: RKC2 throughout)")
-    r.add_argument("--crossing", choices=["linear", "located"], default=None,
+    r.add_argument("--crossing", choices=list(CROSSINGS), default=None,
                    help="break time: one redo at the linearly interpolated crossing (the paper's; default "
                         "with rk4, heun, euler) or redo steps until the cut spring is within --crossing-tol "
                         "of the threshold (default with rkc)")
-    r.add_argument("--crossing-tol", type=_positive("crossing-tol"), default=1e-6,
-                   help="located crossings: |s - threshold| <= this x threshold (default 1e-6)")
+    r.add_argument("--crossing-tol", type=_positive("crossing-tol"), default=o.crossing_tol,
+                   help=f"located crossings: |s - threshold| <= this x threshold (default {o.crossing_tol:g})")
     r.add_argument("--no-crack", action="store_true", help="start without the initial crack")
-    r.add_argument("--max-strain", type=_positive("max-strain"), default=2.0)
-    r.add_argument("--record-every", type=_positive("record-every"), default=1e-4,
-                   help="strain interval of the recorded curve (default 1e-4)")
+    r.add_argument("--max-strain", type=_positive("max-strain"), default=o.max_strain)
+    r.add_argument("--record-every", type=_positive("record-every"), default=o.record_every,
+                   help=f"strain interval of the recorded curve (default {o.record_every:g})")
     r.add_argument("--snapshot-strain", type=_positive("snapshot-strain"), action="append", default=[],
                    help="save positions at this strain (> 0, repeatable)")
     r.add_argument("--snapshot-stress", type=_positive("snapshot-stress"), action="append", default=[],
                    help="save positions when the stress first reaches this value (> 0, repeatable)")
-    r.add_argument("--max-breaks", type=int, default=2048)
+    r.add_argument("--max-breaks", type=int, default=o.max_breaks)
     r.add_argument("--float32", action="store_true", help="compute in float32 (default float64)")
-    r.add_argument("--backend", choices=["auto", "ffi", "xla"], default="auto")
+    r.add_argument("--backend", choices=list(BACKENDS), default=o.backend)
     r.add_argument("--lanes", type=int, default=32, help="samples computed side by side (default 32)")
     r.add_argument("--no-plot", action="store_true", help="do not write the PNG figure of each results file")
 

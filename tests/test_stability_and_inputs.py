@@ -64,7 +64,7 @@ def test_an_unstable_run_stops_with_an_error_not_garbage(small, solver, factor):
     """Past the bound the run goes unstable; without the a-priori check the energy guard stops
     it (an unstable run breaks springs long before anything turns NaN)."""
     k = np.full(small.n_springs, 10.0)
-    dt = factor * jf.stability_bound(10.0, jf.methods.integrators.get_solver(solver))
+    dt = factor * jf.stability_bound(10.0, jf.methods.base.get_method(solver))
     with pytest.raises(jf.StabilityError) as e:
         jf.simulate(k, small, vs=1e-2, dt=dt, solver=solver, check_stability=False)
     assert "unstable" in str(e.value) and f"{dt:g}" in str(e.value)
@@ -75,7 +75,7 @@ def test_an_unstable_run_stops_with_an_error_not_garbage(small, solver, factor):
 @pytest.mark.parametrize("solver", ["rk4", "heun"])
 def test_just_inside_the_bound_runs_cleanly(small, solver):
     k = np.full(small.n_springs, 10.0)
-    dt = 0.9 * jf.stability_bound(10.0, jf.methods.integrators.get_solver(solver))
+    dt = 0.9 * jf.stability_bound(10.0, jf.methods.base.get_method(solver))
     res = jf.simulate(k, small, vs=1e-2, dt=dt, solver=solver)
     assert res.status_names() == ["disconnected"] and float(res.energy_excess) < 1e-3
 

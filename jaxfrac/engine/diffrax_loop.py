@@ -56,6 +56,7 @@ from ..physics import connectivity as _connectivity
 from ..physics import criteria as _criteria
 from . import hosted as _hosted
 from ..physics import forces as _kernels
+from ..methods.base import register
 from ..physics.lattice import Lattice
 from .state import (BREAKS_FULL, CURVE_FULL, DISCONNECTED, MAX_STRAIN, STEP_COLLAPSED, TOO_MANY_CUTS, snapshot_order,
                      UNSTABLE)
@@ -94,7 +95,7 @@ class DiffraxMethod(_hosted.HostMethod):
         return run_sample(k_springs, lattice, opts, self, report, stop)
 
 
-@_hosted.register
+@register
 class Tsit5(DiffraxMethod):
     """diffrax's Tsit5: explicit Runge-Kutta 5(4) (Tsitouras), 6 evaluations per step."""
 
@@ -107,7 +108,7 @@ class Tsit5(DiffraxMethod):
         return diffrax.Tsit5()
 
 
-@_hosted.register
+@register
 class Kvaerno5(DiffraxMethod):
     """diffrax's Kvaerno5: implicit ESDIRK 5(4), its stages solved by chord Newton iterations
     with a dense LU of the Jacobian (lineax); 7 stages per step."""
@@ -123,9 +124,8 @@ class Kvaerno5(DiffraxMethod):
         return diffrax.Kvaerno5(root_finder=diffrax.VeryChord(rtol=rtol, atol=atol, linear_solver=lineax.LU()))
 
 
-#: The diffrax methods by name (``solver="tsit5"`` etc.).
-METHODS = {cls.name: cls for cls in (Tsit5, Kvaerno5)}
-SOLVERS = tuple(METHODS)
+#: The diffrax methods' names (``solver="tsit5"`` etc.).
+SOLVERS = tuple(cls.name for cls in (Tsit5, Kvaerno5))
 
 
 class _Setup(eqx.Module):
@@ -383,4 +383,4 @@ def run_sample(k_springs, lattice: Lattice, opts, method: DiffraxMethod, report:
 
 
 
-__all__ = ["Tsit5", "Kvaerno5", "DiffraxMethod", "run_sample", "METHODS", "SOLVERS"]
+__all__ = ["Tsit5", "Kvaerno5", "DiffraxMethod", "run_sample", "SOLVERS"]

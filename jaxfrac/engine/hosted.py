@@ -22,25 +22,14 @@ import jax
 import numpy as np
 
 from .._errors import InputError, StabilityError
+from ..methods.base import Method, names, register
 from ..methods.quasistatic import ConvergenceError, quasistatic
 from .state import BREAKS_FULL, CURVE_FULL, DISCONNECTED, MAX_STRAIN, STEP_COLLAPSED, snapshot_order
 
-#: The host methods by name (filled by :func:`register`).
-METHODS: dict[str, type] = {}
-
-
-def register(cls):
-    METHODS[cls.name] = cls
-    return cls
-
-
-class HostMethod(eqx.Module):
+class HostMethod(Method):
     """A method that runs its own host loop (see the module docstring)."""
 
-    name: ClassVar[str]
-    adaptive: ClassVar[bool] = False  # True: rtol / atol apply
-    snapshots: ClassVar[bool] = True  # takes snapshots (snapshot_strains / snapshot_stresses)
-    kernel_code: ClassVar = None  # not a method of the engines
+    host: ClassVar[bool] = True
 
     def run_sample(self, k_springs, lattice, opts, report: Callable | None = None,
                    stop: Callable[[], bool] | None = None):
@@ -49,13 +38,9 @@ class HostMethod(eqx.Module):
         raise NotImplementedError
 
 
-def get_method(solver) -> HostMethod | None:
-    """The host method ``solver`` names (or is), else None."""
-    if isinstance(solver, HostMethod):
-        return solver
-    if isinstance(solver, str) and solver in METHODS:
-        return METHODS[solver]()
-    return None
+def is_host(solver) -> bool:
+    """Whether ``solver`` is (or names) a host method."""
+    return isinstance(solver, HostMethod) or (isinstance(solver, str) and solver in names(host=True))
 
 
 def check_options(opts, method: HostMethod) -> None:
@@ -160,5 +145,5 @@ def empty_fields(lattice, k, opts, P: int, M: int) -> dict:
         dt=f64(opts.dt), vs=f64(opts.vs), threshold=f64(opts.threshold_value))
 
 
-__all__ = ["HostMethod", "QuasiStatic", "METHODS", "get_method", "check_options", "check_call", "failures", "register",
+__all__ = ["HostMethod", "QuasiStatic", "is_host", "check_options", "check_call", "failures", "register",
            "empty_fields"]

@@ -213,9 +213,13 @@ def available() -> bool:
         return False
 
 
+#: The backends a run may ask for: "ffi" (the C kernel), "xla" (the pure-JAX engine), or "auto".
+BACKENDS = ("auto", "ffi", "xla")
+
+
 def resolve_backend(backend: str) -> str:
     """'auto' -> 'ffi' on CPU when the kernel builds, else 'xla'; checks explicit choices."""
-    if backend not in ("auto", "ffi", "xla"):
+    if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; choose auto, ffi or xla")
     if backend == "xla":
         return "xla"

@@ -32,6 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..physics.lattice import LAMBDA_FACTOR
+from .base import Method, register
 
 #: The methods the C kernel executes, in the order of their codes (the kernel's ``Solver`` enum
 #: and stage tables are generated from this tuple by :mod:`jaxfrac.engine.contract`).
@@ -73,15 +74,16 @@ def real_stability_limit(coeffs: list[Fraction]) -> float:
     return float(lo)
 
 
-class Solver(eqx.Module):
-    """A fixed-step explicit method: ``step(f, y0, f0, h)`` returns y(t0 + h)."""
+class Solver(Method):
+    """A method the engines step (:class:`jaxfrac.methods.base.Method`): ``step(f, y0, f0, h)``
+    returns y(t0 + h); ``order``, ``stages`` (force evaluations per step; an adaptive method's
+    most) and ``stability_limit`` (|h lambda| on the negative real axis) say what it costs and
+    where it is stable."""
 
     name: ClassVar[str]
     order: ClassVar[int]
     stages: ClassVar[int]
     stability_limit: ClassVar[float]
-    kernel_code: ClassVar[int]
-    adaptive: ClassVar[bool] = False  # True: the step size and the stages are chosen per step
 
     def step(self, f: Callable, y0, f0, h):
         raise NotImplementedError
@@ -373,19 +375,11 @@ def _rkc_table(max_stages: int, eps: float) -> np.ndarray:
     return tab
 
 
-SOLVERS = {**FIXED_STEP, RKC.name: RKC}
-assert tuple(SOLVERS) == KERNEL_SOLVERS, "KERNEL_SOLVERS names every method in code order"
+for _cls in (*FIXED_STEP.values(), RKC):
+    register(_cls)
+assert tuple(c.name for c in (*FIXED_STEP.values(), RKC)) == KERNEL_SOLVERS, "KERNEL_SOLVERS: every kernel method in code order"
 
 
 def stability_bound(k_max: float, solver: Solver, eta: float = 1.0) -> float:
     """Largest stable dt: stability_limit / lambda_max with lambda_max <= 6 k_max / eta."""
     return solver.stability_limit / (LAMBDA_FACTOR * k_max / eta)
-
-
-def get_solver(solver) -> Solver:
-    if isinstance(solver, Solver):
-        return solver
-    if solver in SOLVERS:
-        return SOLVERS[solver]()
-    raise ValueError(f"unknown solver {solver!r}; choose one of {', '.join(SOLVERS)} "
-                     "(or pass a Solver, e.g. jaxfrac.RKC(rtol=1e-8), jaxfrac.RKC2(stages))")

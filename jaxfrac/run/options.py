@@ -16,7 +16,8 @@ from ..engine import kernel as _ffi
 from ..engine import hosted as _hosted
 from ..physics import forces as _kernels
 from .._errors import InputError, StabilityError
-from ..methods.integrators import RKC, Solver, get_solver, stability_bound
+from ..methods.base import get_method
+from ..methods.integrators import RKC, Solver, stability_bound
 from ..physics.lattice import Lattice
 from ..engine.state import CROSSINGS, LaneParams, Recording, RunSpec, snapshot_order
 from ..physics.lattice import LAMBDA_FACTOR
@@ -149,8 +150,7 @@ def validate(opts: Options) -> tuple[Solver, str]:
     if opts.walls not in _kernels.WALLS:
         raise InputError(f"unknown wall model {opts.walls!r}; choose one of {', '.join(_kernels.WALLS)}")
     try:
-        method = _hosted.get_method(opts.solver)
-        solver = method if method is not None else get_solver(opts.solver)
+        solver = get_method(opts.solver)
         if opts.rtol is not None or opts.atol is not None:
             if not solver.adaptive:
                 raise ValueError(f"rtol / atol apply to adaptive solvers (rkc, tsit5, kvaerno5), not {solver.name!r}")
@@ -160,10 +160,7 @@ def validate(opts: Options) -> tuple[Solver, str]:
                 changes["atol"] = float(opts.atol)
             solver = dataclasses.replace(solver, **changes)
     except ValueError as e:
-        msg = str(e)
-        if msg.startswith("unknown solver"):
-            msg = msg.replace(" (or pass", f", or the host methods {', '.join(_hosted.METHODS)} (or pass")
-        raise InputError(msg) from None
+        raise InputError(str(e)) from None
     if opts.crossing not in CROSSINGS:
         raise InputError(f"unknown crossing {opts.crossing!r}; choose one of {', '.join(CROSSINGS)}")
     if not (0 < float(opts.crossing_tol) < 1):
@@ -184,7 +181,7 @@ def validate(opts: Options) -> tuple[Solver, str]:
             raise InputError(f"{name} must be positive finite numbers (a target at or below 0 would be "
                              f"reached at the first step), got {vals.tolist()}")
     resolve_dtype(opts.dtype)
-    if isinstance(solver, _hosted.HostMethod):
+    if solver.host:
         _hosted.check_options(opts, solver)
         return solver, "host"
     if solver.kernel_code is None:  # a method the C kernel does not execute (yet): the JAX engine
@@ -213,7 +210,7 @@ def stability_message(dt: float, k_max: float, solver: Solver) -> str:
 
 def check_stability(opts: Options, solver: Solver, k_max) -> None:
     dt, km = _concrete(opts.dt), _concrete(k_max)
-    if not opts.check_stability or dt is None or km is None or solver.adaptive or isinstance(solver, _hosted.HostMethod):
+    if not opts.check_stability or dt is None or km is None or solver.adaptive or solver.host:
         return  # an adaptive method chooses its stages for stability at every step
     if dt > stability_bound(km, solver):
         raise StabilityError(stability_message(dt, km, solver) + "; use a smaller dt "

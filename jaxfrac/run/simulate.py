@@ -48,7 +48,7 @@ def simulate_batch(k_springs, lattice: Lattice | None = None, *, max_steps: int 
     all are done; for large ensembles :func:`run_ensemble` schedules samples so that finished
     lanes are refilled and the batch does not wait for its slowest sample.
     """
-    if _hosted.get_method(options.get("solver")) is not None:
+    if _hosted.is_host(options.get("solver")):
         return _host_batch(k_springs, lattice, check, options)
     lattice, opts, solver, backend, dtype, k_max, spec, rec = prepare(k_springs, lattice, True, options)
     S = np.shape(k_springs)[0]
