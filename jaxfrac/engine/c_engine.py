@@ -132,15 +132,11 @@ def _unpack(spec, res) -> LaneState:
         snap_alive=unfold(snap_alive), snap_at=snap_at, snap_taken=snap_taken)
 
 
-def _suffix(dtype) -> str:
-    return "f64" if dtype == jnp.float64 else "f32"
-
-
 def _primal(spec, rec, par, st, max_steps, stop_on_finish):
     _ffi.load()
     state, consts, attrs = _pack(spec, rec, par, st, max_steps, stop_on_finish)
     out_types = [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in state] + [jax.ShapeDtypeStruct((), jnp.int32)]
-    call = jax.ffi.ffi_call("jaxfrac_run_" + _suffix(st.u.dtype), out_types,
+    call = jax.ffi.ffi_call("jaxfrac_run_" + _ffi.suffix(st.u.dtype), out_types,
                             input_output_aliases={i: i for i in range(len(state))}, vmap_method="sequential")
     *res, iters = call(*state, *consts, **attrs)
     return _unpack(spec, res), iters
@@ -196,7 +192,7 @@ def _tangent_call(spec):
         out_types = ([jax.ShapeDtypeStruct(a.shape, a.dtype) for a in state] + [jax.ShapeDtypeStruct((), jnp.int32)]
                      + [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in tangent_in[:6]])
         aliases = {i: i for i in range(ns)} | {ns + nc + i: ns + 1 + i for i in range(6)}
-        fn = jax.ffi.ffi_call("jaxfrac_run_tan_" + _suffix(st.u.dtype), out_types, input_output_aliases=aliases)
+        fn = jax.ffi.ffi_call("jaxfrac_run_tan_" + _ffi.suffix(st.u.dtype), out_types, input_output_aliases=aliases)
         out = fn(*state, *consts, *tangent_in, **attrs)
         return tuple(out[:ns]), out[ns], tuple(out[ns + 1:])
 

@@ -213,6 +213,15 @@ def available() -> bool:
         return False
 
 
+def suffix(dtype) -> str:
+    """The suffix of the kernel's FFI targets for arrays of ``dtype`` (``jaxfrac_run_f64``, ...)."""
+    if dtype == np.float64:
+        return "f64"
+    if dtype == np.float32:
+        return "f32"
+    raise TypeError(f"the C kernel computes in float32 and float64, not {dtype}")
+
+
 #: The backends a run may ask for: "ffi" (the C kernel), "xla" (the pure-JAX engine), or "auto".
 BACKENDS = ("auto", "ffi", "xla")
 

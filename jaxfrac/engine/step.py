@@ -154,14 +154,6 @@ def _ref_eval(spec: StepSpec, u, k, vs, active):
 
 
 # ------------------------------------------------------------------------ ffi
-def _suffix(dtype) -> str:
-    if dtype == jnp.float64:
-        return "f64"
-    if dtype == jnp.float32:
-        return "f32"
-    raise TypeError(f"the ffi kernel supports float32 and float64, not {dtype}")
-
-
 def _criterion_attrs(spec: StepSpec) -> dict:
     """The criterion as the kernel receives it: its code and the energy rule's coefficient."""
     return dict(criterion=np.int64(_criteria.CRITERION_CODE[spec.criterion]),
@@ -177,7 +169,7 @@ def _ffi_step_primal(spec: StepSpec, u0, v0, k, h, vs, thr, active):
            f((B,), dt), f((B,), jnp.int32), f((B,), jnp.int32))
     if spec.solver.adaptive:
         raise NotImplementedError("the ffi trial step runs fixed-step methods only (the C engine runs RKC)")
-    call = jax.ffi.ffi_call("jaxfrac_step_" + _suffix(dt), out, vmap_method="sequential")
+    call = jax.ffi.ffi_call("jaxfrac_step_" + _ffi.suffix(dt), out, vmap_method="sequential")
     res = call(u0, v0, k, h, vs, thr, active.astype(jnp.int32),
                solver=np.int64(spec.solver.kernel_code), walls=np.int64(_kernels.WALL_CODE[spec.walls]),
                **_criterion_attrs(spec))
@@ -190,7 +182,7 @@ def _ffi_eval_primal(spec: StepSpec, u, k, vs, active):
     dt = u.dtype
     f = jax.ShapeDtypeStruct
     out = (f(u.shape, dt), f(k.shape, dt), f((2, B), dt), f((B,), dt))
-    call = jax.ffi.ffi_call("jaxfrac_eval_" + _suffix(dt), out, vmap_method="sequential")
+    call = jax.ffi.ffi_call("jaxfrac_eval_" + _ffi.suffix(dt), out, vmap_method="sequential")
     res = call(u, k, vs, active.astype(jnp.int32), walls=np.int64(_kernels.WALL_CODE[spec.walls]),
                **_criterion_attrs(spec))
     return EvalOut(*res)

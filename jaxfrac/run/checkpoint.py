@@ -73,9 +73,12 @@ def _fields(obj) -> dict:
     return {f.name: np.asarray(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
 
 
-def save(path, head: dict, state, lane_sample, queue, k_lanes, p_lanes, done, results, extra=None) -> None:
-    """Write a checkpoint atomically (``results``: a stacked Result of the ``done`` samples, or
-    None; ``extra``: {name: array}, the sensitivities' state)."""
+def save(path, head: dict, *, state, lane_sample, queue, k_lanes, p_lanes, done, results, extra=None) -> None:
+    """Write a checkpoint atomically: the run's ``head`` (:func:`header`), the lanes' ``state``
+    and which sample each lane holds (``lane_sample``), the samples not started (``queue``),
+    the lanes' spring constants and parameters (``k_lanes``, ``p_lanes``), the finished
+    samples' indices (``done``) and their stacked Result (``results``, or None); ``extra``:
+    {name: array}, the sensitivities' state."""
     with atomic_h5(path, FORMAT, FORMAT_VERSION, ".tmp") as f:
         for k, v in head.items():
             f.attrs[k] = v

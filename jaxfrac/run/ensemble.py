@@ -299,8 +299,9 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
             extra = {f"dstate.{name}": np.asarray(x) for name, x in dst.items()}
             extra.update(dk_lanes=dk_lanes, dp_lanes=dp_lanes)
             extra.update({f"d.{name}.{f}": sens[name][f] for name in names for f in _sensitivity.FIELDS})
-        _checkpoint.save(checkpoint, head, jax.tree.map(np.asarray, st), lane_sample, queue, k_lanes, p_lanes,
-                         *samples_done(), extra=extra)
+        done, results_done = samples_done()
+        _checkpoint.save(checkpoint, head, state=jax.tree.map(np.asarray, st), lane_sample=lane_sample, queue=queue,
+                         k_lanes=k_lanes, p_lanes=p_lanes, done=done, results=results_done, extra=extra)
 
     report = Progress(S) if progress is True else (progress or None)
     t0 = last_checkpoint = time.perf_counter()
@@ -415,8 +416,8 @@ def host_ensemble(k_springs, lattice, opts, method, *, dt=None, vs=None, thresho
     def save_checkpoint():
         idx, part = samples_done()
         queue = [i for i in range(S) if results[i] is None]
-        _checkpoint.save(checkpoint, head, template, -np.ones(1, int), queue, np.zeros((1, lattice.n_springs)),
-                         np.zeros((4, 1)), idx, part)
+        _checkpoint.save(checkpoint, head, state=template, lane_sample=-np.ones(1, int), queue=queue,
+                         k_lanes=np.zeros((1, lattice.n_springs)), p_lanes=np.zeros((4, 1)), done=idx, results=part)
 
     report = Progress(S) if progress is True else (progress or None)
     t0 = last_checkpoint = time.perf_counter()

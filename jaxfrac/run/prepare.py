@@ -7,13 +7,16 @@ Shared by :mod:`jaxfrac.run.simulate`, :mod:`jaxfrac.run.ensemble` and
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .._errors import BufferOverflowError, StabilityError
 from ..engine.results import Result
-from ..engine.state import BREAKS_FULL, CURVE_FULL, H_COLLAPSE, STEP_COLLAPSED, TOO_MANY_CUTS, UNSTABLE
+from ..engine.state import (BREAKS_FULL, CURVE_FULL, H_COLLAPSE, STEP_COLLAPSED, TOO_MANY_CUTS, UNSTABLE, Recording,
+                            RunSpec)
 from ..physics.disorder import check_k
 from ..physics.lattice import Lattice
 from . import options as _options
@@ -63,7 +66,23 @@ def is_traced(*xs) -> bool:
     return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(xs))
 
 
-def prepare(k, lattice, batched, kw):
+class Prepared(NamedTuple):
+    """What :func:`prepare` resolves (a named tuple: callers may unpack it or read its names)."""
+
+    lattice: Lattice
+    opts: _options.Options
+    solver: object  # the method (jaxfrac.methods.base.Method)
+    backend: str  # "ffi", "xla" or "host"
+    dtype: object
+    k_max: float | None  # the largest spring constant (None if traced)
+    spec: RunSpec
+    rec: Recording
+
+
+def prepare(k, lattice, batched, kw) -> Prepared:
+    """The run options ``kw`` made, checked (stability included, when the constants are
+    concrete) and built into the static spec and recording settings of a run of spring
+    constants ``k`` ((samples, n_springs) if ``batched`` else (n_springs,)) on ``lattice``."""
     lattice = lattice or Lattice()
     # Traced inputs (jvp, jacfwd, jit, vmap) run on the C engine too where it is available: its
     # jvp carries the tangents in the kernel (jaxfrac/engine/c_engine.py). backend="xla" runs the
@@ -76,7 +95,7 @@ def prepare(k, lattice, batched, kw):
     if k_max is not None:
         _options.check_stability(opts, solver, k_max)
     spec, rec = _options.build(opts, lattice, solver, backend, traced)
-    return lattice, opts, solver, backend, dtype, k_max, spec, rec
+    return Prepared(lattice, opts, solver, backend, dtype, k_max, spec, rec)
 
 
 def grid_lanes(lattice: Lattice, k, B: int, dtype):
