@@ -59,21 +59,15 @@ def unfold_rows(x, n: int):
 
 
 def _method_rows(spec, dtype):
-    """The method's settings in the contract's METHOD_ROWS order (placeholders for a fixed step)."""
-    sol = spec.step.solver
-    rtol, atol = sol.tolerances if sol.adaptive else (1.0, 1.0)
-    return _by_name(_contract.METHOD_ROWS, rtol=rtol, atol=atol, margin=getattr(sol, "margin", 1.0),
-                    facmax=getattr(sol, "facmax", 1.0), h_max=getattr(sol, "h_max", 1.0), h_collapse=H_COLLAPSE,
-                    crossing_tol=spec.crossing_tol, rk4_limit=getattr(sol, "rk4_limit", 0.0),
-                    facmin=getattr(sol, "facmin", 1.0), safety=getattr(sol, "safety", 1.0),
-                    error_exponent=getattr(sol, "error_exponent", 1.0),
-                    rk4_error_exponent=getattr(sol, "rk4_error_exponent", 1.0)).astype(dtype)
+    """The method's settings in the contract's METHOD_ROWS order (the method's own rows, and the
+    run's collapse limit and crossing tolerance)."""
+    rows = dict(spec.step.solver.kernel_rows(), h_collapse=H_COLLAPSE, crossing_tol=spec.crossing_tol)
+    return _by_name(_contract.METHOD_ROWS, **rows).astype(dtype)
 
 
 def _method_table(spec):
-    """An adaptive method's stage table for the C engine (a dummy for a fixed step)."""
-    sol = spec.step.solver
-    return sol.table() if sol.adaptive else np.zeros((3, 3, 5))
+    """An adaptive method's stage table for the C engine (a placeholder for a fixed step)."""
+    return spec.step.solver.kernel_table()
 
 
 def _float_rows(st: LaneState, dtype, held=None):

@@ -88,6 +88,17 @@ class Solver(Method):
     def step(self, f: Callable, y0, f0, h):
         raise NotImplementedError
 
+    def kernel_rows(self) -> dict[str, float]:
+        """The method's settings as the C engine reads them (the contract's METHOD_ROWS but for
+        the run's h_collapse and crossing_tol): a fixed-step method has no tolerances, stage
+        choice or controller, so its rows are placeholders the engine does not read."""
+        return dict(rtol=1.0, atol=1.0, margin=1.0, facmax=1.0, h_max=1.0, rk4_limit=0.0, facmin=1.0, safety=1.0,
+                    error_exponent=1.0, rk4_error_exponent=1.0)
+
+    def kernel_table(self) -> np.ndarray:
+        """The stage table the C engine reads for an adaptive method (a placeholder here)."""
+        return np.zeros((3, 3, 5))
+
 
 class ExplicitRK(Solver):
     """The subdiagonal explicit Runge-Kutta method of the table (a, b); see the module doc."""
@@ -309,6 +320,17 @@ class RKC(Solver):
     @property
     def kernel_code(self) -> int:
         return _CODES.index(self.name)
+
+    def kernel_rows(self) -> dict[str, float]:
+        """The tolerances, the stage choice (margin, h_max, the hybrid's rk4_limit) and the
+        controller (facmax, facmin, safety, exponents), as the C engine reads them."""
+        rtol, atol = self.tolerances
+        return dict(rtol=rtol, atol=atol, margin=self.margin, facmax=self.facmax, h_max=self.h_max,
+                    rk4_limit=self.rk4_limit, facmin=self.facmin, safety=self.safety,
+                    error_exponent=self.error_exponent, rk4_error_exponent=self.rk4_error_exponent)
+
+    def kernel_table(self) -> np.ndarray:
+        return self.table()
 
     @property
     def stages(self) -> int:
