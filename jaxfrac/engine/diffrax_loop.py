@@ -57,6 +57,7 @@ from ..physics import criteria as _criteria
 from . import hosted as _hosted
 from ..physics import forces as _kernels
 from ..methods.base import register
+from .results import empty_sample
 from ..physics.lattice import Lattice
 from .state import (BREAKS_FULL, CURVE_FULL, DISCONNECTED, MAX_STRAIN, STEP_COLLAPSED, TOO_MANY_CUTS, snapshot_order,
                      UNSTABLE)
@@ -357,7 +358,7 @@ def run_sample(k_springs, lattice: Lattice, opts, method: DiffraxMethod, report:
         if stop is not None and status is None and stop():
             return None, None
 
-    fields = _hosted.empty_fields(lat, k, opts, P, M)
+    fields = empty_sample(lat, k, opts, P, M)
     n = len(breaks)
     if n:
         b = np.asarray(breaks, float)

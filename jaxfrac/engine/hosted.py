@@ -24,7 +24,8 @@ import numpy as np
 from .._errors import InputError, StabilityError
 from ..methods.base import Method, names, register
 from ..methods.quasistatic import ConvergenceError, quasistatic
-from .state import BREAKS_FULL, CURVE_FULL, DISCONNECTED, MAX_STRAIN, STEP_COLLAPSED, snapshot_order
+from .results import empty_sample
+from .state import BREAKS_FULL, CURVE_FULL, DISCONNECTED, MAX_STRAIN, STEP_COLLAPSED
 
 class HostMethod(Method):
     """A method that runs its own host loop (see the module docstring)."""
@@ -97,7 +98,7 @@ class QuasiStatic(HostMethod):
                                energy_reading=opts.energy_reading, walls=opts.walls, cascade=self.cascade,
                                max_strain=float(opts.max_strain), max_cuts=M, tol=self.tol, max_step=self.max_step)
         except ConvergenceError as e:
-            fields = empty_fields(lattice, k, opts, P, M)
+            fields = empty_sample(lattice, k, opts, P, M)
             fields["status"] = np.int32(STEP_COLLAPSED)
             return fields, f"the quasi-static equilibrium did not converge: {e}"
         status = {"disconnected": DISCONNECTED, "max_strain": MAX_STRAIN, "max_cuts": BREAKS_FULL}[r.status]
@@ -106,7 +107,7 @@ class QuasiStatic(HostMethod):
         n_curve = len(r.curve_eps)
         if n_curve > P:
             status, n_curve = CURVE_FULL, P
-        fields = empty_fields(lattice, k, opts, P, M)
+        fields = empty_sample(lattice, k, opts, P, M)
         n = int(r.n_cut)
         t_of = lambda eps: np.asarray(eps, float) * W0 / (2.0 * vs)  # noqa: E731
         eps_end = float(r.curve_eps[n_curve - 1]) if n_curve else 0.0
@@ -128,22 +129,5 @@ class QuasiStatic(HostMethod):
         return fields, None
 
 
-def empty_fields(lattice, k, opts, P: int, M: int) -> dict:
-    """The fields of one sample's Result with nothing recorded (NaN, -1 and zero padding)."""
-    S = len(snapshot_order(opts))
-    i32, f64 = np.int32, np.float64
-    return dict(
-        sigma_max=f64(np.nan), eps_max=f64(np.nan), n_cut=i32(0), E_s=f64(0), E_r=f64(0), n_steps=i32(0),
-        n_redo=i32(0), n_evals=i32(0), n_reject=i32(0), status=i32(0), t_end=f64(0), eps_end=f64(0),
-        energy_excess=f64(np.nan), curve_eps=np.full(P, np.nan), curve_sigma_left=np.full(P, np.nan),
-        curve_sigma_right=np.full(P, np.nan), n_curve=i32(0), break_time=np.full(M, np.nan),
-        break_eps=np.full(M, np.nan), break_sigma=np.full(M, np.nan), break_energy=np.full(M, np.nan),
-        break_spring=-np.ones(M, np.int32), alive=np.asarray(lattice.initial_alive, bool).copy(),
-        xy_end=np.asarray(lattice.xy, float).copy(), k_springs=k, snap_eps=np.full(S, np.nan),
-        snap_sigma=np.full(S, np.nan), snap_taken=np.zeros(S, bool), snap_xy=np.zeros((S, lattice.n_particles, 2)),
-        snap_alive=np.zeros((S, lattice.n_springs), bool), snap_tension=np.zeros((S, lattice.n_springs)),
-        dt=f64(opts.dt), vs=f64(opts.vs), threshold=f64(opts.threshold_value))
 
-
-__all__ = ["HostMethod", "QuasiStatic", "is_host", "check_options", "check_call", "failures", "register",
-           "empty_fields"]
+__all__ = ["HostMethod", "QuasiStatic", "is_host", "check_options", "check_call", "failures", "register"]

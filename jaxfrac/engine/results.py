@@ -17,7 +17,7 @@ import numpy as np
 
 from . import contract as _contract
 from ..physics.lattice import Lattice
-from .state import IDLE, RUNNING, STATUS_NAMES, LaneParams, LaneState, RunSpec, strain
+from .state import IDLE, RUNNING, STATUS_NAMES, LaneParams, LaneState, RunSpec, snapshot_order, strain
 
 
 class Result(eqx.Module):
@@ -95,6 +95,24 @@ class Result(eqx.Module):
 
     def status_names(self) -> list[str]:
         return [STATUS_NAMES[int(s)] for s in np.atleast_1d(np.asarray(self.status))]
+
+
+def empty_sample(lattice, k, opts, P: int, M: int) -> dict:
+    """The fields of one sample's :class:`Result` with nothing recorded yet (NaN, -1 and zero
+    padding; ``P`` curve points, ``M`` break events), as the host loops start them."""
+    S = len(snapshot_order(opts))
+    i32, f64 = np.int32, np.float64
+    return dict(
+        sigma_max=f64(np.nan), eps_max=f64(np.nan), n_cut=i32(0), E_s=f64(0), E_r=f64(0), n_steps=i32(0),
+        n_redo=i32(0), n_evals=i32(0), n_reject=i32(0), status=i32(0), t_end=f64(0), eps_end=f64(0),
+        energy_excess=f64(np.nan), curve_eps=np.full(P, np.nan), curve_sigma_left=np.full(P, np.nan),
+        curve_sigma_right=np.full(P, np.nan), n_curve=i32(0), break_time=np.full(M, np.nan),
+        break_eps=np.full(M, np.nan), break_sigma=np.full(M, np.nan), break_energy=np.full(M, np.nan),
+        break_spring=-np.ones(M, np.int32), alive=np.asarray(lattice.initial_alive, bool).copy(),
+        xy_end=np.asarray(lattice.xy, float).copy(), k_springs=k, snap_eps=np.full(S, np.nan),
+        snap_sigma=np.full(S, np.nan), snap_taken=np.zeros(S, bool), snap_xy=np.zeros((S, lattice.n_particles, 2)),
+        snap_alive=np.zeros((S, lattice.n_springs), bool), snap_tension=np.zeros((S, lattice.n_springs)),
+        dt=f64(opts.dt), vs=f64(opts.vs), threshold=f64(opts.threshold_value))
 
 
 def lanes_to_result(spec: RunSpec, st: LaneState, par: LaneParams, k_grid, lanes) -> Result:
