@@ -282,3 +282,20 @@ def test_kernel_breaking_rules_are_checked_against_their_python_statement():
         else _criteria.energy_coefficient(reading) * k * (length - 1.0) ** 2)})
     with pytest.raises(_ffi.KernelUnavailable, match=r"quantity rule \(energy"):
         _ffi.check_rules(lib, unsigned)
+
+
+def test_the_kernel_builds_and_passes_its_rule_check_where_a_compiler_is_found():
+    """Where a C++ compiler is found the kernel must build, load and pass its check against
+    jaxfrac._criteria (a kernel that fails it is refused, and the suite's C-engine cases would
+    otherwise be skipped in silence: the run falls back to the pure-JAX backend)."""
+    import os
+    import shutil
+
+    from jaxfrac import _ffi
+
+    if shutil.which(os.environ.get("CXX", "c++")) is None:
+        pytest.skip("no C++ compiler: the pure-JAX backend is the engine")
+    try:
+        _ffi.load()
+    except _ffi.KernelUnavailable as e:
+        pytest.fail(f"the C kernel is unavailable although a compiler is found: {e}")

@@ -7,11 +7,12 @@ another rule, E_r not the sum of the released energies, ties not resolved to the
 a run that stops one cut late (or early).
 """
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import jaxfrac as jf
-from jaxfrac import _options, _run, _step
+from jaxfrac import _options, _run, _simulate, _step
 from jaxfrac._simulate import init_lanes
 
 from conftest import BACKENDS, BACKENDS_XLA_SLOW, disorder
@@ -120,6 +121,75 @@ def test_no_spring_is_cut_in_compression(criterion, backend):
     # every cut in tension, at the threshold (the linear crossing time misses by < 1% at k = 50)
     assert s_cut.min() > 0.98 * p["threshold"]
     assert (s * alive).min() < -1.05 * p["threshold"]  # while others are compressed past it
+
+
+def _cut_by_hand(lattice, s_of, alive_of, max_breaks=8, n_cut=0, target_of=0):
+    """The JAX loop's cut step (_simulate._cut) on one lane of a hand-made state: ``s_of`` and
+    ``alive_of`` map canonical spring indices to criterion values (0 elsewhere) and to False
+    (True elsewhere; the crack is cut); ``target_of`` the crossing spring (canonical).
+    Returns (canonical indices cut, energy released, break buffer overflow)."""
+    spec = _simulate.RunSpec(_step.StepSpec(lattice, jf.RK4()), max_curve=4, max_breaks=max_breaks)
+    tab = spec._tables
+    s, k = np.zeros(lattice.n_springs), 10.0 * lattice.initial_alive
+    for e, v in s_of.items():
+        s[e] = v
+    for e, a in alive_of.items():
+        k[e] = 10.0 * a
+    grid = lambda x: lattice.springs_to_grid(x)[..., None]  # noqa: E731
+    g2c = tab["grid_to_canon"]
+    target = int(np.flatnonzero(g2c == target_of)[0])
+    one = lambda x, dt=float: jnp.asarray([x], dt)  # noqa: E731
+    out = _simulate._cut(spec, jnp.asarray(grid(s)), jnp.asarray(grid(k)), jnp.asarray(tab["parent"][:, None]),
+                         jnp.asarray(tab["rank"][:, None]), one(target, jnp.int32), one(True, bool), one(1.0),
+                         one(n_cut, jnp.int32), jnp.full((len(jf._contract.BREAK_ROWS), max_breaks, 1), jnp.nan),
+                         jnp.full((max_breaks, 1), -1, jnp.int32), one(0.5), one(0.01), one(0.2))
+    k_new = lattice.grid_to_springs(np.asarray(out[0])[..., 0])
+    return set(np.flatnonzero((k > 0) & (k_new == 0)).tolist()), float(out[4][0]), bool(out[8][0])
+
+
+def test_a_compressed_spring_is_never_cut(small):
+    """At a crossing instant the cut takes the crossing spring (a linear redo leaves it just
+    below the threshold) and every alive spring above the threshold in tension, never one
+    compressed past it, nor a spring already cut; E_r gains s^2 / 2k for each (force rule).
+    (The whole-run test below has its pure-JAX case in the slow suite; this is that rule of the
+    JAX loop's cut step on its own.)"""
+    inner = np.flatnonzero(small.initial_alive & (small.wall_springs == 0))
+    target, stretched, compressed, dead = (int(inner[i]) for i in (10, 40, 70, 100))
+    cut, released, _ = _cut_by_hand(small, {target: 0.999, stretched: 1.5, compressed: -2.0, dead: 3.0},
+                                    {dead: False}, target_of=target)
+    assert cut == {target, stretched}
+    assert released == pytest.approx((0.999**2 + 1.5**2) / (2 * 10.0), rel=1e-14)
+
+
+def test_a_break_buffer_that_just_fits_is_not_overfull(small):
+    """The break buffer overflows when the cuts of an instant do not fit in what is left of it,
+    not when they fill it exactly (a run whose buffer just fits ends as without a limit)."""
+    inner = np.flatnonzero(small.initial_alive & (small.wall_springs == 0))
+    a, b = int(inner[10]), int(inner[40])
+    for n_cut, overfull in ((1, False), (2, True)):
+        cut, _, overflow = _cut_by_hand(small, {a: 0.999, b: 1.5}, {}, max_breaks=3, n_cut=n_cut, target_of=a)
+        assert cut == {a, b} and overflow == overfull, (n_cut, overflow)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_tie_in_the_trial_step_reports_the_lowest_index(backend):
+    """The trial step of the exact-tie scene below (uniform lattice at rest, pulled; energy rule):
+    the springs that tie for the largest s tie for the earliest crossing time, and the step
+    reports the lowest index of them as its first crossing (MODEL.md), on either backend. (The
+    whole-run test below has its pure-JAX case in the slow suite; this one step is cheap.)"""
+    L = jf.Lattice(21, 20)
+    k = np.full(L.n_springs, 10.0)
+    kw = dict(criterion="energy", threshold=1e-10, backend=backend, max_breaks=4)
+    lattice, opts, solver, be, dtype, k_max, spec, rec = _run._prepare(k, L, False, kw)
+    B = _options.lanes_for(1, be)
+    par = _options.lane_params(opts, B, dtype)
+    on = np.ones(B, bool)
+    st = init_lanes(spec, rec, par, _run._grid_lanes(L, k[None], B, dtype), on)
+    trial = _step.trial_step(spec.step, st.u, st.v, st.k, par.dt, par.vs, par.threshold, on)
+    s1 = L.grid_to_springs(np.asarray(_step.evaluate(spec.step, trial.u, st.k, par.vs, on).s)[..., 0])
+    tied = np.flatnonzero(s1 == s1.max())
+    assert len(tied) >= 2 and int(np.asarray(trial.n_cross)[0]) >= len(tied)
+    assert int(spec._tables["grid_to_canon"][int(np.asarray(trial.arg)[0])]) == tied[0]
 
 
 @pytest.mark.parametrize("backend", BACKENDS_XLA_SLOW)
