@@ -180,7 +180,7 @@ DEFECTS: list[Defect] = [
            "end, (s1 - thr)/(s1 - s0), instead of its start.", STEP,
            "jnp.clip((thr - s0) / jnp.where(cross, s1 - s0, 1.0), 0.0, 1.0)",
            "jnp.clip((s1 - thr) / jnp.where(cross, s1 - s0, 1.0), 0.0, 1.0)",
-           (C_VS_JAX,)),
+           (INDEPENDENT,)),
     Defect("c-located-no-illinois", "The C engine's located crossing drops the Illinois halving of the "
            "retained end when the bracket's upper end moves twice (plain regula falsi).", K,
            "if (halve) glo *= T(0.5);", "",
@@ -336,12 +336,19 @@ def apply(defect: Defect, tree: Path) -> None:
     if not path.is_file():
         raise StaleDefect(f"defect {defect.id}: {defect.file} does not exist")
     text = path.read_text()
+    spans = []  # every snippet is located in the unpatched text (a later edit may restate an earlier one)
     for old, new in defect.edits():
         n = text.count(old)
         if n != 1:
             raise StaleDefect(f"defect {defect.id}: the snippet {old!r} occurs {n} times in {defect.file} "
                               "(must be exactly once): the defect list is stale")
-        text = text.replace(old, new)
+        at = text.index(old)
+        spans.append((at, at + len(old), new))
+    spans.sort()
+    if any(a[1] > b[0] for a, b in zip(spans, spans[1:])):
+        raise StaleDefect(f"defect {defect.id}: its snippets overlap")
+    for start, stop, new in reversed(spans):
+        text = text[:start] + new + text[stop:]
     path.write_text(text)
 
 
@@ -387,7 +394,8 @@ def run_one(defect: Defect, args, base_env: dict) -> dict:
             rec["detail"] = ("the patched tree does not import or its kernel does not build; "
                              f"imported {where!r}\n" + pre.stderr[-3000:])
             return rec
-        sel = FULL_SUITE if not args.quick else (*FULL_SUITE, *defect.tests)
+        tests = tuple(args.select.split()) if args.select else defect.tests
+        sel = FULL_SUITE if not args.quick else (*FULL_SUITE, *tests)
         cmd = [sys.executable, "-m", "pytest", *sel, "-rfE"]
         try:
             proc = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True, timeout=args.timeout)
@@ -421,6 +429,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default="defects-report.json", help="report path (default: defects-report.json)")
     ap.add_argument("--timeout", type=float, default=3 * 3600, help="seconds per mutant (default 3 h)")
     ap.add_argument("--keep", action="store_true", help="keep each mutant's temporary tree")
+    ap.add_argument("--select", default="", help="with --quick: this pytest selection (space-separated) for "
+                    "every chosen defect instead of its own `tests` (e.g. to see whether other tests catch it)")
     args = ap.parse_args(argv)
 
     ids = [d.id for d in DEFECTS]
