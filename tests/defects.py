@@ -207,7 +207,7 @@ DEFECTS: list[Defect] = [
     Defect("jax-error-estimate-sign", "The JAX RKC error estimate takes 0.8 (u1 - u0) instead of "
            "0.8 (u0 - u1), an O(h) quantity instead of the O(h^3) local error.", STEP,
            "0.8 * (u0 - u1) + (0.4 * h) * (v0 + v1)", "0.8 * (u1 - u0) + (0.4 * h) * (v0 + v1)",
-           ("tests/test_methods.py::test_rkc_step_is_second_order_and_its_estimate_third",)),
+           (RKC_ENGINES,)),  # (test_rkc_step_is_second_order_and_its_estimate_third restates the formula)
     # ---- the energy rule's reading
     Defect("energy-reading-swapped", "The energy criterion's readings are swapped: 'half' reads c = 1 and "
            "'full' c = 1/2.", "jaxfrac/_criteria.py",
