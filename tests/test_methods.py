@@ -266,6 +266,25 @@ def _check_against_engine(r, ref, sigma_tol, time_tol=1e-9):
     assert int(r.n_curve) == int(ref.n_curve)
 
 
+def test_diffrax_break_events_fire_in_tension_only():
+    """Springs compressed past the threshold never break (MODEL.md), so the diffrax loop's break
+    event must watch the tension, not |s|: on a lattice where, at some cuts, other springs are
+    compressed past the threshold (k = 50), Tsit5 cuts the same springs at the
+    same times as the engine's converged RK4 (an event on |s| fires early, off by ~1e-3)."""
+    L = jf.Lattice(11, 10)
+    k = np.asarray(jf.spring_constants(jf.draw_soft(jax.random.PRNGKey(0), L, 0.1), 50.0, 1.0))
+    kw = dict(vs=2e-2, criterion="force", threshold=1.0)
+    ref = jf.simulate(k, L, dt=1e-3, crossing="located", crossing_tol=1e-10, backend=BACKENDS[-1], **kw)
+    n = int(ref.n_cut)
+    at = tuple(np.unique(np.asarray(ref.break_eps)[:n]))
+    at_cuts = jf.simulate(k, L, dt=1e-3, crossing="located", crossing_tol=1e-10, backend=BACKENDS[-1],
+                          snapshot_strains=at, **kw)
+    assert float(np.min(np.asarray(at_cuts.snap_tension))) < -1.0  # compressed past the threshold
+    r = jf.simulate(k, L, solver=jf.Tsit5(rtol=1e-10), **kw)
+    assert int(r.n_cut) == n and np.array_equal(np.asarray(r.break_spring)[:n], np.asarray(ref.break_spring)[:n])
+    np.testing.assert_allclose(np.asarray(r.break_time)[:n], np.asarray(ref.break_time)[:n], rtol=1e-6)
+
+
 def test_diffrax_tsit5_between_break_events_agrees_with_the_engine(tmp_path):
     """An independent loop (diffrax Tsit5 with a PID controller between cuts, every cut an
     event located by diffrax's root find, E_s integrated as an ODE component), selected like
