@@ -26,7 +26,8 @@ BACKENDS = ["xla"] + (["ffi"] if jf.engine.kernel.available() else [])
 # with the C kernel built the "xla" case is slow, since the default suite checks the two engines
 # against each other on whole runs (test_c_engine_equals_the_jax_loop with snapshots,
 # test_engines_agree_for_rkc with located crossings and the hybrid,
-# test_refilled_lanes_and_backends_agree, test_engines_agree_with_an_independent_model);
+# test_refilled_lanes_and_backends_agree, test_engines_agree_with_an_independent_model) and
+# phase by phase from the same lane states (tests/test_phases.py);
 # without the kernel the JAX loop is the engine, and its case runs by default.
 BACKENDS_XLA_SLOW = [pytest.param(b, marks=pytest.mark.slow) if b == "xla" and len(BACKENDS) > 1 else b
                      for b in BACKENDS]

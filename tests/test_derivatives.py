@@ -8,7 +8,7 @@ import pytest
 
 import jaxfrac as jf
 
-from conftest import BACKENDS
+from conftest import BACKENDS, BACKENDS_XLA_SLOW
 
 
 def _observables(L, soft, backend):
@@ -73,7 +73,7 @@ def test_c_kernel_derivative_rule_matches_reference():
         assert np.allclose(p, q, rtol=1e-9, atol=1e-12)
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", BACKENDS_XLA_SLOW)
 def test_reverse_mode_in_the_elastic_regime(backend):
     L = jf.Lattice(11, 10, crack=False)
     soft = jf.draw_soft(jax.random.PRNGKey(1), L, 0.3)

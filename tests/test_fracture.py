@@ -80,7 +80,7 @@ def test_scaling_invariance(small, lam, exact):
     assert np.allclose(lam * a.E_s, b.E_s, **tol) and np.allclose(lam * a.sigma_max, b.sigma_max, **tol)
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", BACKENDS_XLA_SLOW)
 def test_batch_equals_one_by_one(small, backend):
     ks = np.stack([disorder(small, 0.3, seed=s) for s in range(3)])
     batch = jf.simulate_batch(ks, small, vs=1e-2, backend=backend)

@@ -225,7 +225,7 @@ def test_an_exact_tie_goes_to_the_lowest_index(backend):
     assert t[1] > t[0]
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", BACKENDS_XLA_SLOW)
 @pytest.mark.parametrize("criterion,r,vs,seed,more_cuts", [
     ("force", 0.2, VS, 5, False), ("energy", 0.2, VS, 5, False),
     ("force", 0.5, 5e-2, 3, True), ("energy", 0.5, 5e-2, 3, True)])
