@@ -1304,10 +1304,12 @@ inline bool group_active(const int32_t* active, int g) {
 }
 
 // ---------------------------------------------------------------------------------------
-// The engine: whole runs in C. Each group of L lanes loops on its own: trial step, refined
-// redo for lanes whose springs crossed the threshold, cuts (with events, the dual forest and
-// the disconnection test), the observables and the stop rules. It mirrors
-// jaxfrac/engine/loop.py::step_lanes operation for operation (tests compare the two).
+// The engine: whole runs in C. Each group of L lanes loops on its own through the five phases
+// of jaxfrac/engine/loop.py::step_lanes (GroupRun below): advance (the trial step), locate (the
+// redo for lanes whose springs crossed the threshold, snapshot landing, the clock), cut (with
+// events, the dual forest and the disconnection test), observe (the observables, curve and
+// snapshots) and stop (the stop rules). It mirrors step_lanes operation for operation (tests
+// compare the two).
 
 template <class T>
 struct Engine {
@@ -1337,6 +1339,9 @@ struct Engine {
   const T* dpar = nullptr;
 };
 
+// The dual forest (union by rank; the walls are disconnected when the TOP and BOTTOM outer faces,
+// n_faces and n_faces + 1, share a root). The rule is code in both engines, stated once: the
+// docstring of jaxfrac/physics/connectivity.py (and its union and find).
 template <class T>
 int32_t uf_find(const int32_t* parent, int64_t B, int64_t lane, int32_t x) {
   while (parent[x * B + lane] != x) x = parent[x * B + lane];
@@ -1353,104 +1358,195 @@ void uf_union(int32_t* parent, int32_t* rank, int64_t B, int64_t lane, int32_t a
   if (rank[hi * B + lane] == rank[lo * B + lane]) rank[hi * B + lane] += 1;
 }
 
-// Run group g (one sample spread over the lanes: the fold layout, each sample's arrays one
-// contiguous block (planes, C, n, L)) for up to E.max_steps iterations; returns the
-// iterations done. Written for NS samples per group (slot s) so that the bookkeeping reads
-// like step_lanes; the fold layout has NS = 1.
+// One group's run (group g: one sample spread over the lanes, the fold layout, each sample's
+// arrays one contiguous block (planes, C, n, L)), one step at a time as the five phases of
+// jaxfrac/engine/loop.py::step_lanes, with the same names and in the same order: advance ->
+// locate -> cut -> observe -> stop (run_group below loops on them). The members are the run's
+// views of its state and its parameters (set once), and the step's results, which each phase
+// writes for the next (loop.py's Trial, Step, Cuts, Observed). Written for NS samples per
+// group (slot s) so that the bookkeeping reads like step_lanes; the fold layout has NS = 1.
 // NT > 0: the same run with NT tangent directions carried beside the state (forward mode, the
 // pathwise derivative: which springs are cut, in which order, and an adaptive method's step
 // sizes are held fixed; the crossing times are differentiated through the crossing rule). The
 // primal operations are exactly those of the run without tangents.
-template <class T, int NT = 0>
-int run_group(const Engine<T>& E, int g, int budget) {
-  constexpr bool FOLD = true;
-  constexpr int NS = 1;
-  const Geo& G = E.G;
-  const int C = G.C, n = G.n, ng = G.ng;
-  const int64_t Bs = E.B, cn = int64_t(C) * n, plane = cn * L;
-  const int64_t G3 = 3 * int64_t(C) * ng;
-  auto fs = [&](int row, int s) -> T& { return E.fs[row * Bs + g * NS + s]; };
-  auto is = [&](int row, int s) -> int32_t& { return E.is[row * Bs + g * NS + s]; };
-  auto par = [&](int row, int s) { return E.par[row * Bs + g * NS + s]; };
-  const Field<T> state_u{E.u + g * 2 * plane, L, plane, n}, state_v{E.v + g * 2 * plane, L, plane, n};
-  const Field<T> kf{E.k + g * 3 * plane, L, plane, n};
-  const Field<const T> kc{kf.base, L, plane, n};
-  // element (f, c, j) of sample s (j a row of the lattice) in a field of this group
-  auto elem = [&](const Field<T>& fld, int f, int c, int j, int) -> T& { return fld.at(f, c, j % n)[j / n]; };
+template <class T, int NT>
+struct GroupRun {
+  static constexpr bool FOLD = true;
+  static constexpr int NS = 1;
+  static_assert(NS == 1, "the step below advances one sample per group");
+  static constexpr bool TAN = NT > 0;
+  static constexpr int nt = NT;
+  const Engine<T>& E;
+  const int g;
+  const Geo& G;
+  const int C, n, ng;
+  const int64_t Bs, cn, plane, G3;
+  const bool adaptive;
+  const Field<T> state_u, state_v, kf;
+  const Field<const T> kc;
   // Ping-pong buffers: the state arrays and a compact scratch copy.
-  T* buf = scratch<T, 1>(size_t(4 + 2 + 3) * plane);
-  T* buf2 = scratch<T, 2>(size_t(4) * plane);
-  Field<T> su{buf, L, plane, n}, sv{buf + 2 * plane, L, plane, n};
-  Field<T> pv{buf + 4 * plane, L, plane, n};  // post-cut velocity
-  Field<T> s_pre{buf + 6 * plane, L, plane, n};
-  Field<T> vtmp{buf2, L, plane, n};
-  Field<T> cur_u = state_u, cur_v = state_v, nxt_u = su, nxt_v = sv;
+  Field<T> su, sv, pv /* post-cut velocity */, s_pre, vtmp;
+  Field<T> cur_u, cur_v, nxt_u, nxt_v;
   T dt[NS], vs_[NS], thr_[NS];
   V<T> vs = {}, thr = {};
-  for (int s = 0; s < NS; s++) dt[s] = par(P_DT, s), vs_[s] = par(P_VS, s), thr_[s] = par(P_THR, s);
-  for (int l = 0; l < L; l++) vs[l] = vs_[FOLD ? 0 : l], thr[l] = thr_[FOLD ? 0 : l];
   // ---- tangents: the state's (ping-pong like the state), the parameters', the scalars'
-  constexpr bool TAN = NT > 0;
-  constexpr int nt = NT;
-  auto dfs = [&](int t, int row) -> T& { return E.dfs[(int64_t(t) * NF + row) * Bs + g]; };
-  auto dpar = [&](int t, int row) { return E.dpar[(int64_t(t) * NP + row) * Bs + g]; };
-  auto dcurve = [&](int t, int row, int i) -> T& { return E.dcurve[((int64_t(t) * NC + row) * E.P + i) * Bs + g]; };
-  auto dbreaks = [&](int t, int row, int i) -> T& { return E.dbreaks[((int64_t(t) * NB + row) * E.M + i) * Bs + g]; };
   Field<T> dstate_u[NTMAX], dstate_v[NTMAX], dkf[NTMAX], dsu[NTMAX], dsv[NTMAX], dpv[NTMAX];
   Field<T> dcur_u[NTMAX], dcur_v[NTMAX], dnxt_u[NTMAX], dnxt_v[NTMAX];
   Field<const T> dkc[NTMAX];
   bool dk_zero[NTMAX] = {};
   T ddt[NTMAX] = {}, dvs_[NTMAX] = {}, dthr[NTMAX] = {};
-  if constexpr (TAN) {
-    T* tb = scratch<T, 6>(size_t(6) * NTMAX * plane);
-    for (int t = 0; t < nt; t++) {
-      dstate_u[t] = Field<T>{E.du + (int64_t(t) * Bs + g) * 2 * plane, L, plane, n};
-      dstate_v[t] = Field<T>{E.dv + (int64_t(t) * Bs + g) * 2 * plane, L, plane, n};
-      dkf[t] = Field<T>{E.dk + (int64_t(t) * Bs + g) * 3 * plane, L, plane, n};
-      dkc[t] = Field<const T>{dkf[t].base, L, plane, n};
-      dk_zero[t] = all_zero<T>(dkc[t], 3, C, n);
-      dsu[t] = whole<T>(tb + size_t(6 * t) * plane, C, n), dsv[t] = whole<T>(tb + size_t(6 * t + 2) * plane, C, n);
-      dpv[t] = whole<T>(tb + size_t(6 * t + 4) * plane, C, n);
-      dcur_u[t] = dstate_u[t], dcur_v[t] = dstate_v[t], dnxt_u[t] = dsu[t], dnxt_v[t] = dsv[t];
-      ddt[t] = dpar(t, P_DT), dvs_[t] = dpar(t, P_VS), dthr[t] = dpar(t, P_THR);
+  bool running_at_entry[NS];
+  // advance (loop.py::Trial): the trial step from (u0, v0), its measurements (out, with their
+  // tangents tout), acceptance and the next step
+  bool running[NS], any_running;
+  T h_try[NS], h_next[NS];
+  Field<const T> u0, v0;
+  GroupOut<T> out;
+  TanStep<T> tout;
+  T dh_try[NTMAX];  // the step's tangent: dt for a fixed step, none for an adaptive one
+  int evals[NS];
+  bool accepted[NS];
+  // locate (loop.py::Step): where the step ends, its tangent, and the clock after it
+  bool crossed[NS], any_crossed;
+  int64_t target[NS];
+  T h[NS], dh[NTMAX];
+  T t_old[NS], eps_old[NS], t_part[NS], t_new[NS], eps_new[NS];
+  int32_t n_full[NS], n_redo[NS];
+  T dt_old[NTMAX], deps_old[NTMAX], dt_part[NTMAX], dt_new[NTMAX], deps_new[NTMAX];
+  // cut (loop.py::Cuts): at the step's end u1; the state after the cuts, what they released
+  Field<const T> u1;
+  bool disc[NS], overflow[NS], too_many[NS];
+  T released[NS], sig_post_l[NS], sig_post_r[NS], energy_post[NS], mean_pre[NS];
+  // tangents (one sample): of the mean stress before the cuts, the stresses and energy after
+  // them, the energy released
+  T dmean_pre[NTMAX], dsig_post_l[NTMAX], dsig_post_r[NTMAX], denergy_post[NTMAX], dreleased[NTMAX];
+  // observe (loop.py::Observed): what the stop rules read besides the above
+  T excess[NS];
+  bool curve_full[NS];
+
+  GroupRun(const Engine<T>& E_, int g_)
+      : E(E_), g(g_), G(E_.G), C(G.C), n(G.n), ng(G.ng), Bs(E_.B), cn(int64_t(C) * n), plane(cn * L),
+        G3(3 * int64_t(C) * ng), adaptive(E_.solver == RKC), state_u{E.u + g * 2 * plane, L, plane, n},
+        state_v{E.v + g * 2 * plane, L, plane, n}, kf{E.k + g * 3 * plane, L, plane, n}, kc{kf.base, L, plane, n} {
+    T* buf = scratch<T, 1>(size_t(4 + 2 + 3) * plane);
+    T* buf2 = scratch<T, 2>(size_t(4) * plane);
+    su = Field<T>{buf, L, plane, n}, sv = Field<T>{buf + 2 * plane, L, plane, n};
+    pv = Field<T>{buf + 4 * plane, L, plane, n};
+    s_pre = Field<T>{buf + 6 * plane, L, plane, n};
+    vtmp = Field<T>{buf2, L, plane, n};
+    cur_u = state_u, cur_v = state_v, nxt_u = su, nxt_v = sv;
+    for (int s = 0; s < NS; s++) dt[s] = par(P_DT, s), vs_[s] = par(P_VS, s), thr_[s] = par(P_THR, s);
+    for (int l = 0; l < L; l++) vs[l] = vs_[FOLD ? 0 : l], thr[l] = thr_[FOLD ? 0 : l];
+    if constexpr (TAN) {
+      T* tb = scratch<T, 6>(size_t(6) * NTMAX * plane);
+      for (int t = 0; t < nt; t++) {
+        dstate_u[t] = Field<T>{E.du + (int64_t(t) * Bs + g) * 2 * plane, L, plane, n};
+        dstate_v[t] = Field<T>{E.dv + (int64_t(t) * Bs + g) * 2 * plane, L, plane, n};
+        dkf[t] = Field<T>{E.dk + (int64_t(t) * Bs + g) * 3 * plane, L, plane, n};
+        dkc[t] = Field<const T>{dkf[t].base, L, plane, n};
+        dk_zero[t] = all_zero<T>(dkc[t], 3, C, n);
+        dsu[t] = whole<T>(tb + size_t(6 * t) * plane, C, n), dsv[t] = whole<T>(tb + size_t(6 * t + 2) * plane, C, n);
+        dpv[t] = whole<T>(tb + size_t(6 * t + 4) * plane, C, n);
+        dcur_u[t] = dstate_u[t], dcur_v[t] = dstate_v[t], dnxt_u[t] = dsu[t], dnxt_v[t] = dsv[t];
+        ddt[t] = dpar(t, P_DT), dvs_[t] = dpar(t, P_VS), dthr[t] = dpar(t, P_THR);
+      }
     }
+    for (int s = 0; s < NS; s++) running_at_entry[s] = is(I_STATUS, s) == RUNNING;
   }
-  auto lanes_of = [&](const T* per_sample) {
+
+  // The group's rows of the engine's arrays, and their tangents.
+  T& fs(int row, int s) const { return E.fs[row * Bs + g * NS + s]; }
+  int32_t& is(int row, int s) const { return E.is[row * Bs + g * NS + s]; }
+  T par(int row, int s) const { return E.par[row * Bs + g * NS + s]; }
+  T& dfs(int t, int row) const { return E.dfs[(int64_t(t) * NF + row) * Bs + g]; }
+  T dpar(int t, int row) const { return E.dpar[(int64_t(t) * NP + row) * Bs + g]; }
+  T& dcurve(int t, int row, int i) const { return E.dcurve[((int64_t(t) * NC + row) * E.P + i) * Bs + g]; }
+  T& dbreaks(int t, int row, int i) const { return E.dbreaks[((int64_t(t) * NB + row) * E.M + i) * Bs + g]; }
+  // element (f, c, j) of sample s (j a row of the lattice) in a field of this group
+  T& elem(const Field<T>& fld, int f, int c, int j, int) const { return fld.at(f, c, j % n)[j / n]; }
+  V<T> lanes_of(const T* per_sample) const {
     V<T> v = {};
     for (int l = 0; l < L; l++) v[l] = per_sample[FOLD ? 0 : l];
     return v;
-  };
-  bool running_at_entry[NS];
-  for (int s = 0; s < NS; s++) running_at_entry[s] = is(I_STATUS, s) == RUNNING;
+  }
   // RKC (jaxfrac/engine/loop.py::stages_for): the fewest stages whose stability interval covers
   // margin h rho, h first shortened to h_max and to what the largest covers
-  auto limit = [&](int st) { return E.rkc[(size_t(st) * (E.rkc_stages + 1)) * RKC_TABLE_COLS + 2]; };
+  T limit(int st) const { return E.rkc[(size_t(st) * (E.rkc_stages + 1)) * RKC_TABLE_COLS + 2]; }
   // a hybrid RKC's step is RK4(3) where margin h rho lies within RK4's interval (rk4_limit > 0)
-  auto uses_rk4 = [&](T hh) {
+  bool uses_rk4(T hh) const {
     return (E.method[M_MARGIN] * hh) * fs(F_RHO, 0) <= E.method[M_RK4_LIMIT] && E.method[M_RK4_LIMIT] > T(0);
-  };
-  auto stages_for = [&](T& hh, T rho) -> int {
+  }
+  int stages_for(T& hh, T rho) const {
     const T margin = E.method[M_MARGIN];
     hh = std::min(std::min(hh, E.method[M_H_MAX]), limit(E.rkc_stages) / (margin * rho));
     const T need = (margin * hh) * rho;
     int st = 2;
     while (st < E.rkc_stages && limit(st) < need) st++;
     return st;
-  };
+  }
   // s of the spring with grid index p (3, C, ng) at positions uu
-  auto quantity_at = [&](const Field<const T>& uu, int64_t p) -> T {
+  T quantity_at(const Field<const T>& uu, int64_t p) const {
     const int f = int(p / (int64_t(C) * ng)), c = int((p / ng) % C), jg = int(p % ng);
     return spring_quantity<T, FOLD>(G, uu, kc, f, c, jg % n, E.criterion)[jg / n];
-  };
-  int it = 0;
-  for (; it < budget; it++) {
-    if (E.stop_on_finish && E.finished->load(std::memory_order_relaxed)) break;
-    // ---- trial step (jaxfrac/engine/loop.py::_advance): the method's step from the state; an
-    // adaptive method's error control accepts or rejects it and proposes the next step
-    static_assert(NS == 1, "the step below advances one sample per group");
-    const bool adaptive = E.solver == RKC;
-    bool running[NS], any_running = false;
-    T h[NS], h_try[NS], h_next[NS];
+  }
+  // s of spring p at uu and its tangent in direction t (at duu)
+  T dquantity(const Field<const T>& uu, const Field<T>& duu, int t, int64_t p) const {
+    return quantity_tangent<T>(G, uu, kc, as_const(duu), dkc[t], p, E.criterion);
+  }
+
+  // One step of the method from (u0, v0) into (nxt_u, nxt_v); returns the evaluations it took.
+  // TAN: with the tangents, dhh the step's tangent per direction, into tso (du1, dv1: dnxt)
+  int solve(T hh, const T* dhh, GroupOut<T>& o, TanStep<T>& tso) {
+    const T* row = nullptr;
+    int stages = 0;
+    if (adaptive) {
+      const T h0 = hh;
+      stages = stages_for(hh, fs(F_RHO, 0));
+      row = E.rkc + size_t(stages) * (E.rkc_stages + 1) * RKC_TABLE_COLS;
+      if (hh != h0) dhh = nullptr;  // shortened to a bound: a constant
+    }
+    // a hybrid's RK4(3) step (jaxfrac/methods/integrators.py::RKC.uses_rk4): RK4 with its estimate
+    const bool rk4 = adaptive && uses_rk4(hh);
+    const int solver = rk4 ? int(RK4) : E.solver, n_evals = rk4 ? SOLVER_STAGES[RK4] : stages;
+    const Embedded<T> emb{E.method[M_RTOL], E.method[M_ATOL], E.n_particles};
+    if constexpr (TAN) {
+      tso.nt = nt;
+      for (int t = 0; t < nt; t++) {
+        tso.du0[t] = as_const(dcur_u[t]), tso.dv0[t] = as_const(dcur_v[t]), tso.dk[t] = dkc[t], tso.dk_zero[t] = dk_zero[t];
+        tso.du1[t] = dnxt_u[t], tso.dv1[t] = dnxt_v[t], tso.dvs[t] = splat<T>(dvs_[t]), tso.dh[t] = dhh ? dhh[t] : T(0);
+      }
+      if (adaptive && !rk4) {
+        o.err = rkc_step_group<T, FOLD, NT>(G, u0, v0, kc, nxt_u, nxt_v, hh, stages, row, E.method[M_RTOL],
+                                              E.method[M_ATOL], E.n_particles, vs, thr, E.walls, E.criterion, o, &tso);
+        return stages;
+      }
+      T hs[NS] = {hh};
+      step_group<T, FOLD, NT>(G, u0, v0, kc, nxt_u, nxt_v, lanes_of(hs), vs, thr, solver, E.walls, E.criterion, o, &tso,
+                              rk4 ? &emb : nullptr);
+      return adaptive ? n_evals : SOLVER_STAGES[E.solver];
+    }
+    if (adaptive && !rk4) {
+      o.err = rkc_step_group<T, FOLD>(G, u0, v0, kc, nxt_u, nxt_v, hh, stages, row,
+                                      E.method[M_RTOL], E.method[M_ATOL], E.n_particles, vs, thr, E.walls, E.criterion, o);
+      return stages;
+    }
+    T hs[NS] = {hh};
+    step_group<T, FOLD>(G, u0, v0, kc, nxt_u, nxt_v, lanes_of(hs), vs, thr, solver, E.walls, E.criterion, o, nullptr,
+                        rk4 ? &emb : nullptr);
+    return adaptive ? n_evals : SOLVER_STAGES[E.solver];
+  }
+  // a redo's measurements at its end replace the trial's (its crossings are read separately)
+  void adopt(const GroupOut<T>& r, const TanStep<T>& tr) {
+    out.sig_l = r.sig_l, out.sig_r = r.sig_r, out.energy = r.energy;
+    for (int l = 0; l < L; l++) out.nonfinite[l] = r.nonfinite[l];
+    for (int t = 0; t < nt; t++) tout.dsig_l[t] = tr.dsig_l[t], tout.dsig_r[t] = tr.dsig_r[t], tout.denergy[t] = tr.denergy[t];
+  }
+
+  // ---- Phase 1, advance (jaxfrac/engine/loop.py::advance): the method's trial step from the
+  // state; an adaptive method's error control accepts or rejects it and proposes the next step.
+  // Returns false where no lane runs.
+  bool advance() {
+    any_running = false;
     for (int s = 0; s < NS; s++) {
       running[s] = is(I_STATUS, s) == RUNNING;
       any_running |= running[s];
@@ -1458,68 +1554,14 @@ int run_group(const Engine<T>& E, int g, int budget) {
       if (adaptive && running[s]) h_try[s] = fs(F_H, s), stages_for(h_try[s], fs(F_RHO, s));
       h_next[s] = fs(F_H, s);
     }
-    if (!any_running) break;
-    Field<const T> u0{cur_u.base, cur_u.stride, cur_u.pstride, n}, v0{cur_v.base, cur_v.stride, cur_v.pstride, n};
-    // one step of the method from (u0, v0) into (nxt_u, nxt_v); returns the evaluations it took.
-    // TAN: with the tangents, dhh the step's tangent per direction, into tso (du1, dv1: dnxt)
-    auto solve = [&](T hh, const T* dhh, GroupOut<T>& o, TanStep<T>& tso) -> int {
-      const T* row = nullptr;
-      int stages = 0;
-      if (adaptive) {
-        const T h0 = hh;
-        stages = stages_for(hh, fs(F_RHO, 0));
-        row = E.rkc + size_t(stages) * (E.rkc_stages + 1) * RKC_TABLE_COLS;
-        if (hh != h0) dhh = nullptr;  // shortened to a bound: a constant
-      }
-      // a hybrid's RK4(3) step (jaxfrac/methods/integrators.py::RKC.uses_rk4): RK4 with its estimate
-      const bool rk4 = adaptive && uses_rk4(hh);
-      const int solver = rk4 ? int(RK4) : E.solver, n_evals = rk4 ? SOLVER_STAGES[RK4] : stages;
-      const Embedded<T> emb{E.method[M_RTOL], E.method[M_ATOL], E.n_particles};
-      if constexpr (TAN) {
-        tso.nt = nt;
-        for (int t = 0; t < nt; t++) {
-          tso.du0[t] = as_const(dcur_u[t]), tso.dv0[t] = as_const(dcur_v[t]), tso.dk[t] = dkc[t], tso.dk_zero[t] = dk_zero[t];
-          tso.du1[t] = dnxt_u[t], tso.dv1[t] = dnxt_v[t], tso.dvs[t] = splat<T>(dvs_[t]), tso.dh[t] = dhh ? dhh[t] : T(0);
-        }
-        if (adaptive && !rk4) {
-          o.err = rkc_step_group<T, FOLD, NT>(G, u0, v0, kc, nxt_u, nxt_v, hh, stages, row, E.method[M_RTOL],
-                                                E.method[M_ATOL], E.n_particles, vs, thr, E.walls, E.criterion, o, &tso);
-          return stages;
-        }
-        T hs[NS] = {hh};
-        step_group<T, FOLD, NT>(G, u0, v0, kc, nxt_u, nxt_v, lanes_of(hs), vs, thr, solver, E.walls, E.criterion, o, &tso,
-                                rk4 ? &emb : nullptr);
-        return adaptive ? n_evals : SOLVER_STAGES[E.solver];
-      }
-      if (adaptive && !rk4) {
-        o.err = rkc_step_group<T, FOLD>(G, u0, v0, kc, nxt_u, nxt_v, hh, stages, row,
-                                        E.method[M_RTOL], E.method[M_ATOL], E.n_particles, vs, thr, E.walls, E.criterion, o);
-        return stages;
-      }
-      T hs[NS] = {hh};
-      step_group<T, FOLD>(G, u0, v0, kc, nxt_u, nxt_v, lanes_of(hs), vs, thr, solver, E.walls, E.criterion, o, nullptr,
-                          rk4 ? &emb : nullptr);
-      return adaptive ? n_evals : SOLVER_STAGES[E.solver];
-    };
-    GroupOut<T> out;
-    TanStep<T> tout;  // the tangents of out's measurements
-    // a redo's measurements at its end replace the trial's (its crossings are read separately)
-    auto adopt = [&](const GroupOut<T>& r, const TanStep<T>& tr) {
-      out.sig_l = r.sig_l, out.sig_r = r.sig_r, out.energy = r.energy;
-      for (int l = 0; l < L; l++) out.nonfinite[l] = r.nonfinite[l];
-      for (int t = 0; t < nt; t++) tout.dsig_l[t] = tr.dsig_l[t], tout.dsig_r[t] = tr.dsig_r[t], tout.denergy[t] = tr.denergy[t];
-    };
-    // s of spring p at uu and its tangent in direction t (at duu)
-    auto dquantity = [&](const Field<const T>& uu, const Field<T>& duu, int t, int64_t p) {
-      return quantity_tangent<T>(G, uu, kc, as_const(duu), dkc[t], p, E.criterion);
-    };
-    // the step's tangent: dt for a fixed step, none for an adaptive one (its steps are held fixed)
-    T dh_try[NTMAX] = {}, dh[NTMAX] = {};
+    if (!any_running) return false;
+    u0 = Field<const T>{cur_u.base, cur_u.stride, cur_u.pstride, n};
+    v0 = Field<const T>{cur_v.base, cur_v.stride, cur_v.pstride, n};
+    out = GroupOut<T>{};
+    for (int t = 0; t < NTMAX; t++) dh_try[t] = T(0), dh[t] = T(0);
     for (int t = 0; t < nt; t++) dh_try[t] = adaptive ? T(0) : ddt[t], dh[t] = dh_try[t];
-    int evals[NS] = {};
+    for (int s = 0; s < NS; s++) evals[s] = 0;
     evals[0] = running[0] ? solve(h_try[0], dh_try, out, tout) : 0;
-    bool accepted[NS], crossed[NS], any_crossed = false;
-    int64_t target[NS];
     for (int s = 0; s < NS; s++) {
       accepted[s] = running[s];
       if (adaptive && running[s]) {
@@ -1531,6 +1573,18 @@ int run_group(const Engine<T>& E, int g, int budget) {
         T fac = std::min(std::max(E.method[M_SAFETY] * grow, E.method[M_FACMIN]), E.method[M_FACMAX]);
         h_next[s] = h_try[s] * (finite ? fac : E.method[M_FACMIN]);
       }
+    }
+    return true;
+  }
+
+  // ---- Phase 2, locate (jaxfrac/engine/loop.py::locate): an accepted step that crossed the
+  // threshold is redone to end at the crossing: the paper's one redo at the linear crossing
+  // time, or redo steps (regula falsi, Illinois; locate_crossing) until the target's s is within
+  // crossing_tol thr; an adaptive step that passes a pending snapshot target is landed on it
+  // (land_on_snapshots); then the clock advances (clock).
+  void locate() {
+    any_crossed = false;
+    for (int s = 0; s < NS; s++) {
       crossed[s] = accepted[s] && out.cross.count[s] > 0;
       any_crossed |= crossed[s];
       target[s] = out.cross.arg[s];
@@ -1546,240 +1600,276 @@ int run_group(const Engine<T>& E, int g, int budget) {
         dh[t] = dfr * h_try[0] + out.cross.frac[0] * dh_try[t];
       }
     }
-    // ---- locate the crossing: the paper's one redo at the linear crossing time, or redo
-    // steps (regula falsi, Illinois) until the target's s is within crossing_tol thr
     if (any_crossed && E.crossing == X_LINEAR) {
       GroupOut<T> redo;
       TanStep<T> tredo;
       evals[0] += solve(h[0], dh, redo, tredo);
       adopt(redo, tredo);
     } else if (any_crossed) {
-      const T thr0 = thr_[0], tol = E.method[M_CROSSING_TOL] * thr0;
-      Field<const T> u1c{nxt_u.base, nxt_u.stride, nxt_u.pstride, n};
-      int64_t a = target[0];
-      T lo = 0, glo = quantity_at(u0, a) - thr0, hi = h_try[0], ghi = quantity_at(u1c, a) - thr0, hh = h_try[0];
-      // and their tangents, per direction
-      T dlo[NTMAX] = {}, dglo[NTMAX] = {}, dhi[NTMAX] = {}, dghi[NTMAX] = {}, dhh[NTMAX] = {};
-      for (int t = 0; t < nt; t++) {
-        dglo[t] = dquantity(u0, dcur_u[t], t, a) - dthr[t], dhi[t] = dh_try[t];
-        dghi[t] = dquantity(u1c, dnxt_u[t], t, a) - dthr[t], dhh[t] = dh_try[t];
-      }
-      int side = 0;
-      for (int it = 0; it < E.crossing_iters; it++) {
-        const T raw = lo - glo * (hi - lo) / (ghi - glo), x = std::max(raw, lo);
-        hh = std::min(x, hi);
-        for (int t = 0; t < nt; t++) {
-          const T dg = ghi - glo;
-          const T draw = dlo[t] - (dglo[t] * (hi - lo) + glo * (dhi[t] - dlo[t])) / dg + glo * (hi - lo) * (dghi[t] - dglo[t]) / (dg * dg);
-          dhh[t] = hi < x ? dhi[t] : raw < lo ? dlo[t] : draw;
-        }
-        GroupOut<T> r;
-        TanStep<T> tr;
-        evals[0] += solve(hh, dhh, r, tr);
-        adopt(r, tr);
-        const T g = quantity_at(u1c, a) - thr0;
-        const bool sw = r.cross.count[0] > 0 && r.cross.arg[0] != a;
-        if (sw) {
-          a = r.cross.arg[0], hi = hh, ghi = quantity_at(u1c, a) - thr0, lo = 0, glo = quantity_at(u0, a) - thr0, side = 0;
-          for (int t = 0; t < nt; t++) {
-            dhi[t] = dhh[t], dghi[t] = dquantity(u1c, dnxt_u[t], t, a) - dthr[t];
-            dlo[t] = 0, dglo[t] = dquantity(u0, dcur_u[t], t, a) - dthr[t];
-          }
-        } else if (g > 0) {
-          const bool halve = side == 1;
-          if (halve) glo *= T(0.5);
-          hi = hh, ghi = g, side = 1;
-          for (int t = 0; t < nt; t++) {
-            if (halve) dglo[t] *= T(0.5);
-            dhi[t] = dhh[t], dghi[t] = dquantity(u1c, dnxt_u[t], t, a) - dthr[t];
-          }
-        } else {
-          const bool halve = side == -1;
-          if (halve) ghi *= T(0.5);
-          lo = hh, glo = g, side = -1;
-          for (int t = 0; t < nt; t++) {
-            if (halve) dghi[t] *= T(0.5);
-            dlo[t] = dhh[t], dglo[t] = dquantity(u1c, dnxt_u[t], t, a) - dthr[t];
-          }
-        }
-        if (!sw && std::abs(g) <= tol) break;
-      }
-      h[0] = hh, target[0] = a;
-      for (int t = 0; t < nt; t++) dh[t] = dhh[t];
+      locate_crossing();
     }
-    // ---- an adaptive step that passes a pending snapshot target (no cut in it) is redone once,
-    // to the linearly interpolated time of the first target (jaxfrac/engine/loop.py::_land_on_snapshots)
-    if (adaptive && E.S > 0 && accepted[0] && !crossed[0]) {
-      const int64_t slot0 = g * NS;
-      const T t_old = T(is(I_N_FULL, 0)) * dt[0] + fs(F_T_PART, 0);
-      const T eps_old = T(2) * vs_[0] * t_old / E.W0, eps_new = T(2) * vs_[0] * (t_old + h[0]) / E.W0;
-      const T sig_old = (fs(F_SIG_L, 0) + fs(F_SIG_R, 0)) / T(2), sig_new = (out.sig_l[0] + out.sig_r[0]) / T(2);
-      T frac = T(2);
-      bool hit = false;
-      int first = -1;
-      for (int q = 0; q < E.S; q++) {
-        if (E.snap_taken[q * Bs + slot0]) continue;
-        const T o = E.snap_is_stress[q] ? sig_old : eps_old, nw = E.snap_is_stress[q] ? sig_new : eps_new;
-        const T tg = E.snap_target[q];
-        if (!(o < tg && nw > tg)) continue;
-        hit = true;
-        const T f = (tg - o) / (nw - o);
-        if (f < frac) first = q;
-        frac = std::min(frac, f);
-      }
-      if (hit) {
-        if constexpr (TAN) {  // frac = (target - old) / (new - old) of the first target
-          const bool stress = E.snap_is_stress[first];
-          const T o = stress ? sig_old : eps_old, nw = stress ? sig_new : eps_new, tg = E.snap_target[first];
-          const T dt_old_base = T(is(I_N_FULL, 0));
-          for (int t = 0; t < nt; t++) {
-            const T dt_old = dt_old_base * ddt[t] + dfs(t, F_T_PART);
-            const T d_o = stress ? (dfs(t, F_SIG_L) + dfs(t, F_SIG_R)) / T(2) : T(2) * (dvs_[t] * t_old + vs_[0] * dt_old) / E.W0;
-            const T d_n = stress ? (tout.dsig_l[t][0] + tout.dsig_r[t][0]) / T(2)
-                                 : T(2) * (dvs_[t] * (t_old + h[0]) + vs_[0] * (dt_old + dh[t])) / E.W0;
-            const T dfrac = (-d_o * (nw - o) - (tg - o) * (d_n - d_o)) / ((nw - o) * (nw - o));
-            dh[t] = dfrac * h[0] + frac * dh[t];
-          }
-        }
-        h[0] = frac * h[0];
-        GroupOut<T> r;
-        TanStep<T> tr;
-        evals[0] += solve(h[0], dh, r, tr);
-        adopt(r, tr);
-      }
-    }
+    if (adaptive && E.S > 0 && accepted[0] && !crossed[0]) land_on_snapshots();
     for (int s = 0; s < NS; s++) {
       if (adaptive && crossed[s]) h_next[s] = std::min(h_next[s], dt[s]);  // restart from at most dt
       if (running[s]) fs(F_H, s) = h_next[s], is(I_N_EVALS, s) += evals[s] + (crossed[s] ? 2 : 0);
     }
-    if (running[0] && !accepted[0]) {  // rejected: the lane stays where it is, with a shorter step
-      is(I_N_REJECT, 0) += 1;
-      const bool collapsed = h_next[0] < E.method[M_H_COLLAPSE] * dt[0];
-      int32_t st = stop_status(false, collapsed, false, false, false, false, false);
-      is(I_STATUS, 0) = st;
-      if (st != RUNNING && running_at_entry[0]) E.finished->store(true, std::memory_order_relaxed);
-      continue;
+    clock();
+  }
+
+  // The located crossing, with its tangent. The rule is code in both engines, stated once: the
+  // docstring of jaxfrac/engine/loop.py::_locate (regula falsi, Illinois, on g(h) = s_a(h) - thr;
+  // a redo that finds another spring crossing first makes it the target, bracket [0, h]).
+  void locate_crossing() {
+    const T thr0 = thr_[0], tol = E.method[M_CROSSING_TOL] * thr0;
+    Field<const T> u1c{nxt_u.base, nxt_u.stride, nxt_u.pstride, n};
+    int64_t a = target[0];
+    T lo = 0, glo = quantity_at(u0, a) - thr0, hi = h_try[0], ghi = quantity_at(u1c, a) - thr0, hh = h_try[0];
+    // and their tangents, per direction
+    T dlo[NTMAX] = {}, dglo[NTMAX] = {}, dhi[NTMAX] = {}, dghi[NTMAX] = {}, dhh[NTMAX] = {};
+    for (int t = 0; t < nt; t++) {
+      dglo[t] = dquantity(u0, dcur_u[t], t, a) - dthr[t], dhi[t] = dh_try[t];
+      dghi[t] = dquantity(u1c, dnxt_u[t], t, a) - dthr[t], dhh[t] = dh_try[t];
     }
-    Field<const T> u1{nxt_u.base, nxt_u.stride, nxt_u.pstride, n};
-    // ---- cuts
-    bool disc[NS] = {}, overflow[NS] = {}, too_many[NS] = {};
-    T released[NS] = {};
-    T sig_post_l[NS], sig_post_r[NS], energy_post[NS], t_new[NS], eps_new[NS], mean_pre[NS];
-    // tangents (one sample): of the time and strain at the step's end, the mean stress before
-    // the cuts, the stresses and energy after them, the energy released
-    T dt_new[NTMAX] = {}, deps_new[NTMAX] = {}, dmean_pre[NTMAX] = {}, dsig_post_l[NTMAX] = {}, dsig_post_r[NTMAX] = {};
-    T denergy_post[NTMAX] = {}, dreleased[NTMAX] = {};
+    int side = 0;
+    for (int it = 0; it < E.crossing_iters; it++) {
+      const T raw = lo - glo * (hi - lo) / (ghi - glo), x = std::max(raw, lo);
+      hh = std::min(x, hi);
+      for (int t = 0; t < nt; t++) {
+        const T dg = ghi - glo;
+        const T draw = dlo[t] - (dglo[t] * (hi - lo) + glo * (dhi[t] - dlo[t])) / dg + glo * (hi - lo) * (dghi[t] - dglo[t]) / (dg * dg);
+        dhh[t] = hi < x ? dhi[t] : raw < lo ? dlo[t] : draw;
+      }
+      GroupOut<T> r;
+      TanStep<T> tr;
+      evals[0] += solve(hh, dhh, r, tr);
+      adopt(r, tr);
+      const T g = quantity_at(u1c, a) - thr0;
+      const bool sw = r.cross.count[0] > 0 && r.cross.arg[0] != a;
+      if (sw) {
+        a = r.cross.arg[0], hi = hh, ghi = quantity_at(u1c, a) - thr0, lo = 0, glo = quantity_at(u0, a) - thr0, side = 0;
+        for (int t = 0; t < nt; t++) {
+          dhi[t] = dhh[t], dghi[t] = dquantity(u1c, dnxt_u[t], t, a) - dthr[t];
+          dlo[t] = 0, dglo[t] = dquantity(u0, dcur_u[t], t, a) - dthr[t];
+        }
+      } else if (g > 0) {
+        const bool halve = side == 1;
+        if (halve) glo *= T(0.5);
+        hi = hh, ghi = g, side = 1;
+        for (int t = 0; t < nt; t++) {
+          if (halve) dglo[t] *= T(0.5);
+          dhi[t] = dhh[t], dghi[t] = dquantity(u1c, dnxt_u[t], t, a) - dthr[t];
+        }
+      } else {
+        const bool halve = side == -1;
+        if (halve) ghi *= T(0.5);
+        lo = hh, glo = g, side = -1;
+        for (int t = 0; t < nt; t++) {
+          if (halve) dghi[t] *= T(0.5);
+          dlo[t] = dhh[t], dglo[t] = dquantity(u1c, dnxt_u[t], t, a) - dthr[t];
+        }
+      }
+      if (!sw && std::abs(g) <= tol) break;
+    }
+    h[0] = hh, target[0] = a;
+    for (int t = 0; t < nt; t++) dh[t] = dhh[t];
+  }
+
+  // An adaptive step that passes a pending snapshot target (no cut in it) is redone once, to the
+  // linearly interpolated time of the first target (jaxfrac/engine/loop.py::_land_on_snapshots).
+  void land_on_snapshots() {
+    const int64_t slot0 = g * NS;
+    const T t_old = T(is(I_N_FULL, 0)) * dt[0] + fs(F_T_PART, 0);
+    const T eps_old = T(2) * vs_[0] * t_old / E.W0, eps_new = T(2) * vs_[0] * (t_old + h[0]) / E.W0;
+    const T sig_old = (fs(F_SIG_L, 0) + fs(F_SIG_R, 0)) / T(2), sig_new = (out.sig_l[0] + out.sig_r[0]) / T(2);
+    T frac = T(2);
+    bool hit = false;
+    int first = -1;
+    for (int q = 0; q < E.S; q++) {
+      if (E.snap_taken[q * Bs + slot0]) continue;
+      const T o = E.snap_is_stress[q] ? sig_old : eps_old, nw = E.snap_is_stress[q] ? sig_new : eps_new;
+      const T tg = E.snap_target[q];
+      if (!(o < tg && nw > tg)) continue;
+      hit = true;
+      const T f = (tg - o) / (nw - o);
+      if (f < frac) first = q;
+      frac = std::min(frac, f);
+    }
+    if (!hit) return;
+    if constexpr (TAN) {  // frac = (target - old) / (new - old) of the first target
+      const bool stress = E.snap_is_stress[first];
+      const T o = stress ? sig_old : eps_old, nw = stress ? sig_new : eps_new, tg = E.snap_target[first];
+      const T dt_old_base = T(is(I_N_FULL, 0));
+      for (int t = 0; t < nt; t++) {
+        const T dt_old = dt_old_base * ddt[t] + dfs(t, F_T_PART);
+        const T d_o = stress ? (dfs(t, F_SIG_L) + dfs(t, F_SIG_R)) / T(2) : T(2) * (dvs_[t] * t_old + vs_[0] * dt_old) / E.W0;
+        const T d_n = stress ? (tout.dsig_l[t][0] + tout.dsig_r[t][0]) / T(2)
+                             : T(2) * (dvs_[t] * (t_old + h[0]) + vs_[0] * (dt_old + dh[t])) / E.W0;
+        const T dfrac = (-d_o * (nw - o) - (tg - o) * (d_n - d_o)) / ((nw - o) * (nw - o));
+        dh[t] = dfrac * h[0] + frac * dh[t];
+      }
+    }
+    h[0] = frac * h[0];
+    GroupOut<T> r;
+    TanStep<T> tr;
+    evals[0] += solve(h[0], dh, r, tr);
+    adopt(r, tr);
+  }
+
+  // The clock after the step (jaxfrac/engine/loop.py::_clock), with its tangent: a fixed step
+  // counts a full step of dt unless it was cut short at a crossing (then its h is added to
+  // t_part); every adaptive step adds its h (and counts as a redo). The state takes it where the
+  // step is accepted (a rejected lane stays where it is).
+  void clock() {
+    for (int s = 0; s < NS; s++) {
+      t_old[s] = T(is(I_N_FULL, s)) * dt[s] + fs(F_T_PART, s);
+      eps_old[s] = T(2) * vs_[s] * t_old[s] / E.W0;
+      n_full[s] = is(I_N_FULL, s) + (running[s] && !crossed[s] && !adaptive ? 1 : 0);
+      n_redo[s] = is(I_N_REDO, s) + (crossed[s] || adaptive ? 1 : 0);
+      t_part[s] = fs(F_T_PART, s) + (crossed[s] || adaptive ? h[s] : T(0));
+      t_new[s] = T(n_full[s]) * dt[s] + t_part[s];
+      eps_new[s] = T(2) * vs_[s] * t_new[s] / E.W0;
+      for (int t = 0; t < NTMAX; t++) dt_old[t] = deps_old[t] = dt_part[t] = dt_new[t] = deps_new[t] = T(0);
+      for (int t = 0; t < nt; t++) {
+        dt_old[t] = T(is(I_N_FULL, s)) * ddt[t] + dfs(t, F_T_PART);
+        deps_old[t] = T(2) * (dvs_[t] * t_old[s] + vs_[s] * dt_old[t]) / E.W0;
+        dt_part[t] = dfs(t, F_T_PART) + (crossed[s] || adaptive ? dh[t] : T(0));
+        dt_new[t] = T(n_full[s]) * ddt[t] + dt_part[t];
+        deps_new[t] = T(2) * (dvs_[t] * t_new[s] + vs_[s] * dt_new[t]) / E.W0;
+      }
+      if (!(running[s] && accepted[s])) continue;
+      is(I_N_FULL, s) = n_full[s], is(I_N_REDO, s) = n_redo[s];
+      if (crossed[s] || adaptive) {
+        fs(F_T_PART, s) = t_part[s];
+        for (int t = 0; t < nt; t++) dfs(t, F_T_PART) = dt_part[t];
+      }
+    }
+  }
+
+  // A rejected trial step (an adaptive method's): the lane stays where it is, with a shorter
+  // step; cut and observe do not run and the state keeps its buffers.
+  bool rejected() const { return running[0] && !accepted[0]; }
+
+  // ---- Phase 3, cut (jaxfrac/engine/loop.py::cut): in the crossed lanes the target spring and
+  // every alive spring above the threshold at the step's end are cut (cut_springs: events, the
+  // dual forest, the disconnection test); then the lattice is evaluated again for the velocities,
+  // stresses and energy after the cuts (evaluate_after_cuts).
+  void cut() {
+    u1 = Field<const T>{nxt_u.base, nxt_u.stride, nxt_u.pstride, n};
+    for (int s = 0; s < NS; s++) disc[s] = overflow[s] = too_many[s] = false, released[s] = T(0);
+    for (int t = 0; t < NTMAX; t++)
+      dmean_pre[t] = dsig_post_l[t] = dsig_post_r[t] = denergy_post[t] = dreleased[t] = T(0);
     for (int s = 0; s < NS; s++) {
       sig_post_l[s] = out.sig_l[s], sig_post_r[s] = out.sig_r[s], energy_post[s] = out.energy[s];
-      int32_t nf = is(I_N_FULL, s) + (running[s] && !crossed[s] && !adaptive ? 1 : 0);
-      T tp = fs(F_T_PART, s) + (crossed[s] || adaptive ? h[s] : T(0));
-      t_new[s] = T(nf) * dt[s] + tp;
-      eps_new[s] = T(2) * vs_[s] * t_new[s] / E.W0;
       mean_pre[s] = (out.sig_l[s] + out.sig_r[s]) / T(2);
       for (int t = 0; t < nt; t++) {
-        dt_new[t] = T(nf) * ddt[t] + (dfs(t, F_T_PART) + (crossed[s] || adaptive ? dh[t] : T(0)));
-        deps_new[t] = T(2) * (dvs_[t] * t_new[s] + vs_[s] * dt_new[t]) / E.W0;
         dmean_pre[t] = (tout.dsig_l[t][0] + tout.dsig_r[t][0]) / T(2);
         dsig_post_l[t] = tout.dsig_l[t][0], dsig_post_r[t] = tout.dsig_r[t][0], denergy_post[t] = tout.denergy[t][0];
       }
     }
-    if (any_crossed) {
-      GroupOut<T> pre;
-      eval_group<T, FOLD>(G, u1, kc, vtmp, s_pre, vs, E.walls, E.criterion, pre);
-      for (int s = 0; s < NS; s++) {
-        if (!crossed[s]) continue;
-        const int64_t slot0 = g * NS + s;
-        int count = 0, nvalid = 0;
-        for (int64_t p = 0; p < G3; p++) {
-          int f = int(p / (int64_t(C) * ng)), c = int((p / ng) % C), j = int(p % ng);
-          T sp = elem(s_pre, f, c, j, s), kp = elem(kf, f, c, j, s);
-          if (!((sp > thr_[s] && kp > T(0)) || p == target[s])) continue;
-          count++;
-          if (nvalid >= E.X) continue;
-          T rel = energy_released<T>(sp, kp, E.criterion);
-          int32_t slot = is(I_N_CUT, s) + nvalid;
-          T drel[NTMAX] = {};
-          for (int t = 0; t < nt; t++) {
-            const T dsp = dquantity(u1, dnxt_u[t], t, p), dkp = elem(dkf[t], f, c, j, s);
-            drel[t] = E.criterion.kind == FORCE ? sp * dsp / kp - sp * sp * dkp / (T(2) * kp * kp) : (sp < 0 ? -dsp : dsp);
-            dreleased[t] += drel[t];
-          }
-          if (slot < E.M) {
-            E.breaks[(B_TIME * int64_t(E.M) + slot) * Bs + slot0] = t_new[s];
-            E.breaks[(B_EPS * int64_t(E.M) + slot) * Bs + slot0] = eps_new[s];
-            E.breaks[(B_SIGMA * int64_t(E.M) + slot) * Bs + slot0] = mean_pre[s];
-            E.breaks[(B_ENERGY * int64_t(E.M) + slot) * Bs + slot0] = rel;
-            E.break_spring[slot * Bs + slot0] = E.grid_to_canon[p];
-            for (int t = 0; t < nt; t++) {
-              dbreaks(t, B_TIME, slot) = dt_new[t], dbreaks(t, B_EPS, slot) = deps_new[t];
-              dbreaks(t, B_SIGMA, slot) = dmean_pre[t], dbreaks(t, B_ENERGY, slot) = drel[t];
-            }
-          }
-          released[s] += rel;
-          uf_union<T>(E.parent, E.rank, Bs, slot0, E.grid_faces[2 * p], E.grid_faces[2 * p + 1]);
-          elem(kf, f, c, j, s) = T(0);
-          for (int t = 0; t < nt; t++) elem(dkf[t], f, c, j, s) = T(0);
-          nvalid++;
-        }
-        overflow[s] = is(I_N_CUT, s) + count > E.M;
-        too_many[s] = count > E.X;
-        is(I_N_CUT, s) += nvalid;
-        disc[s] = uf_find<T>(E.parent, Bs, slot0, E.n_faces) == uf_find<T>(E.parent, Bs, slot0, E.n_faces + 1);
+    if (!any_crossed) return;
+    GroupOut<T> pre;
+    eval_group<T, FOLD>(G, u1, kc, vtmp, s_pre, vs, E.walls, E.criterion, pre);
+    for (int s = 0; s < NS; s++)
+      if (crossed[s]) cut_springs(s);
+    evaluate_after_cuts();
+  }
+
+  // Cut, in sample s, the crossing spring and every alive spring above threshold (s_pre: the
+  // criterion quantities at the step's end), in ascending grid order: each event recorded, the
+  // dual forest joined across the spring (uf_union), the walls tested (uf_find).
+  void cut_springs(int s) {
+    const int64_t slot0 = g * NS + s;
+    int count = 0, nvalid = 0;
+    for (int64_t p = 0; p < G3; p++) {
+      int f = int(p / (int64_t(C) * ng)), c = int((p / ng) % C), j = int(p % ng);
+      T sp = elem(s_pre, f, c, j, s), kp = elem(kf, f, c, j, s);
+      if (!((sp > thr_[s] && kp > T(0)) || p == target[s])) continue;
+      count++;
+      if (nvalid >= E.X) continue;
+      T rel = energy_released<T>(sp, kp, E.criterion);
+      int32_t slot = is(I_N_CUT, s) + nvalid;
+      T drel[NTMAX] = {};
+      for (int t = 0; t < nt; t++) {
+        const T dsp = dquantity(u1, dnxt_u[t], t, p), dkp = elem(dkf[t], f, c, j, s);
+        drel[t] = E.criterion.kind == FORCE ? sp * dsp / kp - sp * sp * dkp / (T(2) * kp * kp) : (sp < 0 ? -dsp : dsp);
+        dreleased[t] += drel[t];
       }
-      GroupOut<T> post;
-      if constexpr (TAN) {
-        TanStep<T> tp;
-        tp.nt = nt;
-        for (int t = 0; t < nt; t++) tp.du0[t] = as_const(dnxt_u[t]), tp.dk[t] = dkc[t], tp.dk_zero[t] = dk_zero[t], tp.dv1[t] = dpv[t], tp.dvs[t] = splat<T>(dvs_[t]);
-        tan_eval_group<T, NT>(G, u1, kc, pv, vs, E.walls, E.criterion, post, tp);
+      if (slot < E.M) {
+        E.breaks[(B_TIME * int64_t(E.M) + slot) * Bs + slot0] = t_new[s];
+        E.breaks[(B_EPS * int64_t(E.M) + slot) * Bs + slot0] = eps_new[s];
+        E.breaks[(B_SIGMA * int64_t(E.M) + slot) * Bs + slot0] = mean_pre[s];
+        E.breaks[(B_ENERGY * int64_t(E.M) + slot) * Bs + slot0] = rel;
+        E.break_spring[slot * Bs + slot0] = E.grid_to_canon[p];
         for (int t = 0; t < nt; t++) {
-          dsig_post_l[t] = tp.dsig_l[t][0], dsig_post_r[t] = tp.dsig_r[t][0], denergy_post[t] = tp.denergy[t][0];
-          for (int p = 0; p < 2; p++)
-            for (int c = 0; c < C; c++)
-              for (int j = 0; j < n; j++) store(dnxt_v[t].at(p, c, j), load(dpv[t].at(p, c, j)));
+          dbreaks(t, B_TIME, slot) = dt_new[t], dbreaks(t, B_EPS, slot) = deps_new[t];
+          dbreaks(t, B_SIGMA, slot) = dmean_pre[t], dbreaks(t, B_ENERGY, slot) = drel[t];
         }
-      } else {
-        eval_group<T, FOLD>(G, u1, kc, pv, s_pre, vs, E.walls, E.criterion, post);
       }
-      for (int s = 0; s < NS; s++) {
-        if (!crossed[s]) continue;
-        sig_post_l[s] = post.sig_l[s], sig_post_r[s] = post.sig_r[s], energy_post[s] = post.energy[s];
+      released[s] += rel;
+      uf_union<T>(E.parent, E.rank, Bs, slot0, E.grid_faces[2 * p], E.grid_faces[2 * p + 1]);
+      elem(kf, f, c, j, s) = T(0);
+      for (int t = 0; t < nt; t++) elem(dkf[t], f, c, j, s) = T(0);
+      nvalid++;
+    }
+    overflow[s] = is(I_N_CUT, s) + count > E.M;
+    too_many[s] = count > E.X;
+    is(I_N_CUT, s) += nvalid;
+    disc[s] = uf_find<T>(E.parent, Bs, slot0, E.n_faces) == uf_find<T>(E.parent, Bs, slot0, E.n_faces + 1);
+  }
+
+  // The lattice after the cuts: velocities into nxt_v, the stresses and energy (and tangents).
+  void evaluate_after_cuts() {
+    GroupOut<T> post;
+    if constexpr (TAN) {
+      TanStep<T> tp;
+      tp.nt = nt;
+      for (int t = 0; t < nt; t++) tp.du0[t] = as_const(dnxt_u[t]), tp.dk[t] = dkc[t], tp.dk_zero[t] = dk_zero[t], tp.dv1[t] = dpv[t], tp.dvs[t] = splat<T>(dvs_[t]);
+      tan_eval_group<T, NT>(G, u1, kc, pv, vs, E.walls, E.criterion, post, tp);
+      for (int t = 0; t < nt; t++) {
+        dsig_post_l[t] = tp.dsig_l[t][0], dsig_post_r[t] = tp.dsig_r[t][0], denergy_post[t] = tp.denergy[t][0];
         for (int p = 0; p < 2; p++)
           for (int c = 0; c < C; c++)
-            for (int j = 0; j < n; j++) {
-              if (FOLD) store(nxt_v.at(p, c, j), load(pv.at(p, c, j)));
-              else nxt_v.at(p, c, j)[s] = pv.at(p, c, j)[s];
-            }
+            for (int j = 0; j < n; j++) store(dnxt_v[t].at(p, c, j), load(dpv[t].at(p, c, j)));
       }
+    } else {
+      eval_group<T, FOLD>(G, u1, kc, pv, s_pre, vs, E.walls, E.criterion, post);
     }
-    // ---- observables, curve, snapshots, stop rules (per sample)
+    for (int s = 0; s < NS; s++) {
+      if (!crossed[s]) continue;
+      sig_post_l[s] = post.sig_l[s], sig_post_r[s] = post.sig_r[s], energy_post[s] = post.energy[s];
+      for (int p = 0; p < 2; p++)
+        for (int c = 0; c < C; c++)
+          for (int j = 0; j < n; j++) {
+            if (FOLD) store(nxt_v.at(p, c, j), load(pv.at(p, c, j)));
+            else nxt_v.at(p, c, j)[s] = pv.at(p, c, j)[s];
+          }
+    }
+  }
+
+  // ---- Phase 4, observe (jaxfrac/engine/loop.py::observe): E_s by the trapezoid rule on (eps,
+  // mean sigma) with the stress before the cut, sigma_max and eps_max, the energy guard, the
+  // curve (a point at every record_every of strain, and just before and after every cut), the
+  // snapshots (take_snapshots); the state takes the stresses and energy after the cuts.
+  void observe() {
     for (int s = 0; s < NS; s++) {
       if (!running[s]) continue;
       const int64_t slot0 = g * NS + s;
-      T t_old = T(is(I_N_FULL, s)) * dt[s] + fs(F_T_PART, s);
-      T eps_old = T(2) * vs_[s] * t_old / E.W0;
       T mean_old = (fs(F_SIG_L, s) + fs(F_SIG_R, s)) / T(2);
-      for (int t = 0; t < nt; t++) {  // the tangents of E_s, sigma_max, eps_max, the time
-        const T dt_old = T(is(I_N_FULL, s)) * ddt[t] + dfs(t, F_T_PART);
-        const T deps_old = T(2) * (dvs_[t] * t_old + vs_[s] * dt_old) / E.W0;
+      for (int t = 0; t < nt; t++) {  // the tangents of E_s, sigma_max, eps_max
         const T dmean_old = (dfs(t, F_SIG_L) + dfs(t, F_SIG_R)) / T(2);
-        dfs(t, F_E_S) += E.H0 * E.W0 * T(0.5) * ((dmean_old + dmean_pre[t]) * (eps_new[s] - eps_old) +
-                                                 (mean_old + mean_pre[s]) * (deps_new[t] - deps_old));
+        dfs(t, F_E_S) += E.H0 * E.W0 * T(0.5) * ((dmean_old + dmean_pre[t]) * (eps_new[s] - eps_old[s]) +
+                                                 (mean_old + mean_pre[s]) * (deps_new[t] - deps_old[t]));
         if (mean_pre[s] > fs(F_SIGMA_MAX, s)) dfs(t, F_SIGMA_MAX) = dmean_pre[t], dfs(t, F_EPS_MAX) = deps_new[t];
-        if (crossed[s] || adaptive) dfs(t, F_T_PART) += dh[t];
       }
-      is(I_N_FULL, s) += crossed[s] || adaptive ? 0 : 1;  // every adaptive step counts as a redo
-      is(I_N_REDO, s) += crossed[s] || adaptive ? 1 : 0;
-      if (crossed[s] || adaptive) fs(F_T_PART, s) += h[s];
-      fs(F_E_S, s) += E.H0 * E.W0 * T(0.5) * (mean_old + mean_pre[s]) * (eps_new[s] - eps_old);
+      fs(F_E_S, s) += E.H0 * E.W0 * T(0.5) * (mean_old + mean_pre[s]) * (eps_new[s] - eps_old[s]);
       if (mean_pre[s] > fs(F_SIGMA_MAX, s)) fs(F_SIGMA_MAX, s) = mean_pre[s], fs(F_EPS_MAX, s) = eps_new[s];
       T work = E.H0 * vs_[s] * h[s] * T(0.5) * ((fs(F_SIG_L, s) + fs(F_SIG_R, s)) + (out.sig_l[s] + out.sig_r[s]));
-      T excess = (out.energy[s] - fs(F_ENERGY, s) - work) / (fs(F_ENERGY, s) + std::abs(work) + T(1e-300));
-      fs(F_EXCESS, s) = std::max(fs(F_EXCESS, s), excess);
+      excess[s] = (out.energy[s] - fs(F_ENERGY, s) - work) / (fs(F_ENERGY, s) + std::abs(work) + T(1e-300));
+      fs(F_EXCESS, s) = std::max(fs(F_EXCESS, s), excess[s]);
       bool mark = eps_new[s] >= T(is(I_NEXT_MARK, s)) * E.record_every;
       if (mark) is(I_NEXT_MARK, s) = int32_t(std::floor(eps_new[s] / E.record_every)) + 1;
       int npts = (crossed[s] ? 1 : 0) + ((crossed[s] || mark) ? 1 : 0);
-      bool curve_full = is(I_N_CURVE, s) + npts > E.P;
+      curve_full[s] = is(I_N_CURVE, s) + npts > E.P;
       int32_t nc = is(I_N_CURVE, s);
       auto put = [&](int32_t i, T e, T sl, T sr, const T* dsl, const T* dsr) {
         if (i >= E.P) return;
@@ -1794,45 +1884,76 @@ int run_group(const Engine<T>& E, int g, int budget) {
       if (crossed[s]) put(nc, eps_new[s], out.sig_l[s], out.sig_r[s], dpre_l, dpre_r);
       if (crossed[s] || mark) put(nc + (crossed[s] ? 1 : 0), eps_new[s], sig_post_l[s], sig_post_r[s], dsig_post_l, dsig_post_r);
       is(I_N_CURVE, s) = std::min(nc + npts, E.P);
-      T mean_post = (sig_post_l[s] + sig_post_r[s]) / T(2);
-      for (int q = 0; q < E.S; q++) {
-        if (E.snap_taken[q * Bs + slot0]) continue;
-        T value = E.snap_is_stress[q] ? mean_post : eps_new[s];
-        if (!(value >= E.snap_target[q])) continue;
-        E.snap_taken[q * Bs + slot0] = true;
-        E.snap_at[(0 * int64_t(E.S) + q) * Bs + slot0] = eps_new[s];
-        E.snap_at[(1 * int64_t(E.S) + q) * Bs + slot0] = mean_post;
-        // snapshots in the group's own layout: block g of (groups, S, planes, C, n, L)
-        for (int p = 0; p < 3; p++)
-          for (int c = 0; c < C; c++)
-            for (int j = 0; j < n; j++)
-              for (int l = 0; l < L; l++) {
-                int64_t at = (((int64_t(g) * E.S + q) * 3 + p) * C + c) * n + j;
-                E.snap_alive[at * L + l] = kf.at(p, c, j)[l] > T(0);
-                if (p < 2) {
-                  int64_t au = (((int64_t(g) * E.S + q) * 2 + p) * C + c) * n + j;
-                  E.snap_u[au * L + l] = u1.at(p, c, j)[l];
-                }
-              }
-      }
+      take_snapshots(s, (sig_post_l[s] + sig_post_r[s]) / T(2));
       fs(F_SIG_L, s) = sig_post_l[s], fs(F_SIG_R, s) = sig_post_r[s], fs(F_ENERGY, s) = energy_post[s];
       fs(F_E_R, s) += released[s];
       for (int t = 0; t < nt; t++) {
         dfs(t, F_SIG_L) = dsig_post_l[t], dfs(t, F_SIG_R) = dsig_post_r[t], dfs(t, F_ENERGY) = denergy_post[t];
         dfs(t, F_E_R) += dreleased[t];
       }
-      bool unstable = out.nonfinite[s] || excess > E.energy_tol;
+    }
+  }
+
+  // The positions and alive mask of sample s at the first step whose strain (or mean stress
+  // after the cut, mean_post) reaches a pending target (jaxfrac/engine/loop.py::_snapshots).
+  void take_snapshots(int s, T mean_post) {
+    const int64_t slot0 = g * NS + s;
+    for (int q = 0; q < E.S; q++) {
+      if (E.snap_taken[q * Bs + slot0]) continue;
+      T value = E.snap_is_stress[q] ? mean_post : eps_new[s];
+      if (!(value >= E.snap_target[q])) continue;
+      E.snap_taken[q * Bs + slot0] = true;
+      E.snap_at[(0 * int64_t(E.S) + q) * Bs + slot0] = eps_new[s];
+      E.snap_at[(1 * int64_t(E.S) + q) * Bs + slot0] = mean_post;
+      // snapshots in the group's own layout: block g of (groups, S, planes, C, n, L)
+      for (int p = 0; p < 3; p++)
+        for (int c = 0; c < C; c++)
+          for (int j = 0; j < n; j++)
+            for (int l = 0; l < L; l++) {
+              int64_t at = (((int64_t(g) * E.S + q) * 3 + p) * C + c) * n + j;
+              E.snap_alive[at * L + l] = kf.at(p, c, j)[l] > T(0);
+              if (p < 2) {
+                int64_t au = (((int64_t(g) * E.S + q) * 2 + p) * C + c) * n + j;
+                E.snap_u[au * L + l] = u1.at(p, c, j)[l];
+              }
+            }
+    }
+  }
+
+  // ---- Phase 5, stop (jaxfrac/engine/loop.py::stop): each lane's status after the step, the
+  // first stop rule of contract.h's stop_status that holds (jaxfrac/engine/contract.py
+  // STOP_ORDER); a lane that was running at entry and stops ends the call under stop_on_finish.
+  void stop() {
+    if (rejected()) {  // the lane stays where it is, with a shorter step
+      is(I_N_REJECT, 0) += 1;
+      const bool collapsed = h_next[0] < E.method[M_H_COLLAPSE] * dt[0];
+      int32_t st = stop_status(false, collapsed, false, false, false, false, false);
+      is(I_STATUS, 0) = st;
+      if (st != RUNNING && running_at_entry[0]) E.finished->store(true, std::memory_order_relaxed);
+      return;
+    }
+    for (int s = 0; s < NS; s++) {
+      if (!running[s]) continue;
+      bool unstable = out.nonfinite[s] || excess[s] > E.energy_tol;
       const bool collapsed = adaptive && h_next[s] < E.method[M_H_COLLAPSE] * dt[s];
-      int32_t st = stop_status(unstable, collapsed, too_many[s], overflow[s], curve_full, disc[s],
+      int32_t st = stop_status(unstable, collapsed, too_many[s], overflow[s], curve_full[s], disc[s],
                                eps_new[s] >= par(P_MAX_STRAIN, s));
       is(I_STATUS, s) = st;
       if (st != RUNNING && running_at_entry[s]) E.finished->store(true, std::memory_order_relaxed);
     }
+  }
+
+  // The state takes the accepted step: the ping-pong buffers swap.
+  void take_step() {
     std::swap(cur_u, nxt_u);
     std::swap(cur_v, nxt_v);
     for (int t = 0; t < nt; t++) std::swap(dcur_u[t], dnxt_u[t]), std::swap(dcur_v[t], dnxt_v[t]);
   }
-  if (cur_u.base != state_u.base) {  // the final state lives in the scratch: copy it back
+
+  // At the end of the call: the final state lives in the scratch where the buffers are swapped;
+  // copy it back.
+  void finish() {
+    if (cur_u.base == state_u.base) return;
     for (int p = 0; p < 2; p++)
       for (int c = 0; c < C; c++)
         for (int j = 0; j < n; j++) {
@@ -1844,6 +1965,24 @@ int run_group(const Engine<T>& E, int g, int budget) {
           }
         }
   }
+};
+
+// Run group g for up to `budget` iterations (the phases: GroupRun above); returns the
+// iterations done.
+template <class T, int NT = 0>
+int run_group(const Engine<T>& E, int g, int budget) {
+  GroupRun<T, NT> R(E, g);
+  int it = 0;
+  for (; it < budget; it++) {
+    if (E.stop_on_finish && E.finished->load(std::memory_order_relaxed)) break;
+    if (!R.advance()) break;  // no lane runs
+    R.locate();
+    const bool rejected = R.rejected();
+    if (!rejected) R.cut(), R.observe();
+    R.stop();
+    if (!rejected) R.take_step();
+  }
+  R.finish();
   return it;
 }
 
