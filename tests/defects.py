@@ -108,8 +108,8 @@ DEFECTS: list[Defect] = [
     # ---- observe: E_s by the trapezoid rule on (eps, sigma)
     Defect("c-e-s-rectangle", "The C engine integrates E_s by the right rectangle rule (sigma at the step's end) "
            "instead of the trapezoid.", K,
-           "fs(F_E_S, s) += E.H0 * E.W0 * T(0.5) * (mean_old + mean_pre[s]) * (eps_new[s] - eps_old);",
-           "fs(F_E_S, s) += E.H0 * E.W0 * mean_pre[s] * (eps_new[s] - eps_old);",
+           "fs(F_E_S, s) += E.H0 * E.W0 * T(0.5) * (mean_old + mean_pre[s]) * (eps_new[s] - eps_old[s]);",
+           "fs(F_E_S, s) += E.H0 * E.W0 * mean_pre[s] * (eps_new[s] - eps_old[s]);",
            (RULES + "::test_E_s_is_the_work_of_the_walls",)),
     Defect("jax-e-s-rectangle", "The JAX loop integrates E_s by the right rectangle rule (sigma at the step's end) "
            "instead of the trapezoid.", SIM,
