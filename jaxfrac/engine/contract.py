@@ -106,8 +106,8 @@ def header() -> str:
     """The C header the kernel includes (``contract.h``): every table above as an enum, each
     fixed-step method's coefficients, and the stop rule as one function with its conditions in
     :data:`STOP_ORDER`."""
-    args = ", ".join(f"bool {x}" for x in STOP_ORDER)
-    chain = " : ".join(f"{x} ? {_c(x)}" for x in STOP_ORDER) + " : RUNNING"
+    fields = " ".join(f"bool {x} = false;" for x in STOP_ORDER)
+    chain = " : ".join(f"c.{x} ? {_c(x)}" for x in STOP_ORDER) + " : RUNNING"
     lines = [
         "// Generated from jaxfrac/engine/contract.py when the kernel is built: do not edit.",
         "#pragma once",
@@ -128,7 +128,8 @@ def header() -> str:
         _enum("BreakRow", BREAK_ROWS, "B_", "NB"),
         _enum("CurveRow", CURVE_ROWS, "C_", "NC"),
         "// The stop rule: the first condition that holds, in jaxfrac/engine/contract.py's STOP_ORDER.",
-        f"inline int stop_status({args}) {{ return {chain}; }}",
+        f"struct StopConditions {{ {fields} }};",
+        f"inline int stop_status(const StopConditions& c) {{ return {chain}; }}",
         "",
     ]
     return "\n".join(lines)

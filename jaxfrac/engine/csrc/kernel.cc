@@ -1927,7 +1927,9 @@ struct GroupRun {
     if (rejected()) {  // the lane stays where it is, with a shorter step
       is(I_N_REJECT, 0) += 1;
       const bool collapsed = h_next[0] < E.method[M_H_COLLAPSE] * dt[0];
-      int32_t st = stop_status(false, collapsed, false, false, false, false, false);
+      StopConditions c;
+      c.step_collapsed = collapsed;
+      int32_t st = stop_status(c);
       is(I_STATUS, 0) = st;
       if (st != RUNNING && running_at_entry[0]) E.finished->store(true, std::memory_order_relaxed);
       return;
@@ -1936,8 +1938,11 @@ struct GroupRun {
       if (!running[s]) continue;
       bool unstable = out.nonfinite[s] || excess[s] > E.energy_tol;
       const bool collapsed = adaptive && h_next[s] < E.method[M_H_COLLAPSE] * dt[s];
-      int32_t st = stop_status(unstable, collapsed, too_many[s], overflow[s], curve_full[s], disc[s],
-                               eps_new[s] >= par(P_MAX_STRAIN, s));
+      StopConditions c;  // named, so that their order is STOP_ORDER's alone
+      c.unstable = unstable, c.step_collapsed = collapsed, c.too_many_cuts_at_once = too_many[s];
+      c.break_buffer_full = overflow[s], c.curve_buffer_full = curve_full[s], c.disconnected = disc[s];
+      c.max_strain = eps_new[s] >= par(P_MAX_STRAIN, s);
+      int32_t st = stop_status(c);
       is(I_STATUS, s) = st;
       if (st != RUNNING && running_at_entry[s]) E.finished->store(true, std::memory_order_relaxed);
     }
