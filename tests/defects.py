@@ -54,7 +54,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 C_SOURCE = "jaxfrac/engine/csrc/kernel.cc"
-FULL_SUITE = ("-x", "-q", "-p", "no:cacheprovider")  # the README's `python -m pytest`, stop at the first failure
+# The README's `python -m pytest`, stopping at the first failure, in one process: under pytest-xdist
+# (the suite's default -n 2) -x ends a failing run as "interrupted", exit code 2, not 1.
+FULL_SUITE = ("-x", "-q", "-p", "no:cacheprovider", "-n", "0")
 
 
 @dataclasses.dataclass(frozen=True)
