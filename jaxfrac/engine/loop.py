@@ -137,14 +137,8 @@ def _cut(spec: RunSpec, s, k, parent, rank, target, crossed, thr, n_cut, breaks,
 
 
 def stages_for(solver, h, rho):
-    """(stages, h) of an adaptive method's next step: the fewest stages whose stability
-    interval covers margin h rho, h first shortened to h_max and to what ``max_stages`` stages
-    cover."""
-    limits = jnp.asarray(solver.table()[:, 0, 2], h.dtype)  # limits[s]: s-stage interval (0 for s < 2)
-    h = jnp.minimum(jnp.minimum(h, solver.h_max), limits[-1] / (solver.margin * rho))
-    need = (solver.margin * h) * rho
-    s = jnp.searchsorted(limits[2:], need, side="left").astype(jnp.int32) + 2
-    return jnp.clip(s, 2, solver.max_stages), h
+    """(stages, h) of an adaptive method's next step (:meth:`jaxfrac.RKC.stages_for`)."""
+    return solver.stages_for(h, rho)
 
 
 def _stepper(spec: RunSpec, st: LaneState, par: LaneParams):
@@ -152,15 +146,9 @@ def _stepper(spec: RunSpec, st: LaneState, par: LaneParams):
     sol = spec.step.solver
 
     def step(h, active):
-        if sol.adaptive:
-            stages, _ = stages_for(sol, jnp.where(active, h, 0.0), st.rho)
-            stages = jnp.where(active, stages, 2)
-            rk4 = active & sol.uses_rk4(h, st.rho)  # a hybrid's RK4(3) step: "stages" 0, 4 evaluations
-            o = trial_step(spec.step, st.u, st.v, st.k, jnp.where(active, h, 0.0), par.vs, par.threshold,
-                           active, jnp.where(rk4, 0, stages))
-            return o, jnp.where(rk4, 4, stages)
-        o = trial_step(spec.step, st.u, st.v, st.k, jnp.where(active, h, 0.0), par.vs, par.threshold, active)
-        return o, jnp.full(h.shape, sol.stages, jnp.int32)
+        stages, evals = sol.stage_plan(h, st.rho, active)
+        o = trial_step(spec.step, st.u, st.v, st.k, jnp.where(active, h, 0.0), par.vs, par.threshold, active, stages)
+        return o, evals
 
     return step
 
@@ -303,20 +291,10 @@ def advance(spec: RunSpec, par: LaneParams, st: LaneState, running) -> Trial:
     estimate, whether it is accepted, and the next step (:meth:`jaxfrac.RKC.step_factor`)."""
     sol = spec.step.solver
     step = _stepper(spec, st, par)
-    if sol.adaptive:  # step sizes are decisions, held fixed under differentiation (C engine alike)
-        _, h_try = stages_for(sol, st.h, st.rho)
-        h_full = jnp.where(running, jax.lax.stop_gradient(h_try), 0.0)
-    else:
-        h_full = jnp.where(running, par.dt, 0.0)
+    h_full = jnp.where(running, sol.first_step(st.h, st.rho, par.dt), 0.0)
     trial, evals = step(h_full, running)
     evals = jnp.where(running, evals, 0)
-    if sol.adaptive:
-        finite = (trial.nonfinite == 0) & jnp.isfinite(trial.err)
-        accepted = running & finite & (trial.err <= 1.0)
-        fac = sol.step_factor(trial.err, finite, sol.uses_rk4(h_full, st.rho))
-        h_next = jax.lax.stop_gradient(h_full * fac)
-    else:
-        accepted, h_next = running, st.h
+    accepted, h_next = sol.control(trial.err, trial.nonfinite, h_full, st.rho, st.h, running)
     return Trial(trial, h_full, accepted, evals, h_next)
 
 
@@ -345,11 +323,9 @@ def locate(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState, trial:
         out, h, target, ev = jax.lax.cond(
             jnp.any(crossed), located, lambda _: (trial.out, h_full, trial.out.arg, jnp.zeros_like(evals)), None)
     evals = evals + ev
-    h_next = trial.h_next
-    if sol.adaptive:  # after a cut the next step starts again from at most dt
-        h_next = jax.lax.stop_gradient(jnp.where(crossed, jnp.minimum(h_next, par.dt), h_next))
+    h_next = sol.after_cut(trial.h_next, par.dt, crossed)
     running = trial.accepted
-    if sol.adaptive and spec.n_snapshots:
+    if sol.lands_on_snapshots and spec.n_snapshots:
         out, h, evals = _land_on_snapshots(spec, rec, par, st, out, h, crossed, running, evals)
     return _clock(spec, par, st, out, h, crossed, target, running, evals, h_next)
 
@@ -376,14 +352,7 @@ def _land_on_snapshots(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneS
 def _clock(spec: RunSpec, par: LaneParams, st: LaneState, out, h, crossed, target, running, evals, h_next) -> Step:
     """The step with the clock advanced: a fixed step counts a full step of dt unless it was cut
     short at a crossing (then its h is added to t_part); every adaptive step adds its h."""
-    if spec.step.solver.adaptive:
-        n_full = st.n_full
-        n_redo = st.n_redo + running.astype(jnp.int32)
-        t_part = st.t_part + jnp.where(running, h, 0.0)
-    else:
-        n_full = st.n_full + (running & ~crossed).astype(jnp.int32)
-        n_redo = st.n_redo + crossed.astype(jnp.int32)
-        t_part = st.t_part + jnp.where(crossed, h, 0.0)
+    n_full, n_redo, t_part = spec.step.solver.advance_clock(st.n_full, st.n_redo, st.t_part, h, running, crossed)
     lat = spec.lattice
     t_new = n_full * par.dt + t_part
     eps_old, eps_new = strain(st.time(par), par.vs, lat), strain(t_new, par.vs, lat)
@@ -481,10 +450,7 @@ def stop(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState, step: St
     :data:`jaxfrac.engine.contract.STOP_ORDER` that holds (lanes not running keep theirs)."""
     running_in, running = st.status == RUNNING, step.running
     unstable = running & ((step.out.nonfinite > 0) | (obs.excess > rec.energy_tol))
-    if spec.step.solver.adaptive:
-        collapsed = running_in & (step.h_next < H_COLLAPSE * par.dt)
-    else:
-        collapsed = jnp.zeros_like(running)
+    collapsed = spec.step.solver.collapsed(step.h_next, H_COLLAPSE * par.dt, running_in)
     status = stop_status(unstable=unstable, step_collapsed=collapsed, too_many_cuts_at_once=cuts.too_many,
                          break_buffer_full=cuts.overflow, curve_buffer_full=obs.curve_full,
                          disconnected=cuts.disconnected, max_strain=running & (step.eps_new >= par.max_strain))

@@ -88,6 +88,40 @@ class Solver(Method):
     def step(self, f: Callable, y0, f0, h):
         raise NotImplementedError
 
+    # ---- the step-size interface the JAX loop's phases call (jaxfrac/engine/loop.py): a
+    # fixed-step method's here, an adaptive method's in RKC; the loop never asks which it is.
+    #: Whether a step that passes a snapshot target is landed on it (an adaptive method's steps
+    #: are long; a fixed step is short enough to take the snapshot at its end).
+    lands_on_snapshots: ClassVar[bool] = False
+
+    def first_step(self, h, rho, dt):
+        """The step to try from the proposed ``h`` (spectral bound ``rho``): dt for a fixed step."""
+        return dt
+
+    def stage_plan(self, h, rho, active):
+        """(the trial step's ``stages`` argument, or None for the method's own; the force
+        evaluations it costs) of a step of length h."""
+        return None, jnp.full(h.shape, self.stages, jnp.int32)
+
+    def control(self, err, nonfinite, h, rho, h_prev, running):
+        """(accepted, next step) after a trial step of length h with error norm ``err``: a fixed
+        step is always accepted and the next one is the same."""
+        return running, h_prev
+
+    def after_cut(self, h_next, dt, crossed):
+        """The next step after a step that ended at a cut (``crossed``): unchanged here."""
+        return h_next
+
+    def advance_clock(self, n_full, n_redo, t_part, h, running, crossed):
+        """The clock t = n_full dt + t_part after a step of length h: a full step of dt counts in
+        n_full (no rounding accumulates in t), a step cut short at a crossing adds its h."""
+        return (n_full + (running & ~crossed).astype(jnp.int32), n_redo + crossed.astype(jnp.int32),
+                t_part + jnp.where(crossed, h, 0.0))
+
+    def collapsed(self, h_next, limit, running):
+        """Lanes whose next step fell below ``limit`` (a fixed step never does)."""
+        return jnp.zeros_like(running)
+
     def kernel_rows(self) -> dict[str, float]:
         """The method's settings as the C engine reads them (the contract's METHOD_ROWS but for
         the run's h_collapse and crossing_tol): a fixed-step method has no tolerances, stage
@@ -320,6 +354,46 @@ class RKC(Solver):
     @property
     def kernel_code(self) -> int:
         return _CODES.index(self.name)
+
+    lands_on_snapshots: ClassVar[bool] = True
+
+    def stages_for(self, h, rho):
+        """(stages, h) of the next step: the fewest stages whose stability interval covers
+        margin h rho, h first shortened to h_max and to what ``max_stages`` stages cover."""
+        limits = jnp.asarray(self.table()[:, 0, 2], h.dtype)  # limits[s]: s-stage interval (0 for s < 2)
+        h = jnp.minimum(jnp.minimum(h, self.h_max), limits[-1] / (self.margin * rho))
+        need = (self.margin * h) * rho
+        s = jnp.searchsorted(limits[2:], need, side="left").astype(jnp.int32) + 2
+        return jnp.clip(s, 2, self.max_stages), h
+
+    def first_step(self, h, rho, dt):
+        """The proposed step shortened to what the stages cover; a decision, held fixed under
+        differentiation (the C engine alike)."""
+        return jax.lax.stop_gradient(self.stages_for(h, rho)[1])
+
+    def stage_plan(self, h, rho, active):
+        stages, _ = self.stages_for(jnp.where(active, h, 0.0), rho)
+        stages = jnp.where(active, stages, 2)
+        rk4 = active & self.uses_rk4(h, rho)  # a hybrid's RK4(3) step: "stages" 0, 4 evaluations
+        return jnp.where(rk4, 0, stages), jnp.where(rk4, 4, stages)
+
+    def control(self, err, nonfinite, h, rho, h_prev, running):
+        """The error control: a step whose error norm is finite and at most 1 is accepted; the
+        next step is h times :meth:`step_factor` (held fixed under differentiation)."""
+        finite = (nonfinite == 0) & jnp.isfinite(err)
+        accepted = running & finite & (err <= 1.0)
+        return accepted, jax.lax.stop_gradient(h * self.step_factor(err, finite, self.uses_rk4(h, rho)))
+
+    def after_cut(self, h_next, dt, crossed):
+        """After a cut the next step starts again from at most dt (the transient is resolved)."""
+        return jax.lax.stop_gradient(jnp.where(crossed, jnp.minimum(h_next, dt), h_next))
+
+    def advance_clock(self, n_full, n_redo, t_part, h, running, crossed):
+        """Every accepted step adds its h to t_part (its length is not dt) and counts in n_redo."""
+        return n_full, n_redo + running.astype(jnp.int32), t_part + jnp.where(running, h, 0.0)
+
+    def collapsed(self, h_next, limit, running):
+        return running & (h_next < limit)
 
     def kernel_rows(self) -> dict[str, float]:
         """The tolerances, the stage choice (margin, h_max, the hybrid's rk4_limit) and the
