@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import jaxfrac as jf
-from jaxfrac.engine.loop import spectral_bound, stages_for
+from jaxfrac.engine.loop import spectral_bound
 
 from conftest import BACKENDS, BACKENDS_XLA_SLOW, disorder
 
@@ -43,7 +43,7 @@ def test_rkc_step_is_second_order_and_its_estimate_third():
     8x (local error O(h^3))."""
     f = _smooth_f
     sol = jf.RKC(rtol=1e-6)
-    s = int(stages_for(sol, jnp.asarray(0.1), jnp.asarray(50.0))[0])  # stable for every h below
+    s = int(sol.stages_for(jnp.asarray(0.1), jnp.asarray(50.0))[0])  # stable for every h below
 
     def estimate(y0, h):
         y1 = sol.step(f, y0, f(y0), h, s)
@@ -87,7 +87,7 @@ def test_stages_cover_the_spectral_bound_and_no_more():
     stage fewer is not."""
     sol = jf.RKC()
     for h_rho in (0.5, 3.0, 40.0, 600.0):
-        s, h = stages_for(sol, jnp.asarray(h_rho / 66.0), jnp.asarray(66.0))
+        s, h = sol.stages_for(jnp.asarray(h_rho / 66.0), jnp.asarray(66.0))
         s = int(s)
         z = -jnp.linspace(0, sol.margin * h_rho, 2000)
 

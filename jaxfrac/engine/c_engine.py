@@ -65,11 +65,6 @@ def _method_rows(spec, dtype):
     return _by_name(_contract.METHOD_ROWS, **rows).astype(dtype)
 
 
-def _method_table(spec):
-    """An adaptive method's stage table for the C engine (a placeholder for a fixed step)."""
-    return spec.step.solver.kernel_table()
-
-
 def _float_rows(st: LaneState, dtype, held=None):
     """The lane scalars in FLOAT_ROWS order; ``held``: the value of the rows in _HELD_FIXED."""
     rows = dict(t_part=st.t_part, sigma_left=st.sigma[0], sigma_right=st.sigma[1], energy=st.energy,
@@ -102,7 +97,7 @@ def _pack(spec, rec, par, st: LaneState, max_steps, stop_on_finish):
                  stop_on_finish=jnp.asarray(stop_on_finish, jnp.int32),
                  crossing=jnp.int32(_contract.code(c.CROSSINGS, spec.crossing)),
                  crossing_iters=jnp.int32(spec.crossing_iters), n_particles=jnp.int32(lat.n_particles)),
-        _method_rows(spec, dtype), jnp.asarray(_method_table(spec), dtype),
+        _method_rows(spec, dtype), jnp.asarray(spec.step.solver.kernel_table(), dtype),
     )
     attrs = dict(solver=np.int64(spec.step.solver.kernel_code), walls=np.int64(WALL_CODE[spec.step.walls]),
                  **_criterion_attrs(spec.step), max_cuts=np.int64(spec.max_cuts_at_once), rows=np.int64(n))

@@ -132,13 +132,8 @@ def _cut(spec: RunSpec, s, k, parent, rank, target, crossed, thr, n_cut, breaks,
     disconnected = crossed & _connectivity.walls_disconnected(parent, spec.lattice, tab["depth"])
     overflow = n_cut + count > spec.max_breaks
     too_many = count > X
-    return Cuts(k, parent, rank, n_new, jnp.sum(released, 0), breaks, break_spring, disconnected, overflow, too_many,
-                None, None, None)
-
-
-def stages_for(solver, h, rho):
-    """(stages, h) of an adaptive method's next step (:meth:`jaxfrac.RKC.stages_for`)."""
-    return solver.stages_for(h, rho)
+    return CutRecord(k, parent, rank, n_new, jnp.sum(released, 0), breaks, break_spring, disconnected, overflow,
+                     too_many)
 
 
 def _stepper(spec: RunSpec, st: LaneState, par: LaneParams):
@@ -249,8 +244,9 @@ class Step(eqx.Module):
     eps_new: jax.Array  # (B,) and at its end
 
 
-class Cuts(eqx.Module):
-    """The *cut* phase's result: the springs and forest after the cuts, what was recorded."""
+class CutRecord(eqx.Module):
+    """What :func:`_cut` does to the lanes: the springs and forest after the cuts, what was
+    recorded, and the stop conditions the cuts raise."""
 
     k: jax.Array  # (3, C, n, B) spring constants, 0 for cut springs
     parent: jax.Array  # (m, B) the dual forest
@@ -262,6 +258,11 @@ class Cuts(eqx.Module):
     disconnected: jax.Array  # (B,) bool: the walls are disconnected now
     overflow: jax.Array  # (B,) bool: the break buffer is full
     too_many: jax.Array  # (B,) bool: more springs crossed at once than max_cuts_at_once
+
+
+class Cuts(CutRecord):
+    """The *cut* phase's result: the cuts' record and the lattice evaluated after them."""
+
     v: jax.Array  # (2, C, n, B) velocities after the cuts
     sigma: jax.Array  # (2, B) wall stresses after the cuts
     energy: jax.Array  # (B,) elastic energy after the cuts
@@ -373,8 +374,9 @@ def cut(spec: RunSpec, par: LaneParams, st: LaneState, step: Step) -> Cuts:
         c = _cut(spec, ev.s, st.k, st.parent, st.rank, step.target, crossed, par.threshold, st.n_cut,
                  st.breaks, st.break_spring, step.t_new, step.eps_new, mean_pre)
         post = evaluate(spec.step, out.u, c.k, par.vs, crossed)
-        return dataclasses.replace(c, v=jnp.where(crossed, post.v, out.v), sigma=jnp.where(crossed, post.sigma, out.sigma),
-                                   energy=jnp.where(crossed, post.energy, out.energy))
+        record = {f.name: getattr(c, f.name) for f in dataclasses.fields(c)}
+        return Cuts(**record, v=jnp.where(crossed, post.v, out.v), sigma=jnp.where(crossed, post.sigma, out.sigma),
+                    energy=jnp.where(crossed, post.energy, out.energy))
 
     def no_cut(_):
         f = jnp.zeros_like(crossed)

@@ -37,7 +37,6 @@ from .base import Method, register
 #: The methods the C kernel executes, in the order of their codes (the kernel's ``Solver`` enum
 #: and stage tables are generated from this tuple by :mod:`jaxfrac.engine.contract`).
 KERNEL_SOLVERS = ("euler", "heun", "rk4", "rkc")
-_CODES = KERNEL_SOLVERS
 
 
 def scaled(h, q: Fraction):
@@ -144,7 +143,7 @@ class ExplicitRK(Solver):
         super().__init_subclass__(**kw)
         assert len(cls.a) == len(cls.b) - 1 and sum(cls.b) == 1
         cls.stages = len(cls.b)
-        cls.kernel_code = _CODES.index(cls.name)
+        cls.kernel_code = KERNEL_SOLVERS.index(cls.name)
         cls.stability_limit = real_stability_limit(stability_polynomial(cls.a, cls.b))
 
     def step(self, f, y0, f0, h):
@@ -353,7 +352,7 @@ class RKC(Solver):
 
     @property
     def kernel_code(self) -> int:
-        return _CODES.index(self.name)
+        return KERNEL_SOLVERS.index(self.name)
 
     lands_on_snapshots: ClassVar[bool] = True
 

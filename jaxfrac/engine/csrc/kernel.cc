@@ -1469,7 +1469,7 @@ struct GroupRun {
     for (int l = 0; l < L; l++) v[l] = per_sample[FOLD ? 0 : l];
     return v;
   }
-  // RKC (jaxfrac/engine/loop.py::stages_for): the fewest stages whose stability interval covers
+  // RKC (jaxfrac/methods/integrators.py::RKC.stages_for): the fewest stages whose stability interval covers
   // margin h rho, h first shortened to h_max and to what the largest covers
   T limit(int st) const { return E.rkc[(size_t(st) * (E.rkc_stages + 1)) * RKC_TABLE_COLS + 2]; }
   // a hybrid RKC's step is RK4(3) where margin h rho lies within RK4's interval (rk4_limit > 0)
