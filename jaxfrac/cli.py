@@ -1,5 +1,6 @@
 """The ``jaxfrac`` command line: ``jaxfrac run`` (an ensemble at one (r, k) point, written to
-HDF5 with a figure) and ``jaxfrac plot FILE.h5``."""
+HDF5 with a figure), ``jaxfrac sweep``, ``jaxfrac plot FILE.h5``, and ``jaxfrac network export``
+/ ``check`` (network files, ``docs/network.md``)."""
 
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ from .engine.state import CROSSINGS
 from .methods.base import METHODS, names
 from .physics.criteria import CRITERIA, ENERGY_READINGS
 from .physics.forces import WALLS
+from .physics.network import BUILDERS as NETWORK_BUILDERS
 from .run.options import RECOMMENDED, Options
 
 HOSTED = names(host=True)  # the host-driven methods: quasistatic and the diffrax solvers
@@ -130,6 +132,26 @@ def _parser() -> argparse.ArgumentParser:
                    help="workers of the local cluster (default: one per core)")
     w.add_argument("--block", type=int, default=8, help="samples per unit of work (default 8)")
     w.add_argument("--quiet", action="store_true", help="no progress lines")
+    nt = sub.add_parser("network", help="spring networks as files: export a builder's network, check a file")
+    nsub = nt.add_subparsers(dest="network_cmd", required=True, parser_class=_Parser)
+    ne = nsub.add_parser("export", help="write a builder's network (.npz or .h5, docs/network.md)")
+    ne.add_argument("name", choices=list(NETWORK_BUILDERS),
+                    help="triangular (the paper's lattice; --angle 90 turns it), triangular90, or random (Delaunay)")
+    ne.add_argument("-o", "--out", required=True, help="output file, .npz or .h5")
+    ne.add_argument("--cols", type=int, default=51, help="size: the paper's columns C (default 51)")
+    ne.add_argument("--rows", type=int, default=50, help="size: the paper's rows n (default 50)")
+    ne.add_argument("--angle", type=int, choices=[0, 90], default=None, help="triangular: 0 (default) or 90 degrees")
+    ne.add_argument("--seed", type=int, default=None, help="random: the network's seed (default 0)")
+    ne.add_argument("--min-spacing", type=_positive("min-spacing"), default=None,
+                    help="random: minimum particle spacing (default 0.7: mean spring length 1)")
+    ne.add_argument("--no-crack", action="store_true", help="no initial crack")
+    ne.add_argument("--crack-depth", type=_positive("crack-depth"), default=None,
+                    help="the crack's depth from the top edge (default the paper's, round(0.4 n) / 2)")
+    ne.add_argument("--crack-x", type=float, default=None, help="x of the crack's vertical segment (default the builder's)")
+    ne.add_argument("--plot", type=str, default=None, metavar="PNG", help="also draw the network to PNG")
+    nc = nsub.add_parser("check", help="read a network file, check it, print its counts")
+    nc.add_argument("file")
+    nc.add_argument("--plot", type=str, default=None, metavar="PNG", help="also draw the network to PNG")
     pl = sub.add_parser("plot", help="stress-strain curves and the crack pattern of a results file")
     pl.add_argument("file")
     pl.add_argument("--sample", type=int, default=0)
@@ -454,12 +476,56 @@ def cmd_plot(a) -> int:
     return 0
 
 
+def _network_summary(net) -> str:
+    w = np.asarray(net.wall)
+    return (f"{net.n_particles} particles ({int((w == -1).sum())} left wall, {int((w == 1).sum())} right wall), "
+            f"{net.n_springs} springs (crack {int(np.sum(net.crack))}), H0 = {float(net.H0):.6g}, "
+            f"W0 = {float(net.W0):.6g}, rest lengths {float(np.mean(net.rest_length)):.4g} on average")
+
+
+def cmd_network(a) -> int:
+    from jaxfrac import network_io
+    from jaxfrac._errors import InputError
+    from jaxfrac.physics import network
+
+    try:
+        if a.network_cmd == "check":
+            net = network_io.load_network(a.file)
+            print(f"{a.file}: {_network_summary(net)}")
+        else:
+            if a.name != "random" and (a.seed is not None or a.min_spacing is not None):
+                raise InputError(f"--seed and --min-spacing apply to the random network, not {a.name}")
+            if a.name != "triangular" and a.angle is not None:
+                raise InputError(f"--angle applies to triangular, not {a.name}")
+            crack = dict(crack=not a.no_crack, crack_depth=a.crack_depth, crack_x=a.crack_x)
+            if a.name == "random":
+                opts = dict(seed=0 if a.seed is None else a.seed, **crack)
+                if a.min_spacing is not None:
+                    opts["min_spacing"] = a.min_spacing
+                net = network.random(a.cols, a.rows, **opts)
+            else:
+                angle = 90 if a.name == "triangular90" else (a.angle or 0)
+                net = network.triangular(a.cols, a.rows, angle, **crack)
+            network_io.save_network(a.out, net)
+            print(f"{a.out}: {a.name} {a.cols} x {a.rows}: {_network_summary(net)}")
+    except InputError as e:
+        raise SystemExit(f"jaxfrac: error: {e}") from None
+    if a.plot:
+        from jaxfrac import plot
+
+        plot.figure_network(net, a.plot, title=Path(a.file if a.network_cmd == "check" else a.out).name)
+        print(f"figure in {a.plot}")
+    return 0
+
+
 def main(argv=None) -> int:
     a = _parser().parse_args(argv)
     if a.cmd == "run":
         return cmd_run(a)
     if a.cmd == "sweep":
         return cmd_sweep(a)
+    if a.cmd == "network":
+        return cmd_network(a)
     return cmd_plot(a)
 
 

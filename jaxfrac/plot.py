@@ -100,3 +100,42 @@ def figure_results(rf, sample: int = 0, path=None, snapshot: int | None = None):
         fig.savefig(path, dpi=130)
         plt.close(fig)
     return fig
+
+
+def plot_network(ax, net, *, title: str | None = None):
+    """Draw a network (:class:`jaxfrac.physics.network.Network`) at its reference positions:
+    springs in grey, the initial crack in black, left-wall particles blue, right-wall red."""
+    from matplotlib.collections import LineCollection
+
+    xy, ij = np.asarray(net.xy), np.asarray(net.springs)
+    crack, wall = np.asarray(net.crack, bool), np.asarray(net.wall)
+    segs = np.stack([xy[ij[:, 0]], xy[ij[:, 1]]], axis=1)
+    ax.add_collection(LineCollection(segs[~crack], colors="0.55", linewidths=0.5))
+    if crack.any():
+        ax.add_collection(LineCollection(segs[crack], colors="k", linewidths=2.0))
+    for side, color in ((-1, "C0"), (1, "C3")):
+        m = wall == side
+        ax.plot(xy[m, 0], xy[m, 1], "o", ms=2.5, color=color, ls="none")
+    ax.set_aspect("equal")
+    ax.autoscale_view()
+    ax.set_xticks([])
+    ax.set_yticks([])
+    if title:
+        ax.set_title(title, fontsize=10)
+
+
+def figure_network(net, path=None, title: str | None = None):
+    """One panel: :func:`plot_network` with the network's counts in the title; saved to
+    ``path`` (PNG) if given."""
+    plt = _mpl()
+    xy = np.asarray(net.xy)
+    w, h = np.ptp(xy[:, 0]), np.ptp(xy[:, 1])
+    fig, ax = plt.subplots(figsize=(6.5, 6.5 * max(h, 1) / max(w, 1) + 0.4))
+    counts = (f"{net.n_particles} particles, {net.n_springs} springs, crack of {int(np.sum(net.crack))}, "
+              f"H0 = {float(net.H0):.4g}, W0 = {float(net.W0):.4g}")
+    plot_network(ax, net, title=f"{title}: {counts}" if title else counts)
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=130)
+        plt.close(fig)
+    return fig

@@ -73,7 +73,7 @@ class Network(eqx.Module):
         wall = wall if isinstance(wall, jax.Array) else np.asarray(wall)
         xp = _xp(xy)
         if rest_length is None:
-            rest_length = xp.linalg.norm(xy[springs[:, 1]] - xy[springs[:, 0]], axis=1)
+            rest_length = _distances(xy, springs)
         elif not isinstance(rest_length, jax.Array):
             rest_length = np.asarray(rest_length, float)
         if crack is None:
@@ -82,10 +82,11 @@ class Network(eqx.Module):
             crack = np.asarray(crack, bool)
         if threshold is not None and not isinstance(threshold, jax.Array):
             threshold = np.asarray(threshold, float)
+        shaped = xy.ndim == 2 and xy.shape[1] == 2 and len(xy) > 0  # (else NaN defaults: check() names the fault)
         if H0 is None:
-            H0 = xp.max(xy[:, 1]) - xp.min(xy[:, 1])
+            H0 = xp.max(xy[:, 1]) - xp.min(xy[:, 1]) if shaped else math.nan
         if W0 is None:
-            W0 = _wall_x(xy, wall, 1) - _wall_x(xy, wall, -1)
+            W0 = _wall_x(xy, wall, 1) - _wall_x(xy, wall, -1) if shaped and wall.shape == xy.shape[:1] else math.nan
         self.xy, self.springs, self.wall = xy, springs, wall
         self.rest_length, self.crack, self.threshold = rest_length, crack, threshold
         self.H0 = float(H0) if isinstance(H0, (np.ndarray, np.generic, float, int)) else H0
@@ -122,6 +123,18 @@ class Network(eqx.Module):
         left = _wall_crossing(self.wall, self.springs, -1)
         right = _wall_crossing(self.wall, self.springs, 1)
         return np.where(np.asarray(left), -1, np.where(np.asarray(right), 1, 0))
+
+
+def _distances(xy, springs):
+    """(S,) initial spring lengths; NaN for a spring whose indices are not particles' (NumPy
+    networks), so that building a bad network succeeds and check() names its fault."""
+    if isinstance(xy, np.ndarray) and isinstance(springs, np.ndarray):
+        if springs.ndim != 2 or springs.shape[-1:] != (2,) or xy.ndim != 2 or not np.issubdtype(springs.dtype, np.integer):
+            return np.full(len(springs), np.nan)
+        ok = ((springs >= 0) & (springs < len(xy))).all(1)
+        s = np.where(ok[:, None], springs, 0)
+        return np.where(ok, np.linalg.norm(xy[s[:, 1]] - xy[s[:, 0]], axis=1), np.nan)
+    return jnp.linalg.norm(xy[springs[:, 1]] - xy[springs[:, 0]], axis=1)
 
 
 def _wall_x(xy, wall, side):
@@ -178,14 +191,6 @@ def check(net: Network, name: str = "network") -> Network:
             bad(f"crack must be boolean, got {a.dtype}")
         if want is float and not np.issubdtype(a.dtype, np.floating):
             bad(f"{field} must be floating point, got {a.dtype}")
-    for field in ("xy", "rest_length", "threshold", "H0", "W0"):
-        a = getattr(net, field)
-        if a is None:
-            continue
-        a = np.asarray(a, float)
-        if not np.isfinite(a).all():
-            where = f" (first at entry {int(np.argwhere(~np.isfinite(a))[0][0])})" if a.ndim else ""
-            bad(f"{field} holds NaN or infinity{where}")
     bad_label = np.flatnonzero(~np.isin(wall, (-1, 0, 1)))
     if bad_label.size:
         bad(f"wall label {int(wall[bad_label[0]])} of particle {int(bad_label[0])} is not -1, 0 or 1")
@@ -196,6 +201,14 @@ def check(net: Network, name: str = "network") -> Network:
     loop = np.flatnonzero(sp[:, 0] == sp[:, 1])
     if loop.size:
         bad(f"spring {int(loop[0])} joins particle {int(sp[loop[0], 0])} to itself")
+    for field in ("xy", "rest_length", "threshold", "H0", "W0"):
+        a = getattr(net, field)
+        if a is None:
+            continue
+        a = np.asarray(a, float)
+        if not np.isfinite(a).all():
+            where = f" (first at entry {int(np.argwhere(~np.isfinite(a))[0][0])})" if a.ndim else ""
+            bad(f"{field} holds NaN or infinity{where}")
     length = np.linalg.norm(xy[sp[:, 1]] - xy[sp[:, 0]], axis=1)
     zero = np.flatnonzero(length == 0)
     if zero.size:
