@@ -27,6 +27,7 @@ nav:
       - Python: python.md
       - Methods, backends and precision: methods.md
       - The HDF5 file: file-format.md
+      - Spring networks: network.md
       - Conventions we chose: conventions.md
   - Reproduction:
       - Reproducing the paper: experiments.md
@@ -41,6 +42,7 @@ nav:
       - The model: api/model.md
       - Results and errors: api/results.md
       - jaxfrac.io: api/io.md
+      - Networks: api/network.md
 
 markdown_extensions:
   - admonition

@@ -3,17 +3,14 @@
 
 The format (the same names in both containers; ``docs/network.md``):
 
-======================  ===========  ===================================================
-name                    shape        meaning
-======================  ===========  ===================================================
-``xy``                  (P, 2) float  reference particle positions (units of l0 = 1)
-``springs``             (S, 2) int    the two particles of each spring (0-based)
-``wall``                (P,) int      -1 left wall, +1 right wall, 0 free
-``rest_length``         (S,) float    optional; default the initial distances
-``crack``               (S,) bool     optional; the springs cut at the start (default none)
-``threshold``           (S,) float    optional; per-spring breaking threshold (units sigma*)
-``H0``, ``W0``          scalars       optional; default the extent in y, the walls' distance
-======================  ===========  ===================================================
+* ``xy`` (P, 2) float: reference particle positions (units of l0 = 1);
+* ``springs`` (S, 2) int: the two particles of each spring (0-based);
+* ``wall`` (P,) int: -1 left wall, +1 right wall, 0 free;
+* ``rest_length`` (S,) float, optional: default the initial distances;
+* ``crack`` (S,) bool, optional: the springs cut at the start (default none);
+* ``threshold`` (S,) float, optional: a breaking threshold per spring (units of sigma*);
+* ``H0``, ``W0`` scalars, optional: default the particles' extent in y, and the distance
+  between the walls' mean x.
 
 In HDF5 the scalars may be scalar datasets or root attributes. Files this module writes also
 carry ``format`` = "jaxfrac-network" and ``format_version`` (attributes in HDF5, 0-d entries in
