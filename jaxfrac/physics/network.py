@@ -382,10 +382,11 @@ def triangular(C: int = 51, n: int = 50, angle: int = 0, *, crack: bool = True,
 
     ``angle=90``: the lattice turned by 90 degrees, in a box of about the same size: rows of
     horizontal springs sqrt(3)/2 apart, R = round((n - 1) / (sqrt(3)/2)) + 1 rows alternating
-    m and m - 1 particles with m = round((C - 1) sqrt(3)/2 + 3/2) (so W0 = m - 3/2 is within
-    1/2 of the paper's W0; 58 rows of 45 and 44, 2581 particles, for the defaults). Each wall
-    is the first / last particle of every row (a zigzag: x = 0 and 1/2 on the left).
-    H0 = (R - 1) sqrt(3)/2 (the extent in y), W0 the distance of the walls' mean x. The crack:
+    m and m - 1 particles with m = round((C - 1) sqrt(3)/2 + 3/2) (so W0, m - 3/2 for an even
+    R, is within 1/2 of the paper's W0; 58 rows of 45 and 44, 2581 particles, for the
+    defaults). Each wall is the first / last particle of every row (a zigzag: x = 0 and 1/2 on
+    the left). H0 = (R - 1) sqrt(3)/2 (the extent in y), W0 the distance between the walls'
+    mean x (the defaults of :class:`Network`). The crack:
     the springs crossing the vertical segment at a quarter spacing right of the middle
     (the middle itself holds particles) from the top down to the paper's depth
     :func:`paper_crack_depth` (n).
@@ -407,7 +408,7 @@ def triangular(C: int = 51, n: int = 50, angle: int = 0, *, crack: bool = True,
         m = round((C - 1) * SQRT3_2 + 1.5)
         xy, springs, wall = _triangular90(rows, m)
         x = (m - 1) / 2.0 + 0.25 if crack_x is None else crack_x
-        net = Network(xy, springs, wall, np.ones(len(springs)), None, None, (rows - 1) * SQRT3_2, m - 1.5)
+        net = Network(xy, springs, wall, np.ones(len(springs)), None, None, (rows - 1) * SQRT3_2, None)
     if crack and depth > 0:
         net = eqx.tree_at(lambda q: q.crack, net, crack_mask(xy, springs, x, depth))
     return net
