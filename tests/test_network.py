@@ -110,7 +110,8 @@ def test_crack_segment_through_a_particle_is_refused():
 
 
 # ----------------------------------------------------------------------- observables
-@pytest.mark.parametrize("shape,seed", [((11, 10), 0), ((11, 10), 1), ((51, 50), 2), ((12, 7), 3)])
+@pytest.mark.parametrize("shape,seed", [((11, 10), 0), ((12, 7), 3),
+                                        pytest.param((51, 50), 2, marks=pytest.mark.slow)])
 def test_observables_equal_the_grid_formulation(shape, seed):
     """Wall stress, energy, forces and tensions of the network functions against
     forces.grid_eval (what the engines compute) on random displaced states with disorder."""
@@ -166,7 +167,7 @@ def test_mirrored_network_swaps_the_walls():
     assert float(nw.strain(mirror, u * [-1, 1])) == pytest.approx(float(nw.strain(net, u)), rel=1e-12)
 
 
-@pytest.mark.parametrize("shape", [(11, 10), (51, 50), (20, 13)])
+@pytest.mark.parametrize("shape", [(11, 10), (20, 13), pytest.param((51, 50), marks=pytest.mark.slow)])
 def test_affine_stretch_of_the_90_degree_lattice(shape):
     """u_x = eps (x - x_mean): each spring stretches by eps e_x^2; the left wall's springs are
     R horizontal ones (e_x = 1) and R - 1 diagonals (e_x = 1/2), so sigma / eps =
@@ -215,6 +216,7 @@ def _static_modulus(net, k):
     return float(dsig / deps)
 
 
+@pytest.mark.slow
 def test_linear_response_is_isotropic_between_0_and_90_degrees():
     """The static Young's modulus (compressible walls, uniform k = 10, no crack) of the 0- and
     90-degree lattices of two sizes. This solver reproduces jaxfrac.static_response on the
