@@ -53,9 +53,12 @@ def build(L, walls="free", criterion="force"):
     return evaluate
 
 
-def run(L, k_grid, vs, method, rtol, n_cuts, thr=1.0, dt=1e-2, tol=1e-6):
+def run(L, k_grid, vs, method, rtol, n_cuts, thr=1.0, dt=1e-2, tol=1e-6, fourth=None):
     """One sample to its n_cuts-th cut: (evaluations, evaluations within 10 time units after a
-    cut, [(time, spring, sigma before the cut)])."""
+    cut, [(time, spring, sigma before the cut)]). ``fourth``: the fourth-order stabilized
+    method of benchmarks/stabilized4.py, for the methods "stabilized4" (it alone, its fewest
+    stages covering margin h rho) and "switched:T" (it within T time units after a cut, the
+    hybrid elsewhere)."""
     import jax.numpy as jnp
 
     import jaxfrac as jf
@@ -81,9 +84,21 @@ def run(L, k_grid, vs, method, rtol, n_cuts, thr=1.0, dt=1e-2, tol=1e-6):
     def f(y):
         return evaluate(y, k, vs)[0]
 
+    def fourth_order(h):
+        """Whether this step is the stabilized fourth-order method's."""
+        if method == "stabilized4":
+            return True
+        return (method.startswith("switched:") and t - last_cut < float(method.split(":")[1])
+                and fourth.stages_for(rkc.margin * h * rho) is not None)
+
     def step(u, f0, h):
         """(u1, f1, s1, sigma1, (est, order) or None, evaluations)."""
-        if method == "reference" or (method == "hybrid" and rkc.margin * h * rho <= RK4_INTERVAL):
+        if fourth_order(h):
+            u1, f1, est, ev = fourth.step(f, u, f0, h, fourth.stages_for(rkc.margin * h * rho))
+            _, s1, sig1 = evaluate(u1, k, vs)
+            return u1, f1, s1, sig1, (est, 4), ev
+        hybrid = method == "hybrid" or method.startswith("switched:")
+        if method == "reference" or (hybrid and rkc.margin * h * rho <= RK4_INTERVAL):
             k2 = f(u + 0.5 * h * f0)
             k3 = f(u + 0.5 * h * k2)
             k4 = f(u + h * k3)
@@ -108,6 +123,8 @@ def run(L, k_grid, vs, method, rtol, n_cuts, thr=1.0, dt=1e-2, tol=1e-6):
     while len(cuts) < n_cuts and t < 1e6:
         if method == "reference":
             h = dt
+        elif method == "stabilized4":
+            h = min(h, fourth.intervals[-1] / (rkc.margin * rho))
         elif method == "rkc" or rkc.margin * h * rho > RK4_INTERVAL:
             h = min(h, limits[-1] / (rkc.margin * rho))
         u1, f1, s1, sig1, est, ev = step(u, f0, h)
@@ -171,7 +188,14 @@ def main(argv=None):
     ap.add_argument("--cuts", type=int, default=30)
     ap.add_argument("--vs", type=float, default=3e-3)
     ap.add_argument("--rtol", type=float, nargs="+", default=[1e-8, 1e-9])
+    ap.add_argument("--methods", nargs="+", default=["rkc", "hybrid"],
+                    help="rkc, hybrid, stabilized4, switched:T (the last two need benchmarks/stabilized4.py's table)")
+    ap.add_argument("--name", default="transient_method", help="the JSON's name in benchmarks/results")
     args = ap.parse_args(argv)
+    fourth = None
+    if any(m == "stabilized4" or m.startswith("switched:") for m in args.methods):
+        from stabilized4 import load
+        fourth = load()
 
     import jaxfrac as jf
     from jaxfrac.physics.disorder import ensemble_soft
@@ -190,8 +214,8 @@ def main(argv=None):
         ref = run(L, k_grid, args.vs, "reference", 0.0, args.cuts)
         ref_cuts = np.array(ref[2])
         for rtol in args.rtol:
-            for method in ("rkc", "hybrid"):
-                ev, ev_after, cuts = run(L, k_grid, args.vs, method, rtol, args.cuts)
+            for method in args.methods:
+                ev, ev_after, cuts = run(L, k_grid, args.vs, method, rtol, args.cuts, fourth=fourth)
                 c = np.array(cuts)
                 same = bool(np.array_equal(c[:, 1], ref_cuts[:, 1]))
                 err_sig = float(np.max(np.abs(c[:, 2] / ref_cuts[:, 2] - 1)))
@@ -205,7 +229,7 @@ def main(argv=None):
                                          "err t", "same cuts"]), flush=True)
     print(table(rows, ["sample", "method", "rtol", "evals", "share within 10 after cuts", "ref evals / evals",
                        "err sigma at cuts", "err cut times", "same cuts"]))
-    write_json("transient_method", out)
+    write_json(args.name, out)
 
 
 if __name__ == "__main__":
