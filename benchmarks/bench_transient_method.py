@@ -1,7 +1,8 @@
 """Prototype count: would RK4 with an embedded error estimate pay in the post-cut transients?
 
     python benchmarks/bench_transient_method.py [--cols 21 --rows 20] [--samples 2] [--cuts 30]
-                                                [--rtol 1e-9]
+                                                [--rtol 1e-9] [--methods rkc hybrid]
+                                                [--methods hybrid switched:5 stabilized4]
 
 Issue 10's open lever, counted before it is built into the engines. After a cut the lattice
 rings down; there the adaptive RKC2 (second order) takes short, accuracy-limited steps of two
@@ -23,6 +24,11 @@ to 1e-6 thr on redo steps (counted), one spring cut per crossing. The reference 
 dt = 2.5e-3 with the same located crossings. Per method: evaluations, the share of them within
 10 time units after a cut, the errors of the stress at each cut and of the cut times, and
 whether the cut sequence is the reference's. Writes benchmarks/results/transient_method.json.
+
+The fourth-order stabilized method of benchmarks/stabilized4.py (run that first: it writes the
+coefficient table this reads) is counted the same way: "stabilized4" alone (the fewest stages
+covering margin h rho, the next h from 0.8 norm^(-1/4)), or "switched:T", it within T time units
+after a cut and the hybrid elsewhere (NOTES.md, entry 44).
 """
 
 from __future__ import annotations
