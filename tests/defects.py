@@ -89,6 +89,8 @@ PHASES = "tests/test_phases.py"  # the engines phase by phase, from the same lan
 
 K = C_SOURCE  # short names for the files the defects edit
 SIM, STEP, INTEG = "jaxfrac/engine/loop.py", "jaxfrac/engine/step.py", "jaxfrac/methods/integrators.py"
+OBS = "jaxfrac/physics/observables.py"
+KBUILD = "tests/test_kernels.py::test_the_kernel_builds_and_passes_its_rule_check_where_a_compiler_is_found"
 
 DEFECTS: list[Defect] = [
     # ---- cut: the force criterion, tension only (MODEL.md: compression never breaks a spring)
@@ -106,18 +108,27 @@ DEFECTS: list[Defect] = [
            "cross the threshold (its rule check then refuses the kernel).", K,
            "return criterion.kind == FORCE ? t : W(t * T(criterion.coef)) * vabs(stretch);",
            "return criterion.kind == FORCE ? vabs(t) : W(t * T(criterion.coef)) * vabs(stretch);",
-           ("tests/test_kernels.py::test_the_kernel_builds_and_passes_its_rule_check_where_a_compiler_is_found",)),
+           (KBUILD,)),
     # ---- observe: E_s by the trapezoid rule on (eps, sigma)
     Defect("c-e-s-rectangle", "The C engine integrates E_s by the right rectangle rule (sigma at the step's end) "
            "instead of the trapezoid.", K,
-           "fs(F_E_S, s) += E.H0 * E.W0 * T(0.5) * (mean_old + mean_pre[s]) * (eps_new[s] - eps_old[s]);",
+           "fs(F_E_S, s) += E_s_increment(E.H0, E.W0, mean_old, mean_pre[s], eps_new[s] - eps_old[s]);",
            "fs(F_E_S, s) += E.H0 * E.W0 * mean_pre[s] * (eps_new[s] - eps_old[s]);",
-           (RULES + "::test_E_s_is_the_work_of_the_walls",)),
+           (RULES + "::test_E_s_is_the_work_of_the_walls", KBUILD)),
     Defect("jax-e-s-rectangle", "The JAX loop integrates E_s by the right rectangle rule (sigma at the step's end) "
            "instead of the trapezoid.", SIM,
-           "lat.H0 * lat.W0 * 0.5 * (mean_old + mean_pre) * (eps_new - eps_old)",
+           "observables.E_s_increment(lat.H0, lat.W0, mean_old, mean_pre, eps_new - eps_old)",
            "lat.H0 * lat.W0 * mean_pre * (eps_new - eps_old)",
            (C_VS_JAX,)),
+    Defect("rule-e-s-rectangle", "The statement of the E_s rule (jaxfrac/physics/observables.py, which both engines "
+           "follow) is the right rectangle rule instead of the trapezoid.", OBS,
+           "return H0 * W0 * 0.5 * (mean_old + mean_new) * deps", "return H0 * W0 * mean_new * deps",
+           (RULES + "::test_E_s_is_the_work_of_the_walls",)),
+    Defect("c-strain-one-wall", "The C engine's strain counts one moving wall (v_s t / W0): its load-time check "
+           "against jaxfrac/physics/observables.py refuses the kernel.", K,
+           "inline T strain(T t, T vs, T W0) { return T(2) * vs * t / W0; }",
+           "inline T strain(T t, T vs, T W0) { return vs * t / W0; }",
+           (KBUILD,)),
     # ---- locate: an exact tie goes to the lowest spring index
     Defect("c-tie-highest-index", "The C sweep resolves an exact tie of crossing times to the highest spring "
            "index instead of the lowest.", K,
@@ -311,8 +322,8 @@ DEFECTS: list[Defect] = [
            (C_VS_JAX, PHASES)),
     Defect("c-energy-guard-work-doubled", "The C engine's energy guard counts twice the walls' work of a step "
            "(the trapezoid's 1/2 dropped), so an unstable run is stopped late or not at all.", K,
-           "T work = E.H0 * vs_[s] * h[s] * T(0.5) * (", "T work = E.H0 * vs_[s] * h[s] * (",
-           ("tests/test_stability_and_inputs.py", PHASES)),
+           "return H0 * vs * h * T(0.5) * (sigma_sum_old + sigma_sum_new);", "return H0 * vs * h * (sigma_sum_old + sigma_sum_new);",
+           ("tests/test_stability_and_inputs.py", PHASES, KBUILD)),
 ]
 
 

@@ -285,6 +285,35 @@ def test_kernel_breaking_rules_are_checked_against_their_python_statement():
         _ffi.check_rules(lib, unsigned)
 
 
+@pytest.mark.skipif("ffi" not in BACKENDS, reason="C kernel unavailable")
+def test_kernel_loading_and_energy_rules_are_their_python_statement_to_the_bit():
+    """The kernel's strain, wall work, E_s trapezoid and energy balance (the functions its
+    engine calls) equal jaxfrac.physics.observables' to the bit on the probe inputs, and each
+    rule changed in Python -- the strain of one moving wall, the work by the rectangle rule, E_s
+    without its 1/2, the balance without |W| -- or merely reordered (2 v_s (t / W0), one
+    rounding apart) is refused by the load-time check, which names the rule."""
+    import types
+
+    from jaxfrac.engine import kernel as _ffi
+    from jaxfrac.physics import observables as _obs
+
+    _ffi.load()
+    lib = _ffi._state["lib"]
+    _ffi.check_observables(lib)
+    base = {name: getattr(_obs, name) for name in ("strain", "wall_work", "E_s_increment", "energy_excess")}
+    changed = {
+        "strain": lambda t, vs, W0: vs * t / W0,
+        "wall_work": lambda H0, vs, h, old, new: H0 * vs * h * old,
+        "E_s_increment": lambda H0, W0, mo, mn, de: H0 * W0 * (mo + mn) * de,
+        "energy_excess": lambda un, uo, w: (un - uo - w) / (uo + 1e-300),
+    }
+    for name, fn in changed.items():
+        with pytest.raises(_ffi.KernelUnavailable, match=rf"{name} rule"):
+            _ffi.check_observables(lib, types.SimpleNamespace(**{**base, name: fn}))
+    with pytest.raises(_ffi.KernelUnavailable, match="strain rule"):
+        _ffi.check_observables(lib, types.SimpleNamespace(**{**base, "strain": lambda t, vs, W0: 2.0 * vs * (t / W0)}))
+
+
 def test_the_kernel_builds_and_passes_its_rule_check_where_a_compiler_is_found():
     """Where a C++ compiler is found the kernel must build, load and pass its check against
     jaxfrac.physics.criteria (a kernel that fails it is refused, and the suite's C-engine cases would

@@ -29,6 +29,7 @@ import numpy as np
 
 from .._errors import JaxfracError
 from ..physics import criteria as _criteria
+from ..physics import observables as _observables
 from . import contract as _contract
 
 _SOURCE = Path(__file__).with_name("csrc") / "kernel.cc"
@@ -202,6 +203,34 @@ def check_rules(lib, criteria=None) -> None:
                     raise KernelUnavailable(
                         f"the C kernel's {name} rule ({kind}, reading {reading!r}) differs from jaxfrac.physics.criteria."
                         f"{name}: {c_val.tolist()} against {py_val.tolist()}; rebuild the kernel from this source")
+    check_observables(lib)
+
+
+def check_observables(lib, rules=None) -> None:
+    """The kernel's loading and energy rules (strain, wall_work, E_s_increment, energy_excess,
+    through ``jaxfrac_probe_observables``) against their one statement,
+    :mod:`jaxfrac.physics.observables`, evaluated in float64 NumPy: they must agree to the bit,
+    since both engines evaluate the same expression in the same order. Raises
+    :class:`KernelUnavailable` naming the rule. ``rules``: the module to check against (tests
+    pass a changed one)."""
+    rules = rules or _observables
+    rng = np.random.default_rng(0)
+    n = 16
+    a, b, c, d, e = (rng.uniform(0.1, 3.0, n) * 10.0 ** rng.integers(-4, 3, n) for _ in range(5))
+    d[0], e[0], a[1] = 0.0, 0.0, 0.0  # a step without stress (no work), an unstrained state
+    out = np.empty(4 * n)
+    fn = lib.jaxfrac_probe_observables
+    dp = ctypes.POINTER(ctypes.c_double)
+    fn.argtypes = [ctypes.c_int] + [dp] * 6
+    fn(n, *(x.ctypes.data_as(dp) for x in (a, b, c, d, e, out)))
+    expected = {"strain": rules.strain(a, b, c), "wall_work": rules.wall_work(a, b, c, d, e),
+                "E_s_increment": rules.E_s_increment(a, b, c, d, e), "energy_excess": rules.energy_excess(a, b, c)}
+    for i, (name, py_val) in enumerate(expected.items()):
+        c_val = out[i * n:(i + 1) * n]
+        if not np.array_equal(c_val, np.asarray(py_val, np.float64)):
+            raise KernelUnavailable(
+                f"the C kernel's {name} rule differs from jaxfrac.physics.observables.{name}: {c_val.tolist()} "
+                f"against {np.asarray(py_val).tolist()}; rebuild the kernel from this source")
 
 
 def available() -> bool:

@@ -34,6 +34,7 @@ import jax.numpy as jnp
 from ..physics import connectivity as _connectivity
 from ..physics import criteria as _criteria
 from ..physics import forces as _kernels
+from ..physics import observables
 from ..physics.lattice import LAMBDA_FACTOR
 from . import contract as _contract
 from .c_engine import run_lanes_c
@@ -395,14 +396,14 @@ def observe(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState, step:
     sig_pre, sig_post = out.sigma, cuts.sigma
     mean_pre = jnp.mean(sig_pre, 0)
     mean_old = jnp.mean(st.sigma, 0)
-    E_s = st.E_s + jnp.where(running, lat.H0 * lat.W0 * 0.5 * (mean_old + mean_pre) * (eps_new - eps_old), 0.0)
+    E_s = st.E_s + jnp.where(running, observables.E_s_increment(lat.H0, lat.W0, mean_old, mean_pre, eps_new - eps_old), 0.0)
     higher = running & (mean_pre > st.sigma_max)
     # Gradient flow: U(t+h) - U(t) = (wall work) - (dissipation) <= wall work. A step that gains
     # clearly more energy than the walls put in is numerically unstable: an unstable run does
     # not go non-finite first, it breaks springs until the walls disconnect, so this is the
     # runtime guard (stable runs stay near -1e-4; 5% past the RK4 bound gives ~0.2).
-    work = lat.H0 * par.vs * step.h * 0.5 * (jnp.sum(st.sigma, 0) + jnp.sum(sig_pre, 0))
-    excess = (out.energy - st.energy - work) / (st.energy + jnp.abs(work) + 1e-300)
+    work = observables.wall_work(lat.H0, par.vs, step.h, jnp.sum(st.sigma, 0), jnp.sum(sig_pre, 0))
+    excess = observables.energy_excess(out.energy, st.energy, work)
     # the curve: at each mark of record_every in strain, and before/after every cut
     crossed = step.crossed
     mark = running & (eps_new >= st.next_mark * rec.record_every)

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..physics import connectivity as _connectivity
+from ..physics import observables
 from ..physics.lattice import Lattice
 from . import contract as _contract
 from .step import StepSpec
@@ -153,8 +154,9 @@ class LaneState(eqx.Module):
 
 
 def strain(t, vs, lattice: Lattice):
-    """eps = (|X_r - X_l| - W0) / W0 with the walls moving out at vs each."""
-    return 2.0 * vs * t / lattice.W0
+    """eps = (|X_r - X_l| - W0) / W0 with the walls moving out at vs each
+    (:func:`jaxfrac.physics.observables.strain` with the lattice's W0)."""
+    return observables.strain(t, vs, lattice.W0)
 
 
 def _by_name(table: tuple[str, ...], **rows):

@@ -17,6 +17,7 @@ import numpy as np
 from ..engine import hosted as _hosted
 from . import options as _options
 from ..physics.disorder import check_k
+from ..physics import observables
 from ..physics.lattice import Lattice
 from ..engine.results import Result, lanes_to_result
 from ..engine.loop import init_lanes, run_lanes
@@ -117,7 +118,7 @@ def elastic_response(k_springs, lattice: Lattice | None = None, *, strain, n_ste
         raise _options.InputError(f"n_steps must be a positive integer, got {n_steps!r}")
     _options._positive("strain", strain)
     vs = jnp.asarray(opts.vs, dtype)
-    t_end = jnp.asarray(strain, dtype) * lattice.W0 / (2 * vs)
+    t_end = observables.time_at_strain(jnp.asarray(strain, dtype), vs, lattice.W0)
     h = t_end / n_steps
     if k_max is not None and _options._concrete(h) is not None:
         _options.check_stability(_options.make_options(**{**options, "dt": float(h)}), solver, k_max)

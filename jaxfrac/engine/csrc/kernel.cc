@@ -332,6 +332,26 @@ inline V<T> spring_quantity(const Geo& G, const Field<const T>& u, const Field<c
   return quantity(q * r, load(k.at(f, c, j)), criterion);
 }
 
+// The loading and energy rules, stated once in jaxfrac/physics/observables.py (the functions
+// of the same names, the same expressions in the same order): jaxfrac/engine/kernel.py's
+// check_rules compares these with those, to the bit, through jaxfrac_probe_observables when it
+// loads the kernel.
+template <class T>
+inline T strain(T t, T vs, T W0) { return T(2) * vs * t / W0; }
+// The tangent of strain(t, vs, W0) along (dt, dvs) (the C engine's own linearisation).
+template <class T>
+inline T strain_tangent(T t, T dt, T vs, T dvs, T W0) { return T(2) * (dvs * t + vs * dt) / W0; }
+template <class T>
+inline T wall_work(T H0, T vs, T h, T sigma_sum_old, T sigma_sum_new) {
+  return H0 * vs * h * T(0.5) * (sigma_sum_old + sigma_sum_new);
+}
+template <class T>
+inline T E_s_increment(T H0, T W0, T mean_old, T mean_new, T deps) { return H0 * W0 * T(0.5) * (mean_old + mean_new) * deps; }
+template <class T>
+inline T energy_excess(T energy_new, T energy_old, T work) {
+  return (energy_new - energy_old - work) / (energy_old + std::abs(work) + T(1e-300));
+}
+
 template <class T>
 struct Crossing {
   int count[L];
@@ -1679,7 +1699,7 @@ struct GroupRun {
   void land_on_snapshots() {
     const int64_t slot0 = g * NS;
     const T t_old = T(is(I_N_FULL, 0)) * dt[0] + fs(F_T_PART, 0);
-    const T eps_old = T(2) * vs_[0] * t_old / E.W0, eps_new = T(2) * vs_[0] * (t_old + h[0]) / E.W0;
+    const T eps_old = strain(t_old, vs_[0], E.W0), eps_new = strain(t_old + h[0], vs_[0], E.W0);
     const T sig_old = (fs(F_SIG_L, 0) + fs(F_SIG_R, 0)) / T(2), sig_new = (out.sig_l[0] + out.sig_r[0]) / T(2);
     T frac = T(2);
     bool hit = false;
@@ -1701,9 +1721,9 @@ struct GroupRun {
       const T dt_old_base = T(is(I_N_FULL, 0));
       for (int t = 0; t < nt; t++) {
         const T dt_old = dt_old_base * ddt[t] + dfs(t, F_T_PART);
-        const T d_o = stress ? (dfs(t, F_SIG_L) + dfs(t, F_SIG_R)) / T(2) : T(2) * (dvs_[t] * t_old + vs_[0] * dt_old) / E.W0;
+        const T d_o = stress ? (dfs(t, F_SIG_L) + dfs(t, F_SIG_R)) / T(2) : strain_tangent(t_old, dt_old, vs_[0], dvs_[t], E.W0);
         const T d_n = stress ? (tout.dsig_l[t][0] + tout.dsig_r[t][0]) / T(2)
-                             : T(2) * (dvs_[t] * (t_old + h[0]) + vs_[0] * (dt_old + dh[t])) / E.W0;
+                             : strain_tangent(t_old + h[0], dt_old + dh[t], vs_[0], dvs_[t], E.W0);
         const T dfrac = (-d_o * (nw - o) - (tg - o) * (d_n - d_o)) / ((nw - o) * (nw - o));
         dh[t] = dfrac * h[0] + frac * dh[t];
       }
@@ -1722,19 +1742,19 @@ struct GroupRun {
   void clock() {
     for (int s = 0; s < NS; s++) {
       t_old[s] = T(is(I_N_FULL, s)) * dt[s] + fs(F_T_PART, s);
-      eps_old[s] = T(2) * vs_[s] * t_old[s] / E.W0;
+      eps_old[s] = strain(t_old[s], vs_[s], E.W0);
       n_full[s] = is(I_N_FULL, s) + (running[s] && !crossed[s] && !adaptive ? 1 : 0);
       n_redo[s] = is(I_N_REDO, s) + (crossed[s] || adaptive ? 1 : 0);
       t_part[s] = fs(F_T_PART, s) + (crossed[s] || adaptive ? h[s] : T(0));
       t_new[s] = T(n_full[s]) * dt[s] + t_part[s];
-      eps_new[s] = T(2) * vs_[s] * t_new[s] / E.W0;
+      eps_new[s] = strain(t_new[s], vs_[s], E.W0);
       for (int t = 0; t < NTMAX; t++) dt_old[t] = deps_old[t] = dt_part[t] = dt_new[t] = deps_new[t] = T(0);
       for (int t = 0; t < nt; t++) {
         dt_old[t] = T(is(I_N_FULL, s)) * ddt[t] + dfs(t, F_T_PART);
-        deps_old[t] = T(2) * (dvs_[t] * t_old[s] + vs_[s] * dt_old[t]) / E.W0;
+        deps_old[t] = strain_tangent(t_old[s], dt_old[t], vs_[s], dvs_[t], E.W0);
         dt_part[t] = dfs(t, F_T_PART) + (crossed[s] || adaptive ? dh[t] : T(0));
         dt_new[t] = T(n_full[s]) * ddt[t] + dt_part[t];
-        deps_new[t] = T(2) * (dvs_[t] * t_new[s] + vs_[s] * dt_new[t]) / E.W0;
+        deps_new[t] = strain_tangent(t_new[s], dt_new[t], vs_[s], dvs_[t], E.W0);
       }
       if (!(running[s] && accepted[s])) continue;
       is(I_N_FULL, s) = n_full[s], is(I_N_REDO, s) = n_redo[s];
@@ -1861,10 +1881,10 @@ struct GroupRun {
                                                  (mean_old + mean_pre[s]) * (deps_new[t] - deps_old[t]));
         if (mean_pre[s] > fs(F_SIGMA_MAX, s)) dfs(t, F_SIGMA_MAX) = dmean_pre[t], dfs(t, F_EPS_MAX) = deps_new[t];
       }
-      fs(F_E_S, s) += E.H0 * E.W0 * T(0.5) * (mean_old + mean_pre[s]) * (eps_new[s] - eps_old[s]);
+      fs(F_E_S, s) += E_s_increment(E.H0, E.W0, mean_old, mean_pre[s], eps_new[s] - eps_old[s]);
       if (mean_pre[s] > fs(F_SIGMA_MAX, s)) fs(F_SIGMA_MAX, s) = mean_pre[s], fs(F_EPS_MAX, s) = eps_new[s];
-      T work = E.H0 * vs_[s] * h[s] * T(0.5) * ((fs(F_SIG_L, s) + fs(F_SIG_R, s)) + (out.sig_l[s] + out.sig_r[s]));
-      excess[s] = (out.energy[s] - fs(F_ENERGY, s) - work) / (fs(F_ENERGY, s) + std::abs(work) + T(1e-300));
+      T work = wall_work(E.H0, vs_[s], h[s], fs(F_SIG_L, s) + fs(F_SIG_R, s), out.sig_l[s] + out.sig_r[s]);
+      excess[s] = energy_excess(out.energy[s], fs(F_ENERGY, s), work);
       fs(F_EXCESS, s) = std::max(fs(F_EXCESS, s), excess[s]);
       bool mark = eps_new[s] >= T(is(I_NEXT_MARK, s)) * E.record_every;
       if (mark) is(I_NEXT_MARK, s) = int32_t(std::floor(eps_new[s] / E.record_every)) + 1;
@@ -2429,6 +2449,21 @@ extern "C" int jaxfrac_probe_rules(int kind, double coef, int n, const double* l
     V<double> s = quantity(splat<double>(len[i]), splat<double>(k[i]), criterion);
     s_out[i] = s[0];
     rel_out[i] = energy_released<double>(s[0], k[i], criterion);
+  }
+  return 0;
+}
+
+// The loading and energy rules as the engine computes them (float64), for jaxfrac/engine/kernel.py's
+// check against jaxfrac/physics/observables.py: for n rows of inputs a, b, c, d, e,
+// out[0 n + i] = strain(a, b, c), out[1 n + i] = wall_work(a, b, c, d, e),
+// out[2 n + i] = E_s_increment(a, b, c, d, e), out[3 n + i] = energy_excess(a, b, c).
+extern "C" int jaxfrac_probe_observables(int n, const double* a, const double* b, const double* c, const double* d,
+                                         const double* e, double* out) {
+  for (int i = 0; i < n; i++) {
+    out[i] = strain(a[i], b[i], c[i]);
+    out[n + i] = wall_work(a[i], b[i], c[i], d[i], e[i]);
+    out[2 * n + i] = E_s_increment(a[i], b[i], c[i], d[i], e[i]);
+    out[3 * n + i] = energy_excess(a[i], b[i], c[i]);
   }
   return 0;
 }
