@@ -17,6 +17,7 @@ as when it runs alone.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import sys
 import time
@@ -162,6 +163,307 @@ def _param_array(x, S, name, positive=True):
     return a
 
 
+# --------------------------------------------------------------------------- inputs, grouped
+@dataclasses.dataclass(frozen=True)
+class CheckpointPolicy:
+    """An ensemble's checkpoint (see :func:`run_ensemble`): the file (``path``; None: no
+    checkpoint), the seconds between periodic writes (``every``) and whether the file stays
+    once the run completes (``keep``)."""
+
+    path: str | Path | None = None
+    every: float = 60.0
+    keep: bool = False
+
+    @property
+    def enabled(self) -> bool:
+        """Whether the run writes (and resumes from) a checkpoint."""
+        return self.path is not None
+
+    def resumable(self) -> bool:
+        """Whether there is a file to resume from."""
+        return self.path is not None and Path(self.path).exists()
+
+    def written(self):
+        """The path, if a file is there (what an interrupted run reports), else None."""
+        return self.path if self.path and Path(self.path).exists() else None
+
+    def finish(self) -> None:
+        """A completed run's end: remove the file unless it is kept."""
+        if self.path is not None and not self.keep:
+            _checkpoint.remove(self.path)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Samples:
+    """An ensemble's samples, checked: spring constants ``k`` (S, n_springs) and the
+    per-sample ``dt``, ``vs``, ``threshold`` (S,) (the options' scalars where not given)."""
+
+    k: np.ndarray
+    dt: np.ndarray
+    vs: np.ndarray
+    threshold: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return self.k.shape[0]
+
+    def params(self) -> np.ndarray:
+        """(3, S): dt, vs, threshold (what a checkpoint's header records)."""
+        return np.stack([self.dt, self.vs, self.threshold])
+
+
+def _samples(k_springs, lattice, opts, dt, vs, threshold) -> tuple[_Samples, float]:
+    """The checked samples and their largest spring constant (InputError on bad input)."""
+    k_all = np.asarray(k_springs, float)
+    k_max = check_k(k_all, lattice, batched=True)
+    S = k_all.shape[0]
+    return _Samples(k_all, _param_array(opts.dt if dt is None else dt, S, "dt"),
+                    _param_array(opts.vs if vs is None else vs, S, "vs"),
+                    _param_array(opts.threshold_value if threshold is None else threshold, S, "threshold")), k_max
+
+
+def _check_stability(samples: _Samples, options: dict, solver) -> None:
+    """Refuse (StabilityError) a sample whose own dt is beyond the method's stability limit."""
+    for i in range(samples.n):
+        _options.check_stability(_options.make_options(**{**options, "dt": float(samples.dt[i])}), solver,
+                                 float(samples.k[i].max()))
+
+
+@dataclasses.dataclass(frozen=True)
+class _Directions:
+    """The tangent directions per sample: their ``names``, ``dk`` (T, S, n_springs) and
+    ``dq`` (T, 3, S), the directions of (dt, vs, threshold)."""
+
+    names: list
+    dk: np.ndarray
+    dq: np.ndarray
+
+    def header(self) -> dict:
+        """{name: the direction flattened}, as a checkpoint's header records it."""
+        return {name: np.concatenate([self.dk[t].ravel(), self.dq[t].ravel()]) for t, name in enumerate(self.names)}
+
+
+def _directions(tangents: dict | None, S: int, lattice: Lattice) -> _Directions | None:
+    """The checked directions of ``tangents`` ({name: Tangent}) for S samples, or None."""
+    names = list(tangents or {})
+    T = len(names)
+    if not T:
+        return None
+    dk_all = np.zeros((T, S, lattice.n_springs))
+    dq_all = np.zeros((T, 3, S))
+    for t, name in enumerate(names):
+        d = tangents[name]
+        if not isinstance(d, _sensitivity.Tangent):
+            raise TypeError(f"tangents[{name!r}] must be a jaxfrac.Tangent, not {type(d).__name__}")
+        if d.k is not None:
+            dk_all[t] = np.broadcast_to(np.asarray(d.k, float), (S, lattice.n_springs))
+        dq_all[t] = [_param_array(getattr(d, x), S, f"tangent {name!r} {x}", positive=False) for x in ("dt", "vs", "threshold")]
+    return _Directions(names, dk_all, dq_all)
+
+
+# ------------------------------------------------------------------------------- the lanes
+class _LanePool:
+    """The B lanes of an ensemble and what the host keeps about them: which sample each lane
+    holds (``lane_sample``, -1 none), the samples not started (``queue``), the finished ones'
+    Results (``results``), the lanes' spring constants and parameters (``k_lanes``, ``p_lanes``;
+    on the device ``kg``, ``par``), the lane state ``st`` and, with tangent directions, their
+    lane values (``dk_lanes``, ``dp_lanes``), tangent state ``dst`` and the finished samples'
+    derivatives (``sens``)."""
+
+    def __init__(self, spec: RunSpec, rec: Recording, lattice: Lattice, opts, dtype, samples: _Samples,
+                 dirs: _Directions | None, B: int):
+        self.spec, self.rec, self.lattice, self.opts, self.dtype = spec, rec, lattice, opts, dtype
+        self.samples, self.dirs, self.B = samples, dirs, B
+        S, n = samples.n, lattice.n_springs
+        if dirs is not None:
+            T = len(dirs.names)
+            self.dk_lanes = np.zeros((T, B, n))
+            self.dp_lanes = np.zeros((T, 4, B))
+            self.sens = {name: {f: np.full(S, np.nan) for f in _sensitivity.FIELDS} for name in dirs.names}
+        self.lane_sample = -np.ones(B, int)
+        self.queue = list(range(S))
+        self.results: list[Result | None] = [None] * S
+        self.k_lanes = np.zeros((B, n))
+        self.p_lanes = np.zeros((4, B))
+        self.p_lanes[:] = [[opts.dt], [opts.vs], [opts.threshold_value], [opts.max_strain]]
+        self.assign(list(range(min(B, S))))
+        self.upload()
+        self.st, self.dst = self.init(self.lane_sample >= 0)
+        self.done = 0
+
+    def assign(self, lanes_to_fill) -> None:
+        """Put the next queued samples on the lanes ``lanes_to_fill`` (host arrays only)."""
+        s, d = self.samples, self.dirs
+        for lane in lanes_to_fill:
+            i = self.queue.pop(0)
+            self.lane_sample[lane] = i
+            self.k_lanes[lane] = s.k[i]
+            self.p_lanes[:, lane] = [s.dt[i], s.vs[i], s.threshold[i], self.opts.max_strain]
+            if d is not None:
+                self.dk_lanes[:, lane] = d.dk[:, i]
+                self.dp_lanes[:, :3, lane] = d.dq[:, :, i]
+
+    def upload(self) -> None:
+        """The lanes' spring constants on the grid (``kg``) and parameters (``par``) from the host arrays."""
+        self.kg = grid_lanes(self.lattice, self.k_lanes, self.B, self.dtype)
+        self.par = LaneParams(*(jnp.asarray(self.p_lanes[i], self.dtype) for i in range(4)))
+
+    def tangent_lanes(self):
+        """The lanes' tangent parameters (LaneParams, leading axis the directions) and grid k."""
+        dpar = LaneParams(*(jnp.asarray(self.dp_lanes[:, i], self.dtype) for i in range(4)))
+        T = len(self.dirs.names)
+        return dpar, jnp.stack([grid_lanes(self.lattice, self.dk_lanes[t], self.B, self.dtype) for t in range(T)])
+
+    def init(self, mask):
+        """Fresh lane state (and tangent state, or None) for the lanes in ``mask``."""
+        if self.dirs is None:
+            return _init(self.spec, self.rec, self.par, self.kg, jnp.asarray(mask)), None
+        return _sensitivity.init(self.spec, self.rec, self.par, self.kg, jnp.asarray(mask), *self.tangent_lanes())
+
+    def finished(self) -> tuple[list[int], Result | None]:
+        """(indices, their Results stacked, or None) of the samples finished so far."""
+        return _finished(self.results)
+
+    def idle(self) -> bool:
+        """Whether no lane runs and no sample waits: the ensemble is through."""
+        return not (np.asarray(self.st.status) == RUNNING).any() and not self.queue
+
+    def advance(self, steps: int) -> int:
+        """Run the lanes ``steps`` loop iterations (stopping early at a finish while samples
+        wait); returns the iterations done."""
+        if self.dirs is not None:
+            self.st, iters, self.dst = _sensitivity.advance(self.spec, self.rec, self.par, self.st,
+                                                            self.tangent_lanes()[0], self.dst, steps, bool(self.queue))
+        else:
+            self.st, iters = _advance(self.spec, self.rec, self.par, self.st, steps, bool(self.queue))
+        return iters
+
+    def collect(self) -> list[int]:
+        """Store the Results (and derivatives) of the lanes whose sample finished, free those
+        lanes; returns them."""
+        status = np.asarray(self.st.status)
+        finished = [ln for ln in range(self.B) if self.lane_sample[ln] >= 0 and status[ln] != RUNNING]
+        if not finished:
+            return finished
+        res = jax.tree.map(np.asarray, _gather(self.spec, self.st, self.par, self.kg, tuple(finished)))
+        if self.dirs is not None:
+            dres = _sensitivity.gather(self.spec, self.st, self.par, self.kg, self.dst, self.tangent_lanes()[0],
+                                       tuple(finished))
+            for t, name in enumerate(self.dirs.names):
+                for f in _sensitivity.FIELDS:
+                    self.sens[name][f][self.lane_sample[finished]] = np.asarray(dres[f])[t]
+        for j, ln in enumerate(finished):
+            self.results[self.lane_sample[ln]] = res.sample(j)
+            self.lane_sample[ln] = -1
+        self.done += len(finished)
+        return finished
+
+    def refill(self, free: list[int]) -> None:
+        """Start queued samples on the free lanes ``free`` (as many as wait)."""
+        refill = free[: len(self.queue)]
+        if not refill:
+            return
+        self.assign(refill)
+        mask = np.zeros(self.B, bool)
+        mask[refill] = True
+        self.upload()
+        fresh, dfresh = self.init(mask)
+        self.st = _merge(jnp.asarray(mask), fresh, self.st)
+        if self.dirs is not None:
+            self.dst = _sensitivity.merge(jnp.asarray(mask), dfresh, self.dst)
+
+    def save(self, path, head: dict) -> None:
+        """Write the whole in-flight state to the checkpoint ``path``."""
+        extra = None
+        if self.dirs is not None:
+            names = self.dirs.names
+            extra = {f"dstate.{name}": np.asarray(x) for name, x in self.dst.items()}
+            extra.update(dk_lanes=self.dk_lanes, dp_lanes=self.dp_lanes)
+            extra.update({f"d.{name}.{f}": self.sens[name][f] for name in names for f in _sensitivity.FIELDS})
+        done, results_done = self.finished()
+        _checkpoint.save(path, head, state=jax.tree.map(np.asarray, self.st), lane_sample=self.lane_sample,
+                         queue=self.queue, k_lanes=self.k_lanes, p_lanes=self.p_lanes, done=done,
+                         results=results_done, extra=extra)
+
+    def resume(self, path, head: dict) -> None:
+        """Take the in-flight state of the checkpoint ``path`` (InputError if it is another run's)."""
+        ck = _checkpoint.load(path, head, self.st)
+        self.st = LaneState(**{name: jnp.asarray(x) for name, x in ck["state"].items()})
+        self.lane_sample[:] = ck["lane_sample"]
+        self.queue[:] = ck["queue"]
+        self.k_lanes[:] = ck["k_lanes"]
+        self.p_lanes[:] = ck["p_lanes"]
+        for j, i in enumerate(ck["done"]):
+            self.results[i] = ck["results"].sample(j)
+        if self.dirs is not None:
+            ex = ck["extra"]
+            self.dst = {name: jnp.asarray(ex[f"dstate.{name}"]) for name in self.dst}
+            self.dk_lanes[:], self.dp_lanes[:] = ex["dk_lanes"], ex["dp_lanes"]
+            for name in self.dirs.names:
+                for f in _sensitivity.FIELDS:
+                    self.sens[name][f][:] = ex[f"d.{name}.{f}"]
+        self.upload()
+        self.done = sum(r is not None for r in self.results)
+
+    def progress(self, elapsed: float) -> dict:
+        """The info dict of the progress report (see :func:`run_ensemble`)."""
+        st, lattice = self.st, self.lattice
+        running = self.lane_sample >= 0
+        t_now = np.asarray(st.n_full) * self.p_lanes[0] + np.asarray(st.t_part)
+        eps = np.asarray(strain(t_now, self.p_lanes[1], lattice))[running]
+        frac, bound = work_fraction(
+            self.samples.n, [float(r.eps_end) for r in self.results if r is not None], eps,
+            np.asarray(st.eps_max)[running], np.asarray(st.sigma).mean(0)[running], np.asarray(st.sigma_max)[running],
+            self.opts.max_strain)
+        return dict(done=self.done, running=int(running.sum()),
+                    eps_min=float(eps.min()) if eps.size else 0.0,
+                    eps_max=float(eps.max()) if eps.size else 0.0,
+                    n_cut=int(np.asarray(st.n_cut)[running].sum()),
+                    elapsed=elapsed, fraction=frac, bound=bound)
+
+
+def _chunk_steps(iters, seconds: float, chunk_seconds: float) -> int:
+    """The loop iterations of the next chunk: the last chunk's rate times ``chunk_seconds``,
+    in [50, 1e6]."""
+    it = max(int(iters), 1)
+    return int(np.clip(it * chunk_seconds / max(seconds, 1e-6), 50, 1_000_000))
+
+
+def _run_chunks(pool: _LanePool, policy: CheckpointPolicy, head, stop, report, chunk_seconds: float) -> None:
+    """Advance the pool chunk by chunk until every sample is done, refilling freed lanes,
+    writing the periodic checkpoint and reporting progress between chunks. Raises
+    :class:`EnsembleInterrupted` on ``stop()`` (after writing the checkpoint) or Ctrl-C."""
+    t0 = last_checkpoint = time.perf_counter()
+    steps_per_chunk = 200
+    try:
+        while not pool.idle():
+            if stop is not None and stop():
+                if policy.enabled:
+                    pool.save(policy.path, head)
+                idx, part = pool.finished()
+                raise EnsembleInterrupted(part, idx, policy.path)
+            if policy.enabled and time.perf_counter() - last_checkpoint >= policy.every:
+                pool.save(policy.path, head)
+                last_checkpoint = time.perf_counter()
+            tc = time.perf_counter()
+            iters = pool.advance(steps_per_chunk)
+            np.asarray(pool.st.status)  # wait for the chunk: its time sets the next one's length
+            steps_per_chunk = _chunk_steps(iters, time.perf_counter() - tc, chunk_seconds)
+            pool.refill(pool.collect())
+            if report:
+                report(pool.progress(time.perf_counter() - t0))
+    except EnsembleInterrupted:
+        raise
+    except KeyboardInterrupt:  # the last periodic checkpoint (if any) stays as it is
+        idx, part = pool.finished()
+        raise EnsembleInterrupted(part, idx, policy.written()) from None
+
+
+def _lane_count(S: int, lanes: int, backend: str) -> int:
+    """The batch width: ``lanes`` (at most S), a multiple of the kernel's SIMD width on the C kernel."""
+    return _options.lanes_for(min(S, lanes), backend) if backend == "ffi" else max(1, min(S, lanes))
+
+
 def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
                  dt=None, vs=None, threshold=None, progress: bool | Callable = False,
                  chunk_seconds: float = 1.0, check: bool = True, checkpoint=None,
@@ -197,187 +499,39 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
     lattice = lattice or Lattice()
     opts = _options.make_options(**options)
     solver, backend = _options.validate(opts)
+    policy = CheckpointPolicy(checkpoint, checkpoint_every, keep_checkpoint)
     if backend == "host":
         _hosted.check_call(solver, tangents=tangents)
         return host_ensemble(k_springs, lattice, opts, solver, dt=dt, vs=vs, threshold=threshold, progress=progress,
-                              check=check, checkpoint=checkpoint, checkpoint_every=checkpoint_every,
-                              keep_checkpoint=keep_checkpoint, stop=stop)
+                             check=check, checkpoint=policy, stop=stop)
     dtype = _options.resolve_dtype(opts.dtype)
-    k_all = np.asarray(k_springs, float)
-    k_max = check_k(k_all, lattice, batched=True)
-    S = k_all.shape[0]
-    dts = _param_array(opts.dt if dt is None else dt, S, "dt")
-    vss = _param_array(opts.vs if vs is None else vs, S, "vs")
-    thrs = _param_array(opts.threshold_value if threshold is None else threshold, S, "threshold")
+    samples, k_max = _samples(k_springs, lattice, opts, dt, vs, threshold)
     if opts.check_stability:
-        for i in range(S):
-            _options.check_stability(_options.make_options(**{**options, "dt": float(dts[i])}), solver,
-                                     float(k_all[i].max()))
+        _check_stability(samples, options, solver)
     spec, rec = _options.build(opts, lattice, solver, backend)
-    B = _options.lanes_for(min(S, lanes), backend) if backend == "ffi" else max(1, min(S, lanes))
-    names = list(tangents or {})
-    T = len(names)
-    if T:  # the directions per sample: dk (T, S, n_springs), d(dt, vs, threshold) (T, 3, S)
-        dk_all = np.zeros((T, S, lattice.n_springs))
-        dq_all = np.zeros((T, 3, S))
-        for t, name in enumerate(names):
-            d = tangents[name]
-            if not isinstance(d, _sensitivity.Tangent):
-                raise TypeError(f"tangents[{name!r}] must be a jaxfrac.Tangent, not {type(d).__name__}")
-            if d.k is not None:
-                dk_all[t] = np.broadcast_to(np.asarray(d.k, float), (S, lattice.n_springs))
-            dq_all[t] = [_param_array(getattr(d, x), S, f"tangent {name!r} {x}", positive=False) for x in ("dt", "vs", "threshold")]
-        dk_lanes = np.zeros((T, B, lattice.n_springs))
-        dp_lanes = np.zeros((T, 4, B))
-        sens = {name: {f: np.full(S, np.nan) for f in _sensitivity.FIELDS} for name in names}
-
-    lane_sample = -np.ones(B, int)
-    queue = list(range(S))
-    results: list[Result | None] = [None] * S
-    k_lanes = np.zeros((B, lattice.n_springs))
-    p_lanes = np.zeros((4, B))
-    p_lanes[:] = [[opts.dt], [opts.vs], [opts.threshold_value], [opts.max_strain]]
-
-    def to_params():
-        return LaneParams(*(jnp.asarray(p_lanes[i], dtype) for i in range(4)))
-
-    def assign(lanes_to_fill):
-        for lane in lanes_to_fill:
-            i = queue.pop(0)
-            lane_sample[lane] = i
-            k_lanes[lane] = k_all[i]
-            p_lanes[:, lane] = [dts[i], vss[i], thrs[i], opts.max_strain]
-            if T:
-                dk_lanes[:, lane] = dk_all[:, i]
-                dp_lanes[:, :3, lane] = dq_all[:, :, i]
-
-    def tangent_lanes():
-        """The lanes' tangent parameters (LaneParams, leading axis the directions) and grid k."""
-        dpar = LaneParams(*(jnp.asarray(dp_lanes[:, i], dtype) for i in range(4)))
-        return dpar, jnp.stack([grid_lanes(lattice, dk_lanes[t], B, dtype) for t in range(T)])
-
-    def init(mask):
-        if not T:
-            return _init(spec, rec, par, kg, jnp.asarray(mask)), None
-        return _sensitivity.init(spec, rec, par, kg, jnp.asarray(mask), *tangent_lanes())
-
-    first = list(range(min(B, S)))
-    assign(first)
-    kg = grid_lanes(lattice, k_lanes, B, dtype)
-    par = to_params()
-    st, dst = init(lane_sample >= 0)
+    B = _lane_count(samples.n, lanes, backend)
+    dirs = _directions(tangents, samples.n, lattice)
+    pool = _LanePool(spec, rec, lattice, opts, dtype, samples, dirs, B)
     head = None
-    if checkpoint is not None:
-        head = _checkpoint.header(opts, lattice, backend, dtype, B, k_all, np.stack([dts, vss, thrs]),
-                                  {name: np.concatenate([dk_all[t].ravel(), dq_all[t].ravel()])
-                                   for t, name in enumerate(names)} if T else None)
-        if Path(checkpoint).exists():
-            ck = _checkpoint.load(checkpoint, head, st)
-            st = LaneState(**{name: jnp.asarray(x) for name, x in ck["state"].items()})
-            lane_sample[:] = ck["lane_sample"]
-            queue[:] = ck["queue"]
-            k_lanes[:] = ck["k_lanes"]
-            p_lanes[:] = ck["p_lanes"]
-            for j, i in enumerate(ck["done"]):
-                results[i] = ck["results"].sample(j)
-            if T:
-                ex = ck["extra"]
-                dst = {name: jnp.asarray(ex[f"dstate.{name}"]) for name in dst}
-                dk_lanes[:], dp_lanes[:] = ex["dk_lanes"], ex["dp_lanes"]
-                for name in names:
-                    for f in _sensitivity.FIELDS:
-                        sens[name][f][:] = ex[f"d.{name}.{f}"]
-            kg = grid_lanes(lattice, k_lanes, B, dtype)
-            par = to_params()
-
-    def samples_done():
-        return _finished(results)
-
-    def save_checkpoint():
-        extra = None
-        if T:
-            extra = {f"dstate.{name}": np.asarray(x) for name, x in dst.items()}
-            extra.update(dk_lanes=dk_lanes, dp_lanes=dp_lanes)
-            extra.update({f"d.{name}.{f}": sens[name][f] for name in names for f in _sensitivity.FIELDS})
-        done, results_done = samples_done()
-        _checkpoint.save(checkpoint, head, state=jax.tree.map(np.asarray, st), lane_sample=lane_sample, queue=queue,
-                         k_lanes=k_lanes, p_lanes=p_lanes, done=done, results=results_done, extra=extra)
-
-    report = Progress(S) if progress is True else (progress or None)
-    t0 = last_checkpoint = time.perf_counter()
-    steps_per_chunk = 200
-    done = sum(r is not None for r in results)
-    try:
-        while True:
-            running = np.asarray(st.status) == RUNNING
-            if not running.any() and not queue:
-                break
-            if stop is not None and stop():
-                if checkpoint is not None:
-                    save_checkpoint()
-                idx, part = samples_done()
-                raise EnsembleInterrupted(part, idx, checkpoint)
-            if checkpoint is not None and time.perf_counter() - last_checkpoint >= checkpoint_every:
-                save_checkpoint()
-                last_checkpoint = time.perf_counter()
-            tc = time.perf_counter()
-            if T:
-                st, iters, dst = _sensitivity.advance(spec, rec, par, st, tangent_lanes()[0], dst, steps_per_chunk,
-                                                      bool(queue))
-            else:
-                st, iters = _advance(spec, rec, par, st, steps_per_chunk, bool(queue))
-            status = np.asarray(st.status)
-            el = time.perf_counter() - tc
-            it = max(int(iters), 1)
-            steps_per_chunk = int(np.clip(it * chunk_seconds / max(el, 1e-6), 50, 1_000_000))
-            finished = [ln for ln in range(B) if lane_sample[ln] >= 0 and status[ln] != RUNNING]
-            if finished:
-                res = _gather(spec, st, par, kg, tuple(finished))
-                res = jax.tree.map(np.asarray, res)
-                if T:
-                    dres = _sensitivity.gather(spec, st, par, kg, dst, tangent_lanes()[0], tuple(finished))
-                    for t, name in enumerate(names):
-                        for f in _sensitivity.FIELDS:
-                            sens[name][f][lane_sample[finished]] = np.asarray(dres[f])[t]
-                for j, ln in enumerate(finished):
-                    results[lane_sample[ln]] = res.sample(j)
-                    lane_sample[ln] = -1
-                done += len(finished)
-                refill = finished[: len(queue)]
-                if refill:
-                    assign(refill)
-                    mask = np.zeros(B, bool)
-                    mask[refill] = True
-                    kg = grid_lanes(lattice, k_lanes, B, dtype)
-                    par = to_params()
-                    fresh, dfresh = init(mask)
-                    st = _merge(jnp.asarray(mask), fresh, st)
-                    if T:
-                        dst = _sensitivity.merge(jnp.asarray(mask), dfresh, dst)
-            if report:
-                run_lanes_ = lane_sample >= 0
-                t_now = np.asarray(st.n_full) * p_lanes[0] + np.asarray(st.t_part)
-                eps = np.asarray(strain(t_now, p_lanes[1], lattice))[run_lanes_]
-                frac, bound = work_fraction(
-                    S, [float(r.eps_end) for r in results if r is not None], eps,
-                    np.asarray(st.eps_max)[run_lanes_], np.asarray(st.sigma).mean(0)[run_lanes_], np.asarray(st.sigma_max)[run_lanes_],
-                    opts.max_strain)
-                report(dict(done=done, running=int(run_lanes_.sum()),
-                            eps_min=float(eps.min()) if eps.size else 0.0,
-                            eps_max=float(eps.max()) if eps.size else 0.0,
-                            n_cut=int(np.asarray(st.n_cut)[run_lanes_].sum()),
-                            elapsed=time.perf_counter() - t0, fraction=frac, bound=bound))
-    except EnsembleInterrupted:
-        raise
-    except KeyboardInterrupt:  # the last periodic checkpoint (if any) stays as it is
-        idx, part = samples_done()
-        raise EnsembleInterrupted(part, idx, checkpoint if checkpoint and Path(checkpoint).exists() else None) from None
-    out = _stack(results)
-    if checkpoint is not None and not keep_checkpoint:
-        _checkpoint.remove(checkpoint)
+    if policy.enabled:
+        head = _checkpoint.header(opts, lattice, backend, dtype, B, samples.k, samples.params(),
+                                  dirs.header() if dirs is not None else None)
+        if policy.resumable():
+            pool.resume(policy.path, head)
+    report = Progress(samples.n) if progress is True else (progress or None)
+    _run_chunks(pool, policy, head, stop, report, chunk_seconds)
+    out = _complete(pool.results, policy)
     if check:
-        check_result(out, opts, solver, k_max, dt=dts)
-    return (out, sens) if T else out
+        check_result(out, opts, solver, k_max, dt=samples.dt)
+    return (out, pool.sens) if dirs is not None else out
+
+
+def _complete(results: list, policy: CheckpointPolicy) -> Result:
+    """The completed ensemble's Result (the samples stacked in input order); its checkpoint
+    is removed unless kept."""
+    out = _stack(results)
+    policy.finish()
+    return out
 
 
 class _NoLanes(eqx.Module):
@@ -387,39 +541,28 @@ class _NoLanes(eqx.Module):
     none: np.ndarray
 
 
-def host_ensemble(k_springs, lattice, opts, method, *, dt=None, vs=None, threshold=None, progress=False, check=True,
-                   checkpoint=None, checkpoint_every=60.0, keep_checkpoint=False, stop=None):
-    """run_ensemble on a host method (jaxfrac.engine.hosted): the samples one after another,
-    with the same progress display, stop and checkpoints; a checkpoint holds the finished
-    samples (a resumed run starts the interrupted sample again from its beginning)."""
-    import dataclasses
+def _host_save(path, head: dict, results: list, lattice: Lattice) -> None:
+    """Write a host run's checkpoint: its finished samples (the others queued, no lane state)."""
+    idx, part = _finished(results)
+    queue = [i for i in range(len(results)) if results[i] is None]
+    _checkpoint.save(path, head, state=_NoLanes(np.zeros(0)), lane_sample=-np.ones(1, int), queue=queue,
+                     k_lanes=np.zeros((1, lattice.n_springs)), p_lanes=np.zeros((4, 1)), done=idx, results=part)
 
-    k_all = np.asarray(k_springs, float)
-    check_k(k_all, lattice, batched=True)
-    S = k_all.shape[0]
-    dts = _param_array(opts.dt if dt is None else dt, S, "dt")
-    vss = _param_array(opts.vs if vs is None else vs, S, "vs")
-    thrs = _param_array(opts.threshold_value if threshold is None else threshold, S, "threshold")
-    results: list[Result | None] = [None] * S
-    reasons: dict[int, str] = {}
-    head, template = None, _NoLanes(np.zeros(0))
-    if checkpoint is not None:
-        head = _checkpoint.header(opts, lattice, "host", np.float64, 1, k_all, np.stack([dts, vss, thrs]))
-        if Path(checkpoint).exists():
-            ck = _checkpoint.load(checkpoint, head, template)
-            for j, i in enumerate(ck["done"]):
-                results[i] = ck["results"].sample(j)
 
-    def samples_done():
-        return _finished(results)
+def _host_resume(path, head: dict, results: list) -> None:
+    """Take the finished samples of the host run's checkpoint ``path`` into ``results``."""
+    ck = _checkpoint.load(path, head, _NoLanes(np.zeros(0)))
+    for j, i in enumerate(ck["done"]):
+        results[i] = ck["results"].sample(j)
 
-    def save_checkpoint():
-        idx, part = samples_done()
-        queue = [i for i in range(S) if results[i] is None]
-        _checkpoint.save(checkpoint, head, state=template, lane_sample=-np.ones(1, int), queue=queue,
-                         k_lanes=np.zeros((1, lattice.n_springs)), p_lanes=np.zeros((4, 1)), done=idx, results=part)
 
-    report = Progress(S) if progress is True else (progress or None)
+def _host_loop(method, samples: _Samples, lattice, opts, results: list, reasons: dict, save: Callable,
+               checkpoint: CheckpointPolicy, stop, report) -> None:
+    """Run the unfinished samples one after another into ``results`` (failures' reasons into
+    ``reasons``), with the progress report, the periodic checkpoint (``save``) and ``stop``
+    (polled between samples and by the method within one); raises :class:`EnsembleInterrupted`
+    on ``stop()`` or Ctrl-C."""
+    S = samples.n
     t0 = last_checkpoint = time.perf_counter()
     eps_done = [float(r.eps_end) for r in results if r is not None]
     halted = [False]
@@ -442,38 +585,55 @@ def host_ensemble(k_springs, lattice, opts, method, *, dt=None, vs=None, thresho
                     report(dict(done=done, running=1, eps_min=eps, eps_max=eps, n_cut=n_cut,
                                 elapsed=time.perf_counter() - t0, fraction=frac, bound=not eps_done))
 
-            o = dataclasses.replace(opts, dt=float(dts[i]), vs=float(vss[i]), threshold=float(thrs[i]))
-            fields, why = method.run_sample(k_all[i], lattice, o, report=show, stop=halt)
+            o = dataclasses.replace(opts, dt=float(samples.dt[i]), vs=float(samples.vs[i]),
+                                    threshold=float(samples.threshold[i]))
+            fields, why = method.run_sample(samples.k[i], lattice, o, report=show, stop=halt)
             if fields is None:  # stopped in the middle of this sample
                 break
             results[i] = Result(**fields)
             eps_done.append(float(fields["eps_end"]))
             if why:
                 reasons[i] = why
-            if checkpoint is not None and time.perf_counter() - last_checkpoint >= checkpoint_every:
-                save_checkpoint()
+            if checkpoint.enabled and time.perf_counter() - last_checkpoint >= checkpoint.every:
+                save()
                 last_checkpoint = time.perf_counter()
         if halted[0]:
-            if checkpoint is not None:
-                save_checkpoint()
-            idx, part = samples_done()
-            raise EnsembleInterrupted(part, idx, checkpoint)
+            if checkpoint.enabled:
+                save()
+            idx, part = _finished(results)
+            raise EnsembleInterrupted(part, idx, checkpoint.path)
     except EnsembleInterrupted:
         raise
     except KeyboardInterrupt:
-        idx, part = samples_done()
-        if checkpoint is not None and idx:
-            save_checkpoint()
-        raise EnsembleInterrupted(part, idx, checkpoint if checkpoint and Path(checkpoint).exists() else None) from None
+        idx, part = _finished(results)
+        if checkpoint.enabled and idx:
+            save()
+        raise EnsembleInterrupted(part, idx, checkpoint.written()) from None
     if report:
         report(dict(done=S, running=0, eps_min=0.0, eps_max=0.0, n_cut=0, elapsed=time.perf_counter() - t0,
                     fraction=1.0, bound=False))
-    out = _stack(results)
-    if checkpoint is not None and not keep_checkpoint:
-        _checkpoint.remove(checkpoint)
+
+
+def host_ensemble(k_springs, lattice, opts, method, *, dt=None, vs=None, threshold=None, progress=False, check=True,
+                  checkpoint: CheckpointPolicy = CheckpointPolicy(), stop=None):
+    """run_ensemble on a host method (jaxfrac.engine.hosted): the samples one after another,
+    with the same progress display, stop and checkpoints; a checkpoint holds the finished
+    samples (a resumed run starts the interrupted sample again from its beginning)."""
+    samples, _ = _samples(k_springs, lattice, opts, dt, vs, threshold)
+    results: list[Result | None] = [None] * samples.n
+    reasons: dict[int, str] = {}
+    head = None
+    if checkpoint.enabled:
+        head = _checkpoint.header(opts, lattice, "host", np.float64, 1, samples.k, samples.params())
+        if checkpoint.resumable():
+            _host_resume(checkpoint.path, head, results)
+    report = Progress(samples.n) if progress is True else (progress or None)
+    save = lambda: _host_save(checkpoint.path, head, results, lattice)  # noqa: E731
+    _host_loop(method, samples, lattice, opts, results, reasons, save, checkpoint, stop, report)
+    out = _complete(results, checkpoint)
     if check:
         _hosted.failures(reasons)
-        check_result(out, opts, method, None, dt=dts)
+        check_result(out, opts, method, None, dt=samples.dt)
     return out
 
 
