@@ -40,11 +40,13 @@ def _prefix(a, b) -> int:
     return int(diff[0]) if diff.size else n
 
 
-def _qs_row(name, q):
-    return dict(scene=name, model=f"quasistatic ({q.cascade})", vs=0.0, sigma_max=q.sigma_max,
-                eps_max=q.eps_max, n_cut=q.n_cut, E_s=q.E_s, E_r=q.E_r,
-                first=int(q.break_spring[0]) if q.n_cut else -1, prefix=q.n_cut,
-                time_s=q.wall_time, n_factor=q.n_factor)
+def _qs_row(name, q, info, cascade="relax"):
+    """A table row of jf.quasistatic's (Result, QuasiStaticInfo)."""
+    n = int(q.n_cut)
+    return dict(scene=name, model=f"quasistatic ({cascade})", vs=0.0, sigma_max=float(q.sigma_max),
+                eps_max=float(q.eps_max), n_cut=n, E_s=float(q.E_s), E_r=float(q.E_r),
+                first=int(q.break_spring[0]) if n else -1, prefix=n,
+                time_s=info.wall_time, n_factor=info.n_factor)
 
 
 def main(argv=None):
@@ -69,9 +71,10 @@ def main(argv=None):
 
     # ---- uniform r = 0
     k0 = np.full(L.n_springs, args.k)
-    qs = {c: jf.quasistatic(k0, L, cascade=c) for c in ("relax", "one", "all")}
+    qs, qs_info = {}, {}
     for c in ("relax", "one", "all"):
-        rows.append(_qs_row("r=0", qs[c]))
+        qs[c], qs_info[c] = jf.quasistatic(k0, L, cascade=c, info=True)
+        rows.append(_qs_row("r=0", qs[c], qs_info[c], c))
     dyn = []
     for vs in [float(v) for v in args.vs_uniform.split(",") if v]:
         t = time.perf_counter()
@@ -89,9 +92,9 @@ def main(argv=None):
     # ---- r = 0.1 samples
     if args.samples:
         K = jf.ensemble_spring_constants(args.seed, L, 0.1, args.k, args.samples)
-        qk = [jf.quasistatic(K[i], L) for i in range(args.samples)]
+        qk, qk_info = zip(*[jf.quasistatic(K[i], L, info=True) for i in range(args.samples)])
         for i, q in enumerate(qk):
-            rows.append(_qs_row(f"r=0.1 #{i}", q))
+            rows.append(_qs_row(f"r=0.1 #{i}", q, qk_info[i]))
         for vs in [float(v) for v in args.vs.split(",") if v]:
             t = time.perf_counter()
             r = jf.simulate_batch(K, L, vs=vs)

@@ -14,12 +14,12 @@ import jax as _jax
 from ._errors import BufferOverflowError, InputError, JaxfracError, StabilityError
 from ._version import __version__
 from .engine.diffrax_loop import Kvaerno5, Tsit5
-from .engine.hosted import QuasiStatic
+from .engine.hosted import QuasiStatic, QuasiStaticInfo, quasistatic
 from .engine.kernel import KernelUnavailable
 from .engine.results import Result
 from .engine.state import STATUS_NAMES
 from .methods.integrators import RK4, RKC, RKC2, Euler, Heun, Solver
-from .methods.quasistatic import ConvergenceError, QuasiStaticResult, quasistatic
+from .methods.quasistatic import ConvergenceError
 from .physics.disorder import draw_soft, ensemble_spring_constants, spring_constants
 from .physics.emt import emt_k_star, emt_youngs_modulus
 from .physics.lattice import Lattice
@@ -38,7 +38,7 @@ def enable_x64(enable: bool = True) -> None:
 __all__ = [
     "Lattice", "draw_soft", "spring_constants", "ensemble_spring_constants", "simulate", "simulate_batch", "run_ensemble",
     "Progress", "Tangent", "elastic_response", "ElasticResponse", "static_response", "StaticResponse", "quasistatic",
-    "QuasiStaticResult", "sensitivity_map", "Sensitivity", "SensitivityInfo", "Tsit5", "Kvaerno5", "QuasiStatic", "Result",
+    "QuasiStaticInfo", "sensitivity_map", "Sensitivity", "SensitivityInfo", "Tsit5", "Kvaerno5", "QuasiStatic", "Result",
     "Options", "RECOMMENDED", "RK4", "RKC", "RKC2", "Euler", "Heun", "Solver", "stability_bound", "emt_k_star", "emt_youngs_modulus",
     "enable_x64", "STATUS_NAMES", "JaxfracError", "InputError", "StabilityError",
     "BufferOverflowError", "KernelUnavailable", "ConvergenceError", "EnsembleInterrupted", "__version__",

@@ -28,7 +28,7 @@ def test_small_strain_slope_is_the_static_youngs_modulus(lat15, walls):
     prescribed displacement; the geometric nonlinearity changes it by O(eps)."""
     k = disorder(lat15, 0.3, seed=4)
     res = jf.quasistatic(k, lat15, walls=walls, max_strain=1e-6)
-    assert res.status == "max_strain" and res.n_cut == 0
+    assert res.status_names() == ["max_strain"] and res.n_cut == 0
     eps, sigma = res.curve()
     Y = float(jf.static_response(k, lat15, walls=walls).youngs_modulus)
     assert abs(sigma[-1] / eps[-1] / Y - 1) < 1e-5
@@ -41,7 +41,7 @@ def test_first_cut_is_at_threshold_and_everything_else_below(lat15):
     below it, and the state is an equilibrium; just below that strain nothing is at threshold.
     Checked with the reference model's forces and tensions on the returned positions."""
     k = disorder(lat15, 0.2, seed=2)
-    res = jf.quasistatic(k, lat15, max_cuts=1, tol=1e-11)
+    res, info = jf.quasistatic(k, lat15, max_cuts=1, tol=1e-11, info=True)
     c, eps_c = int(res.break_spring[0]), float(res.break_eps[0])
     ref = Model(lat15, k, vs=0.0)
     eq = equilibrium(k, lat15, strain=eps_c)
@@ -54,7 +54,7 @@ def test_first_cut_is_at_threshold_and_everything_else_below(lat15):
     assert others.max() < 1.0 - 1e-6
     below = ref.quantity(equilibrium(k, lat15, strain=eps_c * (1 - 1e-6)).xy, ref.k)
     assert below.max() < 1.0
-    assert abs(res.break_s[0] - 1.0) < 1e-8 and res.sigma_max == pytest.approx(res.break_sigma[0])
+    assert abs(info.break_s[0] - 1.0) < 1e-8 and res.sigma_max == pytest.approx(res.break_sigma[0])
 
 
 @pytest.mark.parametrize("case", ["uniform", "disordered"])
@@ -125,13 +125,13 @@ def test_E_s_is_the_area_under_the_curve_and_E_r_the_cut_energies(small):
     """E_s (the elastic energy gained on the loading segments) equals H0 W0 times the trapezoid
     of the curve; E_r is the sum of k (l - 1)^2 / 2 = s^2 / 2k of the cut springs."""
     k = disorder(small, 0.2, seed=1)
-    res = jf.quasistatic(k, small, max_step=2e-4)
+    res, info = jf.quasistatic(k, small, max_step=2e-4, info=True)
     eps, sigma = res.curve()
     area = small.H0 * small.W0 * np.sum(0.5 * (sigma[1:] + sigma[:-1]) * np.diff(eps))
-    assert res.status == "disconnected"
+    assert res.status_names() == ["disconnected"]
     assert res.E_s == pytest.approx(area, rel=1e-4)
     kc = k[res.break_spring]
-    assert res.E_r == pytest.approx(np.sum(res.break_s**2 / (2 * kc)), rel=1e-12)
+    assert res.E_r == pytest.approx(np.sum(info.break_s**2 / (2 * kc)), rel=1e-12)
     assert res.E_s > res.E_r > 0
     assert not small.connected(res.alive)
 
@@ -140,10 +140,10 @@ def test_equilibrium_cascades_and_energy_criterion_run(small):
     k = disorder(small, 0.2, seed=1)
     for rule in ("one", "all"):
         a = jf.quasistatic(k, small, cascade=rule)
-        assert a.status == "disconnected" and a.n_cut >= 1 and not small.connected(a.alive)
-    e = jf.quasistatic(k, small, criterion="energy", threshold=0.05)
-    assert e.status == "disconnected"
-    assert abs(e.break_s[0] - 0.05) < 1e-10 and e.E_r == pytest.approx(e.break_s.sum())
+        assert a.status_names() == ["disconnected"] and a.n_cut >= 1 and not small.connected(a.alive)
+    e, info = jf.quasistatic(k, small, criterion="energy", threshold=0.05, info=True)
+    assert e.status_names() == ["disconnected"]
+    assert abs(info.break_s[0] - 0.05) < 1e-10 and e.E_r == pytest.approx(info.break_s.sum())
 
 
 @pytest.mark.parametrize("kwargs,match", [
@@ -190,7 +190,7 @@ def test_the_model_as_a_method_of_simulate_run_ensemble_and_the_files(small, tmp
     assert float(r.sigma_max) == float(ens.sigma_max[0])
     for i, qi in enumerate(q):
         n = qi.n_cut
-        assert int(ens.n_cut[i]) == n and ens.status_names()[i] == qi.status == "disconnected"
+        assert int(ens.n_cut[i]) == n and ens.status_names()[i] == qi.status_names()[0] == "disconnected"
         assert np.array_equal(np.asarray(ens.break_spring[i])[:n], qi.break_spring)
         for a, b in ((ens.sigma_max, qi.sigma_max), (ens.E_s, qi.E_s), (ens.E_r, qi.E_r)):
             assert float(a[i]) == float(b)
@@ -206,3 +206,26 @@ def test_the_model_as_a_method_of_simulate_run_ensemble_and_the_files(small, tmp
         jf.simulate(ks[0], small, solver="quasistatic", snapshot_strains=(0.01,))
     with pytest.raises(jf.InputError, match="rtol"):
         jf.simulate(ks[0], small, solver="quasistatic", rtol=1e-6)
+
+
+def test_quasistatic_returns_the_engines_result(small):
+    """jf.quasistatic returns a jaxfrac.Result of one sample, with its buffers unpadded (n_curve and
+    n_cut long), no time axis (NaN, vs 0) and the LU factorisations as n_steps: the numbers the
+    model gives as a method of simulate; ``info=True`` adds the QuasiStaticInfo."""
+    k = disorder(small, 0.1, seed=0)
+    res, info = jf.quasistatic(k, small, info=True)
+    assert isinstance(res, jf.Result) and isinstance(info, jf.QuasiStaticInfo) and res.n_samples == 1
+    n, P = int(res.n_cut), int(res.n_curve)
+    assert res.break_spring.shape == (n,) == info.break_s.shape and res.curve_eps.shape == (P,)
+    assert np.isnan(res.t_end) and np.isnan(res.break_time).all() and float(res.vs) == 0.0
+    assert int(res.n_steps) == info.n_factor > 0 and info.wall_time > 0
+    assert np.all(np.abs(info.break_s - 1.0) < 1e-8)  # every cut of this sample at a located crossing
+    m = jf.simulate(k, small, solver="quasistatic", vs=1e-2)
+    for name in ("sigma_max", "eps_max", "n_cut", "E_s", "E_r", "n_steps", "n_evals", "status", "eps_end", "n_curve",
+                 "alive", "xy_end", "k_springs", "threshold"):
+        np.testing.assert_array_equal(np.asarray(getattr(res, name)), np.asarray(getattr(m, name)), err_msg=name)
+    for name, length in (("curve_eps", P), ("curve_sigma_left", P), ("curve_sigma_right", P), ("break_eps", n),
+                         ("break_sigma", n), ("break_energy", n), ("break_spring", n)):
+        np.testing.assert_array_equal(np.asarray(getattr(res, name)), np.asarray(getattr(m, name))[:length],
+                                      err_msg=name)
+    assert jf.quasistatic(k, small, max_cuts=2).status_names() == ["break_buffer_full"]

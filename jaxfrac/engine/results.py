@@ -100,7 +100,14 @@ class Result(eqx.Module):
 def empty_sample(lattice, k, opts, P: int, M: int) -> dict:
     """The fields of one sample's :class:`Result` with nothing recorded yet (NaN, -1 and zero
     padding; ``P`` curve points, ``M`` break events), as the host loops start them."""
-    S = len(snapshot_order(opts))
+    return empty_fields(lattice, k, P, M, snapshots=len(snapshot_order(opts)), dt=opts.dt, vs=opts.vs,
+                        threshold=opts.threshold_value)
+
+
+def empty_fields(lattice, k, P: int, M: int, *, snapshots: int, dt, vs, threshold) -> dict:
+    """:func:`empty_sample` from its values: ``snapshots`` snapshot slots, the sample's ``dt``,
+    ``vs`` and ``threshold``."""
+    S = snapshots
     i32, f64 = np.int32, np.float64
     return dict(
         sigma_max=f64(np.nan), eps_max=f64(np.nan), n_cut=i32(0), E_s=f64(0), E_r=f64(0), n_steps=i32(0),
@@ -112,7 +119,7 @@ def empty_sample(lattice, k, opts, P: int, M: int) -> dict:
         xy_end=np.asarray(lattice.xy, float).copy(), k_springs=k, snap_eps=np.full(S, np.nan),
         snap_sigma=np.full(S, np.nan), snap_taken=np.zeros(S, bool), snap_xy=np.zeros((S, lattice.n_particles, 2)),
         snap_alive=np.zeros((S, lattice.n_springs), bool), snap_tension=np.zeros((S, lattice.n_springs)),
-        dt=f64(opts.dt), vs=f64(opts.vs), threshold=f64(opts.threshold_value))
+        dt=f64(dt), vs=f64(vs), threshold=f64(threshold))
 
 
 def lanes_to_result(spec: RunSpec, st: LaneState, par: LaneParams, k_grid, lanes) -> Result:

@@ -321,8 +321,12 @@ class _Solver:
 
 # ------------------------------------------------------------------------------------ result
 @dataclasses.dataclass(frozen=True)
-class QuasiStaticResult:
-    """What :func:`quasistatic` returns for one sample (NumPy values; units of the module).
+class Record:
+    """What :func:`solve` returns for one sample (NumPy values; units of the module): the
+    model's internal record, which :func:`jaxfrac.quasistatic` and the method
+    :class:`jaxfrac.QuasiStatic` turn into a :class:`jaxfrac.Result`
+    (:mod:`jaxfrac.engine.hosted`; ``break_s``, ``n_factor`` and ``wall_time`` also into a
+    :class:`jaxfrac.QuasiStaticInfo`).
 
     sigma_max, eps_max: the largest mean wall stress and the strain there.
     n_cut: springs cut (the initial crack not counted). E_s: the walls' work H0 W0 int sigma d eps.
@@ -460,32 +464,17 @@ def _positions(mech: _Mechanics, p: _Point) -> np.ndarray:
     return mech.lattice.xy + u
 
 
-def quasistatic(k_springs, lattice: Lattice | None = None, *, threshold: float | None = None,
-                criterion: str = "force", energy_reading: str = "half", walls: str = "free",
-                cascade: str = "relax", max_strain: float = 2.0, max_cuts: int | None = None,
-                tol: float = 1e-10, max_step: float = 2e-3, force_tol: float = 1e-11,
-                max_newton: int = 200, relax_tol: float = 1e-3) -> QuasiStaticResult:
+def solve(k_springs, lattice: Lattice | None = None, *, threshold: float | None = None,
+          criterion: str = "force", energy_reading: str = "half", walls: str = "free",
+          cascade: str = "relax", max_strain: float = 2.0, max_cuts: int | None = None,
+          tol: float = 1e-10, max_step: float = 2e-3, force_tol: float = 1e-11,
+          max_newton: int = 200, relax_tol: float = 1e-3) -> Record:
     """Fracture of one sample in the quasi-static limit v_s -> 0 (see the module docstring).
 
-    Args:
-        k_springs: (n_springs,) spring constants (k2 units), > 0, canonical order; the initial
-            crack is cut whatever its values.
-        lattice: the lattice (default 51 x 50 with the crack).
-        threshold: sigma* (force criterion, default 1) or e* (energy criterion, default 5).
-        criterion, energy_reading: the breaking rule, as in :class:`jaxfrac.Options`.
-        walls: "free" (default; the engine's fracture walls), "clamped" or "compressible".
-        cascade: "relax" (default: the overdamped relaxation at fixed walls, first crossing
-            cut), "one" (most-stretched spring above threshold of the equilibrium) or "all"
-            (every spring above threshold of the equilibrium at once).
-        max_strain: stop there if the walls are still connected.
-        max_cuts: stop after this many cuts (default: no limit).
-        tol: relative precision in strain of every cut (the crossing's bracket width / eps).
-        max_step: largest strain step of the loading continuation (the curve's resolution).
-        force_tol: an equilibrium leaves no unknown a net force above this (k2 l0).
-        max_newton: Newton iterations per equilibrium before :class:`ConvergenceError`.
-        relax_tol: largest local error of a relaxation step (l0), cascade "relax".
-
-    Returns a :class:`QuasiStaticResult`. NumPy/SciPy host code: not differentiable.
+    The model's driver, returning its internal :class:`Record`; the public entry point is
+    :func:`jaxfrac.quasistatic`, which takes the same arguments (documented there) and returns
+    a :class:`jaxfrac.Result`.
+    NumPy/SciPy host code: not differentiable.
     """
     t_start = time.perf_counter()
     lattice = Lattice() if lattice is None else lattice
@@ -499,41 +488,66 @@ def quasistatic(k_springs, lattice: Lattice | None = None, *, threshold: float |
     relax_tol = _positive("relax_tol", relax_tol)
     max_cuts = lattice.n_springs if max_cuts is None else _positive_int("max_cuts", max_cuts)
 
-    mech = _mechanics(lattice, walls)
-    solver = _Solver(mech, k * lattice.initial_alive, force_tol, max_newton)
-    solver.thr_scale = thr
-    parent, rank = _connectivity.initial_forest(lattice)
-    faces = lattice.spring_faces
+    run = _Fracture(lattice, walls, k, criterion, energy_reading, thr, force_tol, max_newton)
+    while run.status is None:
+        run.load(max_strain, max_step, tol)
+        if run.status is None:
+            run.cascade(cascade, max_cuts, relax_tol)
+    return run.record(walls, cascade, time.perf_counter() - t_start)
 
-    def crit(p: _Point) -> np.ndarray:
+
+class _Fracture:
+    """One quasi-static run between its phases: the solver (its spring constants, 0 for the
+    cut ones), the current equilibrium ``p`` and every spring's criterion margin ``f`` there,
+    the curve and the cuts so far, the walls' work ``E_s``, the released energy ``E_r``, the
+    dual forest of the cuts and why the run ended (``status``; None while it runs). Starts at
+    the equilibrium at zero strain."""
+
+    def __init__(self, lattice: Lattice, walls: str, k, criterion: str, energy_reading: str, thr: float,
+                 force_tol: float, max_newton: int):
+        self.lattice, self.criterion, self.energy_reading, self.thr = lattice, criterion, energy_reading, thr
+        self.mech = _mechanics(lattice, walls)
+        self.solver = _Solver(self.mech, k * lattice.initial_alive, force_tol, max_newton)
+        self.solver.thr_scale = thr
+        self.parent, self.rank = _connectivity.initial_forest(lattice)
+        self.curve: list[tuple[float, float, float]] = []
+        self.breaks: list[tuple[int, float, float, float, float]] = []
+        self.p = self.solver.equilibrate(np.zeros(self.mech.n), 0.0)
+        self.observe(self.p)
+        self.f = None
+        self.E_s, self.E_r, self.status = 0.0, 0.0, None
+
+    def crit(self, p: _Point) -> np.ndarray:
         """Criterion value minus threshold of every spring (-inf for cut ones)."""
-        s = _criteria.quantity(criterion, solver.k, p.length, energy_reading)
-        return np.where(solver.k > 0, s - thr, -np.inf)
+        s = _criteria.quantity(self.criterion, self.solver.k, p.length, self.energy_reading)
+        return np.where(self.solver.k > 0, s - self.thr, -np.inf)
 
-    curve: list[tuple[float, float, float]] = []
-    breaks: list[tuple[int, float, float, float, float]] = []
-
-    def observe(p: _Point) -> np.ndarray:
-        sig = mech.wall_stress(solver.k, p.d, p.length)
-        curve.append((p.eps, sig[0], sig[1]))
+    def observe(self, p: _Point) -> np.ndarray:
+        """Add p's (eps, sigma_left, sigma_right) to the curve; returns the wall stresses."""
+        sig = self.mech.wall_stress(self.solver.k, p.d, p.length)
+        self.curve.append((p.eps, sig[0], sig[1]))
         return sig
 
-    p = solver.equilibrate(np.zeros(mech.n), 0.0)
-    observe(p)
-    E_s, E_r, status = 0.0, 0.0, None
-    while status is None:
-        # ---- loading: continuation to the strain of the next crossing
+    def _rates(self, p: _Point, dq) -> np.ndarray:
+        """d s / d eps of every alive spring along the tangent dq (central differences)."""
+        solver, mech, h = self.solver, self.mech, 1e-6
+        s_up = _criteria.quantity(self.criterion, solver.k, mech.springs(p.q + h * dq, p.eps + h)[1], self.energy_reading)
+        s_dn = _criteria.quantity(self.criterion, solver.k, mech.springs(p.q - h * dq, p.eps - h)[1], self.energy_reading)
+        return np.where(solver.k > 0, (s_up - s_dn) / (2 * h), 0.0)
+
+    def load(self, max_strain: float, max_step: float, tol: float) -> None:
+        """Loading: continuation to the strain of the next crossing, located to ``tol``
+        (or to ``max_strain``: status "max_strain"); adds the elastic energy gained to E_s."""
+        solver, crit = self.solver, self.crit
+        p = self.p
         U_start = p.U
         f = crit(p)
         while f.max() <= 0.0:  # (a spring exactly at threshold at a cascade's end is below it)
             if p.eps >= max_strain:
-                status = "max_strain"
+                self.status = "max_strain"
                 break
             dq = solver.tangent(p)
-            h = 1e-6
-            s_up = _criteria.quantity(criterion, solver.k, mech.springs(p.q + h * dq, p.eps + h)[1], energy_reading)
-            s_dn = _criteria.quantity(criterion, solver.k, mech.springs(p.q - h * dq, p.eps - h)[1], energy_reading)
-            rate = np.where(solver.k > 0, (s_up - s_dn) / (2 * h), 0.0)
+            rate = self._rates(p, dq)
             with np.errstate(divide="ignore", invalid="ignore"):
                 gap = np.where(rate > 0, -f / rate, np.inf)
             step = min(1.02 * float(gap.min()) + 1e-12 * max(p.eps, 1e-3), max_step, max_strain - p.eps)
@@ -541,60 +555,72 @@ def quasistatic(k_springs, lattice: Lattice | None = None, *, threshold: float |
             f_trial = crit(trial)
             if f_trial.max() <= 0.0:
                 p, f = trial, f_trial
-                observe(p)
+                self.observe(p)
                 continue
             p = _locate(solver, crit, p, f.max(), trial, f_trial.max(), tol)
             f = crit(p)
             break
-        E_s += p.U - U_start
-        if status is not None:
-            break
-        # ---- cascade at fixed strain
-        while status is None:
+        self.E_s += p.U - U_start
+        self.p, self.f = p, f
+
+    def cascade(self, rule: str, max_cuts: int, relax_tol: float) -> None:
+        """The cascade at fixed strain: cut by ``rule`` and re-equilibrate (or relax) until no
+        spring is above threshold or the run ends ("disconnected", "max_cuts")."""
+        solver, p, f = self.solver, self.p, self.f
+        while self.status is None:
             over = f > 0.0  # at a located crossing: the crossing spring (and any tied with it)
             if not over.any():
                 break
-            if cascade == "one":
+            if rule == "one":
                 cut = [int(np.argmax(f))]  # np.argmax: the lowest index of equal maxima
             else:  # "all"; "relax": at a crossing instant, the engine's rule
                 cut = list(np.flatnonzero(over))
-            sig = observe(p)
-            sigma_pre = float(sig.mean())
-            for c in cut:
-                s_c = float(f[c] + thr)
-                released = float(_criteria.released(criterion, s_c, solver.k[c]))
-                E_r += released
-                breaks.append((c, p.eps, sigma_pre, released, s_c))
-                solver.k[c] = 0.0
-                _connectivity.host_union(parent, rank, faces[c, 0], faces[c, 1])
-            if _connectivity.host_walls_disconnected(parent, lattice):
-                status = "disconnected"
-            elif len(breaks) >= max_cuts:
-                status = "max_cuts"
+            self._cut(cut, p, f, max_cuts)
             try:
-                if cascade == "relax" and status is None:
-                    p = solver.relax(solver.point(p.q, p.eps), crit, relax_tol)
+                if rule == "relax" and self.status is None:
+                    p = solver.relax(solver.point(p.q, p.eps), self.crit, relax_tol)
                 else:
                     p = solver.equilibrate(p.q, p.eps)
             except ConvergenceError:
-                if status is None:
+                if self.status is None:
                     raise
                 p = solver.point(p.q, p.eps)  # the walls are apart: keep the last positions
-            observe(p)
-            f = crit(p)
+            self.observe(p)
+            f = self.crit(p)
+        self.p, self.f = p, f
 
-    eps_c, sl, sr = (np.array(c, float) for c in zip(*curve))
-    sm = 0.5 * (sl + sr)
-    i_max = int(np.argmax(sm))
-    br = list(zip(*breaks)) if breaks else [[]] * 5
-    return QuasiStaticResult(
-        sigma_max=float(sm[i_max]), eps_max=float(eps_c[i_max]), n_cut=len(breaks), E_s=float(E_s),
-        E_r=float(E_r), break_spring=np.array(br[0], int), break_eps=np.array(br[1], float),
-        break_sigma=np.array(br[2], float), break_energy=np.array(br[3], float), break_s=np.array(br[4], float),
-        curve_eps=eps_c, curve_sigma_left=sl, curve_sigma_right=sr, alive=solver.k > 0,
-        xy_end=_positions(mech, p), status=status, threshold=thr, criterion=criterion, cascade=cascade,
-        walls=walls, n_factor=solver.n_factor, wall_time=time.perf_counter() - t_start,
-    )
+    def _cut(self, cut: list[int], p: _Point, f: np.ndarray, max_cuts: int) -> None:
+        """Cut the springs ``cut`` at the equilibrium p (margins f): record them and the
+        energy they release, and set the status if the walls come apart or the cuts run out."""
+        sig = self.observe(p)
+        sigma_pre = float(sig.mean())
+        for c in cut:
+            s_c = float(f[c] + self.thr)
+            released = float(_criteria.released(self.criterion, s_c, self.solver.k[c]))
+            self.E_r += released
+            self.breaks.append((c, p.eps, sigma_pre, released, s_c))
+            self.solver.k[c] = 0.0
+            faces = self.lattice.spring_faces
+            _connectivity.host_union(self.parent, self.rank, faces[c, 0], faces[c, 1])
+        if _connectivity.host_walls_disconnected(self.parent, self.lattice):
+            self.status = "disconnected"
+        elif len(self.breaks) >= max_cuts:
+            self.status = "max_cuts"
+
+    def record(self, walls: str, cascade: str, wall_time: float) -> Record:
+        """The run's :class:`Record`."""
+        eps_c, sl, sr = (np.array(c, float) for c in zip(*self.curve))
+        sm = 0.5 * (sl + sr)
+        i_max = int(np.argmax(sm))
+        br = list(zip(*self.breaks)) if self.breaks else [[]] * 5
+        return Record(
+            sigma_max=float(sm[i_max]), eps_max=float(eps_c[i_max]), n_cut=len(self.breaks), E_s=float(self.E_s),
+            E_r=float(self.E_r), break_spring=np.array(br[0], int), break_eps=np.array(br[1], float),
+            break_sigma=np.array(br[2], float), break_energy=np.array(br[3], float), break_s=np.array(br[4], float),
+            curve_eps=eps_c, curve_sigma_left=sl, curve_sigma_right=sr, alive=self.solver.k > 0,
+            xy_end=_positions(self.mech, self.p), status=self.status, threshold=self.thr, criterion=self.criterion,
+            cascade=cascade, walls=walls, n_factor=self.solver.n_factor, wall_time=wall_time,
+        )
 
 
 def _locate(solver: _Solver, crit, a: _Point, fa: float, b: _Point, fb: float, tol: float) -> _Point:
