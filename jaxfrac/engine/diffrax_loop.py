@@ -238,150 +238,204 @@ def run_sample(k_springs, lattice: Lattice, opts, method: DiffraxMethod, report:
     arrays, a reason string for a failed solve or None). ``opts``: a validated
     :class:`jaxfrac.Options`. ``report(eps, n_cut)`` is called after every solve; ``stop()``
     is polled there too, and when it holds the sample is abandoned: (None, None)."""
-    lat = lattice
-    k = np.asarray(k_springs, float)
-    vs, thr, crit = float(opts.vs), float(opts.threshold_value), opts.criterion
-    setup = _Setup(lat, method, opts.walls, crit, opts.energy_reading)
-    alive = np.asarray(lat.initial_alive, bool).copy()
-    kg = lambda: jnp.asarray(lat.springs_to_grid(k * alive))  # noqa: E731
-    eps_of = lambda t: 2.0 * vs * t / lat.W0  # noqa: E731
-    t_of = lambda eps: eps * lat.W0 / (2.0 * vs)  # noqa: E731
-    t_max = t_of(float(opts.max_strain))
-    P, M, X = opts.curve_points, int(opts.max_breaks), int(opts.max_cuts_at_once)
-    re = float(opts.record_every)
-    K = math.ceil(float(opts.max_strain) / re) + 1  # every mark a run can reach, in one buffer
+    run = _Sample(k_springs, lattice, opts, method)
+    while run.status is None:
+        if not run.advance():
+            break
+        if report is not None:
+            report(run.eps_of(run.t), len(run.breaks))
+        if stop is not None and run.status is None and stop():
+            return None, None
+    return run.fields(), run.reason
 
-    u = jnp.zeros((2, lat.cols, lat.rows))
-    ev0 = _evaluate(setup, u, kg(), vs)
-    sig0 = np.asarray(ev0.sigma)
-    t, E_s, E_r = 0.0, 0.0, 0.0
-    sigma_max, eps_max = float(sig0.mean()), 0.0
-    curve = [(0.0, sig0[0], sig0[1])]
-    next_mark = 1
-    breaks: list[tuple] = []  # (time, eps, sigma before the cut, energy released, spring)
-    snaps = snapshot_order(opts)
-    S = len(snaps)
-    snap_u = np.zeros((S, 2, lat.cols, lat.rows))
-    snap_alive = np.zeros((S, lat.n_springs), bool)
-    snap_at = np.full((2, S), np.nan)
-    taken = np.zeros(S, bool)
-    is_stress = np.array([kind == "stress" for _, kind in snaps], bool)
-    target = np.array([x for x, _ in snaps], float)
-    n_acc = n_all = evals = 0
-    energy_excess = -np.inf
-    parent, rank = _connectivity.initial_forest(lat)
-    status, reason, dt0 = None, None, float(opts.dt)
 
-    def take(i, u_snap, eps, sigma, alive_now):
-        snap_u[i], snap_alive[i], snap_at[:, i], taken[i] = u_snap, alive_now, (eps, sigma), True
+class _Sample:
+    """One diffrax sample between its solves: the lattice state (``u``, ``alive``, time ``t``,
+    the first step ``dt0`` of the next solve), what is recorded so far (curve, breaks,
+    snapshots, sigma_max, energies, step counts) and why it ended (``status``, None while it
+    runs; ``reason`` for a failed solve). Starts unstrained at t = 0."""
 
-    while status is None:
+    def __init__(self, k_springs, lattice: Lattice, opts, method: DiffraxMethod):
+        lat = self.lat = lattice
+        self.opts, self.method = opts, method
+        self.k = np.asarray(k_springs, float)
+        self.vs, self.thr, self.crit = float(opts.vs), float(opts.threshold_value), opts.criterion
+        self.setup = _Setup(lat, method, opts.walls, self.crit, opts.energy_reading)
+        self.alive = np.asarray(lat.initial_alive, bool).copy()
+        self.t_max = self.t_of(float(opts.max_strain))
+        self.P, self.M, self.X = opts.curve_points, int(opts.max_breaks), int(opts.max_cuts_at_once)
+        self.re = float(opts.record_every)
+        self.K = math.ceil(float(opts.max_strain) / self.re) + 1  # every mark a run can reach, in one buffer
+
+        self.u = jnp.zeros((2, lat.cols, lat.rows))
+        sig0 = np.asarray(_evaluate(self.setup, self.u, self.kg(), self.vs).sigma)
+        self.t, self.E_s, self.E_r = 0.0, 0.0, 0.0
+        self.sigma_max, self.eps_max = float(sig0.mean()), 0.0
+        self.curve = [(0.0, sig0[0], sig0[1])]
+        self.next_mark = 1
+        self.breaks: list[tuple] = []  # (time, eps, sigma before the cut, energy released, spring)
+        snaps = snapshot_order(opts)
+        S = self.S = len(snaps)
+        self.snap_u = np.zeros((S, 2, lat.cols, lat.rows))
+        self.snap_alive = np.zeros((S, lat.n_springs), bool)
+        self.snap_at = np.full((2, S), np.nan)
+        self.taken = np.zeros(S, bool)
+        self.is_stress = np.array([kind == "stress" for _, kind in snaps], bool)
+        self.target = np.array([x for x, _ in snaps], float)
+        self.n_acc = self.n_all = self.evals = 0
+        self.energy_excess = -np.inf
+        self.parent, self.rank = _connectivity.initial_forest(lat)
+        self.status, self.reason, self.dt0 = None, None, float(opts.dt)
+
+    def kg(self):
+        """The alive springs' constants on the grid."""
+        return jnp.asarray(self.lat.springs_to_grid(self.k * self.alive))
+
+    def eps_of(self, t):
+        return 2.0 * self.vs * t / self.lat.W0
+
+    def t_of(self, eps):
+        return eps * self.lat.W0 / (2.0 * self.vs)
+
+    def take(self, i, u_snap, eps, sigma, alive_now):
+        """Store snapshot i."""
+        self.snap_u[i], self.snap_alive[i], self.snap_at[:, i], self.taken[i] = u_snap, alive_now, (eps, sigma), True
+
+    def advance(self) -> bool:
+        """One solve to the next break event (or to max_strain) and what follows it: the curve
+        marks and snapshots reached, the cut. False if the sample ended in a way that skips
+        the report (a failed or unstable solve, too many cuts, the break buffer full)."""
         # the pending marks (those past max_strain, padding, at t_max: read only if reached)
-        marks = (next_mark + np.arange(K)) * re
-        t_marks = np.minimum(t_of(marks), t_max)
+        marks = (self.next_mark + np.arange(self.K)) * self.re
+        t_marks = np.minimum(self.t_of(marks), self.t_max)
         # the strain snapshots' exact times and the stress targets (one more entry each:
         # diffrax needs a non-empty ts)
-        t_snap = np.clip(np.append(np.where(~is_stress & ~taken, t_of(target), t_max), t_max), t, t_max)
-        stress = np.append(np.where(is_stress & ~taken, target, np.inf), np.inf)
-        o = _solve(setup, u, jnp.asarray(E_s), jnp.asarray(t), jnp.asarray(t_max), jnp.asarray(dt0), kg(),
-                   jnp.asarray(vs), jnp.asarray(thr), jnp.asarray(t_marks), jnp.asarray(t_snap), jnp.asarray(stress))
+        t_snap = np.clip(np.append(np.where(~self.is_stress & ~self.taken, self.t_of(self.target), self.t_max),
+                                   self.t_max), self.t, self.t_max)
+        stress = np.append(np.where(self.is_stress & ~self.taken, self.target, np.inf), np.inf)
+        o = _solve(self.setup, self.u, jnp.asarray(self.E_s), jnp.asarray(self.t), jnp.asarray(self.t_max),
+                   jnp.asarray(self.dt0), self.kg(), jnp.asarray(self.vs), jnp.asarray(self.thr), jnp.asarray(t_marks),
+                   jnp.asarray(t_snap), jnp.asarray(stress))
         o = jax.tree.map(np.asarray, o)
-        t0_solve, u0_solve = t, u
-        n_acc += int(o["n_accepted"])
-        n_all += int(o["n_steps"])
-        evals += int(o["n_steps"]) * (method.stages + 2)
-        energy_excess = max(energy_excess, float(o["energy_excess"]))
+        t0_solve, u0_solve = self.t, self.u
+        if not self._accept(o):
+            return False
+        self.t, self.u, self.E_s = float(o["t_end"]), jnp.asarray(o["u_end"]), float(o["E_s_end"])
+        self._observe(o, marks, t0_solve, u0_solve)
+        if bool(o["event"]):
+            if not self._cut(o):
+                return False
+        else:  # no event: the solve reached t1 = t_max
+            self.status = MAX_STRAIN
+        if len(self.curve) > self.P:
+            self.curve, self.status = self.curve[:self.P], CURVE_FULL
+        return True
+
+    def _accept(self, o) -> bool:
+        """Count the solve's steps; False (status set) if it failed or went unstable."""
+        method, t = self.method, self.t
+        self.n_acc += int(o["n_accepted"])
+        self.n_all += int(o["n_steps"])
+        self.evals += int(o["n_steps"]) * (method.stages + 2)
+        self.energy_excess = max(self.energy_excess, float(o["energy_excess"]))
         if not bool(o["ok"]):
-            status = STEP_COLLAPSED
+            self.status = STEP_COLLAPSED
             why = _FAILURES.get(int(o["code"]), "the step collapsed")
-            reason = (f"diffrax {method.name} stopped at t = {t:g} (strain {eps_of(t):.4g}): {why} (diffrax result "
-                      f"code {int(o['code'])}, max_steps = {method.max_steps} per interval)")
-            break
-        if energy_excess > float(opts.energy_tol):  # the guard (check_result says so)
-            status = UNSTABLE
-            t, u = float(o["t_end"]), jnp.asarray(o["u_end"])
-            break
+            self.reason = (f"diffrax {method.name} stopped at t = {t:g} (strain {self.eps_of(t):.4g}): {why} (diffrax "
+                           f"result code {int(o['code'])}, max_steps = {method.max_steps} per interval)")
+            return False
+        if self.energy_excess > float(self.opts.energy_tol):  # the guard (check_result says so)
+            self.status = UNSTABLE
+            self.t, self.u = float(o["t_end"]), jnp.asarray(o["u_end"])
+            return False
         if not np.all(np.isfinite(o["u_end"])):
-            status, reason = UNSTABLE, f"diffrax {method.name}: positions went non-finite at t = {t:g}"
-            break
-        t, u, E_s = float(o["t_end"]), jnp.asarray(o["u_end"]), float(o["E_s_end"])
+            self.status, self.reason = UNSTABLE, f"diffrax {method.name}: positions went non-finite at t = {t:g}"
+            return False
+        return True
+
+    def _observe(self, o, marks, t0_solve, u0_solve) -> None:
+        """Record what the solve from (t0_solve, u0_solve) reached: curve marks, the stress
+        peak, strain snapshots and stress targets (each by a second solve up to it)."""
+        t, S, taken, is_stress, target = self.t, self.S, self.taken, self.is_stress, self.target
         # curve marks reached in this solve (the dense output at each mark)
-        reached = np.flatnonzero(t_of(marks) <= t + 1e-12 * max(t, 1.0))
+        reached = np.flatnonzero(self.t_of(marks) <= t + 1e-12 * max(t, 1.0))
         for j in reached:
-            curve.append((float(marks[j]), float(o["sig_marks"][j, 0]), float(o["sig_marks"][j, 1])))
-        next_mark += len(reached)
-        if float(o["peak"]) > sigma_max:
-            sigma_max, eps_max = float(o["peak"]), eps_of(float(o["t_peak"]))
-        for i in np.flatnonzero(~taken & ~is_stress & (t_of(target) <= t)):
-            s_i = np.asarray(_evaluate(setup, jnp.asarray(o["u_snaps"][i]), kg(), vs).sigma).mean()
-            take(i, o["u_snaps"][i], target[i], s_i, alive.copy())
+            self.curve.append((float(marks[j]), float(o["sig_marks"][j, 0]), float(o["sig_marks"][j, 1])))
+        self.next_mark += len(reached)
+        if float(o["peak"]) > self.sigma_max:
+            self.sigma_max, self.eps_max = float(o["peak"]), self.eps_of(float(o["t_peak"]))
+        for i in np.flatnonzero(~taken & ~is_stress & (self.t_of(target) <= t)):
+            s_i = np.asarray(_evaluate(self.setup, jnp.asarray(o["u_snaps"][i]), self.kg(), self.vs).sigma).mean()
+            self.take(i, o["u_snaps"][i], target[i], s_i, self.alive.copy())
         # stress targets: the first accepted step that reached it, by a second solve up to it
         for i in np.flatnonzero(~taken & is_stress & np.isfinite(o["t_hit"][:S])):
             t_hit = float(o["t_hit"][i])
             # (one mark and one snapshot time, both at t_hit: nothing else to save)
-            r = _solve(setup, u0_solve, jnp.asarray(0.0), jnp.asarray(t0_solve), jnp.asarray(t_hit), jnp.asarray(dt0),
-                       kg(), jnp.asarray(vs), jnp.asarray(thr), jnp.full(1, t_hit), jnp.full(1, t_hit),
-                       jnp.full(1, jnp.inf), event=False)
-            take(i, np.asarray(r["u_end"]), eps_of(t_hit), float(o["sig_hit"][i]), alive.copy())
+            r = _solve(self.setup, u0_solve, jnp.asarray(0.0), jnp.asarray(t0_solve), jnp.asarray(t_hit),
+                       jnp.asarray(self.dt0), self.kg(), jnp.asarray(self.vs), jnp.asarray(self.thr),
+                       jnp.full(1, t_hit), jnp.full(1, t_hit), jnp.full(1, jnp.inf), event=False)
+            self.take(i, np.asarray(r["u_end"]), self.eps_of(t_hit), float(o["sig_hit"][i]), self.alive.copy())
         sig_pre = o["sigma_end"]
-        if sig_pre.mean() > sigma_max:
-            sigma_max, eps_max = float(sig_pre.mean()), eps_of(t)
-        if bool(o["event"]):
-            s = np.asarray(lat.grid_to_springs(o["s_end"]))
-            first = int(np.argmax(np.where(alive, s, -np.inf)))
-            cut = np.union1d(np.flatnonzero(alive & (s > thr)), [first])  # ascending, as the engines
-            if len(cut) > X:
-                status = TOO_MANY_CUTS
-                break
-            if len(breaks) + len(cut) > M:
-                status = BREAKS_FULL
-                break
-            for e in cut:
-                released = float(_criteria.released(crit, s[e], k[e]))
-                breaks.append((t, eps_of(t), float(sig_pre.mean()), released, int(e)))
-                E_r += released
-                alive[e] = False
-                _connectivity.host_union(parent, rank, *lat.spring_faces[e])
-            sig_post = np.asarray(_evaluate(setup, u, kg(), vs).sigma)
-            curve += [(eps_of(t), sig_pre[0], sig_pre[1]), (eps_of(t), sig_post[0], sig_post[1])]
-            for i in np.flatnonzero(~taken & is_stress & (target <= sig_post.mean())):
-                take(i, np.asarray(u), eps_of(t), float(sig_post.mean()), alive.copy())
-            dt0 = float(opts.dt)  # the transient after a cut is resolved from dt again
-            if _connectivity.host_walls_disconnected(parent, lat):
-                status = DISCONNECTED
-        else:  # no event: the solve reached t1 = t_max
-            status = MAX_STRAIN
-        if len(curve) > P:
-            curve, status = curve[:P], CURVE_FULL
-        if report is not None:
-            report(eps_of(t), len(breaks))
-        if stop is not None and status is None and stop():
-            return None, None
+        if sig_pre.mean() > self.sigma_max:
+            self.sigma_max, self.eps_max = float(sig_pre.mean()), self.eps_of(t)
 
-    fields = empty_sample(lat, k, opts, P, M)
-    n = len(breaks)
-    if n:
-        b = np.asarray(breaks, float)
-        for j, name in enumerate(("break_time", "break_eps", "break_sigma", "break_energy")):
-            fields[name][:n] = b[:, j]
-        fields["break_spring"][:n] = b[:, 4].astype(np.int32)
-    for j, name in enumerate(("curve_eps", "curve_sigma_left", "curve_sigma_right")):
-        fields[name][:len(curve)] = np.asarray(curve, float)[:, j]
-    if S:
-        snap_xy = np.stack([lat.grid_to_particles(lat.grid_xy + snap_u[i]) for i in range(S)])
-        d = snap_xy[:, lat.spring_ij[:, 1], :] - snap_xy[:, lat.spring_ij[:, 0], :]
-        fields.update(snap_xy=snap_xy, snap_alive=snap_alive, snap_eps=snap_at[0], snap_sigma=snap_at[1],
-                      snap_taken=taken,
-                      snap_tension=np.where(snap_alive, k[None] * (np.linalg.norm(d, axis=-1) - 1.0), 0.0))
-    i32 = np.int32
-    fields.update(
-        sigma_max=np.float64(sigma_max), eps_max=np.float64(eps_max), n_cut=i32(n), E_s=np.float64(E_s),
-        E_r=np.float64(E_r), n_steps=i32(n_acc), n_redo=i32(n_acc), n_evals=i32(evals + 1),
-        n_reject=i32(n_all - n_acc), status=i32(status), t_end=np.float64(t), eps_end=np.float64(eps_of(t)),
-        energy_excess=np.float64(energy_excess), n_curve=i32(len(curve)), alive=alive,
-        xy_end=lat.grid_to_particles(lat.grid_xy + np.asarray(u)))
-    return fields, reason
+    def _cut(self, o) -> bool:
+        """The break event at the solve's end: cut the crossing spring and every alive one
+        above threshold (ascending, as the engines), record them, the stress drop and the stress
+        targets it reaches; False (status set) if too many cut at once or the buffer is full."""
+        lat, t, alive, thr = self.lat, self.t, self.alive, self.thr
+        sig_pre = o["sigma_end"]
+        s = np.asarray(lat.grid_to_springs(o["s_end"]))
+        first = int(np.argmax(np.where(alive, s, -np.inf)))
+        cut = np.union1d(np.flatnonzero(alive & (s > thr)), [first])  # ascending, as the engines
+        if len(cut) > self.X:
+            self.status = TOO_MANY_CUTS
+            return False
+        if len(self.breaks) + len(cut) > self.M:
+            self.status = BREAKS_FULL
+            return False
+        for e in cut:
+            released = float(_criteria.released(self.crit, s[e], self.k[e]))
+            self.breaks.append((t, self.eps_of(t), float(sig_pre.mean()), released, int(e)))
+            self.E_r += released
+            alive[e] = False
+            _connectivity.host_union(self.parent, self.rank, *lat.spring_faces[e])
+        sig_post = np.asarray(_evaluate(self.setup, self.u, self.kg(), self.vs).sigma)
+        self.curve += [(self.eps_of(t), sig_pre[0], sig_pre[1]), (self.eps_of(t), sig_post[0], sig_post[1])]
+        for i in np.flatnonzero(~self.taken & self.is_stress & (self.target <= sig_post.mean())):
+            self.take(i, np.asarray(self.u), self.eps_of(t), float(sig_post.mean()), alive.copy())
+        self.dt0 = float(self.opts.dt)  # the transient after a cut is resolved from dt again
+        if _connectivity.host_walls_disconnected(self.parent, lat):
+            self.status = DISCONNECTED
+        return True
 
+    def fields(self) -> dict:
+        """The per-sample fields of the sample's Result (NumPy arrays)."""
+        lat, k, S, curve = self.lat, self.k, self.S, self.curve
+        fields = empty_sample(lat, k, self.opts, self.P, self.M)
+        n = len(self.breaks)
+        if n:
+            b = np.asarray(self.breaks, float)
+            for j, name in enumerate(("break_time", "break_eps", "break_sigma", "break_energy")):
+                fields[name][:n] = b[:, j]
+            fields["break_spring"][:n] = b[:, 4].astype(np.int32)
+        for j, name in enumerate(("curve_eps", "curve_sigma_left", "curve_sigma_right")):
+            fields[name][:len(curve)] = np.asarray(curve, float)[:, j]
+        if S:
+            snap_xy = np.stack([lat.grid_to_particles(lat.grid_xy + self.snap_u[i]) for i in range(S)])
+            d = snap_xy[:, lat.spring_ij[:, 1], :] - snap_xy[:, lat.spring_ij[:, 0], :]
+            fields.update(snap_xy=snap_xy, snap_alive=self.snap_alive, snap_eps=self.snap_at[0],
+                          snap_sigma=self.snap_at[1], snap_taken=self.taken,
+                          snap_tension=np.where(self.snap_alive, k[None] * (np.linalg.norm(d, axis=-1) - 1.0), 0.0))
+        i32 = np.int32
+        fields.update(
+            sigma_max=np.float64(self.sigma_max), eps_max=np.float64(self.eps_max), n_cut=i32(n),
+            E_s=np.float64(self.E_s), E_r=np.float64(self.E_r), n_steps=i32(self.n_acc), n_redo=i32(self.n_acc),
+            n_evals=i32(self.evals + 1), n_reject=i32(self.n_all - self.n_acc), status=i32(self.status),
+            t_end=np.float64(self.t), eps_end=np.float64(self.eps_of(self.t)),
+            energy_excess=np.float64(self.energy_excess), n_curve=i32(len(curve)), alive=self.alive,
+            xy_end=lat.grid_to_particles(lat.grid_xy + np.asarray(self.u)))
+        return fields
 
 
 __all__ = ["Tsit5", "Kvaerno5", "DiffraxMethod", "run_sample", "SOLVERS"]
