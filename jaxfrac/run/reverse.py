@@ -224,7 +224,52 @@ def sensitivity_map(k_springs, lattice: Lattice | None = None, *, observable="si
         raise InputError(f"remat must be 'block' or 'step', got {remat!r}")
     if options.get("backend", "auto") not in ("auto", "xla"):
         raise InputError("sensitivity_map runs the pure-JAX engine: backend must be 'auto' or 'xla'")
-    lattice = lattice or Lattice()
+    m = _map_setup(k_springs, lattice or Lattice(), block, options)
+    final, checkpoints, n, t_primal, t_compile = _primal(m)
+    status = STATUS_NAMES[int(final.status[0])]
+    if status == "running":
+        raise InputError(f"the run did not end within {m.max_steps} steps (max_strain = {m.opts.max_strain:g})")
+    if status not in ("disconnected", "max_strain"):
+        check_result(lanes_to_result(m.small, final, m.par, _init(m.small, m.rec, m.par, m.k, m.active, m.lattice).k,
+                                     [0]), m.opts, m.solver, m.k_max)
+    g, temp, t_compile_vjp, t_reverse = _reverse(m, names, final, checkpoints, remat)
+    value = np.array([float(getattr(final, name)[0]) for name in names])
+    cb = _nbytes(checkpoints[0])
+    info = SensitivityInfo(
+        n_steps=n, block=m.K, n_checkpoints=len(checkpoints), n_cut=int(final.n_cut[0]), status=status,
+        checkpoint_bytes=cb, checkpoints_bytes=cb * len(checkpoints), block_temp_bytes=temp,
+        peak_bytes_estimate=cb * len(checkpoints) + temp,
+        maxrss_bytes=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
+        t_primal=t_primal, t_reverse=t_reverse, t_compile=t_compile + t_compile_vjp)
+    if isinstance(observable, str):
+        return Sensitivity(value[0], g[0], info)
+    return Sensitivity(value, g, info)
+
+
+@dataclasses.dataclass(frozen=True)
+class _MapSetup:
+    """What a sensitivity map's two passes share: the prepared run (options, method, the
+    reversible spec, its small-buffer twin, one lane's parameters, the spring constants in the
+    run's dtype), the step limit and the block length K."""
+
+    lattice: Lattice
+    opts: object
+    solver: object
+    k_max: float
+    spec: RunSpec
+    small: RunSpec
+    rec: object
+    par: object
+    active: np.ndarray
+    k: jax.Array
+    max_steps: int
+    K: int
+
+
+def _map_setup(k_springs, lattice: Lattice, block, options) -> _MapSetup:
+    """Check and prepare a sensitivity map's run (InputError on what it cannot take); the
+    default block length is sqrt of the full-step count to the run's typical end (~ 1/10 of
+    max_strain)."""
     k = jnp.asarray(k_springs)
     check_k(k, lattice, batched=False)
     lattice, opts, solver, backend, dtype, k_max, spec, rec = prepare(k[None], lattice, True,
@@ -238,71 +283,61 @@ def sensitivity_map(k_springs, lattice: Lattice | None = None, *, observable="si
     active = np.ones(1, bool)
     k = jnp.asarray(k, dtype)
     max_steps = default_max_steps(opts, lattice)
-    if block is None:  # sqrt of the full-step count to the run's typical end (~ 1/10 of max_strain)
+    if block is None:
         dt, vs = float(opts.dt), float(opts.vs)
         est = 0.1 * float(opts.max_strain) * lattice.W0 / (2 * vs * dt)
         block = max(16, int(math.sqrt(est)))
     if not (isinstance(block, (int, np.integer)) and block >= 1):
         raise InputError(f"block must be a positive integer, got {block!r}")
-    K = int(block)
+    return _MapSetup(lattice, opts, solver, k_max, spec, small, rec, par, active, k, max_steps, int(block))
 
-    # ---- primal: the run, K iterations at a time, keeping the state at every block's start
+
+def _primal(m: _MapSetup):
+    """The primal pass: the run, K iterations at a time, keeping the state at every block's
+    start. Returns (final state, the block-start states on the host, the iterations, the
+    seconds run, the seconds compiling)."""
     t0 = time.perf_counter()
-    st = _init(small, rec, par, k, active, lattice)
-    jax.block_until_ready(_primal_block(spec, rec, par, st, K))  # compile
+    st = _init(m.small, m.rec, m.par, m.k, m.active, m.lattice)
+    jax.block_until_ready(_primal_block(m.spec, m.rec, m.par, st, m.K))  # compile
     t_compile = time.perf_counter() - t0
     t0 = time.perf_counter()
     checkpoints, n = [], 0
     while True:
         checkpoints.append(jax.device_get(st))
-        st, it = _primal_block(spec, rec, par, st, K)
+        st, it = _primal_block(m.spec, m.rec, m.par, st, m.K)
         n += int(it)
-        if int(st.status[0]) != RUNNING or n >= max_steps:
+        if int(st.status[0]) != RUNNING or n >= m.max_steps:
             break
-    final = st
-    t_primal = time.perf_counter() - t0
-    status = STATUS_NAMES[int(final.status[0])]
-    if status == "running":
-        raise InputError(f"the run did not end within {max_steps} steps (max_strain = {opts.max_strain:g})")
-    if status not in ("disconnected", "max_strain"):
-        check_result(lanes_to_result(small, final, par, _init(small, rec, par, k, active, lattice).k, [0]),
-                     opts, solver, k_max)
+    return st, checkpoints, n, time.perf_counter() - t0, t_compile
 
-    # ---- reverse: blocks last to first, recomputed by a fixed-length scan under jax.vjp
+
+def _reverse(m: _MapSetup, names, final, checkpoints, remat: str):
+    """The reverse pass: blocks last to first, recomputed by a fixed-length scan under
+    jax.vjp, each checked to reproduce the primal's history. Returns (the gradients (one row
+    per observable of ``names``), the block's temporary bytes, the seconds compiling, the
+    seconds run)."""
     fin_d = _split(final)[0]
     ct = jax.tree.map(lambda x: jnp.zeros((len(names),) + x.shape, x.dtype), fin_d)
     for i, name in enumerate(names):
         ct = eqx.tree_at(lambda t: getattr(t, name), ct, getattr(ct, name).at[i, 0].set(1.0))
     t0 = time.perf_counter()
-    lowered = _block_vjp.lower(spec, rec, par, checkpoints[-1], K, remat, ct)
+    lowered = _block_vjp.lower(m.spec, m.rec, m.par, checkpoints[-1], m.K, remat, ct)
     compiled = lowered.compile()
     try:
         temp = int(compiled.memory_analysis().temp_size_in_bytes)
     except Exception:  # noqa: BLE001 (not every backend reports it)
         temp = 0
-    t_compile += time.perf_counter() - t0
+    t_compile = time.perf_counter() - t0
     t0 = time.perf_counter()
     end = final
     for b in range(len(checkpoints) - 1, -1, -1):
-        out, ct = compiled(rec, par, checkpoints[b], ct)
+        out, ct = compiled(m.rec, m.par, checkpoints[b], ct)
         if not _same_history(out, end):
             raise RuntimeError(f"the recomputed block {b} does not reproduce the primal run's history")
         end = checkpoints[b]
-    g = _init_vjp(small, rec, par, k, active, ct, lattice)
+    g = _init_vjp(m.small, m.rec, m.par, m.k, m.active, ct, m.lattice)
     g = np.asarray(g)
-    t_reverse = time.perf_counter() - t0
-
-    value = np.array([float(getattr(final, name)[0]) for name in names])
-    cb = _nbytes(checkpoints[0])
-    info = SensitivityInfo(
-        n_steps=n, block=K, n_checkpoints=len(checkpoints), n_cut=int(final.n_cut[0]), status=status,
-        checkpoint_bytes=cb, checkpoints_bytes=cb * len(checkpoints), block_temp_bytes=temp,
-        peak_bytes_estimate=cb * len(checkpoints) + temp,
-        maxrss_bytes=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
-        t_primal=t_primal, t_reverse=t_reverse, t_compile=t_compile)
-    if isinstance(observable, str):
-        return Sensitivity(value[0], g[0], info)
-    return Sensitivity(value, g, info)
+    return g, temp, t_compile, time.perf_counter() - t0
 
 
 # ---------------------------------------------------------------------------------------------
