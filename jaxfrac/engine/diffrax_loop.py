@@ -56,6 +56,7 @@ from ..physics import connectivity as _connectivity
 from ..physics import criteria as _criteria
 from . import hosted as _hosted
 from ..physics import forces as _kernels
+from ..physics import observables
 from ..methods.base import register
 from .results import empty_sample
 from ..physics.lattice import Lattice
@@ -196,7 +197,7 @@ def _solve(setup: _Setup, u0, E_s0, t0, t1, dt0, k, vs, thr, t_marks, t_snaps, s
     # whose energy rises by more than the walls' work (the change of E_s) is unstable
     U_prev = jnp.concatenate([setup.evaluate(u0, k, vs).energy[None], U_steps[:-1]])
     work = Es_steps - jnp.concatenate([jnp.asarray(E_s0)[None], Es_steps[:-1]])
-    excess = (U_steps - U_prev - work) / (U_prev + jnp.abs(work) + 1e-300)
+    excess = observables.energy_excess(U_steps, U_prev, work)
     energy_excess = jnp.max(jnp.where(valid & jnp.isfinite(excess), excess, -jnp.inf))
     reach = valid[None] & (sig_steps[None] >= stress_targets[:, None])  # (targets, steps)
     first = jnp.argmax(reach, axis=1)
@@ -292,10 +293,10 @@ class _Sample:
         return jnp.asarray(self.lat.springs_to_grid(self.k * self.alive))
 
     def eps_of(self, t):
-        return 2.0 * self.vs * t / self.lat.W0
+        return observables.strain(t, self.vs, self.lat.W0)
 
     def t_of(self, eps):
-        return eps * self.lat.W0 / (2.0 * self.vs)
+        return observables.time_at_strain(eps, self.vs, self.lat.W0)
 
     def take(self, i, u_snap, eps, sigma, alive_now):
         """Store snapshot i."""

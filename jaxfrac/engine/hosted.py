@@ -26,6 +26,7 @@ from .._errors import InputError, StabilityError
 from ..methods.base import Method, names, register
 from ..methods import quasistatic as _quasistatic
 from ..methods.quasistatic import ConvergenceError
+from ..physics import observables
 from ..physics.lattice import Lattice
 from .results import Result, empty_fields, empty_sample
 from .state import BREAKS_FULL, CURVE_FULL, DISCONNECTED, MAX_STRAIN, STEP_COLLAPSED
@@ -105,7 +106,7 @@ class QuasiStatic(HostMethod):
             fields["status"] = np.int32(STEP_COLLAPSED)
             return fields, f"the quasi-static equilibrium did not converge: {e}"
         fields = empty_sample(lattice, k, opts, P, M)
-        t_of = lambda eps: np.asarray(eps, float) * W0 / (2.0 * vs)  # noqa: E731
+        t_of = lambda eps: observables.time_at_strain(np.asarray(eps, float), vs, W0)  # noqa: E731
         eps_end, n = _fill(fields, r, P, M, t_of)
         if report is not None:
             report(eps_end, n)
