@@ -51,7 +51,6 @@ def test_rk4_reverse_equals_forward_mode_finite_differences_and_the_scaling_iden
     assert s.info.n_checkpoints == -(-s.info.n_steps // 32)
     f = _observables(L, **opts)
     p = (jnp.asarray(k), 2e-2, 1.0, 1e-2)  # k, vs, threshold, dt
-    np.testing.assert_allclose(s.value, np.asarray(f(*p)), rtol=1e-13)  # the normal run's observables
 
     # forward mode along random directions of k: <grad, d> = jvp; and the scaling identity:
     # k -> c k, vs -> c vs, threshold -> c threshold, dt -> dt / c is the same discrete run in
@@ -62,7 +61,10 @@ def test_rk4_reverse_equals_forward_mode_finite_differences_and_the_scaling_iden
     d = rng.normal(size=(3,) + k.shape)
     dk = jnp.concatenate([jnp.asarray(d), jnp.zeros((1,) + k.shape)])
     scalars = [jnp.array([0.0, 0.0, 0.0, x]) for x in (2e-2, 1.0, -1e-2)]  # d vs, d threshold, d dt
-    jv = np.asarray(jax.vmap(lambda *t: jax.jvp(f, p, t)[1])(dk, *scalars))  # (direction, observable)
+    # the primal (not batched) and the tangents from one program: its primal is the normal run's
+    y, jv = jax.vmap(lambda *t: jax.jvp(f, p, t), out_axes=(None, 0))(dk, *scalars)
+    jv = np.asarray(jv)  # (direction, observable)
+    np.testing.assert_allclose(s.value, np.asarray(y), rtol=1e-13)  # the normal run's observables
     np.testing.assert_allclose(s.grad @ d.T, jv[:3].T, rtol=1e-8, atol=1e-12)
     np.testing.assert_allclose(s.grad @ k, s.value - jv[3], rtol=1e-9)
 
@@ -121,7 +123,7 @@ def test_adjoint_rkc_step_is_the_transpose_of_its_jvp():
     t = (jnp.asarray(rng.normal(size=u.shape) * L.particle_valid[..., None]), jnp.asarray(rng.normal(size=k.shape)),
          jnp.array([1.0, -0.5]))
     w = (jnp.asarray(rng.normal(size=u.shape)), jnp.asarray(rng.normal(size=(2, B))))
-    primal, jv = jax.jvp(lambda *a: step(jf.RKC(), *a), x, t)
+    primal, jv = jax.jit(lambda x, t: jax.jvp(lambda *a: step(jf.RKC(), *a), x, t))(x, t)  # one program
 
     @jax.jit  # as sensitivity_map uses it: vs and thr traced (AdjointRKC's closure conversion)
     def reverse(x, w, vs, thr):
