@@ -31,3 +31,18 @@ BACKENDS = ["xla"] + (["ffi"] if jf.engine.kernel.available() else [])
 # without the kernel the JAX loop is the engine, and its case runs by default.
 BACKENDS_XLA_SLOW = [pytest.param(b, marks=pytest.mark.slow) if b == "xla" and len(BACKENDS) > 1 else b
                      for b in BACKENDS]
+
+
+# The test files in order of their time in the default suite (dearest first; measured on a
+# 2-core machine), the others after them in their own order. Under xdist's --dist loadfile
+# (pyproject's addopts) the files are handed out in collection order to whichever worker asks
+# next, so the long files start first and the short ones fill in at the end, instead of one
+# long file starting last and running alone while the other worker idles.
+DEAREST_FIRST = ["test_reverse.py", "test_sensitivities.py", "test_experiments.py", "test_methods.py",
+                 "test_sweep.py", "test_rules.py", "test_robustness.py", "test_quasistatic.py",
+                 "test_stability_and_inputs.py", "test_phases.py", "test_fracture.py", "test_kernels.py"]
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(DEAREST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: each file's own order kept
