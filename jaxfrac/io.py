@@ -47,6 +47,12 @@ Lattice tables (shared): ``spring_xy`` (springs x 4: initial x1, y1, x2, y2), ``
 ``particle_xy`` (particles x 2, initial). Spring and particle orders are those of
 :class:`jaxfrac.Lattice`.
 
+Storage: every dataset of at least ``COMPRESS_MIN_BYTES`` (4 KiB) is chunked (one sample per
+chunk, and one snapshot, at most ``CHUNK_BYTES`` = 1 MiB: :func:`chunk_shape`) and compressed
+with the deflate (gzip) filter, level 4, after the byte shuffle (``COMPRESSION``): lossless,
+built into every HDF5 library, so any HDF5 tool reads the file and the arrays read back bit for
+bit. Smaller datasets are contiguous. Readers need not know: h5py decompresses on read.
+
 Files are written to a temporary file in the same directory and renamed into place, so a
 file is either complete or absent. They are created with the permissions the umask gives any
 new file (0644 under umask 022), not those of a private temporary file.
@@ -54,6 +60,7 @@ new file (0644 under umask 022), not those of a private temporary file.
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 
@@ -72,6 +79,43 @@ _SCALARS = ("sigma_max", "eps_max", "n_cut", "E_s", "E_r", "n_steps", "n_redo", 
             "t_end", "eps_end", "energy_excess", "dt", "vs", "threshold")
 _BREAKS = {"break_time": "break_time", "break_eps": "break_eps", "break_sigma": "break_sigma",
            "break_energy": "break_energy"}
+
+
+#: The filter of every dataset of at least COMPRESS_MIN_BYTES: deflate (gzip) level 4 after the
+#: byte shuffle, lossless, and built into every HDF5 library (h5dump, h5py, netCDF-4, MATLAB,
+#: HDFView...), unlike LZF, which only h5py and PyTables ship (benchmarks/NOTES.md 45).
+COMPRESSION = dict(compression="gzip", compression_opts=4, shuffle=True)
+#: Smaller datasets (the per-sample scalars of a small ensemble) stay contiguous.
+COMPRESS_MIN_BYTES = 4096
+#: The most bytes in one chunk (HDF5's default chunk cache is 1 MiB per dataset).
+CHUNK_BYTES = 1 << 20
+
+
+def chunk_shape(shape, itemsize: int, per_sample: bool = False, per_snapshot: bool = False) -> tuple:
+    """The chunks of a dataset: one sample per chunk along axis 0 (``per_sample``; and one
+    snapshot along axis 1, ``per_snapshot``), the other axes whole, the longest of them then
+    halved until a chunk holds at most CHUNK_BYTES; so one sample's curve or snapshot is read
+    (and decompressed) without touching the others."""
+    c = list(shape)
+    lead = min(int(per_sample) + int(per_snapshot), len(c) - 1)  # a 1-d per-sample array stays whole
+    for i in range(lead):
+        c[i] = 1
+    while int(np.prod(c)) * itemsize > CHUNK_BYTES:
+        i = max(range(len(c)), key=lambda j: c[j])
+        if c[i] == 1:
+            break
+        c[i] = (c[i] + 1) // 2
+    return tuple(max(int(x), 1) for x in c)
+
+
+def _put(f, name: str, data, per_sample: bool = False, per_snapshot: bool = False):
+    """Create dataset ``name``: chunked (:func:`chunk_shape`) and filtered (COMPRESSION) if it
+    holds at least COMPRESS_MIN_BYTES, else contiguous."""
+    data = np.asarray(data)
+    if data.ndim == 0 or data.nbytes < COMPRESS_MIN_BYTES or not COMPRESSION:
+        return f.create_dataset(name, data=data)
+    chunks = chunk_shape(data.shape, data.dtype.itemsize, per_sample, per_snapshot)
+    return f.create_dataset(name, data=data, chunks=chunks, **COMPRESSION)
 
 
 def _batched(res: Result) -> Result:
@@ -98,40 +142,40 @@ def write_results(path, res: Result, lattice: Lattice, attrs: dict | None = None
             f.attrs[k] = v
         for k, v in (attrs or {}).items():
             f.attrs[k] = v if v is not None else "none"
-        gz = dict(compression="gzip", compression_opts=4, shuffle=True)
+        put = functools.partial(_put, f)
         for name in _SCALARS:
-            f.create_dataset(name, data=np.asarray(getattr(res, name)))
+            put(name, np.asarray(getattr(res, name)), per_sample=True)
         n_curve = np.asarray(res.n_curve)
         P = max(int(n_curve.max()), 1)
-        f.create_dataset("n_curve", data=n_curve)
-        f.create_dataset("eps", data=res.curve_eps[:, :P], **gz)
-        f.create_dataset("sigma", data=np.asarray(res.curve_sigma)[:, :P], **gz)
-        f.create_dataset("sigma_left", data=res.curve_sigma_left[:, :P], **gz)
-        f.create_dataset("sigma_right", data=res.curve_sigma_right[:, :P], **gz)
+        put("n_curve", n_curve, per_sample=True)
+        put("eps", res.curve_eps[:, :P], per_sample=True)
+        put("sigma", np.asarray(res.curve_sigma)[:, :P], per_sample=True)
+        put("sigma_left", res.curve_sigma_left[:, :P], per_sample=True)
+        put("sigma_right", res.curve_sigma_right[:, :P], per_sample=True)
         M = max(int(np.asarray(res.n_cut).max()), 1)
         for name, field in _BREAKS.items():
-            f.create_dataset(name, data=getattr(res, field)[:, :M], **gz)
-        f.create_dataset("break_spring", data=res.break_spring[:, :M].astype(np.int32), **gz)
-        f.create_dataset("alive", data=res.alive.astype(bool), **gz)
-        f.create_dataset("xy_end", data=res.xy_end, **gz)
-        f.create_dataset("k_springs", data=res.k_springs, **gz)
-        f.create_dataset("spring_xy", data=lattice.spring_xy)
-        f.create_dataset("spring_ij", data=lattice.spring_ij.astype(np.int32))
-        f.create_dataset("spring_family", data=lattice.spring_family.astype(np.int8))
-        f.create_dataset("particle_xy", data=lattice.xy)
+            put(name, getattr(res, field)[:, :M], per_sample=True)
+        put("break_spring", res.break_spring[:, :M].astype(np.int32), per_sample=True)
+        put("alive", res.alive.astype(bool), per_sample=True)
+        put("xy_end", res.xy_end, per_sample=True)
+        put("k_springs", res.k_springs, per_sample=True)
+        put("spring_xy", lattice.spring_xy)
+        put("spring_ij", lattice.spring_ij.astype(np.int32))
+        put("spring_family", lattice.spring_family.astype(np.int8))
+        put("particle_xy", lattice.xy)
         if sensitivities:
             f.attrs["sensitivities"] = ",".join(sensitivities)
             for param, fields in sensitivities.items():
                 for name, x in fields.items():
-                    f.create_dataset(f"d/{param}/{name}", data=np.asarray(x, float))
+                    put(f"d/{param}/{name}", np.asarray(x, float), per_sample=True)
         if np.shape(res.snap_eps)[-1]:
-            f.create_dataset("snap_target", data=np.asarray(snap_target, float))
-            f.create_dataset("snap_kind", data=np.asarray(snap_kind, dtype="S6"))
+            put("snap_target", np.asarray(snap_target, float))
+            put("snap_kind", np.asarray(snap_kind, dtype="S6"))
             for name in ("snap_eps", "snap_sigma", "snap_taken"):
-                f.create_dataset(name, data=getattr(res, name))
-            f.create_dataset("snap_xy", data=res.snap_xy, **gz)
-            f.create_dataset("snap_alive", data=res.snap_alive.astype(bool), **gz)
-            f.create_dataset("snap_tension", data=res.snap_tension, **gz)
+                put(name, getattr(res, name), per_sample=True)
+            put("snap_xy", res.snap_xy, per_sample=True, per_snapshot=True)
+            put("snap_alive", res.snap_alive.astype(bool), per_sample=True, per_snapshot=True)
+            put("snap_tension", res.snap_tension, per_sample=True, per_snapshot=True)
     return path
 
 

@@ -92,3 +92,44 @@ def test_snapshot_tensions_are_the_forces_at_the_snapshot(small, tmp_path):
     sig = _kernels.edge_wall_stress(xy, np.asarray(k) * alive, small)
     assert np.isclose(np.mean(sig), res.snap_sigma[0], rtol=1e-10)
     assert np.max(res.snap_tension[0]) <= 1.0 + 1e-12
+
+
+def test_compressed_chunks_read_back_bit_for_bit(small, tmp_path, monkeypatch):
+    """Every dataset past the size floor is chunked (one sample, one snapshot per chunk, at
+    most CHUNK_BYTES) and deflate-compressed, and reads back bit for bit: NaN padding, dtypes
+    and all. The floor and the chunk bound are lowered so that the 11 x 10 lattice's datasets
+    are compressed and split into several chunks."""
+    monkeypatch.setattr(io, "COMPRESS_MIN_BYTES", 0)
+    monkeypatch.setattr(io, "CHUNK_BYTES", 256)
+    ks = np.stack([disorder(small, 0.3, seed=s) for s in range(3)])
+    res = jf.simulate_batch(ks, small, vs=1e-2, snapshot_strains=(0.005, 0.01))
+    path = io.write_results(tmp_path / "c.h5", res, small, snap_target=[0.005, 0.01], snap_kind=["strain"] * 2)
+    rf = io.read_results(path)
+    P, M = int(np.max(res.n_curve)), int(np.max(res.n_cut))
+    want = {name: np.asarray(getattr(res, name)) for name in io._SCALARS + ("n_curve",)}
+    want.update(eps=res.curve_eps[:, :P], sigma=np.asarray(res.curve_sigma)[:, :P],
+                sigma_left=res.curve_sigma_left[:, :P], sigma_right=res.curve_sigma_right[:, :P],
+                break_spring=res.break_spring[:, :M].astype(np.int32), alive=res.alive.astype(bool),
+                xy_end=res.xy_end, k_springs=res.k_springs, snap_xy=res.snap_xy,
+                snap_alive=res.snap_alive.astype(bool), snap_tension=res.snap_tension, spring_xy=small.spring_xy,
+                particle_xy=small.xy, **{name: getattr(res, name)[:, :M] for name in io._BREAKS})
+    for name, a in want.items():
+        a = np.asarray(a)
+        b = rf[name]
+        assert b.dtype == a.dtype and b.shape == a.shape, name
+        assert np.array_equal(b.view(np.uint8), np.ascontiguousarray(a).view(np.uint8)), name  # the bits
+    with h5py.File(path, "r") as f:
+        for name in ("eps", "xy_end", "snap_xy", "k_springs", "spring_xy"):
+            d = f[name]
+            assert d.compression == "gzip" and d.shuffle and d.chunks is not None, name
+            assert np.prod(d.chunks) * d.dtype.itemsize <= 256 or max(d.chunks) == 1, name
+        assert f["snap_xy"].chunks[:2] == (1, 1) and f["eps"].chunks[0] == 1
+    assert h5py.h5z.filter_avail(h5py.h5z.FILTER_DEFLATE)  # the filter every HDF5 library has
+
+
+def test_small_datasets_stay_contiguous(small, tmp_path):
+    res = jf.simulate(disorder(small, 0.3), small, vs=1e-2)
+    path = io.write_results(tmp_path / "d.h5", res, small)
+    with h5py.File(path, "r") as f:
+        assert f["sigma_max"].chunks is None and f["sigma_max"].compression is None
+        assert f["spring_xy"].nbytes >= io.COMPRESS_MIN_BYTES and f["spring_xy"].compression == "gzip"
