@@ -87,18 +87,22 @@ def _pack(spec, rec, par, st: LaneState, max_steps, stop_on_finish):
     fold = lambda x: fold_rows(x, n)  # noqa: E731
     state = (fold(st.u), fold(st.v), fold(st.k), _float_rows(st, dtype), ints, st.parent, st.rank, st.curve,
              st.breaks, st.break_spring, fold(st.snap_u), fold(st.snap_alive), st.snap_at, st.snap_taken)
-    consts = (
-        _by_name(c.PARAM_ROWS, **{name: getattr(par, name) for name in c.PARAM_ROWS}).astype(dtype),
-        _by_name(c.RECORD_ROWS, record_every=rec.record_every, energy_tol=rec.energy_tol,
-                 H0=jnp.asarray(lat.H0, dtype), W0=jnp.asarray(lat.W0, dtype)).astype(dtype),
-        rec.snap_target.astype(dtype), rec.snap_is_stress,
-        jnp.asarray(tab["grid_to_canon"]), jnp.asarray(tab["grid_faces"]),
-        _by_name(c.CONTROL_ROWS, max_steps=jnp.asarray(max_steps, jnp.int32),
-                 stop_on_finish=jnp.asarray(stop_on_finish, jnp.int32),
-                 crossing=jnp.int32(_contract.code(c.CROSSINGS, spec.crossing)),
-                 crossing_iters=jnp.int32(spec.crossing_iters), n_particles=jnp.int32(lat.n_particles)),
-        _method_rows(spec, dtype), jnp.asarray(spec.step.solver.kernel_table(), dtype),
+    consts = dict(
+        params=_by_name(c.PARAM_ROWS, **{name: getattr(par, name) for name in c.PARAM_ROWS}).astype(dtype),
+        record=_by_name(c.RECORD_ROWS, record_every=rec.record_every, energy_tol=rec.energy_tol,
+                        H0=jnp.asarray(lat.H0, dtype), W0=jnp.asarray(lat.W0, dtype)).astype(dtype),
+        snap_target=rec.snap_target.astype(dtype), snap_is_stress=rec.snap_is_stress,
+        grid_to_canon=jnp.asarray(tab["grid_to_canon"]), grid_faces=jnp.asarray(tab["grid_faces"]),
+        control=_by_name(c.CONTROL_ROWS, max_steps=jnp.asarray(max_steps, jnp.int32),
+                         stop_on_finish=jnp.asarray(stop_on_finish, jnp.int32),
+                         crossing=jnp.int32(_contract.code(c.CROSSINGS, spec.crossing)),
+                         crossing_iters=jnp.int32(spec.crossing_iters), n_particles=jnp.int32(lat.n_particles)),
+        method=_method_rows(spec, dtype), rkc_table=jnp.asarray(spec.step.solver.kernel_table(), dtype),
+        # the springs' threshold multipliers in k's (fold) layout, or empty: none
+        threshold_scale=(jnp.zeros((0,), dtype) if par.thr_scale is None
+                         else fold(jnp.asarray(par.thr_scale, dtype))),
     )
+    consts = tuple(consts[name] for name in c.ENGINE_CONSTS)
     attrs = dict(solver=np.int64(spec.step.solver.kernel_code), walls=np.int64(WALL_CODE[spec.step.walls]),
                  **_criterion_attrs(spec.step), max_cuts=np.int64(spec.max_cuts_at_once), rows=np.int64(n))
     return state, consts, attrs

@@ -38,6 +38,13 @@ CONTROL_ROWS = ("max_steps", "stop_on_finish", "crossing", "crossing_iters", "n_
 #: of thr), and the stability interval below which a hybrid RKC's step is RK4(3) (0: never).
 METHOD_ROWS = ("rtol", "atol", "margin", "facmax", "h_max", "h_collapse", "crossing_tol", "rk4_limit", "facmin",
                "safety", "error_exponent", "rk4_error_exponent")
+#: The engine's constant arguments (after the lane state), in order. "threshold_scale": the
+#: springs' threshold multipliers t in the layout of the spring constants k (the fold layout
+#: for jaxfrac_run; jaxfrac_step takes it, in its lanes layout, after its ``active``), or an
+#: empty array: no multipliers (every t is 1, and the kernel loads no field). A spring breaks
+#: when s > threshold x t.
+ENGINE_CONSTS = ("params", "record", "snap_target", "snap_is_stress", "grid_to_canon", "grid_faces", "control",
+                 "method", "rkc_table", "threshold_scale")
 #: How a crossing is refined (jaxfrac/engine/loop.py::_advance).
 CROSSINGS = ("linear", "located")
 #: Rows of the recorded break events (time, strain, mean stress before the cut, energy released)
@@ -124,6 +131,8 @@ def header() -> str:
         _enum("ControlRow", CONTROL_ROWS, "CTL_", "NCTL"),
         _enum("MethodRow", METHOD_ROWS, "M_", "NM"),
         _enum("CrossingRule", CROSSINGS, "X_"),
+        "// jaxfrac_run's constant arguments after the lane state (threshold_scale: k's layout or empty).",
+        _enum("EngineConst", ENGINE_CONSTS, "K_", "NK"),
         "constexpr int RKC_TABLE_COLS = 5;  // RKC.table(): (mu~_1 | 1 - mu - nu, mu, nu, mu~, gamma~)",
         _enum("BreakRow", BREAK_ROWS, "B_", "NB"),
         _enum("CurveRow", CURVE_ROWS, "C_", "NC"),

@@ -38,7 +38,8 @@ from ..physics import observables
 from ..physics.lattice import LAMBDA_FACTOR
 from . import contract as _contract
 from .c_engine import run_lanes_c
-from .state import H_COLLAPSE, IDLE, RUNNING, LaneParams, LaneState, Recording, RunSpec, _by_name, stop_status, strain
+from .state import (H_COLLAPSE, IDLE, RUNNING, LaneParams, LaneState, Recording, RunSpec, _by_name, spring_thresholds,
+                    stop_status, strain)
 from .step import StepOut, evaluate, trial_step
 
 
@@ -76,7 +77,10 @@ def init_lanes(spec: RunSpec, rec: Recording, params: LaneParams, k_grid, active
     curve = zf(len(_contract.CURVE_ROWS), spec.max_curve).at[:, 0].set(_curve_point(zf(), ev.sigma))
     S = spec.n_snapshots
     k_max = jnp.max(k.reshape(-1, B), axis=0)
-    rho = spectral_bound(k_max, params.threshold, spec.step.criterion, spec.step.energy_reading)
+    thr_max = params.threshold  # the largest threshold of an alive spring bounds its tension
+    if params.thr_scale is not None:
+        thr_max = params.threshold * jnp.max(jnp.where(k > 0, params.thr_scale, 0.0).reshape(-1, B), axis=0)
+    rho = spectral_bound(k_max, thr_max, spec.step.criterion, spec.step.energy_reading)
     return LaneState(
         u=u, v=ev.v, k=k, n_full=zi(), n_redo=zi(), t_part=zf(), sigma=ev.sigma, energy=ev.energy,
         sigma_max=jnp.mean(ev.sigma, 0), eps_max=zf(), E_s=zf(), E_r=zf(),
@@ -98,8 +102,9 @@ def _cut(spec: RunSpec, s, k, parent, rank, target, crossed, thr, n_cut, breaks,
          t, eps, sigma_pre):
     """Cut, in the crossed lanes, the crossing spring and every alive spring above threshold.
 
-    s, k: (3, C, n, B) criterion quantities before the cut and spring constants. One event per
-    cut spring is recorded (ascending grid = canonical order) and the dual forest updated.
+    s, k: (3, C, n, B) criterion quantities before the cut and spring constants; thr: the lanes'
+    thresholds (B,) or every spring's (3, C, n, B). One event per cut spring is recorded
+    (ascending grid = canonical order) and the dual forest updated.
     Written for the lane-last layout directly (no vmap, so XLA keeps the buffers in place).
     """
     tab = spec._tables
@@ -107,6 +112,8 @@ def _cut(spec: RunSpec, s, k, parent, rank, target, crossed, thr, n_cut, breaks,
     G, B = s.size // shape[-1], shape[-1]
     lanes = jnp.arange(B)
     s2, k2 = s.reshape(G, B), k.reshape(G, B)
+    if jnp.ndim(thr) > 1:
+        thr = thr.reshape(G, B)
     mask = crossed & (((s2 > thr) & (k2 > 0)) | (jnp.arange(G)[:, None] == target))
     count = jnp.sum(mask, 0)
     cuts, valids = [], []
@@ -143,7 +150,8 @@ def _stepper(spec: RunSpec, st: LaneState, par: LaneParams):
 
     def step(h, active):
         stages, evals = sol.stage_plan(h, st.rho, active)
-        o = trial_step(spec.step, st.u, st.v, st.k, jnp.where(active, h, 0.0), par.vs, par.threshold, active, stages)
+        o = trial_step(spec.step, st.u, st.v, st.k, jnp.where(active, h, 0.0), par.vs, par.threshold, active, stages,
+                       par.thr_scale)
         return o, evals
 
     return step
@@ -161,18 +169,28 @@ def _pick(s, target):
     return s[jnp.maximum(target, 0), jnp.arange(s.shape[-1])]
 
 
+def _target_threshold(par: LaneParams):
+    """a -> the threshold of spring a (grid index per lane, (B,)) of each lane: the lane's
+    threshold, times a's multiplier where the lanes have threshold multipliers."""
+    if par.thr_scale is None:
+        return lambda a: par.threshold
+    scale = par.thr_scale.reshape(-1, par.thr_scale.shape[-1])
+    return lambda a: par.threshold * _pick(scale, a)
+
+
 def _locate(spec: RunSpec, st: LaneState, par: LaneParams, step, crossed, h_try, trial):
     """The crossing of each crossed lane located to ``crossing_tol``: regula falsi (Illinois)
     on g(h) = s_a(h) - thr for the first crossing spring a, by redo steps from the same
     start; the first iterate is the paper's linear interpolation. If a redo step finds another
     spring crossing first, it becomes the target and the bracket restarts from [0, h].
+    The threshold and the tolerance (crossing_tol x threshold) are the target spring's own
+    (its lane's threshold times its multiplier, with threshold multipliers).
     Returns (StepOut at the located time, its h, the target, evaluations)."""
-    thr = par.threshold
-    tol = spec.crossing_tol * thr
+    thr = _target_threshold(par)
     s0 = _quantities(spec, st.u, st.k)  # at the step's start: the same for every redo
     a = trial.arg
-    init = dict(it=jnp.int32(0), a=a, h_lo=jnp.zeros_like(h_try), g_lo=_pick(s0, a) - thr, h_hi=h_try,
-                g_hi=_pick(_quantities(spec, trial.u, st.k), a) - thr, side=jnp.zeros_like(a),
+    init = dict(it=jnp.int32(0), a=a, h_lo=jnp.zeros_like(h_try), g_lo=_pick(s0, a) - thr(a), h_hi=h_try,
+                g_hi=_pick(_quantities(spec, trial.u, st.k), a) - thr(a), side=jnp.zeros_like(a),
                 done=~crossed, out=trial, h=h_try, evals=jnp.zeros_like(a))
 
     def cond(c):
@@ -185,7 +203,7 @@ def _locate(spec: RunSpec, st: LaneState, par: LaneParams, step, crossed, h_try,
         h = jnp.where(live, jnp.clip(h, h_lo, h_hi), c["h"])
         o, ev = step(h, live)
         s1 = _quantities(spec, o.u, st.k)
-        g = _pick(s1, c["a"]) - thr
+        g = _pick(s1, c["a"]) - thr(c["a"])
         switch = live & (o.n_cross > 0) & (o.arg != c["a"])
         a_new = jnp.where(switch, o.arg, c["a"])
         hi = live & ~switch & (g > 0)
@@ -193,13 +211,13 @@ def _locate(spec: RunSpec, st: LaneState, par: LaneParams, step, crossed, h_try,
         # Illinois: a side kept twice in a row has its g halved, so the bracket shrinks from both ends
         g_lo_n = jnp.where(lo, g, jnp.where(hi & (c["side"] == 1), 0.5 * g_lo, g_lo))
         g_hi_n = jnp.where(hi, g, jnp.where(lo & (c["side"] == -1), 0.5 * g_hi, g_hi))
-        done = c["done"] | (live & ~switch & (jnp.abs(g) <= tol))
+        done = c["done"] | (live & ~switch & (jnp.abs(g) <= spec.crossing_tol * thr(c["a"])))
         return dict(
             it=c["it"] + 1, a=a_new,
             h_lo=jnp.where(switch, 0.0, jnp.where(lo, h, h_lo)),
-            g_lo=jnp.where(switch, _pick(s0, a_new) - thr, g_lo_n),
+            g_lo=jnp.where(switch, _pick(s0, a_new) - thr(a_new), g_lo_n),
             h_hi=jnp.where(switch | hi, h, h_hi),
-            g_hi=jnp.where(switch, _pick(s1, a_new) - thr, g_hi_n),
+            g_hi=jnp.where(switch, _pick(s1, a_new) - thr(a_new), g_hi_n),
             side=jnp.where(hi, 1, jnp.where(lo, -1, jnp.where(switch, 0, c["side"]))),
             done=done, out=_select(live, o, c["out"]), h=h, evals=c["evals"] + jnp.where(live, ev, 0))
 
@@ -372,7 +390,7 @@ def cut(spec: RunSpec, par: LaneParams, st: LaneState, step: Step) -> Cuts:
 
     def cut_all(_):
         ev = evaluate(spec.step, out.u, st.k, par.vs, crossed)
-        c = _cut(spec, ev.s, st.k, st.parent, st.rank, step.target, crossed, par.threshold, st.n_cut,
+        c = _cut(spec, ev.s, st.k, st.parent, st.rank, step.target, crossed, spring_thresholds(par), st.n_cut,
                  st.breaks, st.break_spring, step.t_new, step.eps_new, mean_pre)
         post = evaluate(spec.step, out.u, c.k, par.vs, crossed)
         record = {f.name: getattr(c, f.name) for f in dataclasses.fields(c)}

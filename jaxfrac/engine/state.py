@@ -86,12 +86,25 @@ class RunSpec:
 
 
 class LaneParams(eqx.Module):
-    """Per-lane physical and numerical parameters, each of shape (B,)."""
+    """Per-lane physical and numerical parameters, each of shape (B,); and ``thr_scale``, the
+    per-spring threshold multipliers t (3, C, n, B) in the layout of the spring constants, or
+    None (every t is 1: the threshold is the lane's scalar, and neither engine loads a field).
+    A spring breaks when its criterion quantity s exceeds ``threshold`` x t (MODEL.md; the
+    multipliers are constants: derivatives are taken with respect to the scalar threshold)."""
 
     dt: jax.Array
     vs: jax.Array
     threshold: jax.Array
     max_strain: jax.Array
+    thr_scale: jax.Array | None = None
+
+
+def spring_thresholds(par: LaneParams):
+    """Each spring's threshold: ``threshold`` (B,) when there are no multipliers, else
+    ``threshold`` x t (3, C, n, B)."""
+    if par.thr_scale is None:
+        return par.threshold
+    return par.threshold * par.thr_scale
 
 
 class Recording(eqx.Module):

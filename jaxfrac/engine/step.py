@@ -13,7 +13,9 @@ compute the same thing:
 A trial step from (u0, v0 = velocity at u0) with step h also reports the first threshold
 crossing of each sample: how many alive springs have s > thr at u1, the fraction
 (thr - s0)/(s1 - s0) of the step at which the first of them crosses (linear interpolation of s,
-the paper's rule), and that spring's grid index (ties go to the lowest index).
+the paper's rule), and that spring's grid index (ties go to the lowest index). With threshold
+multipliers ``thr_scale`` (3, C, n, B), each spring's thr is the lane's threshold times its
+multiplier (:func:`jaxfrac.engine.state.spring_thresholds`); without (None) it is the lane's.
 """
 
 from __future__ import annotations
@@ -71,8 +73,11 @@ def _eval_one(spec: StepSpec, u, k, vs):
 
 
 def _crossing(spec: StepSpec, s0, s1, thr):
-    """First crossing of thr between s0 and s1 (flattened grid order = canonical order)."""
+    """First crossing of thr between s0 and s1 (flattened grid order = canonical order); thr
+    is the lane's scalar or every spring's (3, C, n)."""
     s0, s1 = s0.ravel(), s1.ravel()
+    if jnp.ndim(thr):
+        thr = thr.ravel()
     cross = s1 > thr
     frac_all = jnp.where(cross, jnp.clip((thr - s0) / jnp.where(cross, s1 - s0, 1.0), 0.0, 1.0), 2.0)
     arg = jnp.argmin(frac_all)  # first index among equal minima
@@ -95,10 +100,11 @@ def weighted_rms(spec: StepSpec, est, u0, u1):
     return jnp.sqrt(jnp.sum((est / w) ** 2) / (2 * spec.lattice.n_particles))
 
 
-def _ref_step_one(spec: StepSpec, u0, v0, k, h, vs, thr, stages=None, kind="rkc"):
+def _ref_step_one(spec: StepSpec, u0, v0, k, h, vs, thr, scale, stages=None, kind="rkc"):
     """One lane's step. An adaptive method's ``stages``: its RKC2 stages, or 0 for a hybrid's
     RK4(3) step (:class:`jaxfrac.RKC`, ``hybrid``); ``kind``: which of the two the batch holds
-    ("rk4", "rkc", or "mixed": chosen per lane by ``stages``)."""
+    ("rk4", "rkc", or "mixed": chosen per lane by ``stages``). ``scale``: the lane's threshold
+    multipliers (3, C, n), or None."""
     f = lambda u: _eval_one(spec, u, k, vs).velocity  # noqa: E731
     sol = spec.solver
 
@@ -121,7 +127,7 @@ def _ref_step_one(spec: StepSpec, u0, v0, k, h, vs, thr, stages=None, kind="rkc"
     else:
         u1, ev, err = (rk4 if kind == "rk4" else rkc)(None)
     s0 = _eval_one(spec, u0, k, vs).s
-    n, frac, arg = _crossing(spec, s0, ev.s, thr)
+    n, frac, arg = _crossing(spec, s0, ev.s, thr if scale is None else thr * scale)
     nonfinite = (~jnp.all(jnp.isfinite(u1))).astype(jnp.int32)
     return StepOut(u1, ev.velocity, ev.sigma, ev.energy, n, frac, arg, nonfinite, err)
 
@@ -131,12 +137,12 @@ def _lanes(fn):
     return jax.vmap(fn, in_axes=-1, out_axes=-1)
 
 
-def _ref_step(spec: StepSpec, u0, v0, k, h, vs, thr, active, stages=None):
+def _ref_step(spec: StepSpec, u0, v0, k, h, vs, thr, active, stages=None, scale=None):
     if stages is None:
-        return _lanes(functools.partial(_ref_step_one, spec))(u0, v0, k, h, vs, thr)
+        return _lanes(functools.partial(_ref_step_one, spec))(u0, v0, k, h, vs, thr, scale)
 
     def batch(kind):
-        return lambda: _lanes(functools.partial(_ref_step_one, spec, kind=kind))(u0, v0, k, h, vs, thr, stages)
+        return lambda: _lanes(functools.partial(_ref_step_one, spec, kind=kind))(u0, v0, k, h, vs, thr, scale, stages)
 
     if not getattr(spec.solver, "hybrid", False):
         return batch("rkc")()
@@ -160,7 +166,9 @@ def _criterion_attrs(spec: StepSpec) -> dict:
                 energy_coef=np.float64(_criteria.energy_coefficient(spec.energy_reading)))
 
 
-def _ffi_step_primal(spec: StepSpec, u0, v0, k, h, vs, thr, active):
+def _ffi_step_primal(spec: StepSpec, u0, v0, k, h, vs, thr, active, scale):
+    """The kernel's trial step; ``scale``: the threshold multipliers (3, C, n, B), or an empty
+    array (every multiplier 1: the kernel then loads no field)."""
     _ffi.load()
     B = u0.shape[-1]
     dt = u0.dtype
@@ -170,7 +178,7 @@ def _ffi_step_primal(spec: StepSpec, u0, v0, k, h, vs, thr, active):
     if spec.solver.adaptive:
         raise NotImplementedError("the ffi trial step runs fixed-step methods only (the C engine runs RKC)")
     call = jax.ffi.ffi_call("jaxfrac_step_" + _ffi.suffix(dt), out, vmap_method="sequential")
-    res = call(u0, v0, k, h, vs, thr, active.astype(jnp.int32),
+    res = call(u0, v0, k, h, vs, thr, active.astype(jnp.int32), scale,
                solver=np.int64(spec.solver.kernel_code), walls=np.int64(_kernels.WALL_CODE[spec.walls]),
                **_criterion_attrs(spec))
     return StepOut(*res, jnp.zeros((B,), dt))
@@ -193,19 +201,22 @@ def _zeros_float0(x):
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
-def _ffi_step(spec, u0, v0, k, h, vs, thr, active):
-    return _ffi_step_primal(spec, u0, v0, k, h, vs, thr, active)
+def _ffi_step(spec, u0, v0, k, h, vs, thr, active, scale):
+    return _ffi_step_primal(spec, u0, v0, k, h, vs, thr, active, scale)
 
 
 @_ffi_step.defjvp
 def _ffi_step_jvp(spec, primals, tangents):
-    u0, v0, k, h, vs, thr, active = primals
+    u0, v0, k, h, vs, thr, active, scale = primals
     out = _ffi_step_primal(spec, *primals)
     arg = out.arg
+    # each lane's target's multiplier (1 without multipliers): a constant of the derivative
+    t_arg = (jnp.ones_like(thr) if scale.size == 0 else
+             jax.vmap(lambda sc, a: sc.ravel()[jnp.maximum(a, 0)], -1, -1)(scale, arg))
 
     def smooth(u0, v0, k, h, vs, thr):
         # The reference step with the kernel's discrete outcome (which spring crosses) fixed.
-        def one(u0, v0, k, h, vs, thr, arg):
+        def one(u0, v0, k, h, vs, thr, arg, t_a):
             f = lambda u: _eval_one(spec, u, k, vs).velocity  # noqa: E731
             u1 = spec.solver.step(f, u0, v0, h)
             ev = _eval_one(spec, u1, k, vs)
@@ -213,10 +224,10 @@ def _ffi_step_jvp(spec, primals, tangents):
             s0 = _criteria.quantity(spec.criterion, k.ravel()[a],
                                     _kernels.spring_lengths(u0, spec.lattice).ravel()[a], spec.energy_reading)
             s1 = ev.s.ravel()[a]
-            frac = jnp.where(arg >= 0, jnp.clip((thr - s0) / (s1 - s0), 0.0, 1.0), 1.0)
+            frac = jnp.where(arg >= 0, jnp.clip((thr * t_a - s0) / (s1 - s0), 0.0, 1.0), 1.0)
             return u1, ev.velocity, ev.sigma, ev.energy, frac
 
-        return jax.vmap(one, in_axes=-1, out_axes=-1)(u0, v0, k, h, vs, thr, arg)
+        return jax.vmap(one, in_axes=-1, out_axes=-1)(u0, v0, k, h, vs, thr, arg, t_arg)
 
     _, (du, dv, dsig, den, dfrac) = jax.jvp(smooth, primals[:6], tangents[:6])
     z = _zeros_float0
@@ -237,13 +248,15 @@ def _ffi_eval_jvp(spec, primals, tangents):
 
 
 # --------------------------------------------------------------------- public
-def trial_step(spec: StepSpec, u0, v0, k, h, vs, thr, active, stages=None) -> StepOut:
+def trial_step(spec: StepSpec, u0, v0, k, h, vs, thr, active, stages=None, thr_scale=None) -> StepOut:
     """One solver step of every lane from (u0, v0) with step h (lanes where ``active`` is
     False may be skipped: their outputs are then unspecified). ``stages`` (B,) int32: the
-    stages of an adaptive method's step."""
+    stages of an adaptive method's step. ``thr_scale``: the springs' threshold multipliers
+    (3, C, n, B), or None (every spring's threshold is its lane's ``thr``)."""
     if spec.backend == "ffi":
-        return _ffi_step(spec, u0, v0, k, h, vs, thr, active)
-    return _ref_step(spec, u0, v0, k, h, vs, thr, active, stages)
+        scale = jnp.zeros((0,), u0.dtype) if thr_scale is None else jnp.asarray(thr_scale, u0.dtype)
+        return _ffi_step(spec, u0, v0, k, h, vs, thr, active, scale)
+    return _ref_step(spec, u0, v0, k, h, vs, thr, active, stages, thr_scale)
 
 
 def evaluate(spec: StepSpec, u, k, vs, active) -> EvalOut:

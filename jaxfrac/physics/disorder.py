@@ -102,3 +102,86 @@ def check_k(k, lattice: Lattice, *, batched: bool):
         raise InputError("spring constants must be finite and > 0")
     return float(arr.max())
 
+
+
+# ------------------------------------------------------------------------- threshold disorder
+#: The threshold-disorder laws: a spring's threshold multiplier t (it breaks when its criterion
+#: quantity s exceeds threshold x t) is drawn per spring, independently,
+#:
+#: * ``"uniform:W"``: t uniform in [1 - W, 1 + W], 0 <= W < 1 (W = 0: every t is 1);
+#: * ``"weibull:M"``: Weibull with modulus (shape) M > 0 scaled to mean 1,
+#:   t = (-log(1 - U))^(1/M) / Gamma(1 + 1/M), U uniform in [0, 1).
+THRESHOLD_LAWS = ("uniform", "weibull")
+
+#: The fold of a sample's key that draws its thresholds: sample i's spring constants use
+#: ``fold_in(PRNGKey(seed), i)`` itself (:func:`ensemble_soft`), its thresholds
+#: ``fold_in(fold_in(PRNGKey(seed), i), THRESHOLD_STREAM)``: an independent stream, so adding
+#: threshold disorder leaves every spring-constant draw as it was.
+THRESHOLD_STREAM = 1
+
+
+def parse_threshold_disorder(spec: str) -> tuple[str, float]:
+    """``"uniform:W"`` or ``"weibull:M"`` -> (law, parameter), checked (InputError otherwise)."""
+    law, sep, value = str(spec).partition(":")
+    law = law.strip().lower()
+    if law not in THRESHOLD_LAWS or not sep:
+        raise InputError(f"threshold disorder must be 'uniform:W' (0 <= W < 1) or 'weibull:M' (M > 0), got {spec!r}")
+    try:
+        x = float(value)
+    except ValueError:
+        raise InputError(f"threshold disorder {spec!r}: {value!r} is not a number") from None
+    if law == "uniform" and not (0.0 <= x < 1.0):
+        raise InputError(f"threshold disorder uniform:W needs 0 <= W < 1 (thresholds stay positive), got W = {x}")
+    if law == "weibull" and not (x > 0.0 and np.isfinite(x)):
+        raise InputError(f"threshold disorder weibull:M needs a modulus M > 0, got M = {x}")
+    return law, x
+
+
+def draw_thresholds(key, lattice: Lattice, spec: str) -> np.ndarray:
+    """Threshold multipliers (n_springs,) float64 of one sample drawn from ``key`` by the law
+    ``spec`` (:data:`THRESHOLD_LAWS`); pass the sample's threshold key (see
+    :data:`THRESHOLD_STREAM`, :func:`ensemble_thresholds`)."""
+    law, x = parse_threshold_disorder(spec)
+    u = np.asarray(jax.random.uniform(key, (lattice.n_springs,), dtype=jnp.float64 if jax.config.jax_enable_x64
+                                      else jnp.float32), np.float64)
+    if law == "uniform":
+        return (1.0 - x) + (2.0 * x) * u
+    from math import gamma
+
+    return (-np.log1p(-u)) ** (1.0 / x) / gamma(1.0 + 1.0 / x)
+
+
+def threshold_key(seed: int, sample: int):
+    """The key of sample ``sample``'s thresholds: fold_in(fold_in(PRNGKey(seed), sample), THRESHOLD_STREAM)."""
+    return jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(seed), sample), THRESHOLD_STREAM)
+
+
+def ensemble_thresholds(seed: int, lattice: Lattice, spec: str, samples: int, *, start: int = 0) -> np.ndarray:
+    """Threshold multipliers (samples, n_springs) of samples start .. start + samples - 1, each
+    from its own key (:func:`threshold_key`), so a sample's thresholds are reproducible on their
+    own and independent of its spring constants (:func:`ensemble_soft`)."""
+    parse_threshold_disorder(spec)
+    return np.stack([draw_thresholds(threshold_key(seed, i), lattice, spec) for i in range(start, start + samples)])
+
+
+def check_thresholds(t, lattice: Lattice, samples: int | None = None) -> np.ndarray:
+    """Threshold multipliers: shape (n_springs,) or (samples, n_springs), finite and > 0
+    (InputError otherwise); returned as float64 (samples, n_springs) (a single row is repeated
+    for ``samples`` samples)."""
+    try:
+        arr = np.asarray(t, dtype=float)
+    except (TypeError, jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
+        raise InputError("thresholds must be concrete arrays (they are not differentiated: "
+                         "d/dthreshold is the derivative with respect to the scalar threshold)") from None
+    if arr.ndim == 1:
+        arr = arr[None]
+    n = lattice.n_springs
+    if arr.ndim != 2 or arr.shape[-1] != n or (samples is not None and arr.shape[0] not in (1, samples)):
+        want = "(n_springs,) or (samples, n_springs)" if samples is None else f"(n_springs,) or ({samples}, n_springs)"
+        raise InputError(f"thresholds (per-spring threshold multipliers) need shape {want} with n_springs = {n} "
+                         f"for a {lattice.cols} x {lattice.rows} lattice; got {np.shape(t)}")
+    if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+        raise InputError("thresholds (per-spring threshold multipliers) must be finite and > 0")
+    if samples is not None and arr.shape[0] == 1 and samples > 1:
+        arr = np.repeat(arr, samples, axis=0)
+    return arr

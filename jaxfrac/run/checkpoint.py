@@ -20,6 +20,7 @@ indices of the finished samples and ``results/<field>`` their :class:`jaxfrac.Re
 (axis 0 along ``done``). With sensitivities, ``extra/<name>``: the tangent lane state
 (``dstate.<field>``, a leading axis over the directions), the lanes' tangent parameters
 (``dk_lanes``, ``dp_lanes``) and the finished samples' sensitivities (``d.<direction>.<field>``).
+With threshold multipliers, ``extra/t_lanes`` (B, n_springs): the lanes' multipliers.
 
 The file is written to a temporary file next to it and renamed into place, so it is always a
 complete checkpoint (or the previous one). A checkpoint that cannot be read or that belongs to
@@ -49,12 +50,13 @@ _WHAT = {"backend": "another backend", "dtype": "another precision", "lattice": 
          "lanes": "another number of lanes", "n_samples": "another number of samples",
          "k_sha256": "other spring constants (seed, r, k or k-file)",
          "params_sha256": "other per-sample dt, v_s or threshold", "options": "other run options",
-         "tangents": "other sensitivities"}
+         "tangents": "other sensitivities", "thresholds_sha256": "other threshold multipliers"}
 
 
-def header(opts, lattice, backend: str, dtype, lanes: int, k_all, params, tangents=None) -> dict:
+def header(opts, lattice, backend: str, dtype, lanes: int, k_all, params, tangents=None, thresholds=None) -> dict:
     """The attributes that identify a run (what a checkpoint must match to be resumed);
-    ``tangents``: {name: array of the direction} of the sensitivities, or None."""
+    ``tangents``: {name: array of the direction} of the sensitivities, or None; ``thresholds``:
+    the threshold multipliers (samples, n_springs), or None."""
     tan = ""
     if tangents:
         h = hashlib.sha256()
@@ -66,7 +68,9 @@ def header(opts, lattice, backend: str, dtype, lanes: int, k_all, params, tangen
                 lattice=f"{lattice.cols} x {lattice.rows}, crack {lattice.crack}, length {lattice.crack_length}",
                 backend=backend, dtype=str(np.dtype(dtype)), lanes=int(lanes), n_samples=int(len(k_all)),
                 k_sha256=hashlib.sha256(np.ascontiguousarray(k_all, np.float64).tobytes()).hexdigest(),
-                params_sha256=hashlib.sha256(np.ascontiguousarray(params, np.float64).tobytes()).hexdigest())
+                params_sha256=hashlib.sha256(np.ascontiguousarray(params, np.float64).tobytes()).hexdigest(),
+                thresholds_sha256="" if thresholds is None else
+                hashlib.sha256(np.ascontiguousarray(thresholds, np.float64).tobytes()).hexdigest())
 
 
 def _fields(obj) -> dict:

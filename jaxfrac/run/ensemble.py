@@ -32,10 +32,10 @@ import numpy as np
 from ..engine import hosted as _hosted
 from . import options as _options
 from . import sensitivities as _sensitivity
-from ..physics.disorder import check_k
+from ..physics.disorder import check_k, check_thresholds
 from ..physics.lattice import Lattice
 from ..engine.results import Result, lanes_to_result
-from .prepare import check_result, grid_lanes
+from .prepare import check_result, grid_lanes, threshold_lanes
 from ..engine.loop import init_lanes, run_lanes
 from ..engine.state import RUNNING, LaneParams, LaneState, Recording, RunSpec, strain
 from . import checkpoint as _checkpoint
@@ -196,12 +196,14 @@ class CheckpointPolicy:
 @dataclasses.dataclass(frozen=True)
 class _Samples:
     """An ensemble's samples, checked: spring constants ``k`` (S, n_springs) and the
-    per-sample ``dt``, ``vs``, ``threshold`` (S,) (the options' scalars where not given)."""
+    per-sample ``dt``, ``vs``, ``threshold`` (S,) (the options' scalars where not given), and
+    the threshold multipliers ``t`` (S, n_springs) or None."""
 
     k: np.ndarray
     dt: np.ndarray
     vs: np.ndarray
     threshold: np.ndarray
+    t: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -212,14 +214,15 @@ class _Samples:
         return np.stack([self.dt, self.vs, self.threshold])
 
 
-def _samples(k_springs, lattice, opts, dt, vs, threshold) -> tuple[_Samples, float]:
+def _samples(k_springs, lattice, opts, dt, vs, threshold, thresholds=None) -> tuple[_Samples, float]:
     """The checked samples and their largest spring constant (InputError on bad input)."""
     k_all = np.asarray(k_springs, float)
     k_max = check_k(k_all, lattice, batched=True)
     S = k_all.shape[0]
+    t = None if thresholds is None else check_thresholds(thresholds, lattice, S)
     return _Samples(k_all, _param_array(opts.dt if dt is None else dt, S, "dt"),
                     _param_array(opts.vs if vs is None else vs, S, "vs"),
-                    _param_array(opts.threshold_value if threshold is None else threshold, S, "threshold")), k_max
+                    _param_array(opts.threshold_value if threshold is None else threshold, S, "threshold"), t), k_max
 
 
 def _check_stability(samples: _Samples, options: dict, solver) -> None:
@@ -284,6 +287,7 @@ class _LanePool:
         self.queue = list(range(S))
         self.results: list[Result | None] = [None] * S
         self.k_lanes = np.zeros((B, n))
+        self.t_lanes = None if samples.t is None else np.ones((B, n))  # threshold multipliers
         self.p_lanes = np.zeros((4, B))
         self.p_lanes[:] = [[opts.dt], [opts.vs], [opts.threshold_value], [opts.max_strain]]
         self.assign(list(range(min(B, S))))
@@ -298,6 +302,8 @@ class _LanePool:
             i = self.queue.pop(0)
             self.lane_sample[lane] = i
             self.k_lanes[lane] = s.k[i]
+            if self.t_lanes is not None:
+                self.t_lanes[lane] = s.t[i]
             self.p_lanes[:, lane] = [s.dt[i], s.vs[i], s.threshold[i], self.opts.max_strain]
             if d is not None:
                 self.dk_lanes[:, lane] = d.dk[:, i]
@@ -306,12 +312,15 @@ class _LanePool:
     def upload(self) -> None:
         """The lanes' spring constants on the grid (``kg``) and parameters (``par``) from the host arrays."""
         self.kg = grid_lanes(self.lattice, self.k_lanes, self.B, self.dtype)
-        self.par = LaneParams(*(jnp.asarray(self.p_lanes[i], self.dtype) for i in range(4)))
+        self.par = LaneParams(*(jnp.asarray(self.p_lanes[i], self.dtype) for i in range(4)),
+                              thr_scale=threshold_lanes(self.lattice, self.t_lanes, self.B, self.dtype))
 
     def tangent_lanes(self):
         """The lanes' tangent parameters (LaneParams, leading axis the directions) and grid k."""
-        dpar = LaneParams(*(jnp.asarray(self.dp_lanes[:, i], self.dtype) for i in range(4)))
         T = len(self.dirs.names)
+        scale = self.par.thr_scale  # constants: their tangents are zero
+        dpar = LaneParams(*(jnp.asarray(self.dp_lanes[:, i], self.dtype) for i in range(4)),
+                          thr_scale=None if scale is None else jnp.zeros((T,) + scale.shape, self.dtype))
         return dpar, jnp.stack([grid_lanes(self.lattice, self.dk_lanes[t], self.B, self.dtype) for t in range(T)])
 
     def init(self, mask):
@@ -374,10 +383,10 @@ class _LanePool:
 
     def save(self, path, head: dict) -> None:
         """Write the whole in-flight state to the checkpoint ``path``."""
-        extra = None
+        extra = {} if self.t_lanes is None else dict(t_lanes=self.t_lanes)
         if self.dirs is not None:
             names = self.dirs.names
-            extra = {f"dstate.{name}": np.asarray(x) for name, x in self.dst.items()}
+            extra.update({f"dstate.{name}": np.asarray(x) for name, x in self.dst.items()})
             extra.update(dk_lanes=self.dk_lanes, dp_lanes=self.dp_lanes)
             extra.update({f"d.{name}.{f}": self.sens[name][f] for name in names for f in _sensitivity.FIELDS})
         done, results_done = self.finished()
@@ -393,6 +402,8 @@ class _LanePool:
         self.queue[:] = ck["queue"]
         self.k_lanes[:] = ck["k_lanes"]
         self.p_lanes[:] = ck["p_lanes"]
+        if self.t_lanes is not None:
+            self.t_lanes[:] = ck["extra"]["t_lanes"]
         for j, i in enumerate(ck["done"]):
             self.results[i] = ck["results"].sample(j)
         if self.dirs is not None:
@@ -468,8 +479,14 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
                  dt=None, vs=None, threshold=None, progress: bool | Callable = False,
                  chunk_seconds: float = 1.0, check: bool = True, checkpoint=None,
                  checkpoint_every: float = 60.0, keep_checkpoint: bool = False,
-                 stop: Callable[[], bool] | None = None, tangents: dict | None = None, **options):
+                 stop: Callable[[], bool] | None = None, tangents: dict | None = None, thresholds=None,
+                 **options):
     """Run every sample of ``k_springs`` (samples, n_springs) to completion, load-balanced.
+
+    ``thresholds``: per-spring threshold multipliers t (samples, n_springs) (or (n_springs,),
+    shared), positive: spring i of a sample breaks when its criterion quantity exceeds the
+    sample's threshold x t_i (``jaxfrac.ensemble_thresholds`` draws them per sample, as
+    ``jaxfrac run --threshold-disorder`` does). None: every t is 1. Engine methods only.
 
     ``dt``, ``vs``, ``threshold`` may be per-sample arrays (else the options' scalars), so one
     call can mix (r, k) points with different time steps. ``lanes``: batch width (rounded to a
@@ -501,11 +518,15 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
     solver, backend = _options.validate(opts)
     policy = CheckpointPolicy(checkpoint, checkpoint_every, keep_checkpoint)
     if backend == "host":
+        if thresholds is not None:
+            raise _options.InputError(
+                f"thresholds (per-spring threshold multipliers, --threshold-disorder) are not supported by solver "
+                f"{solver.name!r} (a host method); use an engine method (rk4, heun, euler, rkc)")
         _hosted.check_call(solver, tangents=tangents)
         return host_ensemble(k_springs, lattice, opts, solver, dt=dt, vs=vs, threshold=threshold, progress=progress,
                              check=check, checkpoint=policy, stop=stop)
     dtype = _options.resolve_dtype(opts.dtype)
-    samples, k_max = _samples(k_springs, lattice, opts, dt, vs, threshold)
+    samples, k_max = _samples(k_springs, lattice, opts, dt, vs, threshold, thresholds)
     if opts.check_stability:
         _check_stability(samples, options, solver)
     spec, rec = _options.build(opts, lattice, solver, backend)
@@ -515,7 +536,7 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
     head = None
     if policy.enabled:
         head = _checkpoint.header(opts, lattice, backend, dtype, B, samples.k, samples.params(),
-                                  dirs.header() if dirs is not None else None)
+                                  dirs.header() if dirs is not None else None, thresholds=samples.t)
         if policy.resumable():
             pool.resume(policy.path, head)
     report = Progress(samples.n) if progress is True else (progress or None)

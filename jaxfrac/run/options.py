@@ -247,10 +247,12 @@ def snapshot_targets(snapshot_strains=(), snapshot_stresses=()) -> tuple[list[fl
 
 
 
-def lane_params(opts: Options, B: int, dtype) -> LaneParams:
+def lane_params(opts: Options, B: int, dtype, thr_scale=None) -> LaneParams:
+    """The lanes' parameters from the options; ``thr_scale``: the threshold multipliers'
+    grid lanes (:func:`jaxfrac.run.prepare.threshold_lanes`) or None."""
     full = lambda x: jnp.broadcast_to(jnp.asarray(x, dtype), (B,))  # noqa: E731
     return LaneParams(dt=full(opts.dt), vs=full(opts.vs), threshold=full(opts.threshold_value),
-                      max_strain=full(opts.max_strain))
+                      max_strain=full(opts.max_strain), thr_scale=thr_scale)
 
 
 def lanes_for(n_samples: int, backend: str) -> int:

@@ -108,6 +108,19 @@ def grid_lanes(lattice: Lattice, k, B: int, dtype):
     return jnp.moveaxis(flat.reshape(B, 3, lattice.cols, lattice.rows), 0, -1)
 
 
+def threshold_lanes(lattice: Lattice, t, B: int, dtype):
+    """(S, n_springs) threshold multipliers -> (3, C, n, B) grid lanes (1 where the grid holds no
+    spring; extra lanes copy sample 0), or None for None (no multipliers)."""
+    if t is None:
+        return None
+    t = jnp.asarray(t, dtype)
+    S = t.shape[0]
+    if B > S:
+        t = jnp.concatenate([t, jnp.broadcast_to(t[:1], (B - S, t.shape[1]))])
+    flat = jnp.ones((B, 3 * lattice.cols * lattice.rows), dtype).at[:, lattice.spring_grid_index].set(t)
+    return jnp.moveaxis(flat.reshape(B, 3, lattice.cols, lattice.rows), 0, -1)
+
+
 def default_max_steps(opts, lattice):
     """Enough steps to reach max_strain with full steps, plus room for the refined ones."""
     dt, vs, me = (_options._concrete(x) for x in (opts.dt, opts.vs, opts.max_strain))

@@ -16,7 +16,8 @@ import numpy as np
 
 from ..engine import hosted as _hosted
 from . import options as _options
-from ..physics.disorder import check_k
+from .._errors import InputError
+from ..physics.disorder import check_k, check_thresholds
 from ..physics import observables
 from ..physics.lattice import Lattice
 from ..engine.results import Result, lanes_to_result
@@ -24,7 +25,7 @@ from ..engine.loop import init_lanes, run_lanes
 from ..engine.state import LaneParams, Recording, RunSpec
 from ..engine.step import evaluate, trial_step
 from .ensemble import host_ensemble
-from .prepare import check_result, default_max_steps, grid_lanes, is_traced, prepare
+from .prepare import check_result, default_max_steps, grid_lanes, is_traced, prepare, threshold_lanes
 
 
 @functools.partial(jax.jit, static_argnums=(0, 6))
@@ -35,7 +36,7 @@ def _run_batch(spec: RunSpec, rec: Recording, par: LaneParams, k_grid, active, m
 
 
 def simulate_batch(k_springs, lattice: Lattice | None = None, *, max_steps: int | None = None,
-                   check: bool = True, **options) -> Result:
+                   check: bool = True, thresholds=None, **options) -> Result:
     """Run a batch of samples to completion in one jitted computation.
 
     Args:
@@ -43,6 +44,11 @@ def simulate_batch(k_springs, lattice: Lattice | None = None, *, max_steps: int 
         lattice: the lattice (default 51 x 50 with the crack).
         max_steps: cap on loop iterations (default: enough to reach ``max_strain``).
         check: raise on unstable runs and full buffers.
+        thresholds: per-spring threshold multipliers t, (samples, n_springs) (or (n_springs,),
+            the same for every sample), positive: spring i breaks when its criterion quantity
+            exceeds threshold x t_i (see ``jaxfrac.draw_thresholds``). None: every t is 1.
+            Constants of the run (derivatives are with respect to the scalar threshold). The
+            engine methods only (not the host methods, nor reverse mode).
         **options: see :class:`jaxfrac.Options` (vs, dt, threshold, criterion, walls, solver, ...).
 
     Returns a :class:`Result` with a leading sample axis. Every lane of the batch runs until
@@ -50,11 +56,13 @@ def simulate_batch(k_springs, lattice: Lattice | None = None, *, max_steps: int 
     lanes are refilled and the batch does not wait for its slowest sample.
     """
     if _hosted.is_host(options.get("solver")):
+        refuse_thresholds(thresholds, f"solver {options.get('solver')!r} (a host method)")
         return _host_batch(k_springs, lattice, check, options)
     lattice, opts, solver, backend, dtype, k_max, spec, rec = prepare(k_springs, lattice, True, options)
     S = np.shape(k_springs)[0]
     B = _options.lanes_for(S, backend)
-    par = _options.lane_params(opts, B, dtype)
+    t = None if thresholds is None else check_thresholds(thresholds, lattice, S)
+    par = _options.lane_params(opts, B, dtype, threshold_lanes(lattice, t, B, dtype))
     active = np.arange(B) < S
     ms = default_max_steps(opts, lattice) if max_steps is None else int(max_steps)
     res = _run_batch(spec, rec, par, grid_lanes(lattice, k_springs, B, dtype), active, ms, S)
@@ -72,9 +80,18 @@ def _host_batch(k_springs, lattice, check, options) -> Result:
     return host_ensemble(k_springs, lattice, opts, method, check=check)
 
 
+def refuse_thresholds(thresholds, what: str) -> None:
+    """InputError if per-spring thresholds are given to ``what``, which does not take them."""
+    if thresholds is not None:
+        raise InputError(f"thresholds (per-spring threshold multipliers, --threshold-disorder) are not supported "
+                         f"by {what}: they run on the engine methods (rk4, heun, euler, rkc) of simulate, "
+                         "simulate_batch and run_ensemble, forward mode")
+
+
 def simulate(k_springs, lattice: Lattice | None = None, *, max_steps: int | None = None,
-             check: bool = True, **options) -> Result:
-    """Run one sample (spring constants (n_springs,)) to complete fracture; see simulate_batch.
+             check: bool = True, thresholds=None, **options) -> Result:
+    """Run one sample (spring constants (n_springs,)) to complete fracture; see simulate_batch
+    (``thresholds``: the sample's threshold multipliers, (n_springs,)).
 
     Differentiable: ``jax.jvp`` and ``jax.jacfwd`` of any field of the Result with respect to
     the spring constants and to ``vs`` (and ``threshold``, ``dt``) pass through the loop,
@@ -82,7 +99,10 @@ def simulate(k_springs, lattice: Lattice | None = None, *, max_steps: int | None
     """
     k = jnp.asarray(k_springs)
     check_k(k, lattice or Lattice(), batched=False)
-    res = simulate_batch(k[None], lattice, max_steps=max_steps, check=check, **options)
+    if thresholds is not None and np.ndim(thresholds) != 1:
+        raise InputError(f"simulate's thresholds are one sample's, shape (n_springs,); got {np.shape(thresholds)}")
+    res = simulate_batch(k[None], lattice, max_steps=max_steps, check=check,
+                         thresholds=None if thresholds is None else np.asarray(thresholds)[None], **options)
     return res.sample(0)
 
 

@@ -362,11 +362,22 @@ struct Crossing {
   }
 };
 
+// The breaking threshold of a step's springs: v (per lane) times, where `scale` is set, each
+// spring's threshold multiplier (a field in the layout of the spring constants; the
+// threshold_scale argument of contract.h's EngineConst). Without a field every multiplier is 1 and no sweep
+// loads one: a null pointer, tested once per row loop like the crossing detection itself.
+template <class T>
+struct Thr {
+  V<T> v = {};
+  const Field<const T>* scale = nullptr;
+};
+
 template <class T>
 struct Full {  // inputs and results of a full sweep, besides the velocity
   Crit criterion = {FORCE, 0.0};
   const Field<const T>* u0 = nullptr;  // if set: detect crossings of thr relative to u0
   V<T> thr = {};
+  const Field<const T>* thr_scale = nullptr;  // if set: spring (f, c, j)'s threshold is thr x this field there
   Crossing<T>* cross = nullptr;
   const Field<T>* s_out = nullptr;  // if set: store s of every spring
   V<T> sig_l = {}, sig_r = {}, energy = {};
@@ -510,13 +521,15 @@ struct Sweep {
     for (int j = 0; j < jmax; j++) {
       V<T> s1 = spring_quantity<T, FOLD>(G, pos, k, f, c, j, full->criterion);
       V<T> s0 = spring_quantity<T, FOLD>(G, *full->u0, k, f, c, j, full->criterion);
+      V<T> tl = full->thr;  // the springs' own thresholds
+      if (full->thr_scale) tl = tl * load(full->thr_scale->at(f, c, j));
       for (int l = 0; l < L; l++) {
-        if (!(s1[l] > full->thr[l])) continue;
+        if (!(s1[l] > tl[l])) continue;
         // grid index of the spring in the (3, C, ng) layout of the lattice; in the fold layout
         // the whole group is one sample, recorded in slot 0
         int64_t p = (int64_t(f) * G.C + c) * G.ng + (FOLD ? l * G.n + j : j);
         int x = FOLD ? 0 : l;
-        T fr = (full->thr[l] - s0[l]) / (s1[l] - s0[l]);
+        T fr = (tl[l] - s0[l]) / (s1[l] - s0[l]);
         fr = std::min(std::max(fr, T(0)), T(1));
         X.count[x]++;
         if (fr < X.frac[x] || (fr == X.frac[x] && p < X.arg[x])) X.frac[x] = fr, X.arg[x] = p;
@@ -525,6 +538,9 @@ struct Sweep {
   }
 
   bool detect() const { return FULL && full->u0 != nullptr; }
+  // the threshold multipliers of plane f's column c while detecting (null: none, all 1)
+  const T* thr_col(int f, int c) const { return detect() && full->thr_scale ? full->thr_scale->col(f, c) : nullptr; }
+  int64_t thr_stride() const { return detect() && full->thr_scale ? full->thr_scale->stride : 0; }
 
   void verticals(int c) {
     const int n = G.n, nc = n - (c & 1);
@@ -532,6 +548,8 @@ struct Sweep {
     const T *px = pos.col(0, c), *py = pos.col(1, c), *kc = k.col(0, c);
     V<T>*Fx = col(c, 0), *Fy = col(c, 1);
     const V<T> zero = {}, thr = FULL && full->u0 ? full->thr : zero;
+    const T* tc = thr_col(0, c);
+    const int64_t ts = thr_stride();
     V<T> prevx = zero, prevy = zero, e = zero;
     const Crit criterion = crit();
     T* so = s_base();
@@ -554,7 +572,7 @@ struct Sweep {
       V<T> fx, fy, r, g, len;
       V<T> kk = load(kc + j * ks);
       V<T> s = spring(0, c, j, dx, dy, kk, fx, fy, e, criterion, so, r, g, len);
-      if (detect()) over |= s > thr;
+      if (detect()) over |= s > (tc ? thr * load(tc + j * ts) : thr);
       Fx[j] = fx - prevx, Fy[j] = fy - prevy;
       prevx = fx, prevy = fy;
       if constexpr (TAN) {
@@ -596,6 +614,8 @@ struct Sweep {
     const T *klo = k.col(1, s), *kup = k.col(2, s);
     V<T>*Fox = col(o, 0), *Foy = col(o, 1), *Fex = col(e, 0), *Fey = col(e, 1);
     const V<T> zero = {}, thr = FULL && full->u0 ? full->thr : zero;
+    const T *tlo = thr_col(1, s), *tup = thr_col(2, s);
+    const int64_t ts = thr_stride();
     V<T> upx = zero, upy = zero;  // upper-diagonal force of the previous row, due at (e, j)
     V<T> wall = zero, en = zero, en2 = zero;  // two energy chains: the adds do not wait on each other
     const Crit criterion = crit();
@@ -622,7 +642,10 @@ struct Sweep {
       V<T> kl = load(klo + j * ks), ku = load(kup + j * ks);
       V<T> s_lo = spring(1, s, j, dxl, dyl, kl, flx, fly, en, criterion, so, rl, gl, ll);
       V<T> s_up = spring(2, s, j, dxu, dyu, ku, fux, fuy, en2, criterion, so, ru, gu, lu);
-      if (detect()) over_lo |= s_lo > thr, over_up |= s_up > thr;
+      if (detect()) {
+        over_lo |= s_lo > (tlo ? thr * load(tlo + j * ts) : thr);
+        over_up |= s_up > (tup ? thr * load(tup + j * ts) : thr);
+      }
       if (FULL && (s == 0 || s == G.C - 2)) {
         // g |dx| = (g dx) sign(dx): the horizontal component of the tension (signed).
         wall += (dxl < 0 ? -flx : flx) + (dxu < 0 ? -fux : fux);
@@ -819,7 +842,7 @@ struct Embedded {
 template <class T, bool FOLD = false, int NT = 0>
 void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0,
                 const Field<const T>& k, const Field<T>& u1, const Field<T>& v1, V<T> h, V<T> vs,
-                V<T> thr, int solver, int walls, Crit criterion, GroupOut<T>& out, TanStep<T>* ts = nullptr,
+                Thr<T> thr, int solver, int walls, Crit criterion, GroupOut<T>& out, TanStep<T>* ts = nullptr,
                 const Embedded<T>* emb = nullptr) {
   constexpr bool TAN = NT > 0;
   constexpr int nt = NT;
@@ -984,7 +1007,7 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
   };
   out.cross.reset();
   Full<T> full;
-  full.criterion = criterion, full.u0 = &u0, full.thr = thr, full.cross = &out.cross;
+  full.criterion = criterion, full.u0 = &u0, full.thr = thr.v, full.thr_scale = thr.scale, full.cross = &out.cross;
   Field<const T> u1c{u1.base, u1.stride, u1.pstride, n};
   Sweep<T, true, FOLD, decltype(prep5), decltype(fin5), NT> s5{G, u1c, k, vs, walls, &full, F + 12 * n, prep5, fin5};
   Sweep<T, false, FOLD, decltype(prep2), decltype(fin2), NT> s2{G, c2, k, vs, walls, nullptr, F, prep2, fin2};
@@ -1023,7 +1046,7 @@ void step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0
 template <class T, bool FOLD = true, int NT = 0>
 T rkc_step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v0, const Field<const T>& k,
                  const Field<T>& u1, const Field<T>& v1, T h, int stages, const T* row, T rtol, T atol,
-                 int n_particles, V<T> vs, V<T> thr, int walls, Crit criterion, GroupOut<T>& out,
+                 int n_particles, V<T> vs, Thr<T> thr, int walls, Crit criterion, GroupOut<T>& out,
                  TanStep<T>* ts = nullptr) {
   constexpr bool TAN = NT > 0;
   constexpr int nt = NT;
@@ -1160,7 +1183,7 @@ T rkc_step_group(const Geo& G, const Field<const T>& u0, const Field<const T>& v
   // the final evaluation at u1, with the error estimate of each column as it completes
   out.cross.reset();
   Full<T> full;
-  full.criterion = criterion, full.u0 = &u0, full.thr = thr, full.cross = &out.cross;
+  full.criterion = criterion, full.u0 = &u0, full.thr = thr.v, full.thr_scale = thr.scale, full.cross = &out.cross;
   const Field<T>* direct = v1.stride == L && reinterpret_cast<uintptr_t>(v1.base) % 64 == 0 ? &v1 : nullptr;
   V<T> acc = {};
   const V<T> rt = splat<T>(rtol), at = splat<T>(atol), hv = splat<T>(T(0.4) * h);
@@ -1357,6 +1380,8 @@ struct Engine {
   int nt = 0;
   T *du = nullptr, *dv = nullptr, *dk = nullptr, *dfs = nullptr, *dcurve = nullptr, *dbreaks = nullptr;
   const T* dpar = nullptr;
+  // the threshold multipliers (samples, 3, C, n, L) in k's layout, or null (every multiplier 1)
+  const T* thr_scale = nullptr;
 };
 
 // The dual forest (union by rank; the walls are disconnected when the TOP and BOTTOM outer faces,
@@ -1408,7 +1433,9 @@ struct GroupRun {
   Field<T> su, sv, pv /* post-cut velocity */, s_pre, vtmp;
   Field<T> cur_u, cur_v, nxt_u, nxt_v;
   T dt[NS], vs_[NS], thr_[NS];
-  V<T> vs = {}, thr = {};
+  V<T> vs = {};
+  Thr<T> thr;  // the lanes' threshold and (tsf, if the run has them) the springs' multipliers
+  Field<const T> tsf;
   // ---- tangents: the state's (ping-pong like the state), the parameters', the scalars'
   Field<T> dstate_u[NTMAX], dstate_v[NTMAX], dkf[NTMAX], dsu[NTMAX], dsv[NTMAX], dpv[NTMAX];
   Field<T> dcur_u[NTMAX], dcur_v[NTMAX], dnxt_u[NTMAX], dnxt_v[NTMAX];
@@ -1456,7 +1483,8 @@ struct GroupRun {
     vtmp = Field<T>{buf2, L, plane, n};
     cur_u = state_u, cur_v = state_v, nxt_u = su, nxt_v = sv;
     for (int s = 0; s < NS; s++) dt[s] = par(P_DT, s), vs_[s] = par(P_VS, s), thr_[s] = par(P_THR, s);
-    for (int l = 0; l < L; l++) vs[l] = vs_[FOLD ? 0 : l], thr[l] = thr_[FOLD ? 0 : l];
+    for (int l = 0; l < L; l++) vs[l] = vs_[FOLD ? 0 : l], thr.v[l] = thr_[FOLD ? 0 : l];
+    if (E.thr_scale) tsf = Field<const T>{E.thr_scale + g * 3 * plane, L, plane, n}, thr.scale = &tsf;
     if constexpr (TAN) {
       T* tb = scratch<T, 6>(size_t(6) * NTMAX * plane);
       for (int t = 0; t < nt; t++) {
@@ -1504,6 +1532,14 @@ struct GroupRun {
     while (st < E.rkc_stages && limit(st) < need) st++;
     return st;
   }
+  // the threshold of the spring with grid index p (3, C, ng): thr x its multiplier, if any;
+  // and its tangent in direction t (the multipliers are constants)
+  T scale_at(int64_t p) const {
+    const int f = int(p / (int64_t(C) * ng)), c = int((p / ng) % C), jg = int(p % ng);
+    return tsf.at(f, c, jg % n)[jg / n];
+  }
+  T thr_at(int64_t p) const { return thr.scale ? thr_[0] * scale_at(p) : thr_[0]; }
+  T dthr_at(int t, int64_t p) const { return thr.scale ? dthr[t] * scale_at(p) : dthr[t]; }
   // s of the spring with grid index p (3, C, ng) at positions uu
   T quantity_at(const Field<const T>& uu, int64_t p) const {
     const int f = int(p / (int64_t(C) * ng)), c = int((p / ng) % C), jg = int(p % ng);
@@ -1613,10 +1649,10 @@ struct GroupRun {
     if (TAN && crossed[0]) {  // frac = (thr - s0) / (s1 - s0) of the target, clipped to [0, 1]
       Field<const T> u1c = as_const(nxt_u);
       const int64_t a = target[0];
-      const T s0 = quantity_at(u0, a), s1 = quantity_at(u1c, a), fr = (thr_[0] - s0) / (s1 - s0);
+      const T s0 = quantity_at(u0, a), s1 = quantity_at(u1c, a), fr = (thr_at(a) - s0) / (s1 - s0);
       for (int t = 0; t < nt; t++) {
         const T ds0 = dquantity(u0, dcur_u[t], t, a), ds1 = dquantity(u1c, dnxt_u[t], t, a);
-        const T dfr = fr > T(0) && fr < T(1) ? ((dthr[t] - ds0) - fr * (ds1 - ds0)) / (s1 - s0) : T(0);
+        const T dfr = fr > T(0) && fr < T(1) ? ((dthr_at(t, a) - ds0) - fr * (ds1 - ds0)) / (s1 - s0) : T(0);
         dh[t] = dfr * h_try[0] + out.cross.frac[0] * dh_try[t];
       }
     }
@@ -1638,17 +1674,18 @@ struct GroupRun {
 
   // The located crossing, with its tangent. The rule is code in both engines, stated once: the
   // docstring of jaxfrac/engine/loop.py::_locate (regula falsi, Illinois, on g(h) = s_a(h) - thr;
-  // a redo that finds another spring crossing first makes it the target, bracket [0, h]).
+  // a redo that finds another spring crossing first makes it the target, bracket [0, h]; thr
+  // and the tolerance crossing_tol thr are the target's own, thr_at(a)).
   void locate_crossing() {
-    const T thr0 = thr_[0], tol = E.method[M_CROSSING_TOL] * thr0;
     Field<const T> u1c{nxt_u.base, nxt_u.stride, nxt_u.pstride, n};
     int64_t a = target[0];
+    T thr0 = thr_at(a), tol = E.method[M_CROSSING_TOL] * thr0;
     T lo = 0, glo = quantity_at(u0, a) - thr0, hi = h_try[0], ghi = quantity_at(u1c, a) - thr0, hh = h_try[0];
     // and their tangents, per direction
     T dlo[NTMAX] = {}, dglo[NTMAX] = {}, dhi[NTMAX] = {}, dghi[NTMAX] = {}, dhh[NTMAX] = {};
     for (int t = 0; t < nt; t++) {
-      dglo[t] = dquantity(u0, dcur_u[t], t, a) - dthr[t], dhi[t] = dh_try[t];
-      dghi[t] = dquantity(u1c, dnxt_u[t], t, a) - dthr[t], dhh[t] = dh_try[t];
+      dglo[t] = dquantity(u0, dcur_u[t], t, a) - dthr_at(t, a), dhi[t] = dh_try[t];
+      dghi[t] = dquantity(u1c, dnxt_u[t], t, a) - dthr_at(t, a), dhh[t] = dh_try[t];
     }
     int side = 0;
     for (int it = 0; it < E.crossing_iters; it++) {
@@ -1666,10 +1703,11 @@ struct GroupRun {
       const T g = quantity_at(u1c, a) - thr0;
       const bool sw = r.cross.count[0] > 0 && r.cross.arg[0] != a;
       if (sw) {
-        a = r.cross.arg[0], hi = hh, ghi = quantity_at(u1c, a) - thr0, lo = 0, glo = quantity_at(u0, a) - thr0, side = 0;
+        a = r.cross.arg[0], thr0 = thr_at(a), tol = E.method[M_CROSSING_TOL] * thr0;
+        hi = hh, ghi = quantity_at(u1c, a) - thr0, lo = 0, glo = quantity_at(u0, a) - thr0, side = 0;
         for (int t = 0; t < nt; t++) {
-          dhi[t] = dhh[t], dghi[t] = dquantity(u1c, dnxt_u[t], t, a) - dthr[t];
-          dlo[t] = 0, dglo[t] = dquantity(u0, dcur_u[t], t, a) - dthr[t];
+          dhi[t] = dhh[t], dghi[t] = dquantity(u1c, dnxt_u[t], t, a) - dthr_at(t, a);
+          dlo[t] = 0, dglo[t] = dquantity(u0, dcur_u[t], t, a) - dthr_at(t, a);
         }
       } else if (g > 0) {
         const bool halve = side == 1;
@@ -1677,7 +1715,7 @@ struct GroupRun {
         hi = hh, ghi = g, side = 1;
         for (int t = 0; t < nt; t++) {
           if (halve) dglo[t] *= T(0.5);
-          dhi[t] = dhh[t], dghi[t] = dquantity(u1c, dnxt_u[t], t, a) - dthr[t];
+          dhi[t] = dhh[t], dghi[t] = dquantity(u1c, dnxt_u[t], t, a) - dthr_at(t, a);
         }
       } else {
         const bool halve = side == -1;
@@ -1685,7 +1723,7 @@ struct GroupRun {
         lo = hh, glo = g, side = -1;
         for (int t = 0; t < nt; t++) {
           if (halve) dghi[t] *= T(0.5);
-          dlo[t] = dhh[t], dglo[t] = dquantity(u1c, dnxt_u[t], t, a) - dthr[t];
+          dlo[t] = dhh[t], dglo[t] = dquantity(u1c, dnxt_u[t], t, a) - dthr_at(t, a);
         }
       }
       if (!sw && std::abs(g) <= tol) break;
@@ -1803,7 +1841,7 @@ struct GroupRun {
     for (int64_t p = 0; p < G3; p++) {
       int f = int(p / (int64_t(C) * ng)), c = int((p / ng) % C), j = int(p % ng);
       T sp = elem(s_pre, f, c, j, s), kp = elem(kf, f, c, j, s);
-      if (!((sp > thr_[s] && kp > T(0)) || p == target[s])) continue;
+      if (!((sp > thr_at(p) && kp > T(0)) || p == target[s])) continue;
       count++;
       if (nvalid >= E.X) continue;
       T rel = energy_released<T>(sp, kp, E.criterion);
@@ -2094,7 +2132,7 @@ void parallel_slices(ffi::ThreadPool& pool, int groups, int max_steps, int slice
 template <ffi::DataType DT>
 ffi::Error Step(ffi::ThreadPool pool, ffi::Buffer<DT> u0b, ffi::Buffer<DT> v0b, ffi::Buffer<DT> kb,
                 ffi::Buffer<DT> hb, ffi::Buffer<DT> vsb, ffi::Buffer<DT> thrb,
-                ffi::Buffer<ffi::S32> activeb, int64_t solver, int64_t walls, int64_t criterion,
+                ffi::Buffer<ffi::S32> activeb, ffi::Buffer<DT> scaleb, int64_t solver, int64_t walls, int64_t criterion,
                 double energy_coef, ffi::ResultBuffer<DT> u1b, ffi::ResultBuffer<DT> v1b, ffi::ResultBuffer<DT> sigb,
                 ffi::ResultBuffer<DT> energyb, ffi::ResultBuffer<ffi::S32> ncrossb,
                 ffi::ResultBuffer<DT> fracb, ffi::ResultBuffer<ffi::S32> argb,
@@ -2112,16 +2150,22 @@ ffi::Error Step(ffi::ThreadPool pool, ffi::Buffer<DT> u0b, ffi::Buffer<DT> v0b, 
   T *energyp = energyb->typed_data(), *fracp = fracb->typed_data();
   int32_t *ncrossp = ncrossb->typed_data(), *argp = argb->typed_data(), *flagsp = flagsb->typed_data();
   const int64_t kpstride = int64_t(d.C) * d.n * d.B;
+  // the threshold multipliers: k's shape, or empty (none: every multiplier 1)
+  const bool scaled = scaleb.element_count() != 0;
+  if (scaled && scaleb.element_count() != kb.element_count())
+    return ffi::Error::InvalidArgument("jaxfrac_step: the threshold multipliers must have k's shape (or be empty)");
+  const T* scp = scaleb.typed_data();
 
   parallel_groups(pool, d.groups, [&](int g) {
     Field<const T> u0 = batch_field(u0p, d, g), v0 = batch_field(v0p, d, g);
     Field<const T> k{kp + int64_t(g) * L, d.B, kpstride, d.n};
+    Field<const T> sc{scaled ? scp + int64_t(g) * L : nullptr, d.B, kpstride, d.n};
     Field<T> u1 = batch_field(u1p, d, g), v1 = batch_field(v1p, d, g);
     GroupOut<T> out;
     bool act = group_active(active, g);
     if (act) {
-      step_group<T>(G, u0, v0, k, u1, v1, load(hp + g * L), load(vsp + g * L), load(thrp + g * L),
-                    int(solver), int(walls), Crit{int(criterion), energy_coef}, out);
+      step_group<T>(G, u0, v0, k, u1, v1, load(hp + g * L), load(vsp + g * L),
+                    Thr<T>{load(thrp + g * L), scaled ? &sc : nullptr}, int(solver), int(walls), Crit{int(criterion), energy_coef}, out);
     } else {  // nobody reads these lanes: pass the state through
       copy_group<T>(u0, u1, 2, G);
       copy_group<T>(v0, v1, 2, G);
@@ -2195,7 +2239,8 @@ ffi::Error run_engine(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> 
                ffi::Buffer<DT> snapatb, ffi::Buffer<ffi::PRED> snaptb, ffi::Buffer<DT> parb,
                ffi::Buffer<DT> recb, ffi::Buffer<DT> snaptargetb, ffi::Buffer<ffi::PRED> snapstressb,
                ffi::Buffer<ffi::S32> g2cb, ffi::Buffer<ffi::S32> facesb, ffi::Buffer<ffi::S32> ctlb,
-               ffi::Buffer<DT> methodb, ffi::Buffer<DT> rkcb, int64_t solver, int64_t walls, int64_t criterion, double energy_coef, int64_t max_cuts,
+               ffi::Buffer<DT> methodb, ffi::Buffer<DT> rkcb, ffi::Buffer<DT> thrscaleb, int64_t solver, int64_t walls,
+               int64_t criterion, double energy_coef, int64_t max_cuts,
                int64_t rows, ffi::ResultBuffer<DT> uo, ffi::ResultBuffer<DT> vo, ffi::ResultBuffer<DT> ko,
                ffi::ResultBuffer<DT> fso, ffi::ResultBuffer<ffi::S32> iso,
                ffi::ResultBuffer<ffi::S32> parento, ffi::ResultBuffer<ffi::S32> ranko,
@@ -2222,6 +2267,10 @@ ffi::Error run_engine(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> 
       methodb.dimensions()[0] != NM || rkcb.dimensions().size() != 3 || rkcb.dimensions()[0] != rkcb.dimensions()[1] ||
       rkcb.dimensions()[2] != RKC_TABLE_COLS || rkcb.dimensions()[0] < 3)
     return ffi::Error::InvalidArgument("jaxfrac_run: packed rows do not match jaxfrac/engine/contract.py");
+  // the last constant (contract.h EngineConst): the threshold multipliers in k's layout, or empty (none)
+  static_assert(K_THRESHOLD_SCALE == NK - 1 && K_RKC_TABLE == NK - 2, "jaxfrac_run's arguments follow EngineConst");
+  if (thrscaleb.element_count() != 0 && thrscaleb.element_count() != kb.element_count())
+    return ffi::Error::InvalidArgument("jaxfrac_run: the threshold multipliers must have k's shape (or be empty)");
   Engine<T> E;
   E.G = Geo{int(dims[2]), int(dims[3]), int(rows)};
   E.B = dims[0];  // samples = groups; per-sample arrays have this many columns
@@ -2246,6 +2295,7 @@ ffi::Error run_engine(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> 
   E.crossing = ctlb.typed_data()[CTL_CROSSING], E.crossing_iters = ctlb.typed_data()[CTL_CROSSING_ITERS];
   E.n_particles = ctlb.typed_data()[CTL_N_PARTICLES];
   E.method = methodb.typed_data(), E.rkc = rkcb.typed_data(), E.rkc_stages = int(rkcb.dimensions()[0]) - 1;
+  E.thr_scale = thrscaleb.element_count() != 0 ? thrscaleb.typed_data() : nullptr;
   std::atomic<bool> finished{false};
   E.finished = &finished;
   // every output must alias its input (checked for u above; XLA honours input_output_aliases)
@@ -2273,7 +2323,7 @@ ffi::Error run_engine(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> 
       ffi::Buffer<ffi::PRED> snaptb, ffi::Buffer<DT> parb, ffi::Buffer<DT> recb,                          \
       ffi::Buffer<DT> snaptargetb, ffi::Buffer<ffi::PRED> snapstressb, ffi::Buffer<ffi::S32> g2cb,         \
       ffi::Buffer<ffi::S32> facesb, ffi::Buffer<ffi::S32> ctlb, ffi::Buffer<DT> methodb,                  \
-      ffi::Buffer<DT> rkcb
+      ffi::Buffer<DT> rkcb, ffi::Buffer<DT> thrscaleb
 #define JAXFRAC_RUN_ATTRS int64_t solver, int64_t walls, int64_t criterion, double energy_coef, int64_t max_cuts, int64_t rows
 #define JAXFRAC_RUN_RETS                                                                                \
   ffi::ResultBuffer<DT> uo, ffi::ResultBuffer<DT> vo, ffi::ResultBuffer<DT> ko, ffi::ResultBuffer<DT> fso, \
@@ -2284,7 +2334,7 @@ ffi::Error run_engine(ffi::ThreadPool pool, ffi::Buffer<DT> ub, ffi::Buffer<DT> 
       ffi::ResultBuffer<ffi::PRED> snapto, ffi::ResultBuffer<ffi::S32> itero
 #define JAXFRAC_RUN_FORWARD                                                                             \
   pool, ub, vb, kb, fsb, isb, parentb, rankb, curveb, breaksb, bspringb, snapub, snapab, snapatb, snaptb, \
-      parb, recb, snaptargetb, snapstressb, g2cb, facesb, ctlb, methodb, rkcb, solver, walls, criterion,  \
+      parb, recb, snaptargetb, snapstressb, g2cb, facesb, ctlb, methodb, rkcb, thrscaleb, solver, walls, criterion, \
       energy_coef, max_cuts, rows, uo, vo, ko, fso, iso, parento, ranko, curveo, breakso, bspringo, snapuo, \
       snapao, snapato, snapto, itero
 
@@ -2339,6 +2389,7 @@ ffi::Error RunTan(JAXFRAC_RUN_PARAMS, ffi::Buffer<DT> dub, ffi::Buffer<DT> dvb, 
                                     .Arg<ffi::Buffer<DT>>()                            \
                                     .Arg<ffi::Buffer<DT>>()                            \
                                     .Arg<ffi::Buffer<ffi::S32>>()                      \
+                                    .Arg<ffi::Buffer<DT>>()                            \
                                     .Attr<int64_t>("solver")                           \
                                     .Attr<int64_t>("walls")                            \
                                     .Attr<int64_t>("criterion")                        \
@@ -2395,6 +2446,7 @@ ffi::Error RunTan(JAXFRAC_RUN_PARAMS, ffi::Buffer<DT> dub, ffi::Buffer<DT> dvb, 
   .Arg<ffi::Buffer<ffi::S32>>() \
   .Arg<ffi::Buffer<ffi::S32>>() \
   .Arg<ffi::Buffer<ffi::S32>>() \
+  .Arg<ffi::Buffer<DT>>() \
   .Arg<ffi::Buffer<DT>>() \
   .Arg<ffi::Buffer<DT>>()
 #define JAXFRAC_RUN_BIND_ATTRS \
