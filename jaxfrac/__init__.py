@@ -20,7 +20,8 @@ from .engine.results import Result
 from .engine.state import STATUS_NAMES
 from .methods.integrators import RK4, RKC, RKC2, Euler, Heun, Solver
 from .methods.quasistatic import ConvergenceError
-from .physics.disorder import draw_soft, ensemble_spring_constants, spring_constants
+from .physics.disorder import (draw_soft, draw_thresholds, ensemble_spring_constants, ensemble_thresholds,
+                               spring_constants, threshold_key)
 from .physics.emt import emt_k_star, emt_youngs_modulus
 from .physics.lattice import Lattice
 from .physics.static import StaticResponse, static_response
@@ -36,7 +37,8 @@ def enable_x64(enable: bool = True) -> None:
 
 
 __all__ = [
-    "Lattice", "draw_soft", "spring_constants", "ensemble_spring_constants", "simulate", "simulate_batch", "run_ensemble",
+    "Lattice", "draw_soft", "spring_constants", "ensemble_spring_constants", "draw_thresholds", "ensemble_thresholds",
+    "threshold_key", "simulate", "simulate_batch", "run_ensemble",
     "Progress", "Tangent", "elastic_response", "ElasticResponse", "static_response", "StaticResponse", "quasistatic",
     "QuasiStaticInfo", "sensitivity_map", "Sensitivity", "SensitivityInfo", "Tsit5", "Kvaerno5", "QuasiStatic", "Result",
     "Options", "RECOMMENDED", "RK4", "RKC", "RKC2", "Euler", "Heun", "Solver", "stability_bound", "emt_k_star", "emt_youngs_modulus",

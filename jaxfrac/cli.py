@@ -108,6 +108,11 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--k-file", type=str, default=None,
                    help=".npy of spring constants: one row per sample, or one row (one sample), "
                         "in the spring order of the HDF5 spring table")
+    r.add_argument("--threshold-disorder", type=str, default=None, metavar="LAW",
+                   help="a threshold per spring: spring i breaks when its criterion quantity exceeds threshold x t_i, "
+                        "t_i drawn per sample (from an independent fold of the sample's key, so the spring constants "
+                        "stay those of --seed) by LAW: uniform:W (t uniform in [1-W, 1+W], 0 <= W < 1) or weibull:M "
+                        "(Weibull modulus M > 0, mean 1); default none (every t is 1); engine methods only")
     r.add_argument("--out", type=str, default=None, help="HDF5 output (default results/run_r{r}_k{k}.h5)")
     r.add_argument("--checkpoint-every", type=_positive("checkpoint-every"), default=60.0,
                    help="seconds between checkpoints (OUT.ckpt; the same command resumes from it; default 60)")
@@ -185,6 +190,17 @@ def _validate_run(a):
         if a.sensitivity:
             raise SystemExit(f"jaxfrac: error: --sensitivity needs an engine method (rkc, rk4, heun, euler), not "
                              f"--solver {a.solver}")
+        if getattr(a, "threshold_disorder", None):
+            raise SystemExit(f"jaxfrac: error: --threshold-disorder needs an engine method (rkc, rk4, heun, euler), "
+                             f"not --solver {a.solver}")
+    if getattr(a, "threshold_disorder", None):
+        from ._errors import InputError
+        from .physics.disorder import parse_threshold_disorder
+
+        try:
+            parse_threshold_disorder(a.threshold_disorder)
+        except InputError as e:
+            raise SystemExit(f"jaxfrac: error: --threshold-disorder: {e}") from None
 
 
 def _solver(a):
@@ -322,6 +338,12 @@ def cmd_run(a) -> int:
         soft = ensemble_soft(a.seed, lattice, a.r, S, exact=a.exact_count)
         k = np.where(soft, 1.0, float(a.k))
         source = f"r = {a.r}, k = {a.k}, seed {a.seed}"
+    thresholds = None
+    if a.threshold_disorder:
+        from jaxfrac.physics.disorder import ensemble_thresholds
+
+        thresholds = ensemble_thresholds(a.seed, lattice, a.threshold_disorder, len(k))
+        source += f", threshold disorder {a.threshold_disorder}"
     tangents = None
     if a.sensitivity:
         from jaxfrac.run import sensitivities as _sensitivity
@@ -333,6 +355,12 @@ def cmd_run(a) -> int:
     attrs = _attrs(a, a.r if not a.k_file else "k-file", a.k if not a.k_file else "k-file", a.k)
     # the backend that runs (and the C kernel's lanes per group: its two builds agree to rounding)
     attrs["backend"] = backend
+    from jaxfrac.physics.disorder import THRESHOLD_STREAM
+
+    # the threshold disorder: its law, and the fold of each sample's key that drew it
+    attrs["threshold_disorder"] = a.threshold_disorder or "none"
+    if a.threshold_disorder:
+        attrs["threshold_stream"] = THRESHOLD_STREAM
     if backend == "ffi":
         attrs["kernel_lanes"] = jf.engine.kernel.lanes()
     from jaxfrac.run.options import snapshot_targets
@@ -354,7 +382,7 @@ def cmd_run(a) -> int:
             progress = False if a.quiet else Progress(len(k), every=a.progress_every)
             res = run_ensemble(k, lattice, lanes=a.lanes, progress=progress, checkpoint=ckpt,
                                checkpoint_every=a.checkpoint_every, keep_checkpoint=True, stop=stop,
-                               tangents=tangents, **options)
+                               tangents=tangents, thresholds=thresholds, **options)
             sens = None
             if tangents:
                 res, sens = res
@@ -362,7 +390,8 @@ def cmd_run(a) -> int:
             why = "interrupted" if stop.signum is None else signal.Signals(stop.signum).name
             if e.done is not None:
                 attrs.update(complete=False, samples_done=np.asarray(e.indices))
-                io.write_results(out, e.done, lattice, attrs, snap_target, snap_kind)
+                io.write_results(out, e.done, lattice, attrs, snap_target, snap_kind,
+                                 thresholds=None if thresholds is None else thresholds[np.asarray(e.indices)])
                 print(f"\n{why}: {len(e.indices)} finished samples written to {out}", file=sys.stderr)
             else:
                 print(f"\n{why}: no sample had finished; no results written", file=sys.stderr)
@@ -374,7 +403,7 @@ def cmd_run(a) -> int:
     wall = time.perf_counter() - t0
     attrs["wall_seconds"] = wall
     with GracefulStop():  # a signal now waits for the file (a second one exits at once)
-        io.write_results(out, res, lattice, attrs, snap_target, snap_kind, sensitivities=sens)
+        io.write_results(out, res, lattice, attrs, snap_target, snap_kind, sensitivities=sens, thresholds=thresholds)
         _checkpoint.remove(ckpt)
     print(f"done in {wall:.1f} s; results in {out}")
     _summary(res, lattice, sens)

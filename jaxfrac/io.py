@@ -19,7 +19,11 @@ time is the wall displacement / (2 v_s), whose curve has a point per equilibrium
 its LU factorisations, and ``energy_excess`` NaN). Their files have the same datasets. It also
 adds ``backend``, the one that ran ("ffi", "xla", or "host" for those methods), and on "ffi"
 ``kernel_lanes``, the C kernel's lanes per group (8 with AVX-512, else 4; results of the two
-builds agree to rounding, not bit for bit).
+builds agree to rounding, not bit for bit). With threshold disorder (``jaxfrac run
+--threshold-disorder``): ``threshold_disorder`` (the law, e.g. "uniform:0.3"; "none" without)
+and ``threshold_stream`` (the fold of each sample's key that drew its multipliers:
+``jaxfrac.threshold_key(seed, i)``), and the dataset ``threshold_scale`` (samples x springs,
+the multipliers t: spring i broke when its criterion quantity exceeded threshold x t_i).
 
 Per-sample datasets: ``sigma_max``, ``eps_max``, ``n_cut``, ``E_s``, ``E_r``, ``n_steps``,
 ``n_redo`` (steps not of length dt: refined ones, every step of an adaptive method),
@@ -83,10 +87,11 @@ def _batched(res: Result) -> Result:
 
 
 def write_results(path, res: Result, lattice: Lattice, attrs: dict | None = None,
-                  snap_target=(), snap_kind=(), sensitivities: dict | None = None) -> Path:
+                  snap_target=(), snap_kind=(), sensitivities: dict | None = None, thresholds=None) -> Path:
     """Write an ensemble (or single) Result to ``path`` atomically; returns the path.
     ``sensitivities``: {PARAM: {NAME: per-sample array}} (run_ensemble's second result with
-    tangents), written as ``d/PARAM/NAME``."""
+    tangents), written as ``d/PARAM/NAME``; ``thresholds``: the samples' threshold multipliers
+    (samples, n_springs), written as ``threshold_scale``."""
     res = _batched(res)
     path = Path(path)
     with atomic_h5(path, FORMAT, FORMAT_VERSION) as f:
@@ -115,6 +120,9 @@ def write_results(path, res: Result, lattice: Lattice, attrs: dict | None = None
         f.create_dataset("alive", data=res.alive.astype(bool), **gz)
         f.create_dataset("xy_end", data=res.xy_end, **gz)
         f.create_dataset("k_springs", data=res.k_springs, **gz)
+        if thresholds is not None:
+            f.create_dataset("threshold_scale", data=np.asarray(thresholds, float).reshape(np.shape(res.k_springs)),
+                             **gz)
         f.create_dataset("spring_xy", data=lattice.spring_xy)
         f.create_dataset("spring_ij", data=lattice.spring_ij.astype(np.int32))
         f.create_dataset("spring_family", data=lattice.spring_family.astype(np.int8))

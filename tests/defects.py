@@ -96,8 +96,8 @@ DEFECTS: list[Defect] = [
     # ---- cut: the force criterion, tension only (MODEL.md: compression never breaks a spring)
     Defect("c-cut-in-compression", "The C engine cuts every alive spring with |s| above threshold at a crossing "
            "instant, compressed ones included (the tension check dropped).", K,
-           "if (!((sp > thr_[s] && kp > T(0)) || p == target[s])) continue;",
-           "if (!((std::abs(sp) > thr_[s] && kp > T(0)) || p == target[s])) continue;",
+           "if (!((sp > thr_at(p) && kp > T(0)) || p == target[s])) continue;",
+           "if (!((std::abs(sp) > thr_at(p) && kp > T(0)) || p == target[s])) continue;",
            (RULES + "::test_no_spring_is_cut_in_compression",)),
     Defect("jax-cut-in-compression", "The JAX loop cuts every alive spring with |s| above threshold at a crossing "
            "instant, compressed ones included (the tension check dropped).", SIM,
@@ -186,10 +186,33 @@ DEFECTS: list[Defect] = [
            "c0 * load(a0 + j * L) + mu * load(a1 + j * L) + nu * load(a2 + j * L) + mut * Fp[p][j] +",
            "c0 * load(a0 + j * L) + mu * load(a1 + j * L) + nu * load(a1 + j * L) + mut * Fp[p][j] +",
            (RKC_ENGINES,)),
+    # ---- threshold disorder (issue 24 item 4): s > threshold x t_i, each spring's own multiplier
+    Defect("c-crossing-ignores-multiplier", "The C sweeps' crossing check compares a diagonal spring's s with the "
+           "lane's threshold, not with threshold x its own multiplier.", K,
+           ("over_lo |= s_lo > (tlo ? thr * load(tlo + j * ts) : thr);",
+            "over_up |= s_up > (tup ? thr * load(tup + j * ts) : thr);",
+            "if (full->thr_scale) tl = tl * load(full->thr_scale->at(f, c, j));"),
+           ("over_lo |= s_lo > thr;", "over_up |= s_up > thr;", ""),
+           ("tests/test_thresholds.py",)),
+    Defect("c-cut-ignores-multiplier", "The C engine's cut phase cuts every alive spring above the lane's "
+           "threshold, not above its own (threshold x multiplier).", K,
+           "if (!((sp > thr_at(p) && kp > T(0)) || p == target[s])) continue;",
+           "if (!((sp > thr_[s] && kp > T(0)) || p == target[s])) continue;",
+           ("tests/test_thresholds.py",)),
+    Defect("jax-located-lane-threshold", "The JAX loop's located crossing aims at the lane's threshold instead of "
+           "the target spring's own (threshold x multiplier).", SIM,
+           "    return lambda a: par.threshold * _pick(scale, a)",
+           "    return lambda a: par.threshold",
+           ("tests/test_thresholds.py",)),
+    Defect("threshold-draw-shares-k-stream", "The thresholds are drawn from the sample's own key (the stream "
+           "of its soft/hard draw) instead of an independent fold of it.", "jaxfrac/physics/disorder.py",
+           "    return jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(seed), sample), THRESHOLD_STREAM)",
+           "    return jax.random.fold_in(jax.random.PRNGKey(seed), sample)",
+           ("tests/test_thresholds.py::test_draws_follow_their_laws_and_are_reproducible",)),
     # ---- locate: the crossing time
     Defect("c-linear-crossing-wrong-end", "The C sweep's linear crossing fraction is measured from the step's "
            "end, (s1 - thr)/(s1 - s0), instead of its start.", K,
-           "T fr = (full->thr[l] - s0[l]) / (s1[l] - s0[l]);", "T fr = (s1[l] - full->thr[l]) / (s1[l] - s0[l]);",
+           "T fr = (tl[l] - s0[l]) / (s1[l] - s0[l]);", "T fr = (s1[l] - tl[l]) / (s1[l] - s0[l]);",
            (INDEPENDENT,)),
     Defect("jax-linear-crossing-wrong-end", "The JAX step's linear crossing fraction is measured from the step's "
            "end, (s1 - thr)/(s1 - s0), instead of its start.", STEP,
@@ -202,8 +225,8 @@ DEFECTS: list[Defect] = [
            (RKC_ENGINES,)),
     Defect("jax-located-converged-on-one-side", "The JAX loop's located crossing takes any iterate below "
            "threshold + tol as converged (g <= tol instead of |g| <= tol).", SIM,
-           "done = c[\"done\"] | (live & ~switch & (jnp.abs(g) <= tol))",
-           "done = c[\"done\"] | (live & ~switch & (g <= tol))",
+           "done = c[\"done\"] | (live & ~switch & (jnp.abs(g) <= spec.crossing_tol * thr(c[\"a\"])))",
+           "done = c[\"done\"] | (live & ~switch & (g <= spec.crossing_tol * thr(c[\"a\"])))",
            (RKC_ENGINES,)),
     # ---- advance: the step-size controller and the error estimate
     Defect("c-controller-safety", "The C engine's step-size controller uses a safety factor 0.9 of its own "
@@ -246,8 +269,8 @@ DEFECTS: list[Defect] = [
            ("tests/test_sensitivities.py",)),
     Defect("ffi-step-jvp-frac-sign", "The derivative of the C trial step's crossing fraction has the wrong "
            "sign ((s0 - thr) for (thr - s0) in its reference rule).", STEP,
-           "frac = jnp.where(arg >= 0, jnp.clip((thr - s0) / (s1 - s0), 0.0, 1.0), 1.0)",
-           "frac = jnp.where(arg >= 0, jnp.clip((s0 - thr) / (s1 - s0), 0.0, 1.0), 1.0)",
+           "frac = jnp.where(arg >= 0, jnp.clip((thr * t_a - s0) / (s1 - s0), 0.0, 1.0), 1.0)",
+           "frac = jnp.where(arg >= 0, jnp.clip((s0 - thr * t_a) / (s1 - s0), 0.0, 1.0), 1.0)",
            ("tests/test_derivatives.py",)),
     # ---- the static response
     Defect("static-stiffness-term", "The static stiffness assembles g_p g_p for every pair (p, q) of a "
@@ -299,8 +322,8 @@ DEFECTS: list[Defect] = [
            (C_VS_JAX,)),
     Defect("c-crossing-spring-not-forced", "The C engine cuts only springs above threshold at the redone step, "
            "not the crossing spring itself (which the linear redo leaves just below it).", K,
-           "if (!((sp > thr_[s] && kp > T(0)) || p == target[s])) continue;",
-           "if (!(sp > thr_[s] && kp > T(0))) continue;",
+           "if (!((sp > thr_at(p) && kp > T(0)) || p == target[s])) continue;",
+           "if (!(sp > thr_at(p) && kp > T(0))) continue;",
            (INDEPENDENT,)),
     # ---- observe: sigma_max/eps_max, curve marks, snapshots, energy guard
     Defect("c-eps-max-at-step-start", "The C engine records eps_max at the start of the step that reaches "

@@ -162,7 +162,7 @@ def quasistatic(k_springs, lattice: Lattice | None = None, *, threshold: float |
                 criterion: str = "force", energy_reading: str = "half", walls: str = "free",
                 cascade: str = "relax", max_strain: float = 2.0, max_cuts: int | None = None,
                 tol: float = 1e-10, max_step: float = 2e-3, force_tol: float = 1e-11,
-                max_newton: int = 200, relax_tol: float = 1e-3, info: bool = False):
+                max_newton: int = 200, relax_tol: float = 1e-3, info: bool = False, thresholds=None):
     """Fracture of one sample in the quasi-static limit v_s -> 0 (:mod:`jaxfrac.methods.quasistatic`).
 
     Args:
@@ -183,6 +183,8 @@ def quasistatic(k_springs, lattice: Lattice | None = None, *, threshold: float |
         max_newton: Newton iterations per equilibrium before :class:`ConvergenceError`.
         relax_tol: largest local error of a relaxation step (l0), cascade "relax".
         info: also return the model's own numbers, a :class:`QuasiStaticInfo`.
+        thresholds: not supported (InputError): per-spring threshold multipliers run on the
+            engine methods only.
 
     Returns a :class:`jaxfrac.Result` of one sample, the dynamic engines' type (NumPy values),
     or ``(result, info)``. Its buffers hold the whole run: the curve (a point at eps = 0, at
@@ -196,6 +198,9 @@ def quasistatic(k_springs, lattice: Lattice | None = None, *, threshold: float |
     ``simulate(k, lattice, solver="quasistatic", vs=...)`` (:class:`QuasiStatic`).
     NumPy/SciPy host code: not differentiable (InputError on traced input).
     """
+    if thresholds is not None:
+        raise InputError("the quasi-static model does not take thresholds (per-spring threshold multipliers, "
+                         "--threshold-disorder); they run on the engine methods (rk4, heun, euler, rkc)")
     lattice = Lattice() if lattice is None else lattice
     r = _quasistatic.solve(k_springs, lattice, threshold=threshold, criterion=criterion,
                            energy_reading=energy_reading, walls=walls, cascade=cascade, max_strain=max_strain,

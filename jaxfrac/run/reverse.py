@@ -193,7 +193,7 @@ def _same_history(a: LaneState, b: LaneState) -> bool:
 
 
 def sensitivity_map(k_springs, lattice: Lattice | None = None, *, observable="sigma_max",
-                    block: int | None = None, remat: str = "step", **options) -> Sensitivity:
+                    block: int | None = None, remat: str = "step", thresholds=None, **options) -> Sensitivity:
     """The value and the gradient of ``observable`` of one run with respect to every spring
     constant, by reverse mode through the whole run (checkpointed; see the module docstring).
 
@@ -208,6 +208,8 @@ def sensitivity_map(k_springs, lattice: Lattice | None = None, *, observable="si
             inside the block's backward pass, so a block keeps K states) or "block" (a block keeps
             its K steps' residuals instead: at 51 x 50 about 8 MB per RK4 step against 0.19 MB,
             and measured slower there).
+        thresholds: not supported (InputError): per-spring threshold multipliers run in forward
+            mode only.
         **options: the run's options (:class:`jaxfrac.Options`), as for :func:`jaxfrac.simulate`;
             the run is on the pure-JAX engine (``backend`` must be "auto" or "xla").
 
@@ -216,6 +218,10 @@ def sensitivity_map(k_springs, lattice: Lattice | None = None, *, observable="si
     the pathwise derivative (the discrete history held fixed), the one ``jax.jvp`` of
     ``simulate`` gives along any direction.
     """
+    if thresholds is not None:
+        raise InputError("sensitivity_map (reverse mode) does not take thresholds (per-spring threshold multipliers, "
+                         "--threshold-disorder): its located crossing's implicit derivative is written for one "
+                         "threshold; use forward mode (run_ensemble(tangents=...), jax.jvp of simulate)")
     names = (observable,) if isinstance(observable, str) else tuple(observable)
     bad = [n for n in names if n not in OBSERVABLES]
     if bad or not names:
