@@ -19,7 +19,11 @@ time is the wall displacement / (2 v_s), whose curve has a point per equilibrium
 its LU factorisations, and ``energy_excess`` NaN). Their files have the same datasets. It also
 adds ``backend``, the one that ran ("ffi", "xla", or "host" for those methods), and on "ffi"
 ``kernel_lanes``, the C kernel's lanes per group (8 with AVX-512, else 4; results of the two
-builds agree to rounding, not bit for bit).
+builds agree to rounding, not bit for bit). With threshold disorder (``jaxfrac run
+--threshold-disorder``): ``threshold_disorder`` (the law, e.g. "uniform:0.3"; "none" without)
+and ``threshold_stream`` (the fold of each sample's key that drew its multipliers:
+``jaxfrac.threshold_key(seed, i)``), and the dataset ``threshold_scale`` (samples x springs,
+the multipliers t: spring i broke when its criterion quantity exceeded threshold x t_i).
 
 Per-sample datasets: ``sigma_max``, ``eps_max``, ``n_cut``, ``E_s``, ``E_r``, ``n_steps``,
 ``n_redo`` (steps not of length dt: refined ones, every step of an adaptive method),
@@ -127,10 +131,11 @@ def _batched(res: Result) -> Result:
 
 
 def write_results(path, res: Result, lattice: Lattice, attrs: dict | None = None,
-                  snap_target=(), snap_kind=(), sensitivities: dict | None = None) -> Path:
+                  snap_target=(), snap_kind=(), sensitivities: dict | None = None, thresholds=None) -> Path:
     """Write an ensemble (or single) Result to ``path`` atomically; returns the path.
     ``sensitivities``: {PARAM: {NAME: per-sample array}} (run_ensemble's second result with
-    tangents), written as ``d/PARAM/NAME``."""
+    tangents), written as ``d/PARAM/NAME``; ``thresholds``: the samples' threshold multipliers
+    (samples, n_springs), written as ``threshold_scale``."""
     res = _batched(res)
     path = Path(path)
     with atomic_h5(path, FORMAT, FORMAT_VERSION) as f:
@@ -159,6 +164,9 @@ def write_results(path, res: Result, lattice: Lattice, attrs: dict | None = None
         put("alive", res.alive.astype(bool), per_sample=True)
         put("xy_end", res.xy_end, per_sample=True)
         put("k_springs", res.k_springs, per_sample=True)
+        if thresholds is not None:
+            put("threshold_scale", np.asarray(thresholds, float).reshape(np.shape(res.k_springs)),
+                per_sample=True)
         put("spring_xy", lattice.spring_xy)
         put("spring_ij", lattice.spring_ij.astype(np.int32))
         put("spring_family", lattice.spring_family.astype(np.int8))
