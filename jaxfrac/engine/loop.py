@@ -43,13 +43,18 @@ from .state import (H_COLLAPSE, IDLE, RUNNING, LaneParams, LaneState, Recording,
 from .step import StepOut, evaluate, trial_step
 
 
-def spectral_bound(k_max, threshold, criterion: str, reading: str = "half"):
+def spectral_bound(k_max, threshold, criterion: str, reading: str = "half", geometry=None):
     """rho >= |lambda_max| of the linearised dynamics of a stretched lattice (units k2 / eta):
     6 (k_max + T_max). A spring's Hessian is k e e^T + (T / l)(1 - e e^T); the first term sums
     to at most 6 k_max over the lattice, the second (the geometric stiffness of tension T) to at
     most 6 T_max / l <= 6 T_max, T_max the largest tension below the threshold
-    (:func:`jaxfrac.physics.criteria.max_tension`); compressed springs only lower it."""
-    return LAMBDA_FACTOR * (k_max + _criteria.max_tension(criterion, k_max, threshold, reading))
+    (:func:`jaxfrac.physics.criteria.max_tension`); compressed springs only lower it.
+    ``geometry``: the geometry's own bound (a network's, :mod:`jaxfrac.physics.geometry`);
+    default the paper's lattice."""
+    t_max = _criteria.max_tension(criterion, k_max, threshold, reading)
+    if geometry is None:
+        return LAMBDA_FACTOR * (k_max + t_max)
+    return geometry.spectral_bound(k_max, t_max)
 
 
 def _curve_point(eps, sigma):
@@ -68,9 +73,9 @@ def init_lanes(spec: RunSpec, rec: Recording, params: LaneParams, k_grid, active
     tab = spec._tables
     B = k_grid.shape[-1]
     dtype = k_grid.dtype
-    C, n = lat.shape
+    pshape = lat.particle_shape
     k = k_grid * jnp.asarray(tab["initial_alive_grid"], dtype)[..., None]
-    u = jnp.zeros((2, C, n, B), dtype)
+    u = jnp.zeros((2,) + pshape + (B,), dtype)
     ev = evaluate(spec.step, u, k, params.vs, active)
     zf = lambda *s: jnp.zeros(s + (B,), dtype)  # noqa: E731
     zi = lambda *s: jnp.zeros(s + (B,), jnp.int32)  # noqa: E731
@@ -80,7 +85,7 @@ def init_lanes(spec: RunSpec, rec: Recording, params: LaneParams, k_grid, active
     thr_max = params.threshold  # the largest threshold of an alive spring bounds its tension
     if params.thr_scale is not None:
         thr_max = params.threshold * jnp.max(jnp.where(k > 0, params.thr_scale, 0.0).reshape(-1, B), axis=0)
-    rho = spectral_bound(k_max, thr_max, spec.step.criterion, spec.step.energy_reading)
+    rho = spectral_bound(k_max, thr_max, spec.step.criterion, spec.step.energy_reading, lat)
     return LaneState(
         u=u, v=ev.v, k=k, n_full=zi(), n_redo=zi(), t_part=zf(), sigma=ev.sigma, energy=ev.energy,
         sigma_max=jnp.mean(ev.sigma, 0), eps_max=zf(), E_s=zf(), E_r=zf(),
@@ -93,7 +98,7 @@ def init_lanes(spec: RunSpec, rec: Recording, params: LaneParams, k_grid, active
         curve=curve, n_curve=jnp.ones((B,), jnp.int32),
         breaks=jnp.full((len(_contract.BREAK_ROWS), spec.max_breaks, B), jnp.nan, dtype),
         break_spring=jnp.full((spec.max_breaks, B), -1, jnp.int32),
-        snap_u=zf(S, 2, C, n), snap_alive=jnp.zeros((S, 3, C, n, B), bool),
+        snap_u=zf(S, 2, *pshape), snap_alive=jnp.zeros((S,) + tuple(lat.spring_shape) + (B,), bool),
         snap_at=jnp.full((2, S, B), jnp.nan, dtype), snap_taken=jnp.zeros((S, B), bool),
     )
 
@@ -159,9 +164,11 @@ def _stepper(spec: RunSpec, st: LaneState, par: LaneParams):
 
 def _quantities(spec: RunSpec, u, k):
     """s of every spring of every lane at positions u (2, C, n, B), flattened to (3 C n, B)."""
-    lengths = jax.vmap(lambda x: _kernels.spring_lengths(x, spec.lattice), -1, -1)(u)
+    lengths = jax.vmap(lambda x: _kernels.lengths(spec.lattice, x), -1, -1)(u)
     B = u.shape[-1]
-    return _criteria.quantity(spec.step.criterion, k, lengths, spec.step.energy_reading).reshape(-1, B)
+    rest = spec.lattice.rest
+    rest = rest if isinstance(rest, float) else jnp.asarray(rest, u.dtype)[:, None]
+    return _criteria.quantity(spec.step.criterion, k, lengths, spec.step.energy_reading, rest).reshape(-1, B)
 
 
 def _pick(s, target):
@@ -454,9 +461,9 @@ def _snapshots(spec: RunSpec, rec: Recording, st: LaneState, step: Step, cuts: C
 
     def snap(args):
         su, sa, sat = args
-        t5 = trig[:, None, None, None, :]
-        su = jnp.where(t5, step.out.u[None], su)
-        sa = jnp.where(t5, (cuts.k > 0)[None], sa)
+        at = lambda x: trig.reshape(trig.shape[:1] + (1,) * (x.ndim - 2) + trig.shape[1:])  # noqa: E731
+        su = jnp.where(at(su), step.out.u[None], su)
+        sa = jnp.where(at(sa), (cuts.k > 0)[None], sa)
         sat = jnp.where(trig[None], jnp.stack([jnp.broadcast_to(eps_new, trig.shape),
                                                jnp.broadcast_to(mean_post, trig.shape)]), sat)
         return su, sa, sat

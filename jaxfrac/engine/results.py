@@ -145,7 +145,8 @@ def lanes_to_result(spec: RunSpec, st: LaneState, par: LaneParams, k_grid, lanes
     k_springs = lat.grid_to_springs(take(k_grid))
     ij = lat.spring_ij
     d = snap_xy[..., ij[:, 1], :] - snap_xy[..., ij[:, 0], :]
-    snap_tension = jnp.where(snap_alive, k_springs[:, None] * (jnp.linalg.norm(d, axis=-1) - 1.0), 0.0)
+    rest = lat.rest if isinstance(lat.rest, float) else jnp.asarray(lat.rest, st.u.dtype)
+    snap_tension = jnp.where(snap_alive, k_springs[:, None] * (jnp.linalg.norm(d, axis=-1) - rest), 0.0)
     return Result(
         sigma_max=take(st.sigma_max), eps_max=take(st.eps_max), n_cut=take(st.n_cut),
         E_s=take(st.E_s), E_r=take(st.E_r), n_steps=take(st.n_full + st.n_redo),

@@ -70,14 +70,17 @@ class RunSpec:
 
     @property
     def lattice(self) -> Lattice:
+        """The geometry the run steps: a :class:`Lattice` or a network
+        (:class:`jaxfrac.physics.geometry.NetworkGeometry`); the same interface."""
         return self.step.lattice
 
     @functools.cached_property
     def _tables(self):
         lat = self.lattice
-        g2c = -np.ones(3 * lat.cols * lat.rows, np.int32)
+        G = int(np.prod(lat.spring_shape))
+        g2c = -np.ones(G, np.int32)
         g2c[lat.spring_grid_index] = np.arange(lat.n_springs, dtype=np.int32)
-        faces = np.zeros((3 * lat.cols * lat.rows, 2), np.int32)
+        faces = np.zeros((G, 2), np.int32)
         faces[lat.spring_grid_index] = lat.spring_faces
         alive = lat.springs_to_grid(lat.initial_alive.astype(float))
         parent, rank = _connectivity.initial_forest(lat)

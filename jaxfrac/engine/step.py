@@ -37,7 +37,9 @@ from ..physics.lattice import Lattice
 
 @dataclasses.dataclass(frozen=True)
 class StepSpec:
-    """Static description of the step: lattice, solver, wall model, criterion, backend."""
+    """Static description of the step: geometry (a :class:`Lattice` or a network's
+    :class:`jaxfrac.physics.geometry.NetworkGeometry`, named ``lattice``), solver, wall model,
+    criterion, backend."""
 
     lattice: Lattice
     solver: Solver
@@ -68,8 +70,8 @@ class EvalOut(NamedTuple):
 
 # ------------------------------------------------------------------ reference
 def _eval_one(spec: StepSpec, u, k, vs):
-    return _kernels.grid_eval(u, k, vs, lattice=spec.lattice, walls=spec.walls, criterion=spec.criterion,
-                              energy_reading=spec.energy_reading)
+    return _kernels.evaluate(spec.lattice, u, k, vs, walls=spec.walls, criterion=spec.criterion,
+                             energy_reading=spec.energy_reading)
 
 
 def _crossing(spec: StepSpec, s0, s1, thr):

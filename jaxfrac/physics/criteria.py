@@ -42,9 +42,10 @@ def energy_coefficient(reading: str) -> float:
     return ENERGY_COEFFICIENT[reading]
 
 
-def quantity(kind: str, k, length, reading: str = "half"):
-    """The criterion's quantity s for springs of constant ``k`` and current ``length``."""
-    stretch = length - 1.0
+def quantity(kind: str, k, length, reading: str = "half", rest=1.0):
+    """The criterion's quantity s for springs of constant ``k``, current ``length`` and rest
+    length ``rest`` (1 on the paper's lattice; a spring network's own l0 per spring)."""
+    stretch = length - rest
     tension = k * stretch
     if kind == "force":
         return tension
@@ -59,10 +60,10 @@ def released(kind: str, s, k):
     return abs(s)
 
 
-def released_energy(k, length):
-    """Elastic energy k (l - 1)^2 / 2 of a spring (the lattice's energy; what a cut releases
-    under the force rule and the energy rule's "half" reading)."""
-    return 0.5 * k * (length - 1.0) ** 2
+def released_energy(k, length, rest=1.0):
+    """Elastic energy k (l - l0)^2 / 2 of a spring, l0 = ``rest`` (the lattice's energy; what a
+    cut releases under the force rule and the energy rule's "half" reading)."""
+    return 0.5 * k * (length - rest) ** 2
 
 
 def max_tension(kind: str, k_max, threshold, reading: str = "half"):

@@ -86,6 +86,13 @@ def check_spring_constants(k, lattice: Lattice) -> np.ndarray:
     return arr
 
 
+def _what(geometry) -> str:
+    """'C x n lattice' or the network's description (messages)."""
+    if isinstance(geometry, Lattice):
+        return f"{geometry.cols} x {geometry.rows} lattice"
+    return geometry.describe
+
+
 def check_k(k, lattice: Lattice, *, batched: bool):
     """Shape (n_springs,) or (samples, n_springs), finite and > 0 (when concrete)."""
     shape = np.shape(k)
@@ -93,7 +100,7 @@ def check_k(k, lattice: Lattice, *, batched: bool):
     ok = (len(shape) == (2 if batched else 1)) and shape[-1] == lattice.n_springs
     if not ok:
         raise InputError(f"spring constants need shape {want} with n_springs = {lattice.n_springs} "
-                         f"for a {lattice.cols} x {lattice.rows} lattice; got {shape}")
+                         f"for the {_what(lattice)}; got {shape}")
     try:
         arr = np.asarray(k, float)
     except (TypeError, jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
@@ -179,7 +186,7 @@ def check_thresholds(t, lattice: Lattice, samples: int | None = None) -> np.ndar
     if arr.ndim != 2 or arr.shape[-1] != n or (samples is not None and arr.shape[0] not in (1, samples)):
         want = "(n_springs,) or (samples, n_springs)" if samples is None else f"(n_springs,) or ({samples}, n_springs)"
         raise InputError(f"thresholds (per-spring threshold multipliers) need shape {want} with n_springs = {n} "
-                         f"for a {lattice.cols} x {lattice.rows} lattice; got {np.shape(t)}")
+                         f"for the {_what(lattice)}; got {np.shape(t)}")
     if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
         raise InputError("thresholds (per-spring threshold multipliers) must be finite and > 0")
     if samples is not None and arr.shape[0] == 1 and samples > 1:

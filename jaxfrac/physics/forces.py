@@ -118,6 +118,68 @@ def grid_eval(
     return Eval(wall_velocity(F, vs, walls, lattice), s, sigma, energy)
 
 
+def evaluate(geometry, u, k, vs, *, walls: str = "free", criterion: str = "force",
+             energy_reading: str = "half") -> Eval:
+    """The evaluation of any geometry (:mod:`jaxfrac.physics.geometry`) at displacements u
+    (layout ``(2,) + particle_shape``): the lattice's grid stencil (:func:`grid_eval`) or a
+    network's edge list (:func:`edge_eval`)."""
+    if geometry.layout == "grid":
+        return grid_eval(u, k, vs, lattice=geometry, walls=walls, criterion=criterion, energy_reading=energy_reading)
+    return edge_eval(u, k, vs, network=geometry, walls=walls, criterion=criterion, energy_reading=energy_reading)
+
+
+def lengths(geometry, u):
+    """Current spring lengths of any geometry, in its spring layout."""
+    if geometry.layout == "grid":
+        return spring_lengths(u, geometry)
+    return _length(_edge_vectors(u, geometry))
+
+
+def _edge_vectors(u: Float[Array, "2 P"], net) -> Float[Array, "2 S"]:
+    i, j = net.spring_ij[:, 0], net.spring_ij[:, 1]
+    return jnp.asarray(net.ref_vectors, u.dtype) + (u[:, j] - u[:, i])
+
+
+def edge_eval(
+    u: Float[Array, "2 P"],
+    k: Float[Array, " S"],
+    vs,
+    *,
+    network,
+    walls: str = "free",
+    criterion: str = "force",
+    energy_reading: str = "half",
+) -> Eval:
+    """:func:`grid_eval` for a spring network (a :class:`jaxfrac.physics.geometry.NetworkGeometry`):
+    gather the springs' endpoints, tension k (l - l0) with each spring's own rest length,
+    scatter-add the forces (``segment_sum``); the walls are particle sets (x prescribed, y by the
+    wall model, as :func:`wall_velocity`); the wall stress is the inward x-force of the springs
+    joining each wall to particles outside it, over H0 (docs/network.md)."""
+    net = network
+    d = _edge_vectors(u, net)
+    length = _length(d)
+    rest = jnp.asarray(net.rest, u.dtype)
+    tension = k * (length - rest)
+    f = (tension / length)[None] * d  # force on each spring's first endpoint
+    P = net.n_particles
+    i, j = net.spring_ij[:, 0], net.spring_ij[:, 1]
+    F = (jax.ops.segment_sum(f.T, i, P) - jax.ops.segment_sum(f.T, j, P)).T
+    sigma = jnp.sum(jnp.asarray(net.wall_weights, u.dtype) * f[0][None], axis=1) / net.H0
+    v = F
+    for m, sign in zip(net.wall_masks, (-1.0, 1.0)):
+        mask = jnp.asarray(m)
+        if walls == "free":
+            vy = jnp.sum(jnp.where(mask, F[1], 0.0)) / float(m.sum())
+        elif walls == "clamped":
+            vy = 0.0
+        else:
+            vy = F[1]
+        v = jnp.stack([jnp.where(mask, sign * vs, v[0]), jnp.where(mask, vy, v[1])])
+    s = _criteria.quantity(criterion, k, length, energy_reading, rest)
+    energy = jnp.sum(_criteria.released_energy(k, length, rest))
+    return Eval(v, s, sigma, energy)
+
+
 def _length(d):
     """|d|, kept away from 0 (|d|^2 floored at the dtype's smallest normal; the C kernel adds
     a tiny value instead, which costs it nothing): a cut spring whose two ends coincide

@@ -87,6 +87,35 @@ class Lattice:
                     f"crack_length must lie in [0, {2 * (self.rows - 1)}], got {self.crack_length}"
                 )
 
+    # ------------------------------------------------- the engines' geometry interface
+    #: :mod:`jaxfrac.physics.geometry`: the grid stencil layout, run by both engines; unit rest
+    #: lengths; no per-spring thresholds of its own.
+    layout = "grid"
+    c_engine = True
+    rest = 1.0
+    threshold = None
+
+    @property
+    def particle_shape(self) -> tuple[int, int]:
+        """Trailing shape of the engines' particle arrays, (C, n)."""
+        return self.shape
+
+    @property
+    def spring_shape(self) -> tuple[int, int, int]:
+        """Shape of the engines' spring arrays, (3, C, n)."""
+        return (3, self.cols, self.rows)
+
+    @property
+    def describe(self) -> str:
+        """One line naming the lattice (messages, checkpoints)."""
+        return f"{self.cols} x {self.rows}, crack {self.crack}, length {self.crack_length}"
+
+    stability_factor = LAMBDA_FACTOR
+
+    def spectral_bound(self, k_max, t_max):
+        """rho = LAMBDA_FACTOR (k_max + T_max) (see :func:`jaxfrac.engine.loop.spectral_bound`)."""
+        return LAMBDA_FACTOR * (k_max + t_max)
+
     # ------------------------------------------------------------------ sizes
     @property
     def shape(self) -> tuple[int, int]:

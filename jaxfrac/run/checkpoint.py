@@ -65,7 +65,7 @@ def header(opts, lattice, backend: str, dtype, lanes: int, k_all, params, tangen
             h.update(np.ascontiguousarray(tangents[name], np.float64).tobytes())
         tan = ",".join(sorted(tangents)) + ":" + h.hexdigest()
     return dict(options=repr(opts), tangents=tan,
-                lattice=f"{lattice.cols} x {lattice.rows}, crack {lattice.crack}, length {lattice.crack_length}",
+                lattice=lattice.describe,
                 backend=backend, dtype=str(np.dtype(dtype)), lanes=int(lanes), n_samples=int(len(k_all)),
                 k_sha256=hashlib.sha256(np.ascontiguousarray(k_all, np.float64).tobytes()).hexdigest(),
                 params_sha256=hashlib.sha256(np.ascontiguousarray(params, np.float64).tobytes()).hexdigest(),

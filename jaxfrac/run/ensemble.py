@@ -33,9 +33,10 @@ from ..engine import hosted as _hosted
 from . import options as _options
 from . import sensitivities as _sensitivity
 from ..physics.disorder import check_k, check_thresholds
-from ..physics.lattice import Lattice
+from ..physics.geometry import as_geometry
+from ..physics.lattice import LAMBDA_FACTOR, Lattice
 from ..engine.results import Result, lanes_to_result
-from .prepare import check_result, grid_lanes, threshold_lanes
+from .prepare import check_result, grid_lanes, threshold_lanes, thresholds_with_geometry
 from ..engine.loop import init_lanes, run_lanes
 from ..engine.state import RUNNING, LaneParams, LaneState, Recording, RunSpec, strain
 from . import checkpoint as _checkpoint
@@ -219,17 +220,18 @@ def _samples(k_springs, lattice, opts, dt, vs, threshold, thresholds=None) -> tu
     k_all = np.asarray(k_springs, float)
     k_max = check_k(k_all, lattice, batched=True)
     S = k_all.shape[0]
-    t = None if thresholds is None else check_thresholds(thresholds, lattice, S)
+    t = thresholds_with_geometry(lattice, thresholds, S)
     return _Samples(k_all, _param_array(opts.dt if dt is None else dt, S, "dt"),
                     _param_array(opts.vs if vs is None else vs, S, "vs"),
                     _param_array(opts.threshold_value if threshold is None else threshold, S, "threshold"), t), k_max
 
 
-def _check_stability(samples: _Samples, options: dict, solver) -> None:
-    """Refuse (StabilityError) a sample whose own dt is beyond the method's stability limit."""
+def _check_stability(samples: _Samples, options: dict, solver, factor=LAMBDA_FACTOR) -> None:
+    """Refuse (StabilityError) a sample whose own dt is beyond the method's stability limit
+    (``factor``: the geometry's lambda_max / k_max bound)."""
     for i in range(samples.n):
         _options.check_stability(_options.make_options(**{**options, "dt": float(samples.dt[i])}), solver,
-                                 float(samples.k[i].max()))
+                                 float(samples.k[i].max()), factor)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -513,9 +515,9 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
     ``jaxfrac.run.sensitivities.FIELDS``) along that direction, in input order. The derivative is the
     pathwise one (the cut order held fixed); on the C backend the engine carries the tangents.
     """
-    lattice = lattice or Lattice()
+    lattice = as_geometry(lattice)
     opts = _options.make_options(**options)
-    solver, backend = _options.validate(opts)
+    solver, backend = _options.validate(opts, lattice)
     policy = CheckpointPolicy(checkpoint, checkpoint_every, keep_checkpoint)
     if backend == "host":
         if thresholds is not None:
@@ -528,7 +530,7 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
     dtype = _options.resolve_dtype(opts.dtype)
     samples, k_max = _samples(k_springs, lattice, opts, dt, vs, threshold, thresholds)
     if opts.check_stability:
-        _check_stability(samples, options, solver)
+        _check_stability(samples, options, solver, lattice.stability_factor)
     spec, rec = _options.build(opts, lattice, solver, backend)
     B = _lane_count(samples.n, lanes, backend)
     dirs = _directions(tangents, samples.n, lattice)

@@ -137,8 +137,25 @@ def resolve_dtype(name: str):
     return jnp.float64 if name == "float64" else jnp.float32
 
 
-def validate(opts: Options) -> tuple[Solver, str]:
-    """Check every option that does not depend on the spring constants; resolve solver/backend."""
+def validate(opts: Options, geometry=None) -> tuple[Solver, str]:
+    """Check every option that does not depend on the spring constants; resolve solver/backend.
+    ``geometry``: what the run steps; one the C kernel does not run (a spring network) runs on
+    the pure-JAX engine (backend 'auto' resolves to 'xla'; 'ffi' and the host methods refuse)."""
+    solver, backend = _validate(opts)
+    if geometry is None or geometry.c_engine:
+        return solver, backend
+    if backend == "host":
+        raise InputError(f"solver {solver.name!r} (a host method) runs the paper's lattice only; run a spring network "
+                         "on the pure-JAX engine (backend='xla') with rk4, heun, euler or rkc")
+    if backend == "ffi":
+        if opts.backend == "ffi":
+            raise InputError("backend='ffi' (the C engine) runs the paper's lattice only; run a spring network with "
+                             "backend='xla' (the pure-JAX engine) or 'auto'")
+        backend = "xla"
+    return solver, backend
+
+
+def _validate(opts: Options) -> tuple[Solver, str]:
     if opts.criterion not in _criteria.CRITERIA:
         raise InputError(f"unknown criterion {opts.criterion!r}; choose force or energy")
     if opts.energy_reading not in _criteria.ENERGY_READINGS:
@@ -199,21 +216,29 @@ def validate(opts: Options) -> tuple[Solver, str]:
 
 
 
-def stability_message(dt: float, k_max: float, solver: Solver) -> str:
-    bound = stability_bound(k_max, solver)
-    return (
-        f"dt = {dt:g} is past the {solver.name} stability bound dt <= {bound:.4g} "
-        f"(= {solver.stability_limit:.4f} / lambda_max, lambda_max <= 6 k_max / eta = "
-        f"{LAMBDA_FACTOR * k_max:g} for k_max = {k_max:g})"
-    )
+def stability_message(dt: float, k_max: float, solver: Solver, factor: float = LAMBDA_FACTOR) -> str:
+    """``factor``: lambda_max <= factor k_max / eta (the lattice's 6; a network's own,
+    :attr:`jaxfrac.physics.geometry.NetworkGeometry.stability_factor`)."""
+    if factor == LAMBDA_FACTOR:
+        bound = stability_bound(k_max, solver)
+        return (
+            f"dt = {dt:g} is past the {solver.name} stability bound dt <= {bound:.4g} "
+            f"(= {solver.stability_limit:.4f} / lambda_max, lambda_max <= 6 k_max / eta = "
+            f"{LAMBDA_FACTOR * k_max:g} for k_max = {k_max:g})"
+        )
+    bound = solver.stability_limit / (factor * k_max)
+    return (f"dt = {dt:g} is past the {solver.name} stability bound dt <= {bound:.4g} "
+            f"(= {solver.stability_limit:.4f} / lambda_max, lambda_max <= {factor:.4g} k_max / eta = "
+            f"{factor * k_max:g} for k_max = {k_max:g}, the network's bound)")
 
 
-def check_stability(opts: Options, solver: Solver, k_max) -> None:
+def check_stability(opts: Options, solver: Solver, k_max, factor: float = LAMBDA_FACTOR) -> None:
     dt, km = _concrete(opts.dt), _concrete(k_max)
     if not opts.check_stability or dt is None or km is None or solver.adaptive or solver.host:
         return  # an adaptive method chooses its stages for stability at every step
-    if dt > stability_bound(km, solver):
-        raise StabilityError(stability_message(dt, km, solver) + "; use a smaller dt "
+    bound = stability_bound(km, solver) if factor == LAMBDA_FACTOR else solver.stability_limit / (factor * km)
+    if dt > bound:
+        raise StabilityError(stability_message(dt, km, solver, factor) + "; use a smaller dt "
                              "(or check_stability=False to run past the bound anyway)")
 
 

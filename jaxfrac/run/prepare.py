@@ -17,7 +17,8 @@ from .._errors import BufferOverflowError, StabilityError
 from ..engine.results import Result
 from ..engine.state import (BREAKS_FULL, CURVE_FULL, H_COLLAPSE, STEP_COLLAPSED, TOO_MANY_CUTS, UNSTABLE, Recording,
                             RunSpec)
-from ..physics.disorder import check_k
+from ..physics.disorder import check_k, check_thresholds
+from ..physics.geometry import as_geometry
 from ..physics.lattice import Lattice
 from . import options as _options
 
@@ -83,17 +84,17 @@ def prepare(k, lattice, batched, kw) -> Prepared:
     """The run options ``kw`` made, checked (stability included, when the constants are
     concrete) and built into the static spec and recording settings of a run of spring
     constants ``k`` ((samples, n_springs) if ``batched`` else (n_springs,)) on ``lattice``."""
-    lattice = lattice or Lattice()
+    lattice = as_geometry(lattice)
     # Traced inputs (jvp, jacfwd, jit, vmap) run on the C engine too where it is available: its
     # jvp carries the tangents in the kernel (jaxfrac/engine/c_engine.py). backend="xla" runs the
     # pure-JAX loop (its derivatives are the same, about 20-40x slower).
     traced = is_traced(k, kw.get("vs"), kw.get("dt"), kw.get("threshold"))
     opts = _options.make_options(**kw)
-    solver, backend = _options.validate(opts)
+    solver, backend = _options.validate(opts, lattice)
     dtype = _options.resolve_dtype(opts.dtype)
     k_max = check_k(k, lattice, batched=batched)  # None if traced
     if k_max is not None:
-        _options.check_stability(opts, solver, k_max)
+        _options.check_stability(opts, solver, k_max, lattice.stability_factor)
     spec, rec = _options.build(opts, lattice, solver, backend, traced)
     return Prepared(lattice, opts, solver, backend, dtype, k_max, spec, rec)
 
@@ -104,8 +105,9 @@ def grid_lanes(lattice: Lattice, k, B: int, dtype):
     S = k.shape[0]
     if B > S:
         k = jnp.concatenate([k, jnp.broadcast_to(k[:1], (B - S, k.shape[1]))])
-    flat = jnp.zeros((B, 3 * lattice.cols * lattice.rows), dtype).at[:, lattice.spring_grid_index].set(k)
-    return jnp.moveaxis(flat.reshape(B, 3, lattice.cols, lattice.rows), 0, -1)
+    shape = tuple(lattice.spring_shape)
+    flat = jnp.zeros((B, int(np.prod(shape))), dtype).at[:, lattice.spring_grid_index].set(k)
+    return jnp.moveaxis(flat.reshape((B,) + shape), 0, -1)
 
 
 def threshold_lanes(lattice: Lattice, t, B: int, dtype):
@@ -117,8 +119,19 @@ def threshold_lanes(lattice: Lattice, t, B: int, dtype):
     S = t.shape[0]
     if B > S:
         t = jnp.concatenate([t, jnp.broadcast_to(t[:1], (B - S, t.shape[1]))])
-    flat = jnp.ones((B, 3 * lattice.cols * lattice.rows), dtype).at[:, lattice.spring_grid_index].set(t)
-    return jnp.moveaxis(flat.reshape(B, 3, lattice.cols, lattice.rows), 0, -1)
+    shape = tuple(lattice.spring_shape)
+    flat = jnp.ones((B, int(np.prod(shape))), dtype).at[:, lattice.spring_grid_index].set(t)
+    return jnp.moveaxis(flat.reshape((B,) + shape), 0, -1)
+
+
+def thresholds_with_geometry(lattice, t, S: int):
+    """The threshold multipliers of a run: ``t`` (checked, (S, n_springs), or None) times the
+    geometry's own per-spring thresholds (a network's ``threshold``), or None if neither."""
+    own = getattr(lattice, "threshold", None)
+    t = None if t is None else check_thresholds(t, lattice, S)
+    if own is None:
+        return t
+    return np.broadcast_to(own, (S, lattice.n_springs)) * (1.0 if t is None else t)
 
 
 def default_max_steps(opts, lattice):

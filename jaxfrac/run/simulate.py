@@ -19,13 +19,15 @@ from . import options as _options
 from .._errors import InputError
 from ..physics.disorder import check_k, check_thresholds
 from ..physics import observables
+from ..physics.geometry import as_geometry
 from ..physics.lattice import Lattice
 from ..engine.results import Result, lanes_to_result
 from ..engine.loop import init_lanes, run_lanes
 from ..engine.state import LaneParams, Recording, RunSpec
 from ..engine.step import evaluate, trial_step
 from .ensemble import host_ensemble
-from .prepare import check_result, default_max_steps, grid_lanes, is_traced, prepare, threshold_lanes
+from .prepare import (check_result, default_max_steps, grid_lanes, is_traced, prepare, threshold_lanes,
+                      thresholds_with_geometry)
 
 
 @functools.partial(jax.jit, static_argnums=(0, 6))
@@ -61,7 +63,7 @@ def simulate_batch(k_springs, lattice: Lattice | None = None, *, max_steps: int 
     lattice, opts, solver, backend, dtype, k_max, spec, rec = prepare(k_springs, lattice, True, options)
     S = np.shape(k_springs)[0]
     B = _options.lanes_for(S, backend)
-    t = None if thresholds is None else check_thresholds(thresholds, lattice, S)
+    t = thresholds_with_geometry(lattice, thresholds, S)
     par = _options.lane_params(opts, B, dtype, threshold_lanes(lattice, t, B, dtype))
     active = np.arange(B) < S
     ms = default_max_steps(opts, lattice) if max_steps is None else int(max_steps)
@@ -73,9 +75,9 @@ def simulate_batch(k_springs, lattice: Lattice | None = None, *, max_steps: int 
 
 def _host_batch(k_springs, lattice, check, options) -> Result:
     """simulate_batch on a host method (jaxfrac.engine.hosted): run_ensemble's host loop."""
-    lattice = lattice or Lattice()
+    lattice = as_geometry(lattice)
     opts = _options.make_options(**options)
-    method, _ = _options.validate(opts)
+    method, _ = _options.validate(opts, lattice)
     _hosted.check_call(method, traced=is_traced(k_springs, options.get("vs"), options.get("dt"), options.get("threshold")))
     return host_ensemble(k_springs, lattice, opts, method, check=check)
 
@@ -98,7 +100,7 @@ def simulate(k_springs, lattice: Lattice | None = None, *, max_steps: int | None
     including across breaks.
     """
     k = jnp.asarray(k_springs)
-    check_k(k, lattice or Lattice(), batched=False)
+    check_k(k, as_geometry(lattice), batched=False)
     if thresholds is not None and np.ndim(thresholds) != 1:
         raise InputError(f"simulate's thresholds are one sample's, shape (n_springs,); got {np.shape(thresholds)}")
     res = simulate_batch(k[None], lattice, max_steps=max_steps, check=check,
@@ -127,9 +129,9 @@ def elastic_response(k_springs, lattice: Lattice | None = None, *, strain, n_ste
     reports whether any spring passed the threshold on the way (then the run would have
     broken springs and this is not its answer).
     """
-    lattice = lattice or Lattice()
+    lattice = as_geometry(lattice)
     opts = _options.make_options(**options)
-    solver, backend = _options.validate(opts)
+    solver, backend = _options.validate(opts, lattice)
     if backend == "host":
         raise _options.InputError(f"elastic_response steps a fixed-step method; {solver.name!r} runs its own host loop")
     dtype = _options.resolve_dtype(opts.dtype)
@@ -141,7 +143,8 @@ def elastic_response(k_springs, lattice: Lattice | None = None, *, strain, n_ste
     t_end = observables.time_at_strain(jnp.asarray(strain, dtype), vs, lattice.W0)
     h = t_end / n_steps
     if k_max is not None and _options._concrete(h) is not None:
-        _options.check_stability(_options.make_options(**{**options, "dt": float(h)}), solver, k_max)
+        _options.check_stability(_options.make_options(**{**options, "dt": float(h)}), solver, k_max,
+                                 lattice.stability_factor)
     spec, _ = _options.build(opts, lattice, solver, backend)
     B = _options.lanes_for(1, backend)
     k_grid = grid_lanes(lattice, jnp.asarray(k_springs, dtype)[None], B, dtype)
@@ -155,7 +158,7 @@ def _elastic_scan(spec: RunSpec, k_grid, vsb, thr, hb, n_steps: int) -> ElasticR
     B, dtype = k_grid.shape[-1], k_grid.dtype
     k_grid = k_grid * jnp.asarray(spec._tables["initial_alive_grid"], dtype)[..., None]
     active = jnp.arange(B) < 1
-    u0 = jnp.zeros((2, lattice.cols, lattice.rows, B), dtype)
+    u0 = jnp.zeros((2,) + tuple(lattice.particle_shape) + (B,), dtype)
     v0 = evaluate(spec.step, u0, k_grid, vsb, active).v
 
     def body(carry, _):
