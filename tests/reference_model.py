@@ -14,6 +14,14 @@ Besides the observables it integrates, with the same RK4 stages as the positions
 what says E_s (the wall work) is right.
 
 Units as in MODEL.md: l0 = 1, eta = 1 (a velocity equals a force), sigma* = 1.
+
+Spring networks (:class:`jaxfrac.physics.network.Network`, an edge list with its own rest
+lengths, walls as particle sets and optional thresholds) run through the same code: each spring
+has its own rest length l0 (tension k (l - l0)) and its own threshold (the run's times the
+network's ``threshold`` times the per-spring multipliers ``thresholds``), and the wall stress is
+docs/network.md's: the inward x-force of the springs joining each wall to particles outside it,
+over H0 (a spring inside one wall counts for neither). On the paper's lattice (a
+:class:`jaxfrac.Lattice`) every number is MODEL.md's as before.
 """
 
 from __future__ import annotations
@@ -47,7 +55,7 @@ class Run:
 class Model:
     """One sample of MODEL.md: spring constants ``k`` (canonical order), wall speed ``vs``."""
 
-    def __init__(self, lattice, k, vs, *, threshold=1.0, criterion="force", walls="free"):
+    def __init__(self, lattice, k, vs, *, threshold=1.0, criterion="force", walls="free", thresholds=None):
         self.lattice = lattice
         self.i, self.j = lattice.spring_ij[:, 0], lattice.spring_ij[:, 1]
         self.N = lattice.n_particles
@@ -59,6 +67,12 @@ class Model:
         self.H0, self.W0 = float(lattice.H0), float(lattice.W0)
         touches = self.wall[self.i] + self.wall[self.j]  # -1: left wall spring, +1: right
         self.at_left, self.at_right = touches == -1, touches == 1
+        self.network = hasattr(lattice, "rest_length")  # an edge list with its own l0 (else the lattice)
+        self.l0 = np.asarray(lattice.rest_length, float) if self.network else 1.0
+        own = getattr(lattice, "threshold", None) if self.network else None
+        for extra in (own, thresholds):
+            if extra is not None:
+                self.thr = self.thr * np.asarray(extra, float)
 
     # -- physics of one configuration
     def _springs(self, x):
@@ -69,23 +83,32 @@ class Model:
     def quantity(self, x, k):
         """The criterion's quantity of every spring (0 for cut ones)."""
         _, length = self._springs(x)
-        e = length - 1.0
+        e = length - self.l0
         return k * e if self.criterion == "force" else 0.5 * k * e * np.abs(e)
 
     def sigma(self, x, k):
         """(left, right) wall stress: (1/H0) sum of k (l - 1) |dx| / l over wall springs."""
         d, length = self._springs(x)
+        if self.network:  # the inward x-force on each wall of its springs to outside particles
+            fx = k * (length - self.l0) * d[:, 0] / length  # on the first endpoint
+            out = []
+            for side in (-1, 1):
+                wi, wj = self.wall[self.i] == side, self.wall[self.j] == side
+                on_wall = fx[wi & ~wj].sum() - fx[wj & ~wi].sum()
+                out.append(-side * on_wall)
+            return np.array(out) / self.H0
         term = k * (length - 1.0) * np.abs(d[:, 0]) / length
         return np.array([term[self.at_left].sum(), term[self.at_right].sum()]) / self.H0
 
     def energy(self, x, k):
         _, length = self._springs(x)
-        return 0.5 * np.sum(k * (length - 1.0) ** 2)
+        return 0.5 * np.sum(k * (length - self.l0) ** 2)
 
     def rates(self, x, k):
         """Velocity of every particle, dissipation rate and wall power at positions x."""
         d, length = self._springs(x)
-        f = (k * (1.0 - 1.0 / length))[:, None] * d  # force on the first endpoint
+        g = k * (length - self.l0) / length if self.network else k * (1.0 - 1.0 / length)
+        f = g[:, None] * d  # force on the first endpoint
         F = np.stack([np.bincount(self.i, f[:, a], self.N) - np.bincount(self.j, f[:, a], self.N)
                       for a in (0, 1)], axis=1)
         v = F.copy()
@@ -135,10 +158,11 @@ class Model:
             x1, dD, dW = self.rk4(x, k, dt)
             s1 = self.quantity(x1, k)
             cross = (k > 0) & (s1 > self.thr)
+            thr = np.broadcast_to(self.thr, k.shape)
             target = -1
             if cross.any():
                 frac = np.full(len(k), np.inf)
-                frac[cross] = np.clip((self.thr - s0[cross]) / (s1[cross] - s0[cross]), 0.0, 1.0)
+                frac[cross] = np.clip((thr[cross] - s0[cross]) / (s1[cross] - s0[cross]), 0.0, 1.0)
                 target = int(np.argmin(frac))  # the first of equal minima: the lowest index
                 h = frac[target] * dt
                 x1, dD, dW = self.rk4(x, k, h)
@@ -160,8 +184,9 @@ class Model:
                 for c in np.flatnonzero(cut):
                     spring.append(c)
                     when.append(t)
-                    tension.append(k[c] * (length[c] - 1.0))
-                    E_r += 0.5 * k[c] * (length[c] - 1.0) ** 2
+                    l0 = self.l0[c] if self.network else 1.0
+                    tension.append(k[c] * (length[c] - l0))
+                    E_r += 0.5 * k[c] * (length[c] - l0) ** 2
                 late += disconnected
                 k[cut] = 0.0
                 disconnected = disconnected or not self.connected(k)

@@ -1,0 +1,285 @@
+"""Spring networks on the pure-JAX engine (issue 24 item 5): the engine against the independent
+NumPy reference on edge lists (tests/reference_model.py, with per-spring rest lengths and
+thresholds), the paper's lattice run as a network, the invariances a network must respect, the
+planar face table against breadth-first connectivity, and the refusals.
+
+Networks of about 10 x 10 particles at v_s = 2e-2 (each run a few thousand RK4 steps); every
+network compiles its own loop (the geometry is part of the static spec), so each test here
+pays one compilation of a few seconds.
+"""
+
+import equinox as eqx
+import jax
+import numpy as np
+import pytest
+
+import jaxfrac as jf
+from jaxfrac.network_io import load_network, save_network
+from jaxfrac.physics import connectivity as C
+from jaxfrac.physics import geometry as G
+from jaxfrac.physics import network as N
+
+from reference_model import Model
+
+VS = 2e-2
+
+
+def _k(net, r=0.3, seed=0):
+    soft = jf.draw_soft(jax.random.PRNGKey(seed), net, r)
+    return np.asarray(jf.spring_constants(soft, 10.0, 1.0))
+
+
+def _run(k, net, **kw):
+    return jf.simulate(k, net, vs=VS, solver="rk4", backend="xla", **kw)
+
+
+def _cuts(res):
+    b = np.asarray(res.break_spring)
+    return b[b >= 0]
+
+
+def _close(a, b, rtol):
+    a, b = float(a), float(b)
+    assert abs(a - b) <= rtol * abs(b), (a, b, abs(a - b) / abs(b))
+
+
+@pytest.fixture(scope="module")
+def t90():
+    return N.triangular(10, 10, 90)
+
+
+@pytest.fixture(scope="module")
+def t90_run(t90):
+    k = _k(t90)
+    return k, _run(k, t90)
+
+
+@pytest.fixture(scope="module")
+def random_from_file(tmp_path_factory):
+    """A random network with per-spring thresholds (uniform in [0.8, 1.2]), written to a file
+    and read back; its rest lengths are its initial distances (not 1)."""
+    net = N.random(10, 10, seed=3)
+    thr = np.random.default_rng(5).uniform(0.8, 1.2, net.n_springs)
+    net = eqx.tree_at(lambda q: q.threshold, net, thr, is_leaf=lambda x: x is None)
+    path = save_network(tmp_path_factory.mktemp("net") / "random.npz", net)
+    return load_network(path)
+
+
+# ------------------------------------------------------------------ the reference
+def _against_reference(net, k, res):
+    ref = Model(net, k, VS).run()
+    assert res.status_names() == ["disconnected"] and ref.disconnected
+    np.testing.assert_array_equal(_cuts(res), ref.break_spring)
+    np.testing.assert_allclose(np.asarray(res.break_time)[: len(ref.break_time)], ref.break_time, rtol=1e-8)
+    for name in ("sigma_max", "E_s", "E_r"):
+        _close(getattr(res, name), getattr(ref, name), 1e-8)
+
+
+def test_triangular90_matches_the_reference(t90, t90_run):
+    """The 90-degree lattice: the same springs cut in the same order at the same times as the
+    NumPy reference, sigma_max, E_s and E_r within 1e-8 (every spring has a component along the
+    load: its walls are zigzags)."""
+    k, res = t90_run
+    assert int(res.n_cut) > 10
+    _against_reference(t90, k, res)
+
+
+def test_random_network_from_a_file_matches_the_reference(random_from_file):
+    """A random (Delaunay) network read from a file, with rest lengths != 1 and its own
+    per-spring thresholds: the reference's cuts, order and observables within 1e-8."""
+    net = random_from_file
+    assert net.threshold is not None and np.ptp(np.asarray(net.rest_length)) > 0.3
+    k = _k(net, seed=2)
+    res = _run(k, net)
+    assert int(res.n_cut) > 10
+    _against_reference(net, k, res)
+
+
+def test_the_network_threshold_and_multipliers_combine(random_from_file):
+    """thresholds= multiplies the network's own thresholds: every multiplier 2 gives the run of
+    the network whose own thresholds are doubled (the first 3000 steps)."""
+    net = random_from_file
+    k = _k(net, seed=2)
+    two = eqx.tree_at(lambda q: q.threshold, net, 2.0 * np.asarray(net.threshold))
+    a = _run(k, net, thresholds=np.full(net.n_springs, 2.0), max_steps=3000, check=False)
+    b = _run(k, two, max_steps=3000, check=False)
+    np.testing.assert_array_equal(_cuts(a), _cuts(b))
+    _close(a.sigma_max, b.sigma_max, 1e-12)
+
+
+# ------------------------------------------------------------ the lattice as a network
+def test_the_lattice_as_a_network_is_the_lattice_run():
+    """from_lattice(Lattice(11, 10)) on the edge-list engine against the lattice itself (its
+    grid stencil): the same cuts in the same order, sigma_max, E_s and E_r to 1e-10."""
+    L = jf.Lattice(11, 10)
+    k = _k(L, seed=1)
+    lat = jf.simulate(k, L, vs=VS, solver="rk4")
+    net = _run(k, N.from_lattice(L))
+    np.testing.assert_array_equal(_cuts(net), _cuts(lat))
+    for name in ("sigma_max", "E_s", "E_r", "eps_max"):
+        _close(getattr(net, name), getattr(lat, name), 1e-10)
+    np.testing.assert_allclose(np.asarray(net.xy_end), np.asarray(lat.xy_end), atol=1e-9)
+
+
+# ------------------------------------------------------------------ invariances
+def _mirrored(net):
+    xy = np.asarray(net.xy).copy()
+    xy[:, 0] = xy[:, 0].max() - xy[:, 0]
+    return N.Network(xy, net.springs, -np.asarray(net.wall), net.rest_length, net.crack, net.threshold,
+                     net.H0, net.W0)
+
+
+def test_a_mirrored_network_runs_the_same(t90, t90_run):
+    """Mirrored left-right (x -> x_max - x, the walls swapped): the same cuts in the same order
+    (springs keep their numbers), the same sigma_max, E_s, E_r; the wall stresses swap."""
+    k, res = t90_run
+    m = _run(k, _mirrored(t90))
+    np.testing.assert_array_equal(_cuts(m), _cuts(res))
+    for name in ("sigma_max", "E_s", "E_r"):
+        _close(getattr(m, name), getattr(res, name), 1e-9)
+    n = int(res.n_curve)
+    np.testing.assert_allclose(np.asarray(m.curve_sigma_left)[:n], np.asarray(res.curve_sigma_right)[:n], atol=1e-9)
+
+
+def test_relabelled_particles_and_springs_run_the_same(t90, t90_run):
+    """Particles and springs renumbered (and some springs' ends swapped): the same run, the
+    cuts mapped by the labels."""
+    k, res = t90_run
+    rng = np.random.default_rng(0)
+    P, S = t90.n_particles, t90.n_springs
+    pnew = rng.permutation(P)  # old particle a -> pnew[a]
+    snew = rng.permutation(S)  # old spring s -> snew[s]
+    flip = rng.random(S) < 0.5
+    xy = np.empty((P, 2))
+    xy[pnew] = np.asarray(t90.xy)
+    wall = np.empty(P, int)
+    wall[pnew] = np.asarray(t90.wall)
+    ij = pnew[np.asarray(t90.springs)]
+    ij[flip] = ij[flip][:, ::-1]
+    springs = np.empty_like(ij)
+    springs[snew] = ij
+    perm = lambda a: np.asarray(a)[np.argsort(snew)]  # noqa: E731  (new order)
+    net = N.Network(xy, springs, wall, perm(t90.rest_length), perm(t90.crack), None, t90.H0, t90.W0)
+    r = _run(perm(k), net)
+    np.testing.assert_array_equal(_cuts(r), snew[_cuts(res)])
+    for name in ("sigma_max", "E_s", "E_r"):
+        _close(getattr(r, name), getattr(res, name), 1e-9)
+    np.testing.assert_allclose(np.asarray(r.xy_end)[pnew], np.asarray(res.xy_end), atol=1e-9)
+
+
+def test_a_network_translated_in_y_runs_the_same(t90, t90_run):
+    """Every particle moved up by 7.3 (H0, W0 and the crack move with it): the same run."""
+    k, res = t90_run
+    xy = np.asarray(t90.xy) + np.array([0.0, 7.3])
+    r = _run(k, N.Network(xy, t90.springs, t90.wall, t90.rest_length, t90.crack))
+    np.testing.assert_array_equal(_cuts(r), _cuts(res))
+    for name in ("sigma_max", "E_s", "E_r"):
+        _close(getattr(r, name), getattr(res, name), 1e-9)
+
+
+# ------------------------------------------------------------------ connectivity
+def _bfs_disconnected(net, alive):
+    return not N.walls_connected(net, alive)
+
+
+@pytest.mark.parametrize("name", ["triangular", "triangular90", "random"])
+def test_the_face_table_says_what_breadth_first_search_says(name):
+    """Random cut sequences on three networks: after every cut, TOP and BOTTOM joined in the
+    dual forest exactly when no path of alive springs joins the walls (the network's BFS)."""
+    net = N.build(name, 9, 8, seed=1)
+    g = G.NetworkGeometry(net)
+    rng = np.random.default_rng(1)
+    disconnected_at = []
+    for _ in range(4):
+        parent = np.arange(g.n_faces + 2)
+        rank = np.zeros_like(parent)
+        alive = np.asarray(net.initial_alive).copy()
+        for e in np.asarray(net.crack_springs):
+            C.host_union(parent, rank, *g.spring_faces[e])
+        for e in rng.permutation(np.flatnonzero(alive)):
+            alive[e] = False
+            C.host_union(parent, rank, *g.spring_faces[e])
+            dual = C.host_find(parent, g.n_faces) == C.host_find(parent, g.n_faces + 1)
+            assert dual == _bfs_disconnected(net, alive)
+            if dual:
+                disconnected_at.append(int((~alive).sum()))
+                break
+    assert len(disconnected_at) == 4
+
+
+def test_a_crossing_network_is_refused():
+    """Two springs that cross (a non-planar embedding) are refused in one line."""
+    xy = np.array([[0, 0], [0, 1], [1, 0], [1, 1], [2, 0], [2, 1]], float)
+    springs = np.array([[0, 1], [0, 2], [1, 3], [2, 3], [0, 3], [1, 2], [2, 4], [3, 5], [4, 5], [3, 4]])
+    net = N.Network(xy, springs, np.array([-1, -1, 0, 0, 1, 1]))
+    with pytest.raises(jf.InputError, match="not planar"):
+        jf.simulate(np.ones(len(springs)), net, vs=VS)
+
+
+def test_the_c_engine_and_host_methods_refuse_a_network(t90):
+    k = _k(t90)
+    with pytest.raises(jf.InputError, match="backend='xla'"):
+        jf.simulate(k, t90, vs=VS, backend="ffi")
+    with pytest.raises(jf.InputError, match="paper's lattice only"):
+        jf.simulate(k, t90, vs=VS, solver="quasistatic")
+
+
+def test_the_spectral_bound_holds_on_a_network(random_from_file):
+    """The network's bound rho >= lambda_max of the linearised dynamics (dense, at rest, every
+    wall constraint off), and the lattice keeps its factor 6 exactly."""
+    net = random_from_file
+    g = G.as_geometry(net)
+    k = _k(net, seed=2)
+    xy, ij = np.asarray(net.xy), np.asarray(net.springs)
+    P = len(xy)
+    d = xy[ij[:, 1]] - xy[ij[:, 0]]
+    e = d / np.linalg.norm(d, axis=1)[:, None]
+    K = np.zeros((2 * P, 2 * P))
+    for (a, b), kk, ee in zip(ij, k, e):
+        blk = kk * np.outer(ee, ee)
+        for p, q, sgn in ((a, a, 1), (b, b, 1), (a, b, -1), (b, a, -1)):
+            K[2 * p:2 * p + 2, 2 * q:2 * q + 2] += sgn * blk
+    lam = np.linalg.eigvalsh(K)[-1]
+    lam1 = G.spectral_factors(xy, ij)[0]
+    assert lam <= g.spectral_bound(k.max(), 0.0) == pytest.approx(G.SPECTRAL_MARGIN * lam1 * k.max())
+    assert jf.Lattice(11, 10).spectral_bound(10.0, 1.0) == 6.0 * 11.0
+
+
+# ------------------------------------------------------------------ entry points
+def test_run_ensemble_on_a_network_resumes_from_its_checkpoint(t90, t90_run, tmp_path):
+    """run_ensemble on a network: its samples are simulate's, and a run stopped after its first
+    chunk and resumed from the checkpoint returns the uninterrupted run to the bit."""
+    from jaxfrac.run.ensemble import EnsembleInterrupted
+
+    k, res = t90_run
+    ks = np.stack([k, _k(t90, seed=4)])
+    whole = jf.run_ensemble(ks, t90, vs=VS, solver="rk4", lanes=2)
+    np.testing.assert_array_equal(np.asarray(whole.break_spring)[0], np.asarray(res.break_spring))
+    ck = tmp_path / "net.ckpt"
+    calls = [0]
+
+    def stop():
+        calls[0] += 1
+        return calls[0] >= 2
+
+    with pytest.raises(EnsembleInterrupted):
+        jf.run_ensemble(ks, t90, vs=VS, solver="rk4", lanes=2, checkpoint=ck, stop=stop, chunk_seconds=0.01)
+    assert ck.exists()
+    again = jf.run_ensemble(ks, t90, vs=VS, solver="rk4", lanes=2, checkpoint=ck)
+    for name in ("sigma_max", "E_s", "E_r", "n_cut", "break_spring", "curve_eps", "xy_end"):
+        np.testing.assert_array_equal(np.asarray(getattr(again, name)), np.asarray(getattr(whole, name)))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("walls", ["free", "clamped"])
+def test_the_recommended_method_follows_rk4_on_a_network(random_from_file, walls):
+    """The adaptive method (jf.RECOMMENDED) on a random network: the paper's cuts in the same
+    order, sigma_max within 1e-4 (both wall models; the reference checks RK4 on both)."""
+    net = random_from_file
+    k = _k(net, seed=2)
+    a = jf.simulate(k, net, vs=VS, walls=walls, **jf.RECOMMENDED)
+    b = _run(k, net, walls=walls)
+    np.testing.assert_array_equal(_cuts(a), _cuts(b))
+    _close(a.sigma_max, b.sigma_max, 1e-4)
+    ref = Model(net, k, VS, walls=walls).run()
+    np.testing.assert_array_equal(_cuts(b), ref.break_spring)
