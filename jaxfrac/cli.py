@@ -113,6 +113,12 @@ def _parser() -> argparse.ArgumentParser:
                         "t_i drawn per sample (from an independent fold of the sample's key, so the spring constants "
                         "stay those of --seed) by LAW: uniform:W (t uniform in [1-W, 1+W], 0 <= W < 1) or weibull:M "
                         "(Weibull modulus M > 0, mean 1); default none (every t is 1); engine methods only")
+    r.add_argument("--network", type=str, default=None, metavar="FILE|NAME",
+                   help="run a spring network instead of the paper's lattice: a network file (.npz or .h5, "
+                        "docs/network.md) or a builder's name (triangular, triangular90, random; of --cols x --rows, "
+                        "random with --network-seed); runs on the pure-JAX engine (backend auto or xla); spring "
+                        "constants, --k-file and every result in the network's spring order")
+    r.add_argument("--network-seed", type=int, default=None, help="--network random: the network's seed (default 0)")
     r.add_argument("--out", type=str, default=None, help="HDF5 output (default results/run_r{r}_k{k}.h5)")
     r.add_argument("--checkpoint-every", type=_positive("checkpoint-every"), default=60.0,
                    help="seconds between checkpoints (OUT.ckpt; the same command resumes from it; default 60)")
@@ -260,7 +266,35 @@ def _attrs(a, r, k, k1) -> dict:
                 command="jaxfrac " + " ".join(sys.argv[1:]), complete=True)
 
 
-def _check_early(a, options: dict, out: Path) -> str:
+def _run_geometry(a):
+    """The geometry ``jaxfrac run`` runs: the paper's lattice (--cols, --rows, --no-crack), or
+    --network: a file or a builder's network (engine geometry, jaxfrac.physics.geometry)."""
+    import jaxfrac as jf
+
+    if a.network is None:
+        if a.network_seed is not None:
+            raise SystemExit("jaxfrac: error: --network-seed applies to --network random")
+        return jf.Lattice(a.cols, a.rows, crack=not a.no_crack)
+    from jaxfrac import network_io
+    from jaxfrac.physics import geometry, network
+
+    if a.network in network.BUILDERS:
+        if a.network != "random" and a.network_seed is not None:
+            raise SystemExit(f"jaxfrac: error: --network-seed applies to --network random, not {a.network}")
+        seed = 0 if a.network_seed is None else a.network_seed
+        net = network.build(a.network, a.cols, a.rows, seed=seed, crack=not a.no_crack)
+    else:
+        if a.network_seed is not None:
+            raise SystemExit("jaxfrac: error: --network-seed applies to --network random, not a file")
+        net = network_io.load_network(a.network)
+        if a.no_crack:
+            import equinox as eqx
+
+            net = eqx.tree_at(lambda q: q.crack, net, np.zeros(net.n_springs, bool))
+    return geometry.as_geometry(net)
+
+
+def _check_early(a, options: dict, out: Path, lattice=None) -> str:
     """Refuse, before anything runs, the options and outputs that would otherwise fail only
     at the end: invalid run options, a time step past the stability bound, an output (or its
     figure) that cannot be written. Returns the backend that will run ("ffi", "xla" or "host",
@@ -271,9 +305,10 @@ def _check_early(a, options: dict, out: Path) -> str:
 
     try:
         opts = _options.make_options(**options)
-        solver, backend = _options.validate(opts)
+        solver, backend = _options.validate(opts, lattice)
         if not a.k_file:
-            _options.check_stability(opts, solver, max(a.k, 1.0))
+            _options.check_stability(opts, solver, max(a.k, 1.0),
+                                     _options.LAMBDA_FACTOR if lattice is None else lattice.stability_factor)
         io.check_writable(out)
         if not a.no_plot:
             io.check_writable(out.with_suffix(".png"))
@@ -311,12 +346,12 @@ def cmd_run(a) -> int:
     if not a.float32:
         jf.enable_x64()
     try:
-        lattice = jf.Lattice(a.cols, a.rows, crack=not a.no_crack)
-    except (ValueError, TypeError) as e:
+        lattice = _run_geometry(a)
+    except (ValueError, TypeError, jf.JaxfracError) as e:
         raise SystemExit(f"jaxfrac: error: {e}") from None
     options = _run_options(a)
     out = Path(a.out or f"results/run_r{a.r:g}_k{a.k:g}.h5")
-    backend = _check_early(a, options, out)
+    backend = _check_early(a, options, out, lattice)
     if a.k_file:
         try:
             k = np.load(a.k_file)
@@ -355,6 +390,10 @@ def cmd_run(a) -> int:
     attrs = _attrs(a, a.r if not a.k_file else "k-file", a.k if not a.k_file else "k-file", a.k)
     # the backend that runs (and the C kernel's lanes per group: its two builds agree to rounding)
     attrs["backend"] = backend
+    if a.network is not None:  # the network's source (its tables are in the file)
+        attrs["network"] = a.network
+        if a.network == "random":
+            attrs["network_seed"] = 0 if a.network_seed is None else a.network_seed
     from jaxfrac.physics.disorder import THRESHOLD_STREAM
 
     # the threshold disorder: its law, and the fold of each sample's key that drew it
@@ -366,8 +405,9 @@ def cmd_run(a) -> int:
     from jaxfrac.run.options import snapshot_targets
 
     snap_target, snap_kind = snapshot_targets(options["snapshot_strains"], options["snapshot_stresses"])
-    print(f"jaxfrac {jf.__version__}: {len(k)} samples on a {lattice.cols} x {lattice.rows} lattice "
-          f"({lattice.n_particles} particles, {lattice.n_springs} springs), {source}, "
+    where = (f"a {lattice.cols} x {lattice.rows} lattice ({lattice.n_particles} particles, {lattice.n_springs} springs)"
+             if isinstance(lattice, jf.Lattice) else f"the {a.network} {lattice.describe}")
+    print(f"jaxfrac {jf.__version__}: {len(k)} samples on {where}, {source}, "
           f"v_s = {a.vs:g}, {_method_text(a)}, {a.criterion} criterion"
           f"{' (' + a.energy_reading + ' reading)' if a.criterion == 'energy' else ''}, {a.walls} walls")
     from jaxfrac.run import checkpoint as _checkpoint

@@ -75,6 +75,7 @@ from ._files import atomic_h5, check_writable, discard_temporary, new_temporary 
 from .engine.results import Result
 from .engine.state import STATUS_NAMES
 from .physics.lattice import Lattice
+from .physics.network import Network
 
 FORMAT = "jaxfrac-results"
 FORMAT_VERSION = 1
@@ -140,10 +141,16 @@ def write_results(path, res: Result, lattice: Lattice, attrs: dict | None = None
     path = Path(path)
     with atomic_h5(path, FORMAT, FORMAT_VERSION) as f:
         f.attrs["status_names"] = json.dumps({str(k): v for k, v in STATUS_NAMES.items()})
-        for k, v in dict(cols=lattice.cols, rows=lattice.rows, crack=lattice.crack,
-                         crack_length=-1 if lattice.crack_length is None else lattice.crack_length,
-                         n_crack=lattice.n_crack, n_particles=lattice.n_particles,
-                         n_springs=lattice.n_springs, H0=lattice.H0, W0=lattice.W0).items():
+        network = not isinstance(lattice, Lattice)
+        if network:  # a spring network (jaxfrac.physics.geometry.NetworkGeometry): its tables below
+            head = dict(geometry="network", network_sha1=lattice.digest, n_crack=len(lattice.crack_springs),
+                        n_particles=lattice.n_particles, n_springs=lattice.n_springs, H0=lattice.H0, W0=lattice.W0)
+        else:
+            head = dict(cols=lattice.cols, rows=lattice.rows, crack=lattice.crack,
+                        crack_length=-1 if lattice.crack_length is None else lattice.crack_length,
+                        n_crack=lattice.n_crack, n_particles=lattice.n_particles,
+                        n_springs=lattice.n_springs, H0=lattice.H0, W0=lattice.W0)
+        for k, v in head.items():
             f.attrs[k] = v
         for k, v in (attrs or {}).items():
             f.attrs[k] = v if v is not None else "none"
@@ -169,7 +176,14 @@ def write_results(path, res: Result, lattice: Lattice, attrs: dict | None = None
                 per_sample=True)
         put("spring_xy", lattice.spring_xy)
         put("spring_ij", lattice.spring_ij.astype(np.int32))
-        put("spring_family", lattice.spring_family.astype(np.int8))
+        if network:
+            put("wall", lattice.wall.astype(np.int8))
+            put("rest_length", lattice.rest)
+            put("crack", lattice.crack)
+            if lattice.threshold is not None:
+                put("network_threshold", lattice.threshold)
+        else:
+            put("spring_family", lattice.spring_family.astype(np.int8))
         put("particle_xy", lattice.xy)
         if sensitivities:
             f.attrs["sensitivities"] = ",".join(sensitivities)
@@ -199,6 +213,12 @@ class ResultsFile:
             self.data = {}
             f.visititems(lambda k, x: self.data.__setitem__(k, x[()]) if isinstance(x, h5py.Dataset) else None)
         a = self.attrs
+        if a.get("geometry") == "network":  # the network the run ran (jaxfrac.physics.network.Network)
+            d = self.data
+            self.lattice = Network(d["particle_xy"], d["spring_ij"].astype(np.int64), d["wall"].astype(np.int64),
+                                   d["rest_length"], d["crack"].astype(bool), d.get("network_threshold"),
+                                   float(a["H0"]), float(a["W0"]))
+            return
         crack_len = int(a.get("crack_length", -1))
         self.lattice = Lattice(int(a["cols"]), int(a["rows"]), bool(a["crack"]), None if crack_len < 0 else crack_len)
 

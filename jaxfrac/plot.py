@@ -19,10 +19,12 @@ def _mpl():
 
 
 def spring_forces(lattice, xy, k, alive):
-    """Tension k(|d| - 1) of every spring at positions xy (0 for cut springs), NumPy."""
-    ij = lattice.spring_ij
+    """Tension k(|d| - l0) of every spring at positions xy (0 for cut springs), NumPy; l0 = 1
+    on the lattice, a network's own rest lengths."""
+    ij = np.asarray(lattice.spring_ij)
     d = xy[ij[:, 1]] - xy[ij[:, 0]]
-    return np.where(alive, k * (np.linalg.norm(d, axis=1) - 1.0), 0.0)
+    l0 = np.asarray(getattr(lattice, "rest_length", 1.0), float)
+    return np.where(alive, k * (np.linalg.norm(d, axis=1) - l0), 0.0)
 
 
 def plot_curves(ax, curves, highlight: int | None = None, label: str | None = None, **kw):

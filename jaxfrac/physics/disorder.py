@@ -78,7 +78,7 @@ def check_spring_constants(k, lattice: Lattice) -> np.ndarray:
     if arr.ndim != 2 or arr.shape[-1] != lattice.n_springs:
         raise ValueError(
             f"explicit spring constants need shape (n_springs,) or (samples, n_springs) with "
-            f"n_springs = {lattice.n_springs} for a {lattice.cols} x {lattice.rows} lattice; "
+            f"n_springs = {lattice.n_springs} for the {_what(lattice)}; "
             f"got shape {np.shape(k)}"
         )
     if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
