@@ -86,6 +86,7 @@ INDEPENDENT = RULES + "::test_engines_agree_with_an_independent_model"
 C_VS_JAX = "tests/test_fracture.py::test_c_engine_equals_the_jax_loop"
 RKC_ENGINES = "tests/test_methods.py::test_engines_agree_for_rkc"
 PHASES = "tests/test_phases.py"  # the engines phase by phase, from the same lane state
+NET = "tests/test_network_engine.py"  # spring networks on the pure-JAX engine
 
 K = C_SOURCE  # short names for the files the defects edit
 SIM, STEP, INTEG = "jaxfrac/engine/loop.py", "jaxfrac/engine/step.py", "jaxfrac/methods/integrators.py"
@@ -325,6 +326,21 @@ DEFECTS: list[Defect] = [
            "if (!((sp > thr_at(p) && kp > T(0)) || p == target[s])) continue;",
            "if (!(sp > thr_at(p) && kp > T(0))) continue;",
            (INDEPENDENT,)),
+    # ---- spring networks on the pure-JAX engine (jaxfrac/physics/forces.py edge_eval, geometry.py)
+    Defect("net-rest-length-ignored", "The network engine's tension is k (l - 1), each spring's own rest "
+           "length ignored (right on the paper's lattice, wrong on a random network).", "jaxfrac/physics/forces.py",
+           "    tension = k * (length - rest)\n", "    tension = k * (length - 1.0)\n",
+           (NET + "::test_random_network_from_a_file_matches_the_reference",)),
+    Defect("net-wall-stress-counts-wall-springs", "The network wall stress also counts the springs inside a "
+           "wall (the first endpoint on the wall is enough), which exert no net force on the rigid wall.",
+           "jaxfrac/physics/geometry.py",
+           "            first = (w[:, 0] == side) & (w[:, 1] != side)\n            second = (w[:, 1] == side) & (w[:, 0] != side)",
+           "            first = w[:, 0] == side\n            second = w[:, 1] == side",
+           (NET + "::test_triangular90_matches_the_reference", NET + "::test_a_mirrored_network_runs_the_same")),
+    Defect("net-faces-outer-unsplit", "The network face table puts the whole outer boundary into TOP (not split "
+           "into TOP and BOTTOM between the walls): the walls never count as disconnected.", "jaxfrac/physics/geometry.py",
+           "    hf[walk] = np.where(arc == top_arc, TOP, BOTTOM)", "    hf[walk] = TOP",
+           (NET + "::test_the_face_table_says_what_breadth_first_search_says",)),
     # ---- observe: sigma_max/eps_max, curve marks, snapshots, energy guard
     Defect("c-eps-max-at-step-start", "The C engine records eps_max at the start of the step that reaches "
            "sigma_max instead of its end.", K,
@@ -341,7 +357,7 @@ DEFECTS: list[Defect] = [
            (C_VS_JAX,)),
     Defect("jax-snapshot-before-step", "The JAX loop's snapshot saves the positions at the start of the step "
            "that reaches the target instead of its end.", SIM,
-           "su = jnp.where(t5, step.out.u[None], su)", "su = jnp.where(t5, st.u[None], su)",
+           "su = jnp.where(at(su), step.out.u[None], su)", "su = jnp.where(at(su), st.u[None], su)",
            (C_VS_JAX, PHASES)),
     Defect("c-energy-guard-work-doubled", "The C engine's energy guard counts twice the walls' work of a step "
            "(the trapezoid's 1/2 dropped), so an unstable run is stopped late or not at all.", K,

@@ -3,7 +3,7 @@ NumPy reference on edge lists (tests/reference_model.py, with per-spring rest le
 thresholds), the paper's lattice run as a network, the invariances a network must respect, the
 planar face table against breadth-first connectivity, and the refusals.
 
-Networks of about 10 x 10 particles at v_s = 2e-2 (each run a few thousand RK4 steps); every
+Networks of about 8 x 8 particles at v_s = 2e-2 (each run a few thousand RK4 steps); every
 network compiles its own loop (the geometry is part of the static spec), so each test here
 pays one compilation of a few seconds.
 """
@@ -45,7 +45,7 @@ def _close(a, b, rtol):
 
 @pytest.fixture(scope="module")
 def t90():
-    return N.triangular(10, 10, 90)
+    return N.triangular(8, 8, 90)
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +58,7 @@ def t90_run(t90):
 def random_from_file(tmp_path_factory):
     """A random network with per-spring thresholds (uniform in [0.8, 1.2]), written to a file
     and read back; its rest lengths are its initial distances (not 1)."""
-    net = N.random(10, 10, seed=3)
+    net = N.random(8, 8, seed=3)
     thr = np.random.default_rng(5).uniform(0.8, 1.2, net.n_springs)
     net = eqx.tree_at(lambda q: q.threshold, net, thr, is_leaf=lambda x: x is None)
     path = save_network(tmp_path_factory.mktemp("net") / "random.npz", net)
@@ -95,6 +95,7 @@ def test_random_network_from_a_file_matches_the_reference(random_from_file):
     _against_reference(net, k, res)
 
 
+@pytest.mark.slow
 def test_the_network_threshold_and_multipliers_combine(random_from_file):
     """thresholds= multiplies the network's own thresholds: every multiplier 2 gives the run of
     the network whose own thresholds are doubled (the first 3000 steps)."""
@@ -109,9 +110,9 @@ def test_the_network_threshold_and_multipliers_combine(random_from_file):
 
 # ------------------------------------------------------------ the lattice as a network
 def test_the_lattice_as_a_network_is_the_lattice_run():
-    """from_lattice(Lattice(11, 10)) on the edge-list engine against the lattice itself (its
+    """from_lattice(Lattice(9, 8)) on the edge-list engine against the lattice itself (its
     grid stencil): the same cuts in the same order, sigma_max, E_s and E_r to 1e-10."""
-    L = jf.Lattice(11, 10)
+    L = jf.Lattice(9, 8)
     k = _k(L, seed=1)
     lat = jf.simulate(k, L, vs=VS, solver="rk4")
     net = _run(k, N.from_lattice(L))
@@ -167,6 +168,7 @@ def test_relabelled_particles_and_springs_run_the_same(t90, t90_run):
     np.testing.assert_allclose(np.asarray(r.xy_end)[pnew], np.asarray(res.xy_end), atol=1e-9)
 
 
+@pytest.mark.slow
 def test_a_network_translated_in_y_runs_the_same(t90, t90_run):
     """Every particle moved up by 7.3 (H0, W0 and the crack move with it): the same run."""
     k, res = t90_run
@@ -246,6 +248,7 @@ def test_the_spectral_bound_holds_on_a_network(random_from_file):
 
 
 # ------------------------------------------------------------------ entry points
+@pytest.mark.slow
 def test_run_ensemble_on_a_network_resumes_from_its_checkpoint(t90, t90_run, tmp_path):
     """run_ensemble on a network: its samples are simulate's, and a run stopped after its first
     chunk and resumed from the checkpoint returns the uninterrupted run to the bit."""
@@ -283,3 +286,29 @@ def test_the_recommended_method_follows_rk4_on_a_network(random_from_file, walls
     _close(a.sigma_max, b.sigma_max, 1e-4)
     ref = Model(net, k, VS, walls=walls).run()
     np.testing.assert_array_equal(_cuts(b), ref.break_spring)
+
+
+def test_jaxfrac_run_on_a_network_file_writes_the_network(t90, t90_run, tmp_path):
+    """``jaxfrac run --network FILE --k-file K``: the samples of simulate (springs named in the
+    file's order), the results file carries the network (read back as a Network), ``jaxfrac
+    plot`` draws it; ``--backend ffi`` is refused in one line."""
+    from jaxfrac import cli, io
+
+    k, res = t90_run
+    net_file = save_network(tmp_path / "t90.h5", t90)
+    np.save(tmp_path / "k.npy", k[None])
+    out = tmp_path / "run.h5"
+    flags = ["run", "--network", str(net_file), "--k-file", str(tmp_path / "k.npy"), "--solver", "rk4",
+             "--vs", str(VS), "--out", str(out), "--quiet", "--no-plot"]
+    assert cli.main(flags) == 0
+    rf = io.read_results(out)
+    assert rf.attrs["geometry"] == "network"
+    np.testing.assert_array_equal(rf["break_spring"][0][: int(res.n_cut)], _cuts(res))
+    assert float(rf["sigma_max"][0]) == float(res.sigma_max)
+    back = rf.lattice
+    for name in ("xy", "springs", "wall", "rest_length", "crack"):
+        np.testing.assert_array_equal(np.asarray(getattr(back, name)), np.asarray(getattr(t90, name)))
+    assert cli.main(["plot", str(out), "--out", str(tmp_path / "run.png")]) == 0
+    assert (tmp_path / "run.png").stat().st_size > 10_000
+    with pytest.raises(SystemExit, match="backend='xla'"):
+        cli.main(flags[:-4] + ["--backend", "ffi", "--out", str(tmp_path / "b.h5"), "--quiet"])

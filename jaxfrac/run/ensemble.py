@@ -485,6 +485,9 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
                  **options):
     """Run every sample of ``k_springs`` (samples, n_springs) to completion, load-balanced.
 
+    ``lattice``: a :class:`jaxfrac.Lattice` (default 51 x 50) or a spring network
+    (:class:`jaxfrac.physics.network.Network`, pure-JAX engine, its spring order; docs/network.md).
+
     ``thresholds``: per-spring threshold multipliers t (samples, n_springs) (or (n_springs,),
     shared), positive: spring i of a sample breaks when its criterion quantity exceeds the
     sample's threshold x t_i (``jaxfrac.ensemble_thresholds`` draws them per sample, as

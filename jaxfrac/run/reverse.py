@@ -230,6 +230,9 @@ def sensitivity_map(k_springs, lattice: Lattice | None = None, *, observable="si
         raise InputError(f"remat must be 'block' or 'step', got {remat!r}")
     if options.get("backend", "auto") not in ("auto", "xla"):
         raise InputError("sensitivity_map runs the pure-JAX engine: backend must be 'auto' or 'xla'")
+    if lattice is not None and not isinstance(lattice, Lattice):
+        raise InputError("sensitivity_map (reverse mode) runs the paper's lattice only, not a spring network (yet); "
+                         "forward-mode tangents (run_ensemble(tangents=...), jax.jvp of simulate) run on a network")
     m = _map_setup(k_springs, lattice or Lattice(), block, options)
     final, checkpoints, n, t_primal, t_compile = _primal(m)
     status = STATUS_NAMES[int(final.status[0])]

@@ -43,7 +43,9 @@ def simulate_batch(k_springs, lattice: Lattice | None = None, *, max_steps: int 
 
     Args:
         k_springs: (samples, n_springs) spring constants, in the order of the spring table.
-        lattice: the lattice (default 51 x 50 with the crack).
+        lattice: the lattice (default 51 x 50 with the crack), or a spring network
+            (:class:`jaxfrac.physics.network.Network`, run on the pure-JAX engine; spring constants
+            and every result that names a spring in its spring order; docs/network.md).
         max_steps: cap on loop iterations (default: enough to reach ``max_strain``).
         check: raise on unstable runs and full buffers.
         thresholds: per-spring threshold multipliers t, (samples, n_springs) (or (n_springs,),
