@@ -332,10 +332,10 @@ DEFECTS: list[Defect] = [
            "    tension = k * (length - rest)\n", "    tension = k * (length - 1.0)\n",
            (NET + "::test_random_network_from_a_file_matches_the_reference",)),
     Defect("net-wall-stress-counts-wall-springs", "The network wall stress also counts the springs inside a "
-           "wall (the first endpoint on the wall is enough), which exert no net force on the rigid wall.",
+           "wall (once, by their first endpoint), which exert no net force on the rigid wall.",
            "jaxfrac/physics/geometry.py",
-           "            first = (w[:, 0] == side) & (w[:, 1] != side)\n            second = (w[:, 1] == side) & (w[:, 0] != side)",
-           "            first = w[:, 0] == side\n            second = w[:, 1] == side",
+           "            first = (w[:, 0] == side) & (w[:, 1] != side)\n",
+           "            first = w[:, 0] == side\n",
            (NET + "::test_triangular90_matches_the_reference", NET + "::test_a_mirrored_network_runs_the_same")),
     Defect("net-faces-outer-unsplit", "The network face table puts the whole outer boundary into TOP (not split "
            "into TOP and BOTTOM between the walls): the walls never count as disconnected.", "jaxfrac/physics/geometry.py",

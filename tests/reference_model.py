@@ -115,9 +115,14 @@ class Model:
         diss = np.sum(F[self.inner] ** 2)
         power = 0.0
         for side, sign in ((self.left, -1.0), (self.right, 1.0)):
-            vy = F[side, 1].mean() if self.walls == "free" else 0.0
-            v[side, 0], v[side, 1] = sign * self.vs, vy
-            diss += side.sum() * vy**2  # the rigid wall's drag N_w eta
+            if self.walls == "compressible":  # each wall particle free in y on its own (drag eta)
+                vy = F[side, 1]
+                v[side, 0], v[side, 1] = sign * self.vs, vy
+                diss += np.sum(vy**2)
+            else:
+                vy = F[side, 1].mean() if self.walls == "free" else 0.0
+                v[side, 0], v[side, 1] = sign * self.vs, vy
+                diss += side.sum() * vy**2  # the rigid wall's drag N_w eta
             power += sign * self.vs * (-F[side, 0].sum())  # the puller balances the springs
         return v, diss, power
 

@@ -274,10 +274,11 @@ def test_run_ensemble_on_a_network_resumes_from_its_checkpoint(t90, t90_run, tmp
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("walls", ["free", "clamped"])
+@pytest.mark.parametrize("walls", ["free", "clamped", "compressible"])
 def test_the_recommended_method_follows_rk4_on_a_network(random_from_file, walls):
     """The adaptive method (jf.RECOMMENDED) on a random network: the paper's cuts in the same
-    order, sigma_max within 1e-4 (both wall models; the reference checks RK4 on both)."""
+    order, sigma_max within 1e-4, for every wall model; and RK4 cuts the reference's springs in
+    its order under that wall model."""
     net = random_from_file
     k = _k(net, seed=2)
     a = jf.simulate(k, net, vs=VS, walls=walls, **jf.RECOMMENDED)
