@@ -336,7 +336,7 @@ DEFECTS: list[Defect] = [
            "jaxfrac/physics/geometry.py",
            "            first = (w[:, 0] == side) & (w[:, 1] != side)\n",
            "            first = w[:, 0] == side\n",
-           (NET + "::test_triangular90_matches_the_reference", NET + "::test_a_mirrored_network_runs_the_same")),
+           (NET + "::test_the_edge_evaluation_equals_the_network_observables",)),
     Defect("net-faces-outer-unsplit", "The network face table puts the whole outer boundary into TOP (not split "
            "into TOP and BOTTOM between the walls): the walls never count as disconnected.", "jaxfrac/physics/geometry.py",
            "    hf[walk] = np.where(arc == top_arc, TOP, BOTTOM)", "    hf[walk] = TOP",

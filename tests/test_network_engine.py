@@ -58,7 +58,7 @@ def t90_run(t90):
 def random_from_file(tmp_path_factory):
     """A random network with per-spring thresholds (uniform in [0.8, 1.2]), written to a file
     and read back; its rest lengths are its initial distances (not 1)."""
-    net = N.random(8, 8, seed=3)
+    net = N.random(8, 8, seed=5)  # (seeds 3, 4, 6-9 put a top-edge particle on the crack's line)
     thr = np.random.default_rng(5).uniform(0.8, 1.2, net.n_springs)
     net = eqx.tree_at(lambda q: q.threshold, net, thr, is_leaf=lambda x: x is None)
     path = save_network(tmp_path_factory.mktemp("net") / "random.npz", net)
@@ -106,6 +106,34 @@ def test_the_network_threshold_and_multipliers_combine(random_from_file):
     b = _run(k, two, max_steps=3000, check=False)
     np.testing.assert_array_equal(_cuts(a), _cuts(b))
     _close(a.sigma_max, b.sigma_max, 1e-12)
+
+
+def test_the_edge_evaluation_equals_the_network_observables(random_from_file):
+    """The engine's edge-list evaluation (forces.edge_eval) at a random deformation, every wall
+    particle moved on its own, against jaxfrac.physics.network's observables (an independent
+    statement of the same definitions): the wall stress (a wall's own springs, stretched here,
+    left out), the energy, the tensions, the forces on the free particles; and each wall
+    model's constraint (x at -/+ v_s; y free: the mean vertical force, clamped, compressible)."""
+    from jaxfrac.physics import forces
+
+    net = random_from_file
+    g = G.as_geometry(net)
+    k = _k(net, seed=2) * np.asarray(net.initial_alive)
+    u = 0.05 * np.random.default_rng(3).standard_normal((net.n_particles, 2))
+    for walls in ("free", "clamped", "compressible"):
+        ev = forces.edge_eval(jax.numpy.asarray(u.T), k, 0.01, network=g, walls=walls)
+        np.testing.assert_allclose(np.asarray(ev.sigma), np.asarray(N.wall_stress(net, u, k)), rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(float(ev.energy), float(N.elastic_energy(net, u, k)), rtol=1e-12)
+        np.testing.assert_allclose(np.asarray(ev.s), np.asarray(N.tensions(net, u, k)), rtol=1e-12, atol=1e-14)
+        F = np.asarray(N.forces(net, u, k))
+        v = np.asarray(ev.velocity).T
+        wall = np.asarray(net.wall)
+        np.testing.assert_allclose(v[wall == 0], F[wall == 0], rtol=1e-12, atol=1e-14)
+        for side in (-1, 1):
+            m = wall == side
+            np.testing.assert_array_equal(v[m, 0], side * 0.01)
+            want = {"free": F[m, 1].mean(), "clamped": 0.0, "compressible": F[m, 1]}[walls]
+            np.testing.assert_allclose(v[m, 1], want, rtol=1e-12, atol=1e-14)
 
 
 # ------------------------------------------------------------ the lattice as a network
