@@ -49,7 +49,12 @@ the PARAMs.
 Lattice tables (shared): ``spring_xy`` (springs x 4: initial x1, y1, x2, y2), ``spring_ij``
 (springs x 2, particle indices), ``spring_family`` (0 vertical, 1 lower, 2 upper diagonal),
 ``particle_xy`` (particles x 2, initial). Spring and particle orders are those of
-:class:`jaxfrac.Lattice`.
+:class:`jaxfrac.Lattice`. A spring network's run (attribute ``geometry = "network"``, with
+``network_sha1``; no ``cols``, ``rows``, ``crack``, ``crack_length``) carries its network
+instead: ``particle_xy``, ``spring_ij``, ``spring_xy``, ``wall`` (particles, -1 / 0 / +1),
+``rest_length``, ``crack`` (springs, bool) and, if it has them, ``network_threshold``, in the
+network's own orders; :class:`ResultsFile` reads it back as a
+:class:`jaxfrac.physics.network.Network` (its ``lattice``).
 
 Storage: every dataset of at least ``COMPRESS_MIN_BYTES`` (4 KiB) is chunked (one sample per
 chunk, and one snapshot, at most ``CHUNK_BYTES`` = 1 MiB: :func:`chunk_shape`) and compressed
