@@ -39,7 +39,7 @@ BACKENDS_XLA_SLOW = [pytest.param(b, marks=pytest.mark.slow) if b == "xla" and l
 # next, so the long files start first and the short ones fill in at the end, instead of one
 # long file starting last and running alone while the other worker idles.
 DEAREST_FIRST = ["test_reverse.py", "test_sensitivities.py", "test_experiments.py", "test_methods.py",
-                 "test_sweep.py", "test_rules.py", "test_robustness.py", "test_quasistatic.py",
+                 "test_sweep.py", "test_rules.py", "test_network_engine.py", "test_robustness.py", "test_quasistatic.py",
                  "test_stability_and_inputs.py", "test_phases.py", "test_fracture.py", "test_kernels.py"]
 
 

@@ -341,3 +341,19 @@ def test_jaxfrac_run_on_a_network_file_writes_the_network(t90, t90_run, tmp_path
     assert (tmp_path / "run.png").stat().st_size > 10_000
     with pytest.raises(SystemExit, match="backend='xla'"):
         cli.main(flags[:-4] + ["--backend", "ffi", "--out", str(tmp_path / "b.h5"), "--quiet"])
+
+
+@pytest.mark.slow
+def test_forward_tangents_on_a_network(t90, t90_run):
+    """d sigma_max / d v_s through a whole network run, breaks included: jax.jvp of simulate
+    against a central difference (the cut order unchanged over +-1e-7 v_s), and run_ensemble's
+    tangents against jax.jvp."""
+    k, res = t90_run
+    f = lambda vs: jf.simulate(jax.numpy.asarray(k), t90, vs=vs, solver="rk4", backend="xla")  # noqa: E731
+    _, d = jax.jvp(lambda vs: f(vs).sigma_max, (VS,), (1.0,))
+    h = 1e-7 * VS
+    hi, lo = f(VS + h), f(VS - h)
+    np.testing.assert_array_equal(_cuts(hi), _cuts(lo))
+    _close(d, (float(hi.sigma_max) - float(lo.sigma_max)) / (2 * h), 1e-4)
+    _, sens = jf.run_ensemble(k[None], t90, vs=VS, solver="rk4", tangents={"vs": jf.Tangent(vs=1.0)})
+    _close(sens["vs"]["sigma_max"][0], d, 1e-10)
