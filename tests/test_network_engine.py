@@ -58,7 +58,7 @@ def t90_run(t90):
 def random_from_file(tmp_path_factory):
     """A random network with per-spring thresholds (uniform in [0.8, 1.2]), written to a file
     and read back; its rest lengths are its initial distances (not 1)."""
-    net = N.random(8, 8, seed=5)  # (seeds 3, 4, 6-9 put a top-edge particle on the crack's line)
+    net = N.random(8, 8, seed=5)
     thr = np.random.default_rng(5).uniform(0.8, 1.2, net.n_springs)
     net = eqx.tree_at(lambda q: q.threshold, net, thr, is_leaf=lambda x: x is None)
     path = save_network(tmp_path_factory.mktemp("net") / "random.npz", net)

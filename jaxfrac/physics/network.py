@@ -482,8 +482,9 @@ def random(C: int = 51, n: int = 50, *, seed=0, min_spacing: float = 0.7, crack:
 
     * two straight walls of n particles each, at x = 0 (left) and x = W0 (right),
       y = 0, 1, ..., n - 1 (unit spacing, as the paper's wall columns);
-    * straight bottom and top edges, y = 0 and y = n - 1, of round(W0) - 1 free particles
-      evenly spaced between the walls (so the network's outline is the box: no slivers);
+    * straight bottom and top edges, y = 0 and y = n - 1, of m - 1 free particles evenly
+      spaced between the walls, m = round(W0) made odd (so the network's outline is the box,
+      with no slivers, and no edge particle lies on the middle line where the default crack is);
     * inside, a Poisson-disc set (Bridson's algorithm) with minimum spacing ``min_spacing``
       from each other and from the particles above. The mean spring length is about
       1.42 ``min_spacing``: the default 0.7 gives 1.00 (+- 0.01 over seeds) and about 2700
@@ -509,7 +510,9 @@ def random(C: int = 51, n: int = 50, *, seed=0, min_spacing: float = 0.7, crack:
     rng = _rng(seed)
     W, H = (C - 1) * SQRT3_2, float(n - 1)
     yw = np.arange(n, dtype=float)
-    xs = np.linspace(0.0, W, max(int(round(W)), 2) + 1)[1:-1]
+    m = max(int(round(W)), 2)
+    m += m % 2 == 0  # an odd number of intervals: no edge particle on the middle line (the default crack)
+    xs = np.linspace(0.0, W, m + 1)[1:-1]
     fixed = np.concatenate([np.stack([np.zeros(n), yw], 1), np.stack([np.full(n, W), yw], 1),
                             np.stack([xs, np.zeros_like(xs)], 1), np.stack([xs, np.full_like(xs, H)], 1)])
     inner = _poisson_disc(W, H, min_spacing, fixed, rng)
