@@ -3,6 +3,7 @@
     python -m experiments all [--quick] [--data DIR] [--figures DIR]
     python -m experiments sigma_r | forces | youngs | emt_fit | k | energy | size | setup
     python -m experiments gradient_studies   # uniform stand-in fit, the best k (forward mode; not in 'all')
+    python -m experiments networks [--quick]  # orientation and isotropy on spring networks (pure JAX; not in 'all')
     python -m experiments size --finished-only   # summarise the finished points, run none
     python -m experiments sensitivity_map   # d sigma_max / d k_ij of one sample (reverse mode; not in 'all')
     python -m experiments all --scheduler ADDRESS   # the sweeps' points on a dask cluster ('local': here)
@@ -42,8 +43,9 @@ SCRIPTS = {
     "setup": "setup",  # lattice, walls, crack; a fractured sample
     "sensitivity_map": "sensitivity_map",  # d sigma_max / d k_ij of one sample by reverse mode (not in 'all')
     "gradient_studies": "gradient_studies",  # uniform stand-in fit; the k maximising <sigma_max> (forward mode)
+    "networks": "networks",  # orientation (the lattice turned by 90 degrees) and isotropy (random networks)
 }
-EXTRA = {"sensitivity_map", "gradient_studies"}  # beyond the paper and long (10-25 min): run by name only
+EXTRA = {"sensitivity_map", "gradient_studies", "networks"}  # beyond the paper and long (10-25 min): run by name only
 
 
 def main(argv=None) -> int:
