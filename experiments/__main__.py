@@ -4,6 +4,8 @@
     python -m experiments sigma_r | forces | youngs | emt_fit | k | energy | size | setup
     python -m experiments gradient_studies   # uniform stand-in fit, the best k (forward mode; not in 'all')
     python -m experiments size --finished-only   # summarise the finished points, run none
+    python -m experiments size --sizes 51,101,201,401   # the finite-size study (= size_study; not in 'all')
+    python -m experiments size_study [--quick] [--r-values ...] [--samples N] [--large-from L] ...
     python -m experiments sensitivity_map   # d sigma_max / d k_ij of one sample (reverse mode; not in 'all')
     python -m experiments all --scheduler ADDRESS   # the sweeps' points on a dask cluster ('local': here)
 
@@ -38,12 +40,21 @@ SCRIPTS = {
     "emt_fit": "emt_fit",  # effective-medium fits to the static Y(r, k) by gradient descent; dY/dk1, dY/dk2
     "k": "k_dependence",  # <sigma_max>(k) at r = 0.1
     "energy": "energy_criterion",  # e* = 5
-    "size": "size",  # 101 x 100
+    "size": "size",  # 101 x 100 (with --sizes: the finite-size study)
+    "size_study": "size_study",  # the finite-size study: L x (L - 1) for L in --sizes, against 1/L (not in 'all')
     "setup": "setup",  # lattice, walls, crack; a fractured sample
     "sensitivity_map": "sensitivity_map",  # d sigma_max / d k_ij of one sample by reverse mode (not in 'all')
     "gradient_studies": "gradient_studies",  # uniform stand-in fit; the k maximising <sigma_max> (forward mode)
 }
-EXTRA = {"sensitivity_map", "gradient_studies"}  # beyond the paper and long (10-25 min): run by name only
+EXTRA = {"sensitivity_map", "gradient_studies", "size_study"}  # beyond the paper and long (10-25 min): run by name only
+
+
+def _ints(text):
+    return [int(x) for x in text.split(",") if x.strip()]
+
+
+def _floats(text):
+    return [float(x) for x in text.split(",") if x.strip()]
 
 
 def main(argv=None) -> int:
@@ -60,15 +71,35 @@ def main(argv=None) -> int:
                          "(data under DIR/<scale>_recommended/ and DIR/<scale>/)")
     ap.add_argument("--scheduler", default=None,
                     help="run the sweeps' points on this dask scheduler ('local': a cluster on this machine)")
+    study = ap.add_argument_group("the finite-size study (size --sizes ..., size_study)")
+    study.add_argument("--sizes", type=_ints, default=None,
+                       help="lattice sizes L (L x (L - 1) lattices), e.g. 51,101,201,401; with 'size' runs the study")
+    study.add_argument("--r-values", type=_floats, default=None, help="r below --large-from (default 0,0.1,0.2,0.4,0.7,1)")
+    study.add_argument("--samples", type=int, default=None, help="samples per disordered point below --large-from (30)")
+    study.add_argument("--large-from", type=int, default=None, help="sizes from this L on take --large-r (401)")
+    study.add_argument("--large-r", type=_floats, default=None, help="r at the large sizes (0,0.1,0.4)")
+    study.add_argument("--large-samples", type=int, default=None, help="samples per disordered large point (8)")
+    study.add_argument("--ratio-r", type=_floats, default=None, help="r whose improvement over r = 0 is judged (0.1,0.4)")
+    study.add_argument("--tolerance", type=float, default=None,
+                       help="relative change between the two largest sizes that counts as converged (0.02)")
     a = ap.parse_args(argv)
+    study_opts = dict(sizes=a.sizes, r_values=a.r_values, samples=a.samples, large_from=a.large_from,
+                      large_r=a.large_r, large_samples=a.large_samples, ratio_r=a.ratio_r, tolerance=a.tolerance)
+    study_opts = {k: v for k, v in study_opts.items() if v is not None}
+    if a.what == "size" and a.sizes:
+        a.what = "size_study"
+    if study_opts and a.what != "size_study":
+        ap.error("--sizes, --r-values, ... are options of the size study ('size --sizes ...' or 'size_study')")
     import jaxfrac as jf
 
     jf.enable_x64()
     scale = dataclasses.replace(QUICK if a.quick else FULL, method=a.method)
     names = [n for n in SCRIPTS if n not in EXTRA] if a.what == "all" else [a.what]
-    if a.finished_only and names != ["size"]:
-        ap.error("--finished-only is supported for 'size' only")
+    if a.finished_only and names not in (["size"], ["size_study"]):
+        ap.error("--finished-only is supported for 'size' and 'size_study' only")
     extra = dict(finished_only=True) if a.finished_only else {}
+    if names == ["size_study"]:
+        extra.update(study_opts)
     from jaxfrac.run.ensemble import EnsembleInterrupted
     from jaxfrac.run.signals import GracefulStop
 

@@ -70,6 +70,7 @@ class Point:
     rows: int | None = None
     vs: float | None = None  # default: scale.vs
     k_jitter: float = 0.0  # multiply every spring constant by 1 + k_jitter * U(-1, 1) (tie-breaking)
+    seed_salt: str = ""  # added to the seed's hash when set (the size study: one seed per lattice size)
 
     @property
     def wall_speed(self) -> float:
@@ -105,7 +106,8 @@ class Point:
     @property
     def seed(self) -> int:
         """A fixed seed per point (recorded in the file), so reruns reproduce every number."""
-        h = hashlib.sha256(f"{self.sweep}/{self.r:g}/{self.k:g}/{self.criterion}".encode()).digest()
+        text = f"{self.sweep}/{self.r:g}/{self.k:g}/{self.criterion}" + (f"/{self.seed_salt}" if self.seed_salt else "")
+        h = hashlib.sha256(text.encode()).digest()
         return int.from_bytes(h[:4], "little") & 0x7FFFFFFF
 
 
