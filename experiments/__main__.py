@@ -82,9 +82,12 @@ def main(argv=None) -> int:
     study.add_argument("--ratio-r", type=_floats, default=None, help="r whose improvement over r = 0 is judged (0.1,0.4)")
     study.add_argument("--tolerance", type=float, default=None,
                        help="relative change between the two largest sizes that counts as converged (0.02)")
+    study.add_argument("--resolution", type=float, default=None,
+                       help="converged only if 2 standard errors are at most this fraction of the value (0.1)")
     a = ap.parse_args(argv)
     study_opts = dict(sizes=a.sizes, r_values=a.r_values, samples=a.samples, large_from=a.large_from,
-                      large_r=a.large_r, large_samples=a.large_samples, ratio_r=a.ratio_r, tolerance=a.tolerance)
+                      large_r=a.large_r, large_samples=a.large_samples, ratio_r=a.ratio_r, tolerance=a.tolerance,
+                      resolution=a.resolution)
     study_opts = {k: v for k, v in study_opts.items() if v is not None}
     if a.what == "size" and a.sizes:
         a.what = "size_study"

@@ -51,7 +51,9 @@ class Study:
     with ``samples`` samples; at ``large_from`` and above, ``large_r`` with ``large_samples``.
     ``ratio_r``: the r whose improvement over r = 0 the verdicts judge; ``z``: the standard
     errors a difference must exceed; ``tolerance``: the relative change that counts as converged
-    even when it exceeds z standard errors (the uniform lattices have no sampling error)."""
+    even when it exceeds z standard errors (the uniform lattices have no sampling error);
+    ``resolution``: a change within z standard errors counts as converged only if those z
+    standard errors are at most this fraction of the value (else "not resolved")."""
 
     sizes: tuple = (51, 101, 201, 401)
     r_values: tuple = (0.0, 0.1, 0.2, 0.4, 0.7, 1.0)
@@ -64,6 +66,7 @@ class Study:
     ratio_r: tuple = (0.1, 0.4)
     z: float = 2.0
     tolerance: float = 0.02
+    resolution: float = 0.1
 
     def r_at(self, L: int) -> tuple:
         return tuple(self.large_r) if L >= self.large_from else tuple(self.r_values)
@@ -170,11 +173,13 @@ def verdicts(rows, ratio_rows, study: Study) -> dict:
     standard errors, "reversed" if it is below 1 by as much, else "not resolved"; with 3 or
     more sizes, also the fit a + b / L (a: the ratio extrapolated to 1/L = 0).
 
-    convergence (per r and quantity): between the two largest sizes with the point,
-    "converged" if |q(L2) - q(L1)| <= max(z * sqrt(se1^2 + se2^2), tolerance * |q(L2)|),
-    else "not converged"; with 3 or more sizes, the fit a + b / L and b's significance b / se_b;
-    and the local exponent d ln q / d ln L between the two largest sizes."""
-    z, tol = study.z, study.tolerance
+    convergence (per r and quantity): between the two largest sizes with the point, with
+    se = sqrt(se1^2 + se2^2): "not converged" if |q(L2) - q(L1)| > max(z se, tolerance |q(L2)|);
+    else "converged" if z se <= resolution |q(L2)|, and "not resolved" if not (the change is
+    within the noise, but the noise could hide a change of more than ``resolution``); with 3 or
+    more sizes, the fit a + b / L and b's significance b / se_b; and the local exponent
+    d ln q / d ln L between the two largest sizes."""
+    z, tol, res = study.z, study.tolerance, study.resolution
     improvement = []
     for r in sorted({x["r"] for x in ratio_rows}):
         for q in RATIO_QUANTITIES:
@@ -197,13 +202,15 @@ def verdicts(rows, ratio_rows, study: Study) -> dict:
             (m1, s1), (m2, s2) = a[q], b[q]
             diff, se_diff = m2 - m1, math.hypot(s1, s2)
             bound = max(z * se_diff, tol * abs(m2))
+            verdict = ("not converged" if abs(diff) > bound else
+                       "converged" if z * se_diff <= res * abs(m2) else "not resolved")
             exponent = (math.log(m2 / m1) / math.log(b["L"] / a["L"])) if m1 > 0 and m2 > 0 else None
             fit = fit_inverse_L([x["L"] for x in pts], [x[q][0] for x in pts], [x[q][1] for x in pts])
             convergence.append(dict(r=r, quantity=q, L1=a["L"], L2=b["L"], values=[[m1, s1], [m2, s2]], change=diff,
                                     se_change=se_diff, relative_change=diff / m1 if m1 else None, bound=bound,
-                                    converged=bool(abs(diff) <= bound), exponent=exponent, fit=fit,
+                                    verdict=verdict, converged=verdict == "converged", exponent=exponent, fit=fit,
                                     drift_significant=None if fit is None else bool(abs(fit["z_b"]) > z)))
-    return dict(z=z, tolerance=tol, improvement=improvement, convergence=convergence)
+    return dict(z=z, tolerance=tol, resolution=res, improvement=improvement, convergence=convergence)
 
 
 def per_size(rows) -> list:
@@ -270,9 +277,10 @@ def report(summary: dict) -> str:
     out.append(_table(["r", "quantity", "L", "ratio", "(ratio - 1) / se", "verdict", "a + b/L: a (1/L -> 0)"],
                       [[f"{x['r']:g}", x["quantity"], x["L"], _ms(x["ratio"], 3), f"{x['excess_in_se']:.1f}",
                         f"**{x['verdict']}**", fit(x["fit"])] for x in v["improvement"]]))
-    out.append(f"\nConvergence between the two largest sizes (converged: the change within {z:g} standard errors "
-               f"or {v['tolerance']:.0%}); the fit a + b/L over all sizes (b / se_b: the drift's significance) and "
-               "the local exponent d ln q / d ln L:\n")
+    out.append(f"\nConvergence between the two largest sizes (not converged: the change exceeds {z:g} standard errors "
+               f"and {v['tolerance']:.0%}; converged: it does not, and {z:g} standard errors are at most "
+               f"{v['resolution']:.0%} of the value; else not resolved); the fit a + b/L over all sizes "
+               "(b / se_b: the drift's significance) and the local exponent d ln q / d ln L:\n")
 
     def fitcell(f):
         return "" if f is None else f"a = {f['a']:.4g} ± {f['se_a']:.2g}, b / se_b = {f['z_b']:.1f}"
@@ -281,14 +289,17 @@ def report(summary: dict) -> str:
                       [[f"{x['r']:g}", x["quantity"], f"{x['L1']} -> {x['L2']}",
                         "" if x["relative_change"] is None else f"{x['relative_change']:+.1%}",
                         f"{x['change'] / x['se_change']:+.1f}" if x["se_change"] else "(no sampling error)",
-                        "**converged**" if x["converged"] else "**not converged**", fitcell(x["fit"]),
+                        f"**{x['verdict']}**", fitcell(x["fit"]),
                         "" if x["exponent"] is None else f"{x['exponent']:+.2f}"] for x in v["convergence"]]))
     conv = [x for x in v["convergence"] if x["converged"]]
     surv = [x for x in v["improvement"] if x["verdict"] == "survives"]
     names = lambda xs: ", ".join(f"{x['quantity']} at r = {x['r']:g}" for x in xs)  # noqa: E731
+    unres = [x for x in v["convergence"] if x["verdict"] == "not resolved"]
     out.append(f"\nIn short: the improvement by disorder survives at the largest size for "
                f"{names(surv) or 'none of the ratios'} (of {len(v['improvement'])}); converged: "
-               f"{names(conv) or 'nothing'} (of {len(v['convergence'])}).\n")
+               f"{names(conv) or 'nothing'}; not resolved: {names(unres) or 'nothing'}; "
+               f"not converged: the other {len(v['convergence']) - len(conv) - len(unres)} "
+               f"(of {len(v['convergence'])}).\n")
     return "\n".join(out)
 
 
@@ -340,6 +351,10 @@ def run(scale, out, figdir=None, progress=True, finished_only=False, study=None,
     study = study or make_study(scale, **options)
     pts = points(scale, study)
     results = run_sweep(pts, out, progress, finished_only)
+    for p, rf in zip(pts, results):
+        if rf is not None and rf.n_samples != p.n_samples:
+            raise SystemExit(f"size study: {point_path(out, p)} holds {rf.n_samples} samples, this study asks "
+                             f"{p.n_samples}: move it away or pass another --data")
     if not any(rf is not None for rf in results):
         raise SystemExit("size study: no finished point to summarise")
     summary = summarise(pts, results, scale, study, out)

@@ -129,6 +129,11 @@ def main(argv=None):
                         ("N_cut/n small", lambda r: fmt(r["n_cut_per_row_small"], 3)), ("N_cut/n big", lambda r: fmt(r["n_cut_per_row_big"], 3)),
                         ("E_s/n small", lambda r: fmt(r["E_s_per_row_small"], 3)), ("E_s/n big", lambda r: fmt(r["E_s_per_row_big"], 3))]))
         print()
+    fss = load("size_study")
+    if fss:  # the finite-size study: its report section, every verdict computed from the summary
+        from .size_study import report
+
+        print(report(fss))
     w = wall_times(d)
     if w:
         print("### Wall time of the runs (from the files' wall_seconds)\n")
