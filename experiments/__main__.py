@@ -84,6 +84,8 @@ def main(argv=None) -> int:
                        help="relative change between the two largest sizes that counts as converged (0.02)")
     study.add_argument("--resolution", type=float, default=None,
                        help="converged only if 2 standard errors are at most this fraction of the value (0.1)")
+    ap.add_argument("--block", type=int, default=8,
+                    help="with --scheduler: samples per cluster task (one worker core runs a task start to end)")
     a = ap.parse_args(argv)
     study_opts = dict(sizes=a.sizes, r_values=a.r_values, samples=a.samples, large_from=a.large_from,
                       large_r=a.large_r, large_samples=a.large_samples, ratio_r=a.ratio_r, tolerance=a.tolerance,
@@ -111,6 +113,8 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     if a.scheduler:
         from jaxfrac import sweep
+
+        _common.BLOCK = a.block
 
         if a.scheduler == "local":
             _common.CLIENT = sweep.local_client()

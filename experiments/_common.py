@@ -185,6 +185,9 @@ def check_method(results, scale: Scale, path: Path):
 #: A dask.distributed Client (set by ``python -m experiments --scheduler``): sweeps then run
 #: their unfinished points on its cluster, in blocks of samples (see :mod:`jaxfrac.sweep`).
 CLIENT = None
+#: Samples per cluster task (``python -m experiments --block``): a point of n samples becomes
+#: ceil(n / BLOCK) tasks, each run by one worker (one core) from start to end.
+BLOCK = 8
 
 
 def point_options(p: Point) -> dict:
@@ -222,7 +225,7 @@ def _run_on_cluster(points, out: Path, progress: bool) -> None:
         io.write_results(point_path(out, p), res, jf.Lattice(*p.shape, crack=p.crack), point_attrs(p),
                          *snapshot_targets(p.snapshot_strains, p.snapshot_stresses))
 
-    sweep.run_sweep(list(by), out, CLIENT, progress=progress, write=write,
+    sweep.run_sweep(list(by), out, CLIENT, block=BLOCK, progress=progress, write=write,
                     paths={sp: point_path(out, p) for sp, p in by.items()})
 
 
