@@ -74,18 +74,20 @@ def main(argv=None) -> int:
     study = ap.add_argument_group("the finite-size study (size --sizes ..., size_study)")
     study.add_argument("--sizes", type=_ints, default=None,
                        help="lattice sizes L (L x (L - 1) lattices), e.g. 51,101,201,401; with 'size' runs the study")
-    study.add_argument("--r-values", type=_floats, default=None, help="r below --large-from (default 0,0.1,0.2,0.4,0.7,1)")
+    study.add_argument("--r-values", type=_floats, default=None,
+                       help="r below --large-from (default 0,0.1,0.2,0.4,0.7,1)")
     study.add_argument("--samples", type=int, default=None, help="samples per disordered point below --large-from (30)")
     study.add_argument("--large-from", type=int, default=None, help="sizes from this L on take --large-r (401)")
     study.add_argument("--large-r", type=_floats, default=None, help="r at the large sizes (0,0.1,0.4)")
     study.add_argument("--large-samples", type=int, default=None, help="samples per disordered large point (8)")
-    study.add_argument("--ratio-r", type=_floats, default=None, help="r whose improvement over r = 0 is judged (0.1,0.4)")
+    study.add_argument("--ratio-r", type=_floats, default=None,
+                       help="r whose improvement over r = 0 is judged (0.1,0.4)")
     study.add_argument("--tolerance", type=float, default=None,
                        help="relative change between the two largest sizes that counts as converged (0.02)")
     study.add_argument("--resolution", type=float, default=None,
                        help="converged only if 2 standard errors are at most this fraction of the value (0.1)")
     ap.add_argument("--block", type=int, default=8,
-                    help="with --scheduler: samples per cluster task (one worker core runs a task start to end)")
+                    help="with --scheduler: samples per cluster task (a worker runs a task start to end, over its cores)")
     a = ap.parse_args(argv)
     study_opts = dict(sizes=a.sizes, r_values=a.r_values, samples=a.samples, large_from=a.large_from,
                       large_r=a.large_r, large_samples=a.large_samples, ratio_r=a.ratio_r, tolerance=a.tolerance,

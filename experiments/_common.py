@@ -186,7 +186,7 @@ def check_method(results, scale: Scale, path: Path):
 #: their unfinished points on its cluster, in blocks of samples (see :mod:`jaxfrac.sweep`).
 CLIENT = None
 #: Samples per cluster task (``python -m experiments --block``): a point of n samples becomes
-#: ceil(n / BLOCK) tasks, each run by one worker (one core) from start to end.
+#: ceil(n / BLOCK) tasks, each run by one worker from start to end (over the worker's cores).
 BLOCK = 8
 
 

@@ -262,7 +262,7 @@ def report(summary: dict) -> str:
            "E_s / H0: E_s per unit crack length (H0 = n - 1, the wall height the final crack crosses).\n"]
     hdr = ["L", "r", "samples", "crack", *[q for q in QUANTITY_KEYS]]
     out.append(_table(hdr, [[x["L"], f"{x['r']:g}", x["samples"], x["n_crack"],
-                             *[_ms(x[q], 3 if q.startswith("n_cut") or q.startswith("E_s") else 4) for q in QUANTITY_KEYS]]
+                             *[_ms(x[q], 3 if q.startswith(("n_cut", "E_s")) else 4) for q in QUANTITY_KEYS]]
                             for x in sorted(rows, key=lambda x: (x["r"], x["L"]))]))
     out.append("\nWall time per size (the points' runs, from the files; this machine):\n")
     out.append(_table(["L", "springs", "points", "samples", "evaluations", "wall (s)", "ns per spring evaluation"],
