@@ -347,6 +347,15 @@ DEFECTS: list[Defect] = [
            "(the trapezoid's 1/2 dropped), so an unstable run is stopped late or not at all.", K,
            "return H0 * vs * h * T(0.5) * (sigma_sum_old + sigma_sum_new);", "return H0 * vs * h * (sigma_sum_old + sigma_sum_new);",
            ("tests/test_stability_and_inputs.py", PHASES, KBUILD)),
+    # ---- the finite-size study's analysis (experiments/size_study.py)
+    Defect("size-study-e-s-per-row", "The size study's E_s per unit crack length divides by the rows n, not by "
+           "the wall height H0 = n - 1.", "experiments/size_study.py",
+           'E_s_per_H0=rf["E_s"] / lat.H0,', 'E_s_per_H0=rf["E_s"] / lat.rows,',
+           ("tests/test_experiments.py::test_quick_size_study",)),
+    Defect("size-study-noise-is-convergence", "The size study calls a change within the noise converged however "
+           "large the noise (the resolution check dropped).", "experiments/size_study.py",
+           '"converged" if z * se_diff <= res * abs(m2) else "not resolved")', '"converged")',
+           ("tests/test_experiments.py::test_quick_size_study",)),
 ]
 
 
