@@ -40,6 +40,9 @@ QUANTITIES = [
                                    "(the length the final crack crosses, projected on the walls)"),
     ("n_cut", r"$N_{cut}$", "springs cut by the load (the initial crack not counted)"),
     ("n_cut_per_n", r"$N_{cut} / n$", "N_cut per row of particles"),
+    ("E_r_per_H0", r"$E_r / H_0$", "E_r (the elastic energy the cut springs held when cut) per unit crack length"),
+    ("drag_frac", r"drag / $E_s$", "the walls' drag of the lattice, N v_s^2 t_end / 3 (a linear velocity profile, "
+                                   "eta = 1), over E_s: how far the run is from the slow limit"),
 ]
 QUANTITY_KEYS = [q for q, _, _ in QUANTITIES]
 RATIO_QUANTITIES = ["sigma_max", "E_s"]  # the improvement by disorder: q(r) / q(r = 0) at one size
@@ -103,8 +106,10 @@ def points(scale, study: Study):
 def sample_values(rf) -> dict:
     """Every quantity of :data:`QUANTITIES` per sample of one results file."""
     lat = rf.lattice
+    drag = lat.n_particles * np.asarray(rf["vs"]) ** 2 * np.asarray(rf["t_end"]) / 3.0
     return dict(sigma_max=rf["sigma_max"], eps_max=rf["eps_max"], E_s=rf["E_s"], E_s_per_H0=rf["E_s"] / lat.H0,
-                n_cut=rf["n_cut"], n_cut_per_n=rf["n_cut"] / lat.rows)
+                n_cut=rf["n_cut"], n_cut_per_n=rf["n_cut"] / lat.rows, E_r_per_H0=rf["E_r"] / lat.H0,
+                drag_frac=drag / np.asarray(rf["E_s"]))
 
 
 def summarise_point(p: Point, rf, path) -> dict:
@@ -262,7 +267,7 @@ def report(summary: dict) -> str:
            "E_s / H0: E_s per unit crack length (H0 = n - 1, the wall height the final crack crosses).\n"]
     hdr = ["L", "r", "samples", "crack", *[q for q in QUANTITY_KEYS]]
     out.append(_table(hdr, [[x["L"], f"{x['r']:g}", x["samples"], x["n_crack"],
-                             *[_ms(x[q], 3 if q.startswith(("n_cut", "E_s")) else 4) for q in QUANTITY_KEYS]]
+                             *[_ms(x[q], 4 if q in ("sigma_max", "eps_max") else 3) for q in QUANTITY_KEYS]]
                             for x in sorted(rows, key=lambda x: (x["r"], x["L"]))]))
     out.append("\nWall time per size (the points' runs, from the files; this machine):\n")
     out.append(_table(["L", "springs", "points", "samples", "evaluations", "wall (s)", "ns per spring evaluation"],
@@ -311,7 +316,7 @@ def figures(summary, scale, figdir=None) -> dict:
     rows = summary["points"]
     rs = sorted({x["r"] for x in rows})
     colors = dict(zip(rs, plt.cm.viridis(np.linspace(0, 0.9, len(rs)))))
-    fig, axes = plt.subplots(2, 3, figsize=(11, 6.5))
+    fig, axes = plt.subplots(2, 4, figsize=(14, 6.5))
     for ax, (q, label, _) in zip(axes.flat, QUANTITIES):
         for r in rs:
             xs = sorted((x for x in rows if x["r"] == r), key=lambda x: x["L"])

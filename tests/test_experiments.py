@@ -115,6 +115,10 @@ def test_quick_size_study(tmp_path):
         assert by[(L, 0.4)]["E_s_per_H0"][0] > 2 * by[(L, 0.0)]["E_s_per_H0"][0]
     e0 = [by[(L, 0.0)]["E_s_per_H0"][0] for L in (11, 21, 41)]
     assert max(e0) / min(e0) < 1.5
+    r0 = [by[(L, 0.0)]["E_r_per_H0"][0] for L in (11, 21, 41)]  # the energy the cuts release: per row, fixed
+    assert max(r0) / min(r0) < 1.25
+    drag = [by[(L, 0.0)]["drag_frac"][0] for L in (11, 21, 41)]  # ~ N t_end / E_s ~ L: farther from the slow limit
+    assert drag[0] < drag[1] < drag[2] < 0.1
     for L1, L2 in ((11, 21), (21, 41)):
         drop = by[(L2, 0.0)]["sigma_max"][0] / by[(L1, 0.0)]["sigma_max"][0]
         assert abs(drop / np.sqrt(L1 / L2) - 1) < 0.1, (L1, L2, drop)
