@@ -46,7 +46,7 @@ SCRIPTS = {
     "sensitivity_map": "sensitivity_map",  # d sigma_max / d k_ij of one sample by reverse mode (not in 'all')
     "gradient_studies": "gradient_studies",  # uniform stand-in fit; the k maximising <sigma_max> (forward mode)
 }
-EXTRA = {"sensitivity_map", "gradient_studies", "size_study"}  # beyond the paper and long (10-25 min): run by name only
+EXTRA = {"sensitivity_map", "gradient_studies", "size_study"}  # beyond the paper and long (10 min to hours): by name only
 
 
 def _ints(text):
@@ -117,7 +117,6 @@ def main(argv=None) -> int:
         from jaxfrac import sweep
 
         _common.BLOCK = a.block
-
         if a.scheduler == "local":
             _common.CLIENT = sweep.local_client()
         else:
