@@ -70,6 +70,7 @@ class Point:
     rows: int | None = None
     vs: float | None = None  # default: scale.vs
     k_jitter: float = 0.0  # multiply every spring constant by 1 + k_jitter * U(-1, 1) (tie-breaking)
+    seed_salt: str = ""  # added to the seed's hash when set (the size study: one seed per lattice size)
 
     @property
     def wall_speed(self) -> float:
@@ -105,7 +106,8 @@ class Point:
     @property
     def seed(self) -> int:
         """A fixed seed per point (recorded in the file), so reruns reproduce every number."""
-        h = hashlib.sha256(f"{self.sweep}/{self.r:g}/{self.k:g}/{self.criterion}".encode()).digest()
+        text = f"{self.sweep}/{self.r:g}/{self.k:g}/{self.criterion}" + (f"/{self.seed_salt}" if self.seed_salt else "")
+        h = hashlib.sha256(text.encode()).digest()
         return int.from_bytes(h[:4], "little") & 0x7FFFFFFF
 
 
@@ -183,6 +185,9 @@ def check_method(results, scale: Scale, path: Path):
 #: A dask.distributed Client (set by ``python -m experiments --scheduler``): sweeps then run
 #: their unfinished points on its cluster, in blocks of samples (see :mod:`jaxfrac.sweep`).
 CLIENT = None
+#: Samples per cluster task (``python -m experiments --block``): a point of n samples becomes
+#: ceil(n / BLOCK) tasks, each run by one worker from start to end (over the worker's cores).
+BLOCK = 8
 
 
 def point_options(p: Point) -> dict:
@@ -220,7 +225,7 @@ def _run_on_cluster(points, out: Path, progress: bool) -> None:
         io.write_results(point_path(out, p), res, jf.Lattice(*p.shape, crack=p.crack), point_attrs(p),
                          *snapshot_targets(p.snapshot_strains, p.snapshot_stresses))
 
-    sweep.run_sweep(list(by), out, CLIENT, progress=progress, write=write,
+    sweep.run_sweep(list(by), out, CLIENT, block=BLOCK, progress=progress, write=write,
                     paths={sp: point_path(out, p) for sp, p in by.items()})
 
 
