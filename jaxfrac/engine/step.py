@@ -85,13 +85,6 @@ def _crossing(spec: StepSpec, s0, s1, thr):
     return n, jnp.where(n > 0, frac_all[arg], 1.0), jnp.where(n > 0, arg, -1).astype(jnp.int32)
 
 
-def error_norm(spec: StepSpec, u0, v0, u1, v1, h):
-    """The RKC local error estimate 0.8 (u0 - u1) + 0.4 h (v0 + v1) in the RMS norm over the
-    2 N particle components, weights atol + rtol max(|u0|, |u1|) (lengths in l0). Entries of
-    the grid that hold no particle are zero in u and v, hence in the estimate."""
-    return weighted_rms(spec, 0.8 * (u0 - u1) + (0.4 * h) * (v0 + v1), u0, u1)
-
-
 def weighted_rms(spec: StepSpec, est, u0, u1):
     """A local error estimate in the adaptive method's norm: RMS over the 2 N particle
     components, weights atol + rtol max(|u0|, |u1|)."""
@@ -100,32 +93,28 @@ def weighted_rms(spec: StepSpec, est, u0, u1):
     return jnp.sqrt(jnp.sum((est / w) ** 2) / (2 * spec.lattice.n_particles))
 
 
-def _ref_step_one(spec: StepSpec, u0, v0, k, h, vs, thr, scale, stages=None, kind="rkc"):
-    """One lane's step. An adaptive method's ``stages``: its RKC2 stages, or 0 for a hybrid's
-    RK4(3) step (:class:`jaxfrac.RKC`, ``hybrid``); ``kind``: which of the two the batch holds
-    ("rk4", "rkc", or "mixed": chosen per lane by ``stages``). ``scale``: the lane's threshold
-    multipliers (3, C, n), or None."""
+def _ref_step_one(spec: StepSpec, u0, v0, k, h, vs, thr, scale, stages, kind):
+    """One lane's step: the solver's trial step (:meth:`jaxfrac.Solver.trial`) of variant
+    ``kind`` (an index into its ``trial_kinds``), or, ``kind`` None, of the lane's own variant
+    (:meth:`jaxfrac.Solver.lane_kind` of its ``stages``: every variant runs under the lanes'
+    vmap, each lane keeps its own); then the evaluation at u1, the error estimate's norm and
+    the first crossing. ``stages``: the lane's (an adaptive method's :meth:`stage_plan`) or
+    None; ``scale``: the lane's threshold multipliers (3, C, n), or None."""
     f = lambda u: _eval_one(spec, u, k, vs).velocity  # noqa: E731
     sol = spec.solver
 
-    def rk4(_):
-        u1, k4 = sol.rk4_step(f, u0, v0, h)
-        ev = _eval_one(spec, u1, k, vs)
-        return u1, ev, weighted_rms(spec, sol.rk4_estimate(h, k4, ev.velocity), u0, u1)
+    def variant(i):
+        def run(_):
+            u1, estimate = sol.trial(f, u0, v0, h, stages, i)
+            ev = _eval_one(spec, u1, k, vs)
+            err = jnp.zeros_like(h) if estimate is None else weighted_rms(spec, estimate(ev.velocity), u0, u1)
+            return u1, ev, err
+        return run
 
-    def rkc(_):
-        u1 = sol.step(f, u0, v0, h, jnp.maximum(stages, 2))
-        ev = _eval_one(spec, u1, k, vs)
-        return u1, ev, error_norm(spec, u0, v0, u1, ev.velocity, h)
-
-    if not sol.adaptive:
-        u1 = sol.step(f, u0, v0, h)
-        ev = _eval_one(spec, u1, k, vs)
-        err = jnp.zeros_like(h)
-    elif kind == "mixed":  # under the lanes' vmap both branches run, selected per lane
-        u1, ev, err = jax.lax.cond(stages == 0, rk4, rkc, None)
+    if kind is None:
+        u1, ev, err = jax.lax.switch(sol.lane_kind(stages), [variant(i) for i in range(len(sol.trial_kinds))], None)
     else:
-        u1, ev, err = (rk4 if kind == "rk4" else rkc)(None)
+        u1, ev, err = variant(kind)(None)
     s0 = _eval_one(spec, u0, k, vs).s
     n, frac, arg = _crossing(spec, s0, ev.s, thr if scale is None else thr * scale)
     nonfinite = (~jnp.all(jnp.isfinite(u1))).astype(jnp.int32)
@@ -138,19 +127,23 @@ def _lanes(fn):
 
 
 def _ref_step(spec: StepSpec, u0, v0, k, h, vs, thr, active, stages=None, scale=None):
-    if stages is None:
-        return _lanes(functools.partial(_ref_step_one, spec))(u0, v0, k, h, vs, thr, scale)
-
     def batch(kind):
         return lambda: _lanes(functools.partial(_ref_step_one, spec, kind=kind))(u0, v0, k, h, vs, thr, scale, stages)
 
-    if not getattr(spec.solver, "hybrid", False):
-        return batch("rkc")()
-    # a hybrid: the active lanes' steps all RK4, all RKC, or both kinds (then each lane runs
-    # both and keeps its own); inactive lanes' outputs are unspecified
-    rk4 = stages == 0
-    return jax.lax.cond(jnp.all(rk4 | ~active), batch("rk4"),
-                        lambda: jax.lax.cond(jnp.all(~rk4 | ~active), batch("rkc"), batch("mixed")))
+    kinds = len(spec.solver.trial_kinds)
+    if kinds == 1:
+        return batch(0)()
+    # several variants (a hybrid's RK4(3) and RKC2 steps): the active lanes' steps all of one
+    # variant (then only it runs), else every lane runs every variant and keeps its own;
+    # inactive lanes' outputs are unspecified
+    lane = spec.solver.lane_kind(stages)
+
+    def from_kind(i):  # variant i for all, else from_kind(i + 1); past the last: mixed
+        if i == kinds:
+            return batch(None)
+        return lambda: jax.lax.cond(jnp.all((lane == i) | ~active), batch(i), from_kind(i + 1))
+
+    return from_kind(0)()
 
 
 def _ref_eval(spec: StepSpec, u, k, vs, active):

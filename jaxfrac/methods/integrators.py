@@ -87,6 +87,26 @@ class Solver(Method):
     def step(self, f: Callable, y0, f0, h):
         raise NotImplementedError
 
+    # ---- the trial step the engine's *advance* phase takes (jaxfrac/engine/step.py): the
+    # method's step and its local error estimate; the engine evaluates the forces at y1 and
+    # takes the estimate's norm (its weights need the lattice). It never asks which method it is.
+    #: The variants of the method's trial step (most methods have one; the hybrid RKC two, its
+    #: RK4(3) and its RKC2 steps). A batch whose active lanes are all of one variant runs that
+    #: variant only; a mixed batch runs every variant in every lane and keeps each lane's own.
+    trial_kinds: ClassVar[tuple[str, ...]] = ("step",)
+
+    def lane_kind(self, stages):
+        """Each lane's variant (an index into :attr:`trial_kinds`) from its ``stages``
+        (:meth:`stage_plan`); asked only of a method with several variants."""
+        return jnp.zeros_like(stages)
+
+    def trial(self, f: Callable, y0, f0, h, stages, kind: int):
+        """One lane's trial step of variant ``trial_kinds[kind]`` from y0 (f0 = f(y0)) with step
+        h and the lane's ``stages``: (y1, estimate), where estimate(f1) returns the local error
+        estimate (a vector like y0) from f1 = f(y1), or estimate is None (no error control; the
+        engine's error norm is then 0). A fixed-step method: its step, no estimate."""
+        return self.step(f, y0, f0, h), None
+
     # ---- the step-size interface the JAX loop's phases call (jaxfrac/engine/loop.py): a
     # fixed-step method's here, an adaptive method's in RKC; the loop never asks which it is.
     #: Whether a step that passes a snapshot target is landed on it (an adaptive method's steps
@@ -427,6 +447,28 @@ class RKC(Solver):
         """Whether the step of length h (with spectral bound rho) is RK4: margin h rho within
         RK4's interval, for a hybrid (the C engine tests the same expression)."""
         return ((self.margin * h) * rho <= self.rk4_limit) & (self.rk4_limit > 0)
+
+    @property
+    def trial_kinds(self) -> tuple[str, ...]:
+        """("rk4", "rkc") for a hybrid (its RK4(3) steps are ``stages`` 0), else ("rkc",)."""
+        return ("rk4", "rkc") if self.hybrid else ("rkc",)
+
+    def lane_kind(self, stages):
+        return jnp.where(stages == 0, 0, 1)
+
+    def trial(self, f, y0, f0, h, stages, kind):
+        """The RKC2 step of ``stages`` (at least 2) with the RKC estimate (:meth:`rkc_estimate`),
+        or, the hybrid's ``trial_kinds[kind] == "rk4"``, RK4 with its RK4(3) estimate."""
+        if self.trial_kinds[kind] == "rk4":
+            y1, k4 = self.rk4_step(f, y0, f0, h)
+            return y1, lambda f1: self.rk4_estimate(h, k4, f1)
+        y1 = self.step(f, y0, f0, h, jnp.maximum(stages, 2))
+        return y1, lambda f1: self.rkc_estimate(y0, f0, y1, f1, h)
+
+    @staticmethod
+    def rkc_estimate(y0, f0, y1, f1, h):
+        """The RKC local error estimate 0.8 (y0 - y1) + 0.4 h (f0 + f1) (the C engine: the same)."""
+        return 0.8 * (y0 - y1) + (0.4 * h) * (f0 + f1)
 
     @staticmethod
     def rk4_step(f, y0, f0, h):
