@@ -275,6 +275,19 @@ def verify(method: Stabilized4):
     return out
 
 
+def library_table(rows) -> str:
+    """The rows m >= 1 as jaxfrac.methods.stabilized4.TABLE holds them (Python literals, every
+    float by repr: exact): (eps, alpha, L, the ten finishing coefficients, the five of the
+    estimate). The Chebyshev part is recomputed from (eps, alpha) in closed form there."""
+    lines = ["TABLE = ("]
+    for r in rows:
+        if r["m"] == 0:
+            continue
+        vals = ", ".join(repr(float(v)) for v in (r["eps"], r["alpha"], r["L"], *r["finish"], *r["estimate"]))
+        lines.append(f"    ({vals}),  # m = {r['m']}")
+    return "\n".join(lines + [")"])
+
+
 def load(path=None) -> Stabilized4:
     path = Path(path or RESULTS / "stabilized4.json")
     return Stabilized4(json.loads(path.read_text())["rows"])
@@ -283,8 +296,13 @@ def load(path=None) -> Stabilized4:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--max-stages", type=int, default=24, help="largest m (Chebyshev degree)")
+    ap.add_argument("--table", action="store_true", help="print the library's table (jaxfrac/methods/stabilized4.py) "
+                    "instead of verifying and writing the results file")
     args = ap.parse_args(argv)
     rows = derive(args.max_stages)
+    if args.table:
+        print(library_table(rows))
+        return
     method = Stabilized4(rows)
     checks = verify(method)
     RESULTS.mkdir(exist_ok=True)

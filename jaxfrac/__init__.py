@@ -20,6 +20,7 @@ from .engine.results import Result
 from .engine.state import STATUS_NAMES
 from .methods.integrators import RK4, RKC, RKC2, Euler, Heun, Solver
 from .methods.quasistatic import ConvergenceError
+from .methods.stabilized4 import Stabilized4
 from .physics.disorder import (draw_soft, draw_thresholds, ensemble_spring_constants, ensemble_thresholds,
                                spring_constants, threshold_key)
 from .physics.emt import emt_k_star, emt_youngs_modulus
@@ -41,7 +42,7 @@ __all__ = [
     "threshold_key", "simulate", "simulate_batch", "run_ensemble",
     "Progress", "Tangent", "elastic_response", "ElasticResponse", "static_response", "StaticResponse", "quasistatic",
     "QuasiStaticInfo", "sensitivity_map", "Sensitivity", "SensitivityInfo", "Tsit5", "Kvaerno5", "QuasiStatic", "Result",
-    "Options", "RECOMMENDED", "RK4", "RKC", "RKC2", "Euler", "Heun", "Solver", "stability_bound", "emt_k_star", "emt_youngs_modulus",
+    "Options", "RECOMMENDED", "RK4", "RKC", "RKC2", "Stabilized4", "Euler", "Heun", "Solver", "stability_bound", "emt_k_star", "emt_youngs_modulus",
     "enable_x64", "STATUS_NAMES", "JaxfracError", "InputError", "StabilityError",
     "BufferOverflowError", "KernelUnavailable", "ConvergenceError", "EnsembleInterrupted", "__version__",
 ]
