@@ -90,6 +90,7 @@ PHASES = "tests/test_phases.py"  # the engines phase by phase, from the same lan
 K = C_SOURCE  # short names for the files the defects edit
 SIM, STEP, INTEG = "jaxfrac/engine/loop.py", "jaxfrac/engine/step.py", "jaxfrac/methods/integrators.py"
 OBS = "jaxfrac/physics/observables.py"
+S4, S4_TESTS = "jaxfrac/methods/stabilized4.py", "tests/test_stabilized4.py"
 KBUILD = "tests/test_kernels.py::test_the_kernel_builds_and_passes_its_rule_check_where_a_compiler_is_found"
 
 DEFECTS: list[Defect] = [
@@ -347,6 +348,14 @@ DEFECTS: list[Defect] = [
            "(the trapezoid's 1/2 dropped), so an unstable run is stopped late or not at all.", K,
            "return H0 * vs * h * T(0.5) * (sigma_sum_old + sigma_sum_new);", "return H0 * vs * h * (sigma_sum_old + sigma_sum_new);",
            ("tests/test_stability_and_inputs.py", PHASES, KBUILD)),
+    # ---- the fourth-order stabilized method (jaxfrac/methods/stabilized4.py)
+    Defect("stabilized4-finishing-slope", "Stabilized4's fourth finishing stage takes a43 times the second "
+           "slope instead of the third (the step is then of lower order).", S4,
+           "k4 = f(g + h * (a41 * k1 + a42 * k2 + a43 * k3))", "k4 = f(g + h * (a41 * k1 + a42 * k2 + a43 * k2))",
+           (S4_TESTS + "::test_fourth_order_on_the_lattice_ode",)),
+    Defect("stabilized4-table-coefficient", "A finishing coefficient of Stabilized4's stored table (b2 of degree "
+           "1) is wrong in its fourth digit.", S4, "0.496269345156235,", "0.496369345156235,",
+           (S4_TESTS + "::test_the_stored_table_is_the_derivation_and_of_order_four",)),
 ]
 
 
