@@ -59,6 +59,7 @@ def methods(k_max: float = 10.0):
     for rtol in (1e-8, 4e-9, 2e-9, 1e-9):
         out.append(("rkc hybrid located", f"rkc hybrid rtol={rtol:g} located",
                     dict(solver=jf.RKC(rtol=rtol, hybrid=True), crossing="located")))
+    out += [("stabilized4 located", f"stabilized4 rtol={rtol:g} located", dict(solver=jf.Stabilized4(rtol=rtol), crossing="located")) for rtol in (2e-8, 5e-9, 2e-9)]
     return out
 
 
@@ -99,7 +100,7 @@ def plot(data, path: Path):
     # drawn solid: the headline point where charted, else the first
     first = next((p for p in data["points"] if (p["r"], p["k"]) == (0.1, 10.0)), data["points"][0])
     styles = {"paper": ("k", "*"), "rk4 located": ("C0", "o"), "rkc located": ("C3", "s"), "rkc linear": ("C2", "^"),
-              "rkc hybrid located": ("C4", "D")}
+              "rkc hybrid located": ("C4", "D"), "stabilized4 located": ("C5", "v")}
     for ax, err in zip(axes, ERRORS):
         for point in data["points"]:
             for fam, (color, marker) in styles.items():

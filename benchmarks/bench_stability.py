@@ -64,6 +64,7 @@ def main(argv=None):
     factors = [0.5, 0.95, 1.05, 2.0] if args.quick else [0.25, 0.5, 0.8, 0.95, 1.05, 1.2, 1.5, 2.0]
     methods = [("euler", "euler", 1e9), ("heun", "heun", 1e9), ("rk4", "rk4", 1e9), ("rkc2 (4 stages)", jf.RKC2(stages=4), 100.0),
                ("rkc (adaptive)", jf.RKC(), 1e9), ("rkc hybrid (adaptive)", jf.RKC(hybrid=True), 1e9),
+               ("stabilized4 (adaptive)", jf.Stabilized4(), 1e9),
                ("tsit5 (adaptive)", jf.Tsit5(max_steps=200_000), 1e9)]
     rtols = [1e-4, 1e-7, 1e-10] if args.quick else [1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10]
     soft = jf.draw_soft(__import__("jax").random.PRNGKey(0), L, 0.1)
