@@ -23,6 +23,7 @@ from .physics.network import BUILDERS as NETWORK_BUILDERS
 from .run.options import RECOMMENDED, Options
 
 HOSTED = names(host=True)  # the host-driven methods: quasistatic and the diffrax solvers
+ENGINE_ADAPTIVE = names(adaptive=True, host=False)  # the engines' adaptive methods: rkc, stabilized4
 
 
 class _Parser(argparse.ArgumentParser):
@@ -226,12 +227,13 @@ def _run_options(a) -> dict:
 
 def _method_text(a) -> str:
     """The time integration in words, e.g. 'rk4 dt = 0.01, linear crossings'."""
-    if a.solver == "rkc" or a.solver in DIFFRAX_SOLVERS:
-        method = _solver(a) if a.solver == "rkc" else None
+    if a.solver in ENGINE_ADAPTIVE or a.solver in DIFFRAX_SOLVERS:
+        method = METHODS[a.solver]() if a.solver in ENGINE_ADAPTIVE and a.solver != "rkc" else \
+            (_solver(a) if a.solver == "rkc" else None)
         rtol = (method.rtol if method else 1e-9) if a.rtol is None else a.rtol
         atol = rtol if a.atol is None else a.atol
-        name = f"rkc{' hybrid (RK4(3) where RK4 is stable)' if method.hybrid else ''}" if method else \
-            f"diffrax {a.solver}"
+        name = (f"rkc{' hybrid (RK4(3) where RK4 is stable)' if method.hybrid else ''}" if a.solver == "rkc" else
+                a.solver) if method else f"diffrax {a.solver}"
         step = f"{name} rtol = {rtol:g}, atol = {atol:g}, first step {a.dt:g}"
     else:
         step = f"{a.solver} dt = {a.dt:g}"
@@ -244,11 +246,12 @@ def _method_text(a) -> str:
 
 
 def _crossing(a) -> str:
-    """--crossing, or its default: located for the adaptive rkc, the paper's linear redo otherwise
-    (the diffrax solvers ignore it: "event" in the files they write)."""
+    """--crossing, or its default: located for the engines' adaptive methods (rkc, stabilized4),
+    the paper's linear redo otherwise (the diffrax solvers ignore it: "event" in the files they
+    write)."""
     if a.solver in HOSTED:
         return "event"
-    return a.crossing or (RECOMMENDED["crossing"] if a.solver == "rkc" else "linear")
+    return a.crossing or (RECOMMENDED["crossing"] if a.solver in ENGINE_ADAPTIVE else "linear")
 
 
 def _attrs(a, r, k, k1) -> dict:
