@@ -454,7 +454,8 @@ class RKC(Solver):
         return ("rk4", "rkc") if self.hybrid else ("rkc",)
 
     def lane_kind(self, stages):
-        return jnp.where(stages == 0, 0, 1)
+        """A hybrid's lane with ``stages`` 0 takes its RK4(3) step (variant 0), else RKC2."""
+        return jnp.where(stages == 0, 0, len(self.trial_kinds) - 1)
 
     def trial(self, f, y0, f0, h, stages, kind):
         """The RKC2 step of ``stages`` (at least 2) with the RKC estimate (:meth:`rkc_estimate`),
