@@ -1,8 +1,36 @@
 """Shared test set-up: float64 on (explicitly, as users must), small lattices, helpers."""
 
+import json
+import os
+import resource
+import shutil
+import tempfile
+import time
+
+# One persistent XLA compilation cache for the whole suite run: the controller creates it before
+# xdist starts its workers, the workers and every CLI subprocess inherit it through the
+# environment (JAX reads JAX_COMPILATION_CACHE_DIR and the two thresholds at import), so a
+# program compiled once -- in one worker, the other, or a `jaxfrac run` child -- is loaded, not
+# compiled, everywhere else. The cache holds compiled XLA executables keyed by the program, the
+# compile options and the jax/jaxlib versions: results are bit-identical with and without it
+# (checked, docs/tests.md). JAXFRAC_TEST_JAX_CACHE=0 turns it off; the controller removes the
+# directory at the end of the session.
+_JAX_CACHE_DIR = None  # the directory, where this process made it (the controller, or -n 0)
+if os.environ.get("JAXFRAC_TEST_JAX_CACHE", "1") != "0" and "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    _JAX_CACHE_DIR = tempfile.mkdtemp(prefix="jaxfrac-test-xla-cache-")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _JAX_CACHE_DIR
+    os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
+    os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
+
 import jax
 import numpy as np
 import pytest
+
+if os.environ.get("JAX_COMPILATION_CACHE_DIR"):  # also where a plugin imported jax before this file
+    jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+    for _name in ("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"):
+        if _name in os.environ:
+            jax.config.update(_name.lower(), type(getattr(jax.config, _name.lower()))(os.environ[_name]))
 
 import jaxfrac as jf
 
@@ -46,3 +74,43 @@ DEAREST_FIRST = ["test_reverse.py", "test_sensitivities.py", "test_experiments.p
 def pytest_collection_modifyitems(config, items):
     rank = {name: i for i, name in enumerate(DEAREST_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: each file's own order kept
+
+
+def pytest_unconfigure(config):
+    if _JAX_CACHE_DIR is not None and not hasattr(config, "workerinput"):
+        shutil.rmtree(_JAX_CACHE_DIR, ignore_errors=True)
+
+
+# Per-test CPU time, when JAXFRAC_TEST_TIMES names a directory: each process (each xdist worker)
+# writes there a JSON list of [node id, CPU seconds of the process, CPU seconds of the test's
+# subprocesses, (wall) seconds XLA spent compiling or reading its cache, compile seconds the
+# cache saved (as recorded when the entry was written), cache hits] per test, setup and teardown
+# included (a module fixture counts for the first test that asks for it). Summed by
+# `python tests/times.py DIR`.
+_TIMES_DIR = os.environ.get("JAXFRAC_TEST_TIMES")
+_times = []
+_compile = [0.0, 0.0, 0]  # XLA compile or cache-read seconds, compile seconds saved, cache hits
+if _TIMES_DIR:
+    def _on_duration(event, duration, **kw):
+        if event == "/jax/core/compile/backend_compile_duration":  # XLA's compile, or its cache read
+            _compile[0] += duration
+        elif event == "/jax/compilation_cache/compile_time_saved_sec":
+            _compile[1] += duration
+            _compile[2] += 1
+
+    jax.monitoring.register_event_duration_secs_listener(_on_duration)
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_protocol(item, nextitem):
+        c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        p0, k0 = time.process_time(), list(_compile)
+        yield
+        c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        _times.append([item.nodeid, time.process_time() - p0, (c1.ru_utime + c1.ru_stime) - (c0.ru_utime + c0.ru_stime),
+                       *(a - b for a, b in zip(_compile, k0))])
+
+    def pytest_sessionfinish(session):
+        if _times:
+            name = os.environ.get("PYTEST_XDIST_WORKER", "main")
+            with open(os.path.join(_TIMES_DIR, f"{name}-{os.getpid()}.json"), "w") as f:
+                json.dump(_times, f)
