@@ -61,14 +61,16 @@ BACKENDS_XLA_SLOW = [pytest.param(b, marks=pytest.mark.slow) if b == "xla" and l
                      for b in BACKENDS]
 
 
-# The test files in order of their time in the default suite (dearest first; measured on a
-# 2-core machine), the others after them in their own order. Under xdist's --dist loadfile
-# (pyproject's addopts) the files are handed out in collection order to whichever worker asks
-# next, so the long files start first and the short ones fill in at the end, instead of one
-# long file starting last and running alone while the other worker idles.
-DEAREST_FIRST = ["test_reverse.py", "test_sensitivities.py", "test_experiments.py", "test_methods.py",
-                 "test_sweep.py", "test_rules.py", "test_network_engine.py", "test_robustness.py", "test_quasistatic.py",
-                 "test_stability_and_inputs.py", "test_phases.py", "test_fracture.py", "test_kernels.py"]
+# The test files in order of their CPU time in the default suite (dearest first; measured with
+# JAXFRAC_TEST_TIMES and tests/times.py on a 2-core AVX2 machine, docs/tests.md), the others after
+# them in their own order. Under xdist's --dist loadfile (pyproject's addopts) the files are handed
+# out in collection order to whichever worker asks next, so the long files start first and the
+# short ones fill in at the end, instead of one long file starting last and running alone while
+# the other worker idles.
+DEAREST_FIRST = ["test_sensitivities.py", "test_methods.py", "test_reverse.py", "test_network_engine.py",
+                 "test_experiments.py", "test_rules.py", "test_thresholds.py", "test_fracture.py", "test_sweep.py",
+                 "test_robustness.py", "test_quasistatic.py", "test_stability_and_inputs.py", "test_derivatives.py",
+                 "test_kernels.py", "test_gradient_studies.py", "test_network.py", "test_phases.py"]
 
 
 def pytest_collection_modifyitems(config, items):
