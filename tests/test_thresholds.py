@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import BACKENDS
+from conftest import BACKENDS, BACKENDS_XLA_SLOW
 
 import jaxfrac as jf
 from jaxfrac.physics import disorder as D
@@ -68,7 +68,7 @@ def test_engines_agree_with_threshold_disorder(small, case):
     assert not np.array_equal(np.asarray(r0.break_spring), np.asarray(rc.break_spring))
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", BACKENDS_XLA_SLOW)  # the JAX loop's multipliers: test_engines_agree_with_threshold_disorder
 def test_weak_and_strong_springs(small, backend):
     """A hand-built threshold array: spring a (far from the crack) with a multiplier 0.05 breaks
     first, its tension at the cut 0.05 (to the crossing tolerance), at the strain where spring a
