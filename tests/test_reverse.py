@@ -18,10 +18,10 @@ def _sample(L, r=0.25, seed=3):
     return np.asarray(jf.spring_constants(jf.draw_soft(jax.random.PRNGKey(seed), L, r), 10.0, 1.0))
 
 
-def _observables(L, **opts):
+def _observables(L, backend="xla", **opts):
     def f(k, vs=opts.get("vs", 1e-3), threshold=1.0, dt=opts.get("dt", 1e-2)):
         o = {**opts, "vs": vs, "threshold": threshold, "dt": dt}
-        r = jf.simulate(k, L, backend="xla", **o)
+        r = jf.simulate(k, L, backend=backend, **o)
         return jnp.stack([r.sigma_max, r.E_s, r.E_r])
 
     return f
@@ -49,7 +49,10 @@ def test_rk4_reverse_equals_forward_mode_finite_differences_and_the_scaling_iden
     s = jf.sensitivity_map(k, L, observable=OBS, block=32, **opts)
     assert s.grad.shape == (3, L.n_springs) and s.info.status == "disconnected" and s.info.n_cut > 5
     assert s.info.n_checkpoints == -(-s.info.n_steps // 32)
-    f = _observables(L, **opts)
+    # forward mode on the C engine where it is built (its tangents share no code with reverse
+    # mode, and no pure-JAX tangent loop is compiled; the JAX loop's jvp equals the C engine's:
+    # tests/test_sensitivities.py)
+    f = _observables(L, backend=BACKENDS[-1], **opts)
     p = (jnp.asarray(k), 2e-2, 1.0, 1e-2)  # k, vs, threshold, dt
 
     # forward mode along random directions of k: <grad, d> = jvp; and the scaling identity:
@@ -61,10 +64,10 @@ def test_rk4_reverse_equals_forward_mode_finite_differences_and_the_scaling_iden
     d = rng.normal(size=(3,) + k.shape)
     dk = jnp.concatenate([jnp.asarray(d), jnp.zeros((1,) + k.shape)])
     scalars = [jnp.array([0.0, 0.0, 0.0, x]) for x in (2e-2, 1.0, -1e-2)]  # d vs, d threshold, d dt
-    # the primal (not batched) and the tangents from one program: its primal is the normal run's
-    y, jv = jax.vmap(lambda *t: jax.jvp(f, p, t), out_axes=(None, 0))(dk, *scalars)
-    jv = np.asarray(jv)  # (direction, observable)
-    np.testing.assert_allclose(s.value, np.asarray(y), rtol=1e-13)  # the normal run's observables
+    jv = np.asarray(jax.vmap(lambda *t: jax.jvp(f, p, t)[1])(dk, *scalars))  # (direction, observable)
+    y = np.asarray(f(*p))
+    # the normal run's observables (to rounding, where f runs on the other engine)
+    np.testing.assert_allclose(s.value, y, rtol=1e-13 if BACKENDS[-1] == "xla" else 1e-10)
     np.testing.assert_allclose(s.grad @ d.T, jv[:3].T, rtol=1e-8, atol=1e-12)
     np.testing.assert_allclose(s.grad @ k, s.value - jv[3], rtol=1e-9)
 
