@@ -14,11 +14,14 @@ import time
 # compiled, everywhere else. The cache holds compiled XLA executables keyed by the program, the
 # compile options and the jax/jaxlib versions: results are bit-identical with and without it
 # (checked, docs/tests.md). JAXFRAC_TEST_JAX_CACHE=0 turns it off; the controller removes the
-# directory at the end of the session.
-_JAX_CACHE_DIR = None  # the directory, where this process made it (the controller, or -n 0)
-if os.environ.get("JAXFRAC_TEST_JAX_CACHE", "1") != "0" and "JAX_COMPILATION_CACHE_DIR" not in os.environ:
-    _JAX_CACHE_DIR = tempfile.mkdtemp(prefix="jaxfrac-test-xla-cache-")
-    os.environ["JAX_COMPILATION_CACHE_DIR"] = _JAX_CACHE_DIR
+# directory at the end of the session. JAXFRAC_TEST_JAX_CACHE=DIR (a path) uses DIR and keeps it,
+# so that the next run loads what this one compiled.
+_JAX_CACHE_DIR = None  # the temporary directory, where this process made it (the controller, or -n 0)
+_JAX_CACHE = os.environ.get("JAXFRAC_TEST_JAX_CACHE", "1")
+if _JAX_CACHE != "0" and "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    if _JAX_CACHE == "1":
+        _JAX_CACHE_DIR = tempfile.mkdtemp(prefix="jaxfrac-test-xla-cache-")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _JAX_CACHE_DIR or os.path.abspath(_JAX_CACHE)
     os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
     os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
 
