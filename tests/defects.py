@@ -245,8 +245,9 @@ DEFECTS: list[Defect] = [
            "V<T> est = T(0.8) * (a0 - a1) + hv", "V<T> est = T(0.8) * (a1 - a0) + hv",
            (RKC_ENGINES,)),
     Defect("jax-error-estimate-sign", "The JAX RKC error estimate takes 0.8 (u1 - u0) instead of "
-           "0.8 (u0 - u1), an O(h) quantity instead of the O(h^3) local error.", STEP,
-           "0.8 * (u0 - u1) + (0.4 * h) * (v0 + v1)", "0.8 * (u1 - u0) + (0.4 * h) * (v0 + v1)",
+           "0.8 (u0 - u1), an O(h) quantity instead of the O(h^3) local error (RKC.rkc_estimate, which the JAX "
+           "engine's trial step returns).", INTEG,
+           "return 0.8 * (y0 - y1) + (0.4 * h) * (f0 + f1)", "return 0.8 * (y1 - y0) + (0.4 * h) * (f0 + f1)",
            (RKC_ENGINES,)),  # (test_rkc_step_is_second_order_and_its_estimate_third restates the formula)
     # ---- the energy rule's reading
     Defect("energy-reading-swapped", "The energy criterion's readings are swapped: 'half' reads c = 1 and "
