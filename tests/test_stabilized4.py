@@ -112,3 +112,13 @@ def test_ensemble_agrees_with_rk4_and_cuts_the_same_springs(small):
     assert int(np.sum(run.n_evals)) < 0.35 * int(np.sum(ref.n_evals))  # and far fewer evaluations
     with pytest.raises(jf.InputError, match="pure-JAX engine only"):
         jf.simulate(K[0], small, vs=2e-2, solver="stabilized4", backend="ffi")
+
+
+@pytest.mark.parametrize("solver", ["stabilized4", jf.RKC(hybrid=True)])
+def test_reverse_mode_refuses_methods_whose_lanes_switch_variants(small, solver):
+    """Reverse mode has an adjoint for the fixed-step methods and one-variant RKC only: a method
+    that switches per step between variants (RK4 and its stabilized variant) is refused in one
+    line before anything compiles, not failed inside JAX."""
+    k = np.full(small.n_springs, 1.0)
+    with pytest.raises(jf.InputError, match="no adjoint"):
+        jf.sensitivity_map(k, small, vs=2e-2, solver=solver)

@@ -283,9 +283,11 @@ def _map_setup(k_springs, lattice: Lattice, block, options) -> _MapSetup:
     check_k(k, lattice, batched=False)
     lattice, opts, solver, backend, dtype, k_max, spec, rec = prepare(k[None], lattice, True,
                                                                       {**options, "backend": "xla"})
-    if getattr(solver, "hybrid", False):
-        raise InputError("sensitivity_map does not run a hybrid RKC (its RK4 steps have no adjoint here): "
-                         "use jaxfrac.RKC(hybrid=False) or rk4")
+    if solver.adaptive and not (isinstance(solver, RKC) and len(solver.trial_kinds) == 1):
+        # the adjoint exists for the fixed-step methods and for one-variant RKC (AdjointRKC); a
+        # method whose lanes switch variants (the hybrid RKC's RK4 steps, stabilized4) has none
+        raise InputError(f"sensitivity_map does not run {solver.name!r} with variants {solver.trial_kinds} (no adjoint "
+                         "here): use jaxfrac.RKC(hybrid=False) or rk4")
     spec = _reversible(spec)
     small = _small_buffers(spec)
     par = _options.lane_params(opts, 1, dtype)
