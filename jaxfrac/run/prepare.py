@@ -99,29 +99,29 @@ def prepare(k, lattice, batched, kw) -> Prepared:
     return Prepared(lattice, opts, solver, backend, dtype, k_max, spec, rec)
 
 
-def grid_lanes(lattice: Lattice, k, B: int, dtype):
-    """(S, n_springs) canonical constants -> (3, C, n, B) grid lanes (extra lanes copy sample 0)."""
-    k = jnp.asarray(k, dtype)
-    S = k.shape[0]
+def _spring_lanes(lattice: Lattice, x, B: int, dtype, fill: float):
+    """(S, n_springs) per-spring values -> the geometry's spring layout with a trailing lane axis
+    of B ((3, C, n, B) on the lattice, (n_springs, B) on a network): ``fill`` where the layout
+    holds no spring, extra lanes copy sample 0."""
+    x = jnp.asarray(x, dtype)
+    S = x.shape[0]
     if B > S:
-        k = jnp.concatenate([k, jnp.broadcast_to(k[:1], (B - S, k.shape[1]))])
+        x = jnp.concatenate([x, jnp.broadcast_to(x[:1], (B - S, x.shape[1]))])
     shape = tuple(lattice.spring_shape)
-    flat = jnp.zeros((B, int(np.prod(shape))), dtype).at[:, lattice.spring_grid_index].set(k)
+    flat = jnp.full((B, int(np.prod(shape))), fill, dtype).at[:, lattice.spring_grid_index].set(x)
     return jnp.moveaxis(flat.reshape((B,) + shape), 0, -1)
+
+
+def grid_lanes(lattice: Lattice, k, B: int, dtype):
+    """(S, n_springs) canonical constants -> (3, C, n, B) grid lanes (0 where the grid holds no
+    spring; extra lanes copy sample 0)."""
+    return _spring_lanes(lattice, k, B, dtype, 0.0)
 
 
 def threshold_lanes(lattice: Lattice, t, B: int, dtype):
     """(S, n_springs) threshold multipliers -> (3, C, n, B) grid lanes (1 where the grid holds no
     spring; extra lanes copy sample 0), or None for None (no multipliers)."""
-    if t is None:
-        return None
-    t = jnp.asarray(t, dtype)
-    S = t.shape[0]
-    if B > S:
-        t = jnp.concatenate([t, jnp.broadcast_to(t[:1], (B - S, t.shape[1]))])
-    shape = tuple(lattice.spring_shape)
-    flat = jnp.ones((B, int(np.prod(shape))), dtype).at[:, lattice.spring_grid_index].set(t)
-    return jnp.moveaxis(flat.reshape((B,) + shape), 0, -1)
+    return None if t is None else _spring_lanes(lattice, t, B, dtype, 1.0)
 
 
 def thresholds_with_geometry(lattice, t, S: int):
