@@ -75,7 +75,7 @@ def run(L, k_grid, vs, method, rtol, n_cuts, thr=1.0, dt=1e-2, tol=1e-6, fourth=
     tab = rkc.table()
     limits = tab[:, 0, 2]
     k = jnp.asarray(k_grid)
-    rho = float(spectral_bound(float(np.max(k_grid)), thr, "force"))
+    rho = float(spectral_bound(float(np.max(k_grid)), thr, "force", "half", L))
     u = jnp.zeros((2, L.cols, L.rows))
     f0, s0, _ = evaluate(u, k, vs)
     t, h, evals, evals_after, last_cut = 0.0, dt, 0, 0, -1e9

@@ -135,7 +135,7 @@ def test_spectral_bound_holds_on_a_stretched_disordered_lattice(small):
     f = lambda uu: _kernels.grid_eval(uu, kg, 0.0, lattice=small, walls="free", criterion="force").velocity  # noqa: E731
     J = jax.jacfwd(lambda x: f(x.reshape(u.shape)).ravel())(u.ravel())
     lam = np.abs(np.linalg.eigvals(np.asarray(J))).max()
-    rho = float(spectral_bound(k.max(), 1.0, "force"))
+    rho = float(spectral_bound(k.max(), 1.0, "force", "half", small))
     assert lam <= rho and lam > 0.5 * rho, (lam, rho)
 
 

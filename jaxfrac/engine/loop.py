@@ -35,7 +35,6 @@ from ..physics import connectivity as _connectivity
 from ..physics import criteria as _criteria
 from ..physics import forces as _kernels
 from ..physics import observables
-from ..physics.lattice import LAMBDA_FACTOR
 from . import contract as _contract
 from .c_engine import run_lanes_c
 from .state import (H_COLLAPSE, IDLE, RUNNING, LaneParams, LaneState, Recording, RunSpec, _by_name, spring_thresholds,
@@ -43,18 +42,15 @@ from .state import (H_COLLAPSE, IDLE, RUNNING, LaneParams, LaneState, Recording,
 from .step import StepOut, evaluate, trial_step
 
 
-def spectral_bound(k_max, threshold, criterion: str, reading: str = "half", geometry=None):
+def spectral_bound(k_max, threshold, criterion: str, reading: str, geometry):
     """rho >= |lambda_max| of the linearised dynamics of a stretched lattice (units k2 / eta):
     6 (k_max + T_max). A spring's Hessian is k e e^T + (T / l)(1 - e e^T); the first term sums
     to at most 6 k_max over the lattice, the second (the geometric stiffness of tension T) to at
     most 6 T_max / l <= 6 T_max, T_max the largest tension below the threshold
     (:func:`jaxfrac.physics.criteria.max_tension`); compressed springs only lower it.
-    ``geometry``: the geometry's own bound (a network's, :mod:`jaxfrac.physics.geometry`);
-    default the paper's lattice."""
-    t_max = _criteria.max_tension(criterion, k_max, threshold, reading)
-    if geometry is None:
-        return LAMBDA_FACTOR * (k_max + t_max)
-    return geometry.spectral_bound(k_max, t_max)
+    ``geometry``: the lattice or a network (:mod:`jaxfrac.physics.geometry`), whose own
+    ``spectral_bound(k_max, T_max)`` turns the two into rho (the lattice's: the 6 above)."""
+    return geometry.spectral_bound(k_max, _criteria.max_tension(criterion, k_max, threshold, reading))
 
 
 def _curve_point(eps, sigma):
@@ -166,8 +162,7 @@ def _quantities(spec: RunSpec, u, k):
     """s of every spring of every lane at positions u (2, C, n, B), flattened to (3 C n, B)."""
     lengths = jax.vmap(lambda x: _kernels.lengths(spec.lattice, x), -1, -1)(u)
     B = u.shape[-1]
-    rest = spec.lattice.rest
-    rest = rest if isinstance(rest, float) else jnp.asarray(rest, u.dtype)[:, None]
+    rest = _kernels.rest_lengths(spec.lattice, u.dtype, lanes=True)
     return _criteria.quantity(spec.step.criterion, k, lengths, spec.step.energy_reading, rest).reshape(-1, B)
 
 

@@ -135,6 +135,17 @@ def lengths(geometry, u):
     return _length(_edge_vectors(u, geometry))
 
 
+def rest_lengths(geometry, dtype, *, lanes: bool = False):
+    """The geometry's rest lengths l0 as the evaluations use them: the lattice's 1.0 (a Python
+    float, so its programs stay what they were), a network's (S,) array of ``dtype``, with a
+    trailing axis for the lanes if ``lanes``."""
+    rest = geometry.rest
+    if isinstance(rest, float):
+        return rest
+    rest = jnp.asarray(rest, dtype)
+    return rest[:, None] if lanes else rest
+
+
 def _edge_vectors(u: Float[Array, "2 P"], net) -> Float[Array, "2 S"]:
     i, j = net.spring_ij[:, 0], net.spring_ij[:, 1]
     return jnp.asarray(net.ref_vectors, u.dtype) + (u[:, j] - u[:, i])
@@ -158,7 +169,7 @@ def edge_eval(
     net = network
     d = _edge_vectors(u, net)
     length = _length(d)
-    rest = jnp.asarray(net.rest, u.dtype)
+    rest = rest_lengths(net, u.dtype)
     tension = k * (length - rest)
     f = (tension / length)[None] * d  # force on each spring's first endpoint
     P = net.n_particles
