@@ -3,7 +3,8 @@ before its differentiable solve (jaxfrac/physics/static.py), kept verbatim as an
 
 It assembles the full (2N x 2N) stiffness matrix with SciPy, reduces it to the free dofs and
 solves with ``scipy.sparse.linalg.spsolve``; it shares no code with the JAX solve except the
-lattice tables.
+lattice tables. A spring network (its engine geometry: the same xy, spring_ij, wall, W0, H0 and
+initial_alive) runs the same way, with the Poisson ratio from the particles near the middle line.
 """
 
 from __future__ import annotations
@@ -81,7 +82,12 @@ def static_response(lattice: Lattice, k_springs, walls: str = "compressible") ->
     u_full = T @ u_red + u * fixed
     f = K @ u_full
     sigma = 0.5 * (f[2 * wr].sum() - f[2 * wl].sum()) / lattice.H0
-    c_mid = lattice.cols // 2 - (lattice.cols // 2) % 2
-    mid = np.flatnonzero(lattice.particle_cr[:, 0] == c_mid)
+    if isinstance(lattice, Lattice):
+        c_mid = lattice.cols // 2 - (lattice.cols // 2) % 2
+        mid = np.flatnonzero(lattice.particle_cr[:, 0] == c_mid)
+    else:  # a network: the particles within half the median spring length of the walls' middle line
+        x = lattice.xy[:, 0]
+        half = 0.5 * np.median(np.hypot(*(lattice.xy[lattice.spring_ij[:, 1]] - lattice.xy[lattice.spring_ij[:, 0]]).T))
+        mid = np.flatnonzero(np.abs(x - 0.5 * (x[wl].mean() + x[wr].mean())) <= half * (1 + 1e-9))
     eyy = np.polyfit(lattice.xy[mid, 1], u_full[2 * mid + 1], 1)[0]
     return StaticResponse(float(sigma), float(-eyy), u_full.reshape(N, 2))

@@ -167,3 +167,63 @@ def test_full_size_value_and_energy_identity():
     identity = _extensions(L, ref.displacement) ** 2 / (L.H0 * L.W0)
     assert np.abs(np.asarray(g) - identity).max() < 1e-12 * identity.max()
     assert abs(k @ np.asarray(g) / float(Y) - 1) < 1e-12
+
+
+# ----------------------------------------------------------------------------- spring networks
+def _networks():
+    from jaxfrac.physics import network as nw
+
+    return {"triangular90": nw.triangular(11, 10, angle=90), "random": nw.random(12, 10, seed=2)}
+
+
+@pytest.mark.parametrize("walls", ["compressible", "free"])
+@pytest.mark.parametrize("name", ["triangular90", "random"])
+def test_network_value_and_gradient_equal_the_scipy_reference(name, walls):
+    """On the lattice turned by 90 degrees and on a random network (with their cracks): Y, the
+    Poisson ratio and the displacements against the SciPy reference (which reads the forces on
+    the walls), and jax.grad against the energy identity s_i^2 / (H0 W0) spring by spring."""
+    from jaxfrac.physics.geometry import as_geometry
+
+    net = _networks()[name]
+    G = as_geometry(net)
+    k = np.where(np.random.default_rng(5).random(G.n_springs) < 0.3, 1.0, 10.0)
+    ref = reference_response(G, k, walls=walls)
+    Y, g = jax.value_and_grad(_Y(net, walls))(jnp.asarray(k))
+    st = jf.static_response(k, net, walls=walls)
+    assert abs(float(Y) / ref.youngs_modulus - 1) < 1e-12
+    assert abs(float(st.poisson_ratio) - ref.poisson_ratio) < 1e-12
+    assert np.abs(np.asarray(st.displacement) - ref.displacement).max() < 1e-11 * G.W0
+    identity = _extensions(G, ref.displacement) ** 2 / (G.H0 * G.W0) * G.initial_alive
+    assert np.abs(np.asarray(g) - identity).max() < 1e-11 * identity.max()
+    assert abs(k @ np.asarray(g) / float(Y) - 1) < 1e-12
+
+
+def test_the_triangular_lattice_is_isotropic_in_the_continuum_limit():
+    """Uniform springs, no crack: the paper's lattice as a network gives the Lattice's Y to the
+    bit; turned by 90 degrees its Y differs at a finite size (the walls cut it along another
+    row), by a boundary term that halves when the size doubles, towards the same continuum
+    modulus 2 k / sqrt(3) of the isotropic triangular lattice (Poisson ratio 1/3)."""
+    from jaxfrac.physics import network as nw
+
+    Yc = 2 / np.sqrt(3)
+    dev = {}
+    for C in (21, 41):
+        L = jf.Lattice(C, C - 1, crack=False)
+        y0 = jf.static_response(np.ones(L.n_springs), L)
+        flat = nw.triangular(C, C - 1, angle=0, crack=False)
+        assert float(jf.static_response(np.ones(L.n_springs), flat).youngs_modulus) == float(y0.youngs_modulus)
+        turned = nw.triangular(C, C - 1, angle=90, crack=False)
+        y90 = jf.static_response(np.ones(len(turned.springs)), turned)
+        dev[C] = (float(y0.youngs_modulus) / Yc - 1, float(y90.youngs_modulus) / Yc - 1)
+        assert abs(float(y0.poisson_ratio) - 1 / 3) < 0.01 and abs(float(y90.poisson_ratio) - 1 / 3) < 0.01
+    assert abs(dev[41][0]) < 2e-3 and 0.01 < dev[41][1] < 0.04
+    assert abs(dev[41][1] / dev[21][1] - 0.5) < 0.03  # a 1/L boundary term
+
+
+def test_a_prestressed_network_is_refused():
+    import equinox as eqx
+
+    net = _networks()["random"]
+    bad = eqx.tree_at(lambda q: q.rest_length, net, np.asarray(net.rest_length) * 1.01)
+    with pytest.raises(jf.InputError, match="at rest"):
+        jf.static_response(np.ones(len(net.springs)), bad)

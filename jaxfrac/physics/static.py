@@ -16,6 +16,14 @@ Everything downstream is a sum over springs: the walls' mean stress is
 sigma = sum_i k_i s_c,i s_i / (H0 W0) (the horizontal forces on the wall particles), and, the
 energy being stationary in the free dofs, sigma = 2 U / (H0 W0) with U = sum_i k_i s_i^2 / 2.
 
+Any spring network runs the same way (a :class:`jaxfrac.physics.network.Network` or its
+geometry): the springs' reference directions, the walls' particle sets, W0 and H0 come from the
+network, and the reference state must be at rest (every rest length its spring's length; a
+pre-stressed network would add a geometric stiffness this linearisation leaves out, so it is
+refused). The Poisson ratio is read from the middle column on the paper's lattice (the even
+column nearest the middle) and, on a network, from the particles within half the median spring
+length of the middle line x = (x_left + x_right) / 2 (the walls' mean x).
+
 The solve is ``jax.lax.custom_linear_solve``: its matvec G^T (k * G u) is JAX (so forward and
 reverse derivatives with respect to k and the right-hand side follow by implicit
 differentiation), its solve a sparse LU factorisation (SuperLU, through SciPy) on the host via
@@ -40,7 +48,9 @@ import numpy as np
 
 from .._errors import InputError
 from .disorder import check_k
+from .geometry import NetworkGeometry, as_geometry
 from .lattice import Lattice
+from .network import Network
 
 WALL_MODELS = ("compressible", "clamped", "free")
 
@@ -49,7 +59,7 @@ class StaticResponse(NamedTuple):
     """The linear response to a unit strain (a pytree of JAX arrays)."""
 
     youngs_modulus: jax.Array  # d sigma / d eps (mean of the two walls), units k2
-    poisson_ratio: jax.Array  # -eps_yy / eps_xx, from the middle (even) column
+    poisson_ratio: jax.Array  # -eps_yy / eps_xx, from the middle particles (middle_particles)
     displacement: jax.Array  # (n_particles, 2) per unit strain
 
 
@@ -119,8 +129,7 @@ class _Structure:
         self.H0, self.W0 = lattice.H0, lattice.W0
         self.n_particles, self.n_springs = N, len(ij)
         self.alive = lattice.initial_alive.astype(float)
-        c_mid = lattice.cols // 2 - (lattice.cols // 2) % 2
-        self.mid = np.flatnonzero(lattice.particle_cr[:, 0] == c_mid)
+        self.mid = middle_particles(lattice)
         y = lattice.xy[self.mid, 1] - lattice.xy[self.mid, 1].mean()
         self.slope = y / (y @ y)  # least-squares slope of the middle column's u_y against y
         self.key = (lattice, walls)
@@ -132,6 +141,20 @@ class _Structure:
         data = np.bincount(self._k_pos, weights=k[self._k_spring] * self._k_coef, minlength=len(self._k_indices))
         n = self.n_unknowns
         return sp.csc_matrix((data, self._k_indices, self._k_indptr), shape=(n, n))
+
+
+def middle_particles(geometry) -> np.ndarray:
+    """The particles whose vertical displacement gives the Poisson ratio: on the paper's lattice
+    its middle column (the even column nearest the middle), on a network those within half the
+    median spring length of the middle line between the walls' mean x (both ends included)."""
+    if isinstance(geometry, Lattice):
+        c_mid = geometry.cols // 2 - (geometry.cols // 2) % 2
+        return np.flatnonzero(geometry.particle_cr[:, 0] == c_mid)
+    x = geometry.xy[:, 0]
+    x_mid = 0.5 * (x[geometry.wall == -1].mean() + x[geometry.wall == 1].mean())
+    ij = geometry.spring_ij
+    h = np.median(np.linalg.norm(geometry.xy[ij[:, 1]] - geometry.xy[ij[:, 0]], axis=1))
+    return np.flatnonzero(np.abs(x - x_mid) <= 0.5 * h * (1 + 1e-9))  # a particle at +-h/2: in, whatever the rounding
 
 
 @functools.lru_cache(maxsize=16)
@@ -223,16 +246,27 @@ def _extensions(st: _Structure, k_springs):
 
 
 def _check(k_springs, lattice, walls):
-    if isinstance(k_springs, Lattice):
+    """The geometry (a Lattice, or a network's engine geometry), checked with the rest."""
+    if isinstance(k_springs, (Lattice, Network, NetworkGeometry)):
         raise InputError("static_response takes (k_springs, lattice): spring constants first")
+    if not isinstance(lattice, (Lattice, Network, NetworkGeometry)):
+        raise InputError(f"lattice must be a jaxfrac.Lattice or a spring network, got {type(lattice).__name__}")
+    lattice = as_geometry(lattice)
     if not isinstance(lattice, Lattice):
-        raise InputError(f"lattice must be a jaxfrac.Lattice, got {type(lattice).__name__}")
+        ij = lattice.spring_ij
+        length = np.linalg.norm(lattice.xy[ij[:, 1]] - lattice.xy[ij[:, 0]], axis=1)
+        off = float(np.max(np.abs(lattice.rest / length - 1)))
+        if off > 1e-9:
+            raise InputError(f"static_response linearises about the reference positions, which must be at rest: "
+                             f"this network's rest lengths differ from its springs' lengths by up to {off:.2g} "
+                             "(relative)")
     if walls not in WALL_MODELS:
         raise InputError(f"unknown wall model {walls!r}; choose one of {', '.join(WALL_MODELS)}")
     if not jax.config.jax_enable_x64:
         raise InputError("static_response is float64 and needs 64-bit JAX: call jaxfrac.enable_x64() "
                          "(or jax.config.update('jax_enable_x64', True)) first")
     check_k(k_springs, lattice, batched=False)
+    return lattice
 
 
 def static_response(k_springs, lattice: Lattice, walls: str = "compressible") -> StaticResponse:
@@ -241,7 +275,8 @@ def static_response(k_springs, lattice: Lattice, walls: str = "compressible") ->
     Args:
         k_springs: (n_springs,) spring constants, > 0, in the canonical spring order (the springs
             of the initial crack, if the lattice has one, are cut whatever their value).
-        lattice: the lattice.
+        lattice: the lattice, or any spring network at rest (a
+            :class:`jaxfrac.physics.network.Network` or its geometry; k in its spring order).
         walls: "compressible" (each wall particle free in y; MODEL.md's Young's-modulus scene,
             the default), "clamped" (wall particles fixed in y) or "free" (each wall rigid, free
             to slide in y).
@@ -250,7 +285,7 @@ def static_response(k_springs, lattice: Lattice, walls: str = "compressible") ->
     strain), float64. Differentiable in ``k_springs`` (``jax.grad``, ``jax.jvp``), and composes
     with ``jax.jit`` and ``jax.vmap`` (a batch of k is solved sample by sample on the host).
     """
-    _check(k_springs, lattice, walls)
+    lattice = _check(k_springs, lattice, walls)
     return _response(_structure(lattice, walls), jnp.asarray(k_springs, jnp.float64))
 
 
@@ -266,7 +301,7 @@ def _response(st: _Structure, k_springs) -> StaticResponse:
 
 def spring_extensions(k_springs, lattice: Lattice, walls: str = "compressible") -> jax.Array:
     """(n_springs,) linearised extension e_i . (u_b - u_a) of every spring per unit strain."""
-    _check(k_springs, lattice, walls)
+    lattice = _check(k_springs, lattice, walls)
     return _spring_extensions(_structure(lattice, walls), jnp.asarray(k_springs, jnp.float64))
 
 
