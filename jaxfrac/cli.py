@@ -63,6 +63,11 @@ def _run_flags(r) -> None:
     r.add_argument("--threshold", type=_positive("threshold"), default=None,
                    help="breaking threshold (default 1 for force, 5 for energy)")
     r.add_argument("--walls", choices=list(WALLS), default=o.walls)
+    r.add_argument("--threshold-disorder", type=str, default=None, metavar="LAW",
+                   help="a threshold per spring: spring i breaks when its criterion quantity exceeds threshold x t_i, "
+                        "t_i drawn per sample (from an independent fold of the sample's key, so the spring constants "
+                        "stay those of --seed) by LAW: uniform:W (t uniform in [1-W, 1+W], 0 <= W < 1) or weibull:M "
+                        "(Weibull modulus M > 0, mean 1); default none (every t is 1); engine methods only")
     r.add_argument("--solver", choices=list(METHODS), default="rkc",
                    help=f"time integrator: rkc (default: the recommended method, jaxfrac.RECOMMENDED: the adaptive "
                         f"{'hybrid ' if RECOMMENDED['solver'].hybrid else ''}Runge-Kutta-Chebyshev at rtol "
@@ -109,11 +114,6 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--k-file", type=str, default=None,
                    help=".npy of spring constants: one row per sample, or one row (one sample), "
                         "in the spring order of the HDF5 spring table")
-    r.add_argument("--threshold-disorder", type=str, default=None, metavar="LAW",
-                   help="a threshold per spring: spring i breaks when its criterion quantity exceeds threshold x t_i, "
-                        "t_i drawn per sample (from an independent fold of the sample's key, so the spring constants "
-                        "stay those of --seed) by LAW: uniform:W (t uniform in [1-W, 1+W], 0 <= W < 1) or weibull:M "
-                        "(Weibull modulus M > 0, mean 1); default none (every t is 1); engine methods only")
     r.add_argument("--network", type=str, default=None, metavar="FILE|NAME",
                    help="run a spring network instead of the paper's lattice: a network file (.npz or .h5, "
                         "docs/network.md) or a builder's name (triangular, triangular90, random; of --cols x --rows, "
@@ -266,7 +266,17 @@ def _attrs(a, r, k, k1) -> dict:
                 energy_reading=a.energy_reading, walls=a.walls, solver=a.solver, method=_method_text(a),
                 crossing=_crossing(a), crossing_tol=a.crossing_tol, dtype="float32" if a.float32 else "float64",
                 record_every=a.record_every, max_strain=a.max_strain,
-                command="jaxfrac " + " ".join(sys.argv[1:]), complete=True)
+                command="jaxfrac " + " ".join(sys.argv[1:]), complete=True, **_threshold_attrs(a))
+
+
+def _threshold_attrs(a) -> dict:
+    """The threshold disorder's attributes: its law ("none" without) and the fold of each
+    sample's key that drew it."""
+    from jaxfrac.physics.disorder import THRESHOLD_STREAM
+
+    if not a.threshold_disorder:
+        return dict(threshold_disorder="none")
+    return dict(threshold_disorder=a.threshold_disorder, threshold_stream=THRESHOLD_STREAM)
 
 
 def _run_geometry(a):
@@ -397,12 +407,6 @@ def cmd_run(a) -> int:
         attrs["network"] = a.network
         if a.network == "random":
             attrs["network_seed"] = 0 if a.network_seed is None else a.network_seed
-    from jaxfrac.physics.disorder import THRESHOLD_STREAM
-
-    # the threshold disorder: its law, and the fold of each sample's key that drew it
-    attrs["threshold_disorder"] = a.threshold_disorder or "none"
-    if a.threshold_disorder:
-        attrs["threshold_stream"] = THRESHOLD_STREAM
     if backend == "ffi":
         attrs["kernel_lanes"] = jf.engine.kernel.lanes()
     from jaxfrac.run.options import snapshot_targets
@@ -486,7 +490,7 @@ def cmd_sweep(a) -> int:
     _check_early(check, options, out_dir / "run_r0_k1.h5")
     samples = 30 if a.samples is None else a.samples
     points = [sweep.SweepPoint(r, k, samples, a.seed, a.exact_count, a.cols, a.rows, not a.no_crack,
-                               tuple(sorted(options.items())), a.lanes) for r in rs for k in ks]
+                               tuple(sorted(options.items())), a.lanes, a.threshold_disorder) for r in rs for k in ks]
     from dask.distributed import Client
 
     t0 = time.perf_counter()

@@ -45,6 +45,9 @@ class SweepPoint:
     crack: bool = True
     options: tuple = ()  # sorted (name, value) pairs
     lanes: int = 32
+    #: per-spring threshold multipliers ("uniform:W" or "weibull:M", drawn per sample as
+    #: ``jaxfrac run --threshold-disorder`` draws them) or None
+    threshold_disorder: str | None = None
 
     @property
     def tag(self) -> str:
@@ -84,6 +87,15 @@ def spring_constants(p: SweepPoint, start: int, stop: int) -> np.ndarray:
     return ensemble_spring_constants(p.seed, _lattice(p), p.r, p.k, stop - start, exact=p.exact, start=start)
 
 
+def thresholds(p: SweepPoint, start: int, stop: int) -> np.ndarray | None:
+    """Threshold multipliers of samples start..stop-1 (the convention of ``jaxfrac run``), or None."""
+    if not p.threshold_disorder:
+        return None
+    from .physics.disorder import ensemble_thresholds
+
+    return ensemble_thresholds(p.seed, _lattice(p), p.threshold_disorder, stop - start, start=start)
+
+
 def run_block(p: SweepPoint, start: int, stop: int):
     """Run samples start..stop-1 of a point to completion (on whatever process calls it: a dask
     worker); returns (start, stop, Result as NumPy arrays)."""
@@ -94,7 +106,8 @@ def run_block(p: SweepPoint, start: int, stop: int):
     opts = dict(p.options)
     if opts.get("dtype", "float64") == "float64":
         jf.enable_x64()
-    res = jf.run_ensemble(spring_constants(p, start, stop), _lattice(p), lanes=p.lanes, **opts)
+    res = jf.run_ensemble(spring_constants(p, start, stop), _lattice(p), lanes=p.lanes,
+                          thresholds=thresholds(p, start, stop), **opts)
     return start, stop, jax.tree.map(np.asarray, res)
 
 
@@ -160,7 +173,8 @@ def run_sweep(points, out_dir, client, *, block: int = 8, attrs=None, progress=T
         def write(p, res):
             o = dict(p.options)
             targets = snapshot_targets(o.get("snapshot_strains", ()), o.get("snapshot_stresses", ()))
-            io.write_results(paths[p], res, _lattice(p), attrs(p) if attrs else {}, *targets)
+            io.write_results(paths[p], res, _lattice(p), attrs(p) if attrs else {}, *targets,
+                             thresholds=thresholds(p, 0, p.samples))
 
     parts: dict = {p: {} for p in todo}
     n_blocks = {p: len(blocks(p.samples, block)) for p in todo}

@@ -62,7 +62,8 @@ def test_sweep_with_a_worker_killed_mid_block_equals_a_local_run(tmp_path):
 
 def test_sweep_command_names_files_like_run_and_refuses_bad_lists(tmp_path):
     env = {**os.environ, "MPLBACKEND": "Agg", "PYTHONPATH": str(ROOT)}
-    common = ["--samples", "2", "--cols", "8", "--rows", "6", "--vs", "2e-2", "--seed", "5"]
+    common = ["--samples", "2", "--cols", "8", "--rows", "6", "--vs", "2e-2", "--seed", "5",
+              "--threshold-disorder", "uniform:0.3"]  # drawn per sample by both commands alike
     bad = subprocess.run([sys.executable, "-m", "jaxfrac.cli", "sweep", "--r", "0,x", "--out", str(tmp_path)],
                          capture_output=True, text=True, timeout=120, env=env)
     assert bad.returncode == 1 and bad.stderr.strip().count("\n") == 0 and "--r" in bad.stderr, bad.stderr
@@ -76,6 +77,7 @@ def test_sweep_command_names_files_like_run_and_refuses_bad_lists(tmp_path):
                         "--out", str(tmp_path / "run.h5"), *common], capture_output=True, text=True, timeout=300, env=env)
     assert q.returncode == 0, q.stderr
     got, want = _datasets(tmp_path / "sw" / "run_r0.2_k10.h5"), _datasets(tmp_path / "run.h5")
+    assert got.keys() == want.keys() and np.ptp(got["threshold_scale"]) > 0.3  # the thresholds were drawn and used
     for name, x in want.items():
         assert np.array_equal(got[name], x, equal_nan=x.dtype.kind == "f"), name
     assert io.read_results(tmp_path / "sw" / "run_r0.1_k10.h5").attrs["seed"] == 5
@@ -85,7 +87,8 @@ def test_experiments_sweep_on_a_cluster_writes_what_a_local_run_writes(tmp_path,
     sys.path.insert(0, str(ROOT))
     from experiments import _common
 
-    pts = [_common.Point("k", 0.1, 10.0, _common.QUICK), _common.Point("k", 0.1, 10.0, _common.QUICK, dt=5e-3)]
+    pts = [_common.Point("k", 0.1, 10.0, _common.QUICK),
+           _common.Point("k", 0.1, 10.0, _common.QUICK, dt=5e-3, threshold_disorder="weibull:4")]
     for p in pts:
         _common.run_point(p, tmp_path / "local", progress=False)
     client = sweep.local_client(2)
@@ -95,8 +98,10 @@ def test_experiments_sweep_on_a_cluster_writes_what_a_local_run_writes(tmp_path,
     finally:
         client.close()
         client.cluster.close()
+    assert not np.array_equal(got[0]["sigma_max"], got[1]["sigma_max"])  # the second point's thresholds act
     for p, rf in zip(pts, got):
         want = io.read_results(_common.point_path(tmp_path / "local", p))
+        assert want.data.keys() == rf.data.keys()
         assert rf.path == _common.point_path(tmp_path / "cluster", p)
         for name, x in want.data.items():
             assert np.array_equal(rf[name], x, equal_nan=x.dtype.kind == "f"), (p.tag, name)
