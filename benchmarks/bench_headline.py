@@ -1,16 +1,18 @@
 """The headline ensemble with the recommended method against the paper's, in one run.
 
     python benchmarks/bench_headline.py [--samples 30] [--rtol 1e-9 [2e-9 ...]] [--hybrid] [--cols 51 --rows 50]
+    python benchmarks/bench_headline.py --recommended --cols 101 --rows 100 --samples 8 --name bench_accuracy_101
 
 30 samples at r = 0.1, k = 10, v_s = 1e-3 on 51 x 50 to complete fracture (seed 0, as
 ``jaxfrac run``), by ``run_ensemble`` on the C engine: first the paper's method (RK4, dt = 0.01,
 one linear redo per crossing), then the recommended one (adaptive RKC at each ``--rtol``, with
 crossings located to 1e-6 thr; with ``--hybrid`` also the hybrid RKC, RK4(3) steps where RK4 is
-stable), each after a short compile-only call. Reports both wall times
+stable; with ``--recommended`` only ``jaxfrac.RECOMMENDED``, as ``jaxfrac run`` uses it: the
+size check of issue 25 at 101 x 100 and 201 x 200), each after a short compile-only call. Reports both wall times
 and their ratio, force evaluations, and per sample the relative differences of sigma_max,
 eps_max, E_s and E_r from the paper's method and whether the same set of springs is cut (the
 issue's target: sigma_max and E_s within 1e-6 on every sample, the same cut set on >= 28 of 30,
-in at most 1/10 of the time). Writes benchmarks/results/bench_headline.json.
+in at most 1/10 of the time). Writes benchmarks/results/<--name, default bench_headline>.json.
 """
 
 from __future__ import annotations
@@ -33,6 +35,8 @@ def main(argv=None):
     ap.add_argument("--rows", type=int, default=50)
     ap.add_argument("--rtol", type=float, nargs="+", default=[1e-9])
     ap.add_argument("--hybrid", action="store_true", help="also the hybrid RKC (RK4(3) in the transients)")
+    ap.add_argument("--recommended", action="store_true", help="only jaxfrac.RECOMMENDED against the paper's method")
+    ap.add_argument("--name", default="bench_headline", help="the JSON file's name under benchmarks/results/")
     args = ap.parse_args(argv)
 
     import jaxfrac as jf
@@ -41,7 +45,9 @@ def main(argv=None):
     L = jf.Lattice(args.cols, args.rows)
     K = jf.ensemble_spring_constants(0, L, 0.1, 10.0, args.samples)
     methods = {"paper (rk4 dt=0.01, linear)": dict(solver="rk4", dt=1e-2)}
-    for rtol in args.rtol:
+    if args.recommended:
+        methods["recommended (jaxfrac.RECOMMENDED)"] = dict(jf.RECOMMENDED)
+    for rtol in ([] if args.recommended else args.rtol):
         methods[f"rkc rtol={rtol:g}, located"] = dict(solver="rkc", rtol=rtol, crossing="located")
         if args.hybrid:
             methods[f"rkc hybrid rtol={rtol:g}, located"] = dict(solver=jf.RKC(rtol=rtol, hybrid=True),
@@ -74,7 +80,7 @@ def main(argv=None):
           "(max over samples)")
     print(table(rows, ["method", "wall s", "evals", "x wall", "x evals", "d sigma_max", "d eps_max", "d E_s", "d E_r",
                        "same cut set", "same order"]))
-    write_json("bench_headline", dict(machine=machine(), samples=args.samples, lattice=[args.cols, args.rows],
+    write_json(args.name, dict(machine=machine(), samples=args.samples, lattice=[args.cols, args.rows],
                                       wall_paper=tp, evals_paper=ev_p, mean_sigma_max_paper=float(np.mean(paper.sigma_max)),
                                       runs=out))
 
