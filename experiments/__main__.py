@@ -4,6 +4,8 @@
     python -m experiments sigma_r | forces | youngs | emt_fit | k | energy | size | setup
     python -m experiments gradient_studies   # uniform stand-in fit, the best k (forward mode; not in 'all')
     python -m experiments networks [--quick]  # orientation and isotropy on spring networks (pure JAX; not in 'all')
+    python -m experiments future [--quick]    # the paper's open questions: sigma*, threshold disorder, energy r (not in 'all')
+    python -m experiments sigma_star | threshold_disorder | energy_r   # one of them
     python -m experiments size --finished-only   # summarise the finished points, run none
     python -m experiments size --sizes 51,101,201,401   # the finite-size study (= size_study; not in 'all')
     python -m experiments size_study [--quick] [--r-values ...] [--samples N] [--large-from L] ...
@@ -47,8 +49,13 @@ SCRIPTS = {
     "sensitivity_map": "sensitivity_map",  # d sigma_max / d k_ij of one sample by reverse mode (not in 'all')
     "gradient_studies": "gradient_studies",  # uniform stand-in fit; the k maximising <sigma_max> (forward mode)
     "networks": "networks",  # orientation (the lattice turned by 90 degrees) and isotropy (random networks)
+    "future": "future",  # the paper's open questions: the three below (and the networks' summary)
+    "sigma_star": "sigma_star",  # sigma* in {0.5, 1, 2, 5}: large deformation
+    "threshold_disorder": "threshold_disorder",  # a random threshold per spring
+    "energy_r": "energy_r",  # the energy criterion's sigma_max against r
 }
-EXTRA = {"sensitivity_map", "gradient_studies", "size_study", "networks"}  # beyond the paper and long (10 min to hours): by name only
+EXTRA = {"sensitivity_map", "gradient_studies", "size_study", "networks", "future", "sigma_star",
+         "threshold_disorder", "energy_r"}  # beyond the paper and long (10 min to hours): by name only
 
 
 def _ints(text):

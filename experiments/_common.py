@@ -71,6 +71,10 @@ class Point:
     vs: float | None = None  # default: scale.vs
     k_jitter: float = 0.0  # multiply every spring constant by 1 + k_jitter * U(-1, 1) (tie-breaking)
     seed_salt: str = ""  # added to the seed's hash when set (the size study: one seed per lattice size)
+    #: per-spring threshold multipliers drawn per sample ("uniform:W" or "weibull:M",
+    #: jaxfrac.ensemble_thresholds; "" none). Not in the seed: the points of one sweep that
+    #: differ only in this law share their spring constants and their uniform draws (paired).
+    threshold_disorder: str = ""
 
     @property
     def wall_speed(self) -> float:
@@ -89,6 +93,8 @@ class Point:
         t = f"r{self.r:g}_k{self.k:g}"
         if self.criterion != "force":
             t += f"_{self.criterion}{self.threshold:g}"
+        elif self.threshold is not None:  # sigma* other than the default 1 (the sigma_star study)
+            t += f"_sigma{self.threshold:g}"
         if self.energy_reading != "half":
             t += f"_{self.energy_reading}"
         if self.walls == "clamped":  # a variant of a fracture sweep (the youngs sweep's
@@ -97,6 +103,9 @@ class Point:
             t += f"_vs{self.vs:g}"
         if self.k_jitter:
             t += f"_jitter{self.k_jitter:g}"
+        if self.threshold_disorder:
+            law, x = self.threshold_disorder.split(":")
+            t += f"_{law}{float(x):g}"
         if self.dt != 1e-2:
             t += f"_dt{self.dt:g}"
         if self.cols or self.rows:
@@ -129,6 +138,15 @@ def spring_constants(p: Point, lattice):
     return k
 
 
+def thresholds_of(p: Point, lattice):
+    """The point's threshold multipliers (samples, n_springs), or None without threshold disorder."""
+    if not p.threshold_disorder:
+        return None
+    import jaxfrac as jf
+
+    return jf.ensemble_thresholds(p.seed, lattice, p.threshold_disorder, p.n_samples)
+
+
 #: Polled between chunks of every point's run (set by ``python -m experiments`` to its
 #: signal handler): when it returns True the point checkpoints and stops.
 STOP = None
@@ -153,11 +171,13 @@ def run_point(p: Point, out: Path, progress=True):
         return check_method(io.read_results(path), p.scale, path)
     lattice = jf.Lattice(*p.shape, crack=p.crack)
     k = spring_constants(p, lattice)
+    thresholds = thresholds_of(p, lattice)
     t0 = time.perf_counter()
     res = jf.run_ensemble(k, lattice, progress=progress, checkpoint=checkpoint_path(path), keep_checkpoint=True,
-                          stop=STOP, **point_options(p))
+                          stop=STOP, thresholds=thresholds, **point_options(p))
     attrs = dict(point_attrs(p), wall_seconds=time.perf_counter() - t0)
-    io.write_results(path, res, lattice, attrs, *snapshot_targets(p.snapshot_strains, p.snapshot_stresses))
+    io.write_results(path, res, lattice, attrs, *snapshot_targets(p.snapshot_strains, p.snapshot_stresses),
+                     thresholds=thresholds)
     checkpoint_path(path).unlink(missing_ok=True)
     return io.read_results(path)
 
@@ -203,6 +223,7 @@ def point_attrs(p: Point) -> dict:
     return dict(r=p.r, k=p.k, k1=p.k, k2=1.0, seed=p.seed, sweep=p.sweep, scale=p.scale.name,
                 criterion=p.criterion, energy_reading=p.energy_reading, walls=p.walls, k_jitter=p.k_jitter,
                 dt_option=p.dt, max_strain=p.max_strain, method=p.scale.method,
+                threshold_disorder=p.threshold_disorder or "none",
                 method_options=method_options(p.scale), complete=True)
 
 
@@ -217,13 +238,15 @@ def _run_on_cluster(points, out: Path, progress: bool) -> None:
         if p.k_jitter:  # the cluster draws plain disorder; jittered checks run locally after it
             continue
         sp = sweep.SweepPoint(p.r, p.k, p.n_samples, seed=p.seed, cols=p.shape[0], rows=p.shape[1], crack=p.crack,
-                              options=tuple(sorted(point_options(p).items())))
+                              options=tuple(sorted(point_options(p).items())),
+                              threshold_disorder=p.threshold_disorder or None)
         by[sp] = p
 
     def write(sp, res):
         p = by[sp]
-        io.write_results(point_path(out, p), res, jf.Lattice(*p.shape, crack=p.crack), point_attrs(p),
-                         *snapshot_targets(p.snapshot_strains, p.snapshot_stresses))
+        lattice = jf.Lattice(*p.shape, crack=p.crack)
+        io.write_results(point_path(out, p), res, lattice, point_attrs(p),
+                         *snapshot_targets(p.snapshot_strains, p.snapshot_stresses), thresholds=thresholds_of(p, lattice))
 
     sweep.run_sweep(list(by), out, CLIENT, block=BLOCK, progress=progress, write=write,
                     paths={sp: point_path(out, p) for sp, p in by.items()})
@@ -256,6 +279,29 @@ def run_sweep(points, out: Path, progress=True, finished_only=False):
 def mean_se(x):
     x = np.asarray(x, float)
     return x.mean(), (x.std(ddof=1) / np.sqrt(len(x)) if len(x) > 1 else 0.0)
+
+
+def difference(a, b) -> tuple[float, float]:
+    """<a> - <b> and its standard error. Paired (the standard error of the per-sample
+    differences) when both hold the same number (> 1) of samples, which the studies give
+    the same disorder draws (common random numbers); else independent (the standard errors
+    added in quadrature; a one-sample point, a deterministic lattice, has none)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if len(a) == len(b) and len(a) > 1:
+        return mean_se(a - b)
+    (ma, sa), (mb, sb) = mean_se(a), mean_se(b)
+    return ma - mb, float(np.hypot(sa, sb))
+
+
+def judge(diff: tuple[float, float], word_up="raises", word_down="lowers") -> str:
+    """A verdict on a difference (mean, standard error): ``word_up`` / ``word_down`` when it lies
+    beyond 2 standard errors (and is not zero), else "no change within 2 SE"."""
+    d, se = diff
+    if d > 2 * se and d > 0:
+        return word_up
+    if d < -2 * se and d < 0:
+        return word_down
+    return "no change within 2 SE"
 
 
 def figure_path(name: str, scale: Scale, figdir: Path | None = None) -> Path:

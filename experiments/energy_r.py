@@ -1,0 +1,76 @@
+"""The energy criterion's sigma_max against r (the paper leaves it "for later"; issue 24 item 6):
+e* = 5, k = 10, r in {0, 0.1, 0.2, 0.4, 0.7, 1}, under both readings of the threshold
+(:mod:`.energy_criterion`: "half", a spring breaks when k (l - l0)^2 / 2 > e*, and "full",
+k (l - l0)^2 > e*), 30 samples per disordered point (r = 0 and r = 1 are uniform lattices: one
+sample), on the paper's lattice (C engine, the recommended method).
+
+Under the energy rule a spring breaks at the tension sqrt(2 k e*) ("half"; sqrt(k e*) "full"):
+10 for a hard spring and 3.2 for a soft one, so soft springs are now the weak ones in force as
+well as the compliant ones, unlike the force criterion where every spring breaks at sigma* = 1.
+Question: does mixing in soft springs still raise sigma_max (as under the force criterion), or
+only lower it? The points at r = 0 and 0.1 are those of the reproduction's energy sweep (the
+same files). Data: DIR/<scale>/energy/*.h5; summary DIR/<scale>/summary_energy_r.json; figure
+docs/figures/energy_r.png.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from ._common import data_dir, difference, figure_path, judge, mean_se, mpl, run_sweep, save_figure
+from .energy_criterion import E_STAR, READINGS, _point
+
+R_VALUES = (0.0, 0.1, 0.2, 0.4, 0.7, 1.0)
+QUANTITIES = ("sigma_max", "E_s", "E_r", "n_cut", "eps_max")
+
+
+def points(scale):
+    return [_point(scale, r, reading, samples=1 if r in (0.0, 1.0) else None)
+            for reading in READINGS for r in R_VALUES]
+
+
+def verdicts(values: dict) -> dict:
+    """``values[reading][r][q]``: per-sample quantities. Per reading: sigma_max and E_s at each
+    r > 0 against r = 0 ("raises" / "lowers" / "no change within 2 SE"), and the r of the
+    largest <sigma_max>."""
+    out = {}
+    for reading, by_r in values.items():
+        rs = sorted(by_r)
+        out[reading] = dict(
+            against_r0={r: {q: judge(difference(by_r[r][q], by_r[rs[0]][q])) for q in ("sigma_max", "E_s")}
+                        for r in rs[1:]},
+            r_of_largest_sigma_max=max(rs, key=lambda r: float(np.mean(by_r[r]["sigma_max"]))))
+    return out
+
+
+def run(scale, out, figdir=None, progress=True, **_):
+    pts = points(scale)
+    files = run_sweep(pts, out, progress)
+    values, rows, wall = {}, [], 0.0
+    for p, rf in zip(pts, files):
+        v = {q: np.asarray(rf[q], float) for q in QUANTITIES}
+        values.setdefault(p.energy_reading, {})[p.r] = v
+        rows.append(dict(reading=p.energy_reading, r=p.r, samples=rf.n_samples, seed=p.seed,
+                         wall_seconds=float(rf.attrs["wall_seconds"]), **{q: mean_se(x) for q, x in v.items()}))
+        wall += float(rf.attrs["wall_seconds"])
+    summary = dict(e_star=E_STAR, k=10.0, rows=rows, verdicts=verdicts(values), wall_seconds=wall,
+                   scale=[scale.cols, scale.rows, scale.samples, scale.vs])
+    (data_dir(out, scale) / "summary_energy_r.json").write_text(json.dumps(summary, indent=1, default=str))
+    plt = mpl()
+    panels = (("sigma_max", r"$\langle\sigma_{max}\rangle$"), ("E_s", r"$\langle E_s\rangle$"),
+              ("n_cut", r"$\langle N_{cut}\rangle$"))
+    fig, axes = plt.subplots(1, len(panels), figsize=(12, 3.6))
+    for ax, (q, label) in zip(axes, panels):
+        for i, reading in enumerate(READINGS):
+            m = np.array([mean_se(values[reading][r][q]) for r in R_VALUES])
+            ax.errorbar(R_VALUES, m[:, 0], m[:, 1], fmt="o-", color=f"C{i}", capsize=3, label=f'"{reading}" reading')
+        ax.set_xlabel("fraction of soft springs r")
+        ax.set_ylabel(f"{label} (e* = {E_STAR:g}, k = 10)")
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"energy criterion against r: {scale.cols} x {scale.rows}, {scale.samples} samples", fontsize=9)
+    fig.tight_layout()
+    path = figure_path("energy_r", scale, figdir)
+    save_figure(fig, path)
+    return {"energy_r": path}, summary

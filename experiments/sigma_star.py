@@ -1,0 +1,105 @@
+"""sigma* and large deformation (the paper's last section; issue 24 item 6): does a larger
+breaking threshold, i.e. larger deformation at fracture (as in polymer gels), raise the
+strength or the toughness?
+
+sigma* in {0.5, 1, 2, 5} at r in {0, 0.1, 0.4}, k = 10, on the paper's lattice (C engine, the
+recommended method), 30 samples per disordered point (r = 0 is one deterministic lattice: one
+sample). The wall speed is scaled with the threshold, v_s = 1e-3 sigma* (quick: 1e-2 sigma*), so
+that a *linear* network (small displacements, springs that do not turn) would give exactly
+sigma_max ∝ sigma*, E_s ∝ sigma*^2, eps ∝ sigma* and the same cuts at the same scaled times
+(u -> sigma* u solves the overdamped equations when v_s -> sigma* v_s): every departure of
+sigma_max / sigma*, E_s / sigma*^2 and eps / sigma* from constant is then the large deformation
+(the springs' rotation and stretch), not a change of loading rate. A soft spring (k = 1) at the
+threshold is stretched by sigma* (l = 1 + sigma*: already twice its length at sigma* = 1), a
+hard one by sigma* / 10.
+
+Every point shares its disorder draws with the other sigma* at the same r (the seed depends on
+the sweep and r only), so differences between sigma* are paired (:func:`._common.difference`).
+max_strain = max(2, 2 sigma*). Data: DIR/<scale>/sigma_star/*.h5; summary
+DIR/<scale>/summary_sigma_star.json; figure docs/figures/sigma_star.png.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from ._common import Point, data_dir, difference, figure_path, judge, mean_se, mpl, run_sweep, save_figure
+
+SIGMA_STARS = (0.5, 1.0, 2.0, 5.0)
+R_VALUES = (0.0, 0.1, 0.4)
+K = 10.0
+#: per-sample quantities, each divided by the power of sigma* a linear network scales it with
+SCALED = {"sigma_max": 1, "E_s": 2, "E_r": 2, "eps_max": 1, "eps_end": 1, "n_cut": 0}
+
+
+def point(scale, r: float, sigma_star: float) -> Point:
+    return Point("sigma_star", r, K, scale, threshold=sigma_star, vs=scale.vs * sigma_star,
+                 max_strain=max(2.0, 2.0 * sigma_star), samples=1 if r == 0.0 else None)
+
+
+def points(scale):
+    return [point(scale, r, s) for r in R_VALUES for s in SIGMA_STARS]
+
+
+def scaled(rf, sigma_star: float) -> dict:
+    """The per-sample quantities of a point's file divided by sigma*^power (:data:`SCALED`)."""
+    return {q: np.asarray(rf[q], float) / sigma_star ** m for q, m in SCALED.items()}
+
+
+def verdicts(values: dict) -> dict:
+    """``values[r][sigma*]``: per-sample scaled quantities (:func:`scaled`). Verdicts:
+
+    * ``large_deformation[r][q]`` for q in sigma_max, E_s: the scaled quantity at the largest
+      sigma* against the smallest (paired): "raises" / "lowers" / "no change within 2 SE";
+    * ``disorder_raises[sigma*][r][q]``: at each sigma*, the quantity at r > 0 against r = 0.
+    """
+    rs = sorted(values)
+    s_lo, s_hi = min(values[rs[0]]), max(values[rs[0]])
+    out = {"large_deformation": {}, "disorder": {}}
+    for r in rs:
+        out["large_deformation"][r] = {
+            q: dict(zip(("difference", "se"), difference(values[r][s_hi][q], values[r][s_lo][q])),
+                    verdict=judge(difference(values[r][s_hi][q], values[r][s_lo][q])))
+            for q in ("sigma_max", "E_s")}
+    for s in values[rs[0]]:
+        out["disorder"][s] = {r: {q: judge(difference(values[r][s][q], values[rs[0]][s][q]))
+                                  for q in ("sigma_max", "E_s")} for r in rs[1:]}
+    return out
+
+
+def run(scale, out, figdir=None, progress=True, **_):
+    pts = points(scale)
+    files = run_sweep(pts, out, progress)
+    values, rows, wall = {}, [], 0.0
+    for p, rf in zip(pts, files):
+        v = scaled(rf, p.threshold)
+        values.setdefault(p.r, {})[p.threshold] = v
+        rows.append(dict(r=p.r, sigma_star=p.threshold, vs=p.wall_speed, samples=rf.n_samples, seed=p.seed,
+                         wall_seconds=float(rf.attrs["wall_seconds"]), **{q: mean_se(x) for q, x in v.items()}))
+        wall += float(rf.attrs["wall_seconds"])
+    verdict = verdicts(values)
+    summary = dict(k=K, scaled_by=SCALED, rows=rows, verdicts=verdict, wall_seconds=wall,
+                   scale=[scale.cols, scale.rows, scale.samples, scale.vs])
+    (data_dir(out, scale) / "summary_sigma_star.json").write_text(json.dumps(summary, indent=1, default=str))
+    plt = mpl()
+    panels = (("sigma_max", r"$\langle\sigma_{max}\rangle / \sigma^*$"), ("E_s", r"$\langle E_s\rangle / \sigma^{*2}$"),
+              ("eps_end", r"strain at fracture $\langle\varepsilon_{end}\rangle / \sigma^*$"),
+              ("n_cut", r"$\langle N_{cut}\rangle$"))
+    fig, axes = plt.subplots(1, len(panels), figsize=(15, 3.6))
+    for ax, (q, label) in zip(axes, panels):
+        for i, r in enumerate(R_VALUES):
+            m = np.array([mean_se(values[r][s][q]) for s in SIGMA_STARS])
+            ax.errorbar(SIGMA_STARS, m[:, 0], m[:, 1], fmt="o-", color=f"C{i}", capsize=3, label=f"r = {r:g}")
+        ax.set_xscale("log")
+        ax.set_xticks(SIGMA_STARS, [f"{s:g}" for s in SIGMA_STARS])
+        ax.set_xlabel(r"threshold $\sigma^*$ ($v_s \propto \sigma^*$)")
+        ax.set_ylabel(label)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"sigma* and large deformation: {scale.cols} x {scale.rows}, k = {K:g}, {scale.samples} samples "
+                 "(flat = linear elasticity)", fontsize=9)
+    fig.tight_layout()
+    path = figure_path("sigma_star", scale, figdir)
+    save_figure(fig, path)
+    return {"sigma_star": path}, summary
