@@ -167,6 +167,34 @@ def test_bad_inputs():
         jf.sensitivity_map(k[:-1], L)
 
 
+@pytest.mark.slow  # ~30 s: a network compiles its own reverse program
+def test_reverse_on_a_random_network_equals_forward_mode():
+    """A random (Delaunay) network: the value is the normal run's, <grad, d> equals jax.jvp of
+    simulate along random directions (the same pathwise derivative), the scaling identity
+    <grad_k, k> = value - (vs d/dvs + thr d/dthr - dt d/ddt) value holds, and the springs of the
+    network's crack have zero gradient."""
+    from jaxfrac.physics import network as nw
+
+    net = nw.random(9, 7, seed=2)
+    n_springs = len(net.springs)
+    k = np.where(np.random.default_rng(1).random(n_springs) < 0.3, 1.0, 10.0)
+    s = jf.sensitivity_map(k, net, observable=("sigma_max", "E_s"), block=32, vs=2e-2)
+    assert s.info.status == "disconnected" and s.info.n_cut > 5
+    f = lambda kk, vs=2e-2, thr=1.0, dt=1e-2: (lambda r: jnp.stack([r.sigma_max, r.E_s]))(  # noqa: E731
+        jf.simulate(kk, net, vs=vs, threshold=thr, dt=dt, backend="xla"))
+    p = (jnp.asarray(k), 2e-2, 1.0, 1e-2)
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(2, n_springs))
+    dk = jnp.concatenate([jnp.asarray(d), jnp.zeros((1, n_springs))])
+    scalars = [jnp.array([0.0, 0.0, x]) for x in (2e-2, 1.0, -1e-2)]
+    jv = np.asarray(jax.vmap(lambda *t: jax.jvp(f, p, t)[1])(dk, *scalars))
+    np.testing.assert_allclose(s.value, np.asarray(f(*p)), rtol=1e-13)
+    np.testing.assert_allclose(s.grad @ d.T, jv[:2].T, rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(s.grad @ k, s.value - jv[2], rtol=1e-9)
+    crack = np.asarray(net.crack)
+    assert crack.sum() > 0 and np.all(s.grad[:, crack] == 0.0)
+
+
 @pytest.mark.slow
 def test_full_size_reverse_equals_forward_mode():
     """51 x 50, r = 0.1, k = 10 (v_s = 1e-2 to keep it to minutes): one random direction."""

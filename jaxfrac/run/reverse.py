@@ -67,6 +67,7 @@ import numpy as np
 from . import options as _options
 from .._errors import InputError
 from ..physics.disorder import check_k
+from ..physics.geometry import as_geometry
 from ..physics.lattice import Lattice
 from ..engine import loop as _simulate
 from ..methods.integrators import RKC, _combination
@@ -199,7 +200,8 @@ def sensitivity_map(k_springs, lattice: Lattice | None = None, *, observable="si
 
     Args:
         k_springs: (n_springs,) spring constants in the order of the spring table.
-        lattice: the lattice (default 51 x 50 with the crack).
+        lattice: the lattice (default 51 x 50 with the crack), or any spring network
+            (:class:`jaxfrac.physics.network.Network`; k in its spring order).
         observable: "sigma_max", "E_s" or "E_r", or a sequence of them (one recomputation,
             one VJP per observable).
         block: K, loop iterations per checkpoint (default: sqrt of the full steps to a tenth of
@@ -230,10 +232,7 @@ def sensitivity_map(k_springs, lattice: Lattice | None = None, *, observable="si
         raise InputError(f"remat must be 'block' or 'step', got {remat!r}")
     if options.get("backend", "auto") not in ("auto", "xla"):
         raise InputError("sensitivity_map runs the pure-JAX engine: backend must be 'auto' or 'xla'")
-    if lattice is not None and not isinstance(lattice, Lattice):
-        raise InputError("sensitivity_map (reverse mode) runs the paper's lattice only, not a spring network (yet); "
-                         "forward-mode tangents (run_ensemble(tangents=...), jax.jvp of simulate) run on a network")
-    m = _map_setup(k_springs, lattice or Lattice(), block, options)
+    m = _map_setup(k_springs, as_geometry(lattice), block, options)
     final, checkpoints, n, t_primal, t_compile = _primal(m)
     status = STATUS_NAMES[int(final.status[0])]
     if status == "running":
