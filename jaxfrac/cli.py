@@ -63,6 +63,12 @@ def _run_flags(r) -> None:
     r.add_argument("--threshold", type=_positive("threshold"), default=None,
                    help="breaking threshold (default 1 for force, 5 for energy)")
     r.add_argument("--walls", choices=list(WALLS), default=o.walls)
+    r.add_argument("--network", type=str, default=None, metavar="FILE|NAME",
+                   help="run a spring network instead of the paper's lattice: a network file (.npz or .h5, "
+                        "docs/network.md) or a builder's name (triangular, triangular90, random; of --cols x --rows, "
+                        "random with --network-seed); runs on the pure-JAX engine (backend auto or xla); spring "
+                        "constants, --k-file and every result in the network's spring order")
+    r.add_argument("--network-seed", type=int, default=None, help="--network random: the network's seed (default 0)")
     r.add_argument("--threshold-disorder", type=str, default=None, metavar="LAW",
                    help="a threshold per spring: spring i breaks when its criterion quantity exceeds threshold x t_i, "
                         "t_i drawn per sample (from an independent fold of the sample's key, so the spring constants "
@@ -114,12 +120,6 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--k-file", type=str, default=None,
                    help=".npy of spring constants: one row per sample, or one row (one sample), "
                         "in the spring order of the HDF5 spring table")
-    r.add_argument("--network", type=str, default=None, metavar="FILE|NAME",
-                   help="run a spring network instead of the paper's lattice: a network file (.npz or .h5, "
-                        "docs/network.md) or a builder's name (triangular, triangular90, random; of --cols x --rows, "
-                        "random with --network-seed); runs on the pure-JAX engine (backend auto or xla); spring "
-                        "constants, --k-file and every result in the network's spring order")
-    r.add_argument("--network-seed", type=int, default=None, help="--network random: the network's seed (default 0)")
     r.add_argument("--out", type=str, default=None, help="HDF5 output (default results/run_r{r}_k{k}.h5)")
     r.add_argument("--checkpoint-every", type=_positive("checkpoint-every"), default=60.0,
                    help="seconds between checkpoints (OUT.ckpt; the same command resumes from it; default 60)")
@@ -266,7 +266,16 @@ def _attrs(a, r, k, k1) -> dict:
                 energy_reading=a.energy_reading, walls=a.walls, solver=a.solver, method=_method_text(a),
                 crossing=_crossing(a), crossing_tol=a.crossing_tol, dtype="float32" if a.float32 else "float64",
                 record_every=a.record_every, max_strain=a.max_strain,
-                command="jaxfrac " + " ".join(sys.argv[1:]), complete=True, **_threshold_attrs(a))
+                command="jaxfrac " + " ".join(sys.argv[1:]), complete=True, **_threshold_attrs(a),
+                **_network_attrs(a))
+
+
+def _network_attrs(a) -> dict:
+    """--network's source (the network's tables are in the file itself), or nothing."""
+    if a.network is None:
+        return {}
+    seed = dict(network_seed=0 if a.network_seed is None else a.network_seed) if a.network == "random" else {}
+    return dict(network=a.network, **seed)
 
 
 def _threshold_attrs(a) -> dict:
@@ -291,19 +300,10 @@ def _run_geometry(a):
     from jaxfrac import network_io
     from jaxfrac.physics import geometry, network
 
-    if a.network in network.BUILDERS:
-        if a.network != "random" and a.network_seed is not None:
-            raise SystemExit(f"jaxfrac: error: --network-seed applies to --network random, not {a.network}")
-        seed = 0 if a.network_seed is None else a.network_seed
-        net = network.build(a.network, a.cols, a.rows, seed=seed, crack=not a.no_crack)
-    else:
-        if a.network_seed is not None:
-            raise SystemExit("jaxfrac: error: --network-seed applies to --network random, not a file")
-        net = network_io.load_network(a.network)
-        if a.no_crack:
-            import equinox as eqx
-
-            net = eqx.tree_at(lambda q: q.crack, net, np.zeros(net.n_springs, bool))
+    if a.network_seed is not None and a.network != "random":
+        raise SystemExit(f"jaxfrac: error: --network-seed applies to --network random, not "
+                         f"{a.network if a.network in network.BUILDERS else 'a file'}")
+    net = network_io.network_from_spec(a.network, a.cols, a.rows, seed=a.network_seed, crack=not a.no_crack)
     return geometry.as_geometry(net)
 
 
@@ -403,10 +403,6 @@ def cmd_run(a) -> int:
     attrs = _attrs(a, a.r if not a.k_file else "k-file", a.k if not a.k_file else "k-file", a.k)
     # the backend that runs (and the C kernel's lanes per group: its two builds agree to rounding)
     attrs["backend"] = backend
-    if a.network is not None:  # the network's source (its tables are in the file)
-        attrs["network"] = a.network
-        if a.network == "random":
-            attrs["network_seed"] = 0 if a.network_seed is None else a.network_seed
     if backend == "ffi":
         attrs["kernel_lanes"] = jf.engine.kernel.lanes()
     from jaxfrac.run.options import snapshot_targets
@@ -486,11 +482,16 @@ def cmd_sweep(a) -> int:
     out_dir = Path(a.out)
     if out_dir.exists() and not out_dir.is_dir():
         raise SystemExit(f"jaxfrac: error: --out {out_dir} is not a directory")
+    try:
+        lattice = _run_geometry(a)
+    except (ValueError, TypeError, jf.JaxfracError) as e:
+        raise SystemExit(f"jaxfrac: error: {e}") from None
     check = argparse.Namespace(**{**vars(a), "k": max(ks), "k_file": None, "no_plot": True})
-    _check_early(check, options, out_dir / "run_r0_k1.h5")
+    _check_early(check, options, out_dir / "run_r0_k1.h5", None if a.network is None else lattice)
     samples = 30 if a.samples is None else a.samples
     points = [sweep.SweepPoint(r, k, samples, a.seed, a.exact_count, a.cols, a.rows, not a.no_crack,
-                               tuple(sorted(options.items())), a.lanes, a.threshold_disorder) for r in rs for k in ks]
+                               tuple(sorted(options.items())), a.lanes, a.threshold_disorder, a.network,
+                               a.network_seed) for r in rs for k in ks]
     from dask.distributed import Client
 
     t0 = time.perf_counter()
@@ -499,8 +500,9 @@ def cmd_sweep(a) -> int:
     except (OSError, TimeoutError, ValueError) as e:
         raise SystemExit(f"jaxfrac: error: cannot reach the dask scheduler {a.scheduler}: {e}") from None
     n_workers = len(client.scheduler_info()["workers"])
-    print(f"jaxfrac {jf.__version__}: sweep of {len(points)} points x {samples} samples on a {a.cols} x {a.rows} "
-          f"lattice, blocks of {a.block}, {n_workers} workers "
+    where = f"a {a.cols} x {a.rows} lattice" if a.network is None else f"the {a.network} {lattice.describe}"
+    print(f"jaxfrac {jf.__version__}: sweep of {len(points)} points x {samples} samples on {where}, "
+          f"blocks of {a.block}, {n_workers} workers "
           f"({'scheduler ' + a.scheduler if a.scheduler else 'local cluster'}); files in {out_dir}/")
     got = []
 

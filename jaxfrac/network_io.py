@@ -122,3 +122,27 @@ def load_network(path) -> Network:
     except (TypeError, ValueError, IndexError) as e:
         raise InputError(f"{path}: not a network ({str(e).splitlines()[0] if str(e) else type(e).__name__})") from None
     return check(net, str(path))
+
+
+def network_from_spec(spec: str, cols: int = 51, rows: int = 50, *, seed: int | None = None,
+                      crack: bool = True) -> Network:
+    """The network that ``jaxfrac run --network SPEC`` (and ``jaxfrac sweep``) runs: a builder's
+    name (:data:`jaxfrac.physics.network.BUILDERS`, of ``cols`` x ``rows``; ``random`` seeded by
+    ``seed``, default 0) or a network file (``.npz`` / ``.h5``). ``crack=False``: no initial
+    crack (a file's crack springs kept alive). A seed with a builder that takes none, or with a
+    file, is refused (InputError)."""
+    from .physics import network as _network
+
+    if spec in _network.BUILDERS:
+        if spec != "random" and seed is not None:
+            raise InputError(f"a network seed applies to the random network, not {spec}")
+        return _network.build(spec, cols, rows, seed=0 if seed is None else seed, crack=crack)
+    if seed is not None:
+        raise InputError("a network seed applies to the random network, not a network file")
+    net = load_network(spec)
+    if not crack:
+        import equinox as eqx
+
+        net = eqx.tree_at(lambda q: q.crack, net, np.zeros(net.n_springs, bool))
+    return net
+

@@ -48,6 +48,10 @@ class SweepPoint:
     #: per-spring threshold multipliers ("uniform:W" or "weibull:M", drawn per sample as
     #: ``jaxfrac run --threshold-disorder`` draws them) or None
     threshold_disorder: str | None = None
+    #: a spring network instead of the paper's lattice: a builder's name (of cols x rows;
+    #: ``random`` seeded by ``network_seed``) or a network file, as ``jaxfrac run --network``
+    network: str | None = None
+    network_seed: int | None = None
 
     @property
     def tag(self) -> str:
@@ -75,9 +79,15 @@ def blocks(n_samples: int, size: int) -> list[tuple[int, int]]:
 
 
 def _lattice(p: SweepPoint):
+    """The point's geometry: the paper's lattice, or its network's engine geometry."""
     import jaxfrac as jf
 
-    return jf.Lattice(p.cols, p.rows, crack=p.crack)
+    if p.network is None:
+        return jf.Lattice(p.cols, p.rows, crack=p.crack)
+    from .network_io import network_from_spec
+    from .physics.geometry import as_geometry
+
+    return as_geometry(network_from_spec(p.network, p.cols, p.rows, seed=p.network_seed, crack=p.crack))
 
 
 def spring_constants(p: SweepPoint, start: int, stop: int) -> np.ndarray:

@@ -63,7 +63,8 @@ def test_sweep_with_a_worker_killed_mid_block_equals_a_local_run(tmp_path):
 def test_sweep_command_names_files_like_run_and_refuses_bad_lists(tmp_path):
     env = {**os.environ, "MPLBACKEND": "Agg", "PYTHONPATH": str(ROOT)}
     common = ["--samples", "2", "--cols", "8", "--rows", "6", "--vs", "2e-2", "--seed", "5",
-              "--threshold-disorder", "uniform:0.3"]  # drawn per sample by both commands alike
+              "--threshold-disorder", "uniform:0.3",  # drawn per sample by both commands alike
+              "--network", "triangular90"]  # a spring network (the pure-JAX engine), built alike
     bad = subprocess.run([sys.executable, "-m", "jaxfrac.cli", "sweep", "--r", "0,x", "--out", str(tmp_path)],
                          capture_output=True, text=True, timeout=120, env=env)
     assert bad.returncode == 1 and bad.stderr.strip().count("\n") == 0 and "--r" in bad.stderr, bad.stderr
@@ -80,7 +81,9 @@ def test_sweep_command_names_files_like_run_and_refuses_bad_lists(tmp_path):
     assert got.keys() == want.keys() and np.ptp(got["threshold_scale"]) > 0.3  # the thresholds were drawn and used
     for name, x in want.items():
         assert np.array_equal(got[name], x, equal_nan=x.dtype.kind == "f"), name
-    assert io.read_results(tmp_path / "sw" / "run_r0.1_k10.h5").attrs["seed"] == 5
+    rf = io.read_results(tmp_path / "sw" / "run_r0.1_k10.h5")
+    assert rf.attrs["seed"] == 5 and rf.attrs["network"] == "triangular90"
+    assert rf["sigma_max"].shape == (2,) and len(rf["k_springs"][0]) == len(jf.physics.network.triangular(8, 6, 90).springs)
 
 
 def test_experiments_sweep_on_a_cluster_writes_what_a_local_run_writes(tmp_path, monkeypatch):
