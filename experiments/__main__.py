@@ -3,7 +3,7 @@
     python -m experiments all [--quick] [--data DIR] [--figures DIR]
     python -m experiments sigma_r | forces | youngs | emt_fit | k | energy | size | setup
     python -m experiments gradient_studies   # uniform stand-in fit, the best k (forward mode; not in 'all')
-    python -m experiments networks [--quick]  # orientation and isotropy on spring networks (pure JAX; not in 'all')
+    python -m experiments networks [--quick] [--networks triangular,triangular90]  # orientation, isotropy (pure JAX)
     python -m experiments future [--quick]    # the paper's open questions: sigma*, threshold disorder, energy r (not in 'all')
     python -m experiments sigma_star | threshold_disorder | energy_r   # one of them
     python -m experiments size --finished-only   # summarise the finished points, run none
@@ -95,6 +95,10 @@ def main(argv=None) -> int:
                        help="relative change between the two largest sizes that counts as converged (0.02)")
     study.add_argument("--resolution", type=float, default=None,
                        help="converged only if 2 standard errors are at most this fraction of the value (0.1)")
+    ap.add_argument("--networks", default=None,
+                    help="networks: which of triangular,triangular90,random_x,random_y (default all four)")
+    ap.add_argument("--size", default=None,
+                    help="networks: the lattice C x n, e.g. 31x30 (30 samples, v_s = 1e-3; default the scale's)")
     ap.add_argument("--block", type=int, default=8,
                     help="with --scheduler: samples per cluster task (a worker runs a task start to end, over its cores)")
     a = ap.parse_args(argv)
@@ -116,6 +120,18 @@ def main(argv=None) -> int:
     extra = dict(finished_only=True) if a.finished_only else {}
     if names == ["size_study"]:
         extra.update(study_opts)
+    if a.networks is not None:
+        if names != ["networks"]:
+            ap.error("--networks is an option of 'networks'")
+        extra["networks"] = tuple(x.strip() for x in a.networks.split(",") if x.strip())
+    if a.size is not None:
+        if names != ["networks"]:
+            ap.error("--size is an option of 'networks'")
+        try:
+            extra["size"] = tuple(int(x) for x in a.size.lower().split("x"))
+            assert len(extra["size"]) == 2 and min(extra["size"]) >= 3
+        except (ValueError, AssertionError):
+            ap.error(f"--size takes C x n, e.g. 31x30, got {a.size!r}")
     from jaxfrac.run.ensemble import EnsembleInterrupted
     from jaxfrac.run.signals import GracefulStop
 

@@ -145,13 +145,21 @@ def verdicts(rows: dict) -> dict:
     return out
 
 
-def run(scale, out, figdir=None, progress=True, **_):
-    """Run every (network, r) point (those not yet written), summarise, judge and plot."""
-    if scale.name == "quick":
+def run(scale, out, figdir=None, progress=True, networks=NETWORKS, size=None, **_):
+    """Run every (network, r) point (those not yet written) of ``networks`` (default all four;
+    e.g. the orientation part alone, triangular and triangular90, which compile one program
+    each), summarise, judge and plot. ``size``: (C, n) instead of the scale's lattice (30
+    samples, v_s = 1e-3; the data under DIR/<C>x<n>_<method>/)."""
+    names = [n for n in NETWORKS if n in networks]
+    if not names or len(names) < len(set(networks)):
+        raise ValueError(f"networks must be among {', '.join(NETWORKS)}, got {networks!r}")
+    if size is not None:
+        scale = Scale(cols=size[0], rows=size[1], samples=30, vs=1e-3, name=f"{size[0]}x{size[1]}", method=scale.method)
+    elif scale.name == "quick":
         scale = Scale(cols=13, rows=12, samples=4, vs=1e-2, name="quick", method=scale.method)
     rs = R_QUICK if scale.name == "quick" else R_FULL
     rows, times = {}, {}
-    for name in NETWORKS:
+    for name in names:
         rows[name] = {}
         for r in rs:
             rf = run_point(scale, Path(out), name, r, progress)
@@ -165,6 +173,8 @@ def run(scale, out, figdir=None, progress=True, **_):
     plt = mpl()
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.6))
     for name, fmt in zip(NETWORKS, ("o-", "s--", "^-", "v:")):
+        if name not in rows:
+            continue
         r = np.array([float(x) for x in rows[name]])
         for ax, q in zip(axes, ("sigma_max", "E_s", "n_cut")):
             v = np.array([rows[name][x][q] for x in rows[name]])
@@ -178,10 +188,10 @@ def run(scale, out, figdir=None, progress=True, **_):
     fig.tight_layout()
     path = figure_path("networks", scale, figdir)
     save_figure(fig, path, dpi=120)
-    return {"networks": path, "network_cracks": _crack_figure(scale, out, rs, figdir)}, summary
+    return {"networks": path, "network_cracks": _crack_figure(scale, out, rs, figdir, names)}, summary
 
 
-def _crack_figure(scale: Scale, out: Path, rs, figdir) -> Path:
+def _crack_figure(scale: Scale, out: Path, rs, figdir, names=NETWORKS) -> Path:
     """The first sample of each network at the r nearest 0.1, at its end (from its HDF5): the
     springs coloured by tension, the cuts in black, the initial crack in grey."""
     from jaxfrac import io
@@ -189,8 +199,8 @@ def _crack_figure(scale: Scale, out: Path, rs, figdir) -> Path:
 
     r = min(rs, key=lambda x: abs(x - 0.1))
     plt = mpl()
-    fig, axes = plt.subplots(1, len(NETWORKS), figsize=(4 * len(NETWORKS), 3.6))
-    for ax, name in zip(axes, NETWORKS):
+    fig, axes = plt.subplots(1, len(names), figsize=(4 * len(names), 3.6), squeeze=False)
+    for ax, name in zip(axes[0], names):
         rf = io.read_results(data_dir(out, scale) / "networks" / f"{name}_r{r:g}.h5")
         plot_lattice(ax, rf.lattice, rf["xy_end"][0], rf["alive"][0], rf["k_springs"][0])
         ax.set_title(f"{name}, r = {r:g}: {int(rf['n_cut'][0])} cut", fontsize=9)

@@ -9,7 +9,12 @@ that a *linear* network (small displacements, springs that do not turn) would gi
 sigma_max ∝ sigma*, E_s ∝ sigma*^2, eps ∝ sigma* and the same cuts at the same scaled times
 (u -> sigma* u solves the overdamped equations when v_s -> sigma* v_s): every departure of
 sigma_max / sigma*, E_s / sigma*^2 and eps / sigma* from constant is then the large deformation
-(the springs' rotation and stretch), not a change of loading rate. A soft spring (k = 1) at the
+(the springs' rotation and stretch), not a change of loading rate. One part does not scale even
+in the linear limit: the last springs that join the walls carry the load by turning (a mechanism
+of the linear network), so the walls part at a strain of order 0.1 whatever sigma*
+(tests/test_future_studies.py); E_s, which integrates that low-stress tail, grows relative to
+sigma*^2 at small sigma*, while E_r (the energy the cut springs release) does not: E_r /
+sigma*^2 is the cleaner toughness here. A soft spring (k = 1) at the
 threshold is stretched by sigma* (l = 1 + sigma*: already twice its length at sigma* = 1), a
 hard one by sigma* / 10.
 
@@ -51,8 +56,8 @@ def scaled(rf, sigma_star: float) -> dict:
 def verdicts(values: dict) -> dict:
     """``values[r][sigma*]``: per-sample scaled quantities (:func:`scaled`). Verdicts:
 
-    * ``large_deformation[r][q]`` for q in sigma_max, E_s: the scaled quantity at the largest
-      sigma* against the smallest (paired): "raises" / "lowers" / "no change within 2 SE";
+    * ``large_deformation[r][q]`` for q in sigma_max, E_s, E_r: the scaled quantity at the
+      largest sigma* against the smallest (paired): "raises" / "lowers" / "no change within 2 SE";
     * ``disorder_raises[sigma*][r][q]``: at each sigma*, the quantity at r > 0 against r = 0.
     """
     rs = sorted(values)
@@ -62,7 +67,7 @@ def verdicts(values: dict) -> dict:
         out["large_deformation"][r] = {
             q: dict(zip(("difference", "se"), difference(values[r][s_hi][q], values[r][s_lo][q])),
                     verdict=judge(difference(values[r][s_hi][q], values[r][s_lo][q])))
-            for q in ("sigma_max", "E_s")}
+            for q in ("sigma_max", "E_s", "E_r")}
     for s in values[rs[0]]:
         out["disorder"][s] = {r: {q: judge(difference(values[r][s][q], values[rs[0]][s][q]))
                                   for q in ("sigma_max", "E_s")} for r in rs[1:]}
@@ -85,14 +90,16 @@ def run(scale, out, figdir=None, progress=True, **_):
     (data_dir(out, scale) / "summary_sigma_star.json").write_text(json.dumps(summary, indent=1, default=str))
     plt = mpl()
     panels = (("sigma_max", r"$\langle\sigma_{max}\rangle / \sigma^*$"), ("E_s", r"$\langle E_s\rangle / \sigma^{*2}$"),
+              ("E_r", r"$\langle E_r\rangle / \sigma^{*2}$"),
               ("eps_end", r"strain at fracture $\langle\varepsilon_{end}\rangle / \sigma^*$"),
               ("n_cut", r"$\langle N_{cut}\rangle$"))
-    fig, axes = plt.subplots(1, len(panels), figsize=(15, 3.6))
+    fig, axes = plt.subplots(1, len(panels), figsize=(18, 3.6))
     for ax, (q, label) in zip(axes, panels):
         for i, r in enumerate(R_VALUES):
             m = np.array([mean_se(values[r][s][q]) for s in SIGMA_STARS])
             ax.errorbar(SIGMA_STARS, m[:, 0], m[:, 1], fmt="o-", color=f"C{i}", capsize=3, label=f"r = {r:g}")
         ax.set_xscale("log")
+        ax.minorticks_off()
         ax.set_xticks(SIGMA_STARS, [f"{s:g}" for s in SIGMA_STARS])
         ax.set_xlabel(r"threshold $\sigma^*$ ($v_s \propto \sigma^*$)")
         ax.set_ylabel(label)
