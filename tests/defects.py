@@ -382,6 +382,24 @@ DEFECTS: list[Defect] = [
     Defect("stabilized4-table-coefficient", "A finishing coefficient of Stabilized4's stored table (b2 of degree "
            "1) is wrong in its fourth digit.", S4, "0.496269345156235,", "0.496369345156235,",
            (S4_TESTS + "::test_the_stored_table_is_the_derivation_and_of_order_four",)),
+    # ---- this session's studies and paths (issue 24): sweeps with thresholds, the static
+    # response of a network, the paired draws of the threshold study
+    Defect("sweep-drops-thresholds", "jaxfrac sweep's blocks run without the point's threshold disorder "
+           "(the file then differs from jaxfrac run's).", "jaxfrac/sweep.py",
+           "                          thresholds=thresholds(p, start, stop), **opts)",
+           "                          thresholds=None, **opts)",
+           ("tests/test_sweep.py::test_sweep_command_names_files_like_run_and_refuses_bad_lists",)),
+    Defect("static-network-wall-sign", "The static response's prescribed wall displacement moves the left wall "
+           "the wrong way on a network (+W0/2, not -W0/2).", "jaxfrac/physics/static.py",
+           "        u_c[2 * wl], u_c[2 * wr] = -0.5 * lattice.W0, 0.5 * lattice.W0",
+           "        u_c[2 * wl], u_c[2 * wr] = (-0.5 if isinstance(lattice, Lattice) else 0.5) * lattice.W0, "
+           "0.5 * lattice.W0",
+           ("tests/test_static.py",)),
+    Defect("threshold-study-unpaired", "The threshold study's seed depends on the law, so its points no longer "
+           "share their disorder (the paired verdicts then compare different samples).", "experiments/_common.py",
+           '        text = f"{self.sweep}/{self.r:g}/{self.k:g}/{self.criterion}"',
+           '        text = f"{self.sweep}/{self.r:g}/{self.k:g}/{self.criterion}/{self.threshold_disorder}"',
+           ("tests/test_future_studies.py",)),
 ]
 
 
