@@ -32,6 +32,7 @@ nav:
   - Reproduction:
       - Reproducing the paper: experiments.md
       - The report: reproduction.md
+      - Beyond the paper: beyond.md
   - Development:
       - The code: code.md
       - Tests: tests.md

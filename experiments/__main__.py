@@ -108,6 +108,10 @@ def main(argv=None) -> int:
     study_opts = {k: v for k, v in study_opts.items() if v is not None}
     if a.what == "size" and a.sizes:
         a.what = "size_study"
+    if a.what == "networks" and set(study_opts) <= {"r_values"}:  # networks takes --r-values too
+        net_r = study_opts.pop("r_values", None)
+    else:
+        net_r = None
     if study_opts and a.what != "size_study":
         ap.error("--sizes, --r-values, ... are options of the size study ('size --sizes ...' or 'size_study')")
     import jaxfrac as jf
@@ -124,6 +128,8 @@ def main(argv=None) -> int:
         if names != ["networks"]:
             ap.error("--networks is an option of 'networks'")
         extra["networks"] = tuple(x.strip() for x in a.networks.split(",") if x.strip())
+    if net_r is not None:
+        extra["r_values"] = net_r
     if a.size is not None:
         if names != ["networks"]:
             ap.error("--size is an option of 'networks'")

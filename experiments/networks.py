@@ -145,11 +145,12 @@ def verdicts(rows: dict) -> dict:
     return out
 
 
-def run(scale, out, figdir=None, progress=True, networks=NETWORKS, size=None, **_):
+def run(scale, out, figdir=None, progress=True, networks=NETWORKS, size=None, r_values=None, **_):
     """Run every (network, r) point (those not yet written) of ``networks`` (default all four;
     e.g. the orientation part alone, triangular and triangular90, which compile one program
     each), summarise, judge and plot. ``size``: (C, n) instead of the scale's lattice (30
-    samples, v_s = 1e-3; the data under DIR/<C>x<n>_<method>/)."""
+    samples, v_s = 1e-3; the data under DIR/<C>x<n>_<method>/); ``r_values`` instead of the
+    default r values."""
     names = [n for n in NETWORKS if n in networks]
     if not names or len(names) < len(set(networks)):
         raise ValueError(f"networks must be among {', '.join(NETWORKS)}, got {networks!r}")
@@ -158,10 +159,12 @@ def run(scale, out, figdir=None, progress=True, networks=NETWORKS, size=None, **
     elif scale.name == "quick":
         scale = Scale(cols=13, rows=12, samples=4, vs=1e-2, name="quick", method=scale.method)
     rs = R_QUICK if scale.name == "quick" else R_FULL
-    rows, times = {}, {}
-    for name in names:
-        rows[name] = {}
-        for r in rs:
+    times = {}
+    if r_values is not None:
+        rs = list(r_values)
+    rows = {name: {} for name in names}
+    for r in rs:  # r outer: an interrupted study has every network at the r values it reached
+        for name in names:
             rf = run_point(scale, Path(out), name, r, progress)
             v = _scalars(rf)
             rows[name][f"{r:g}"] = {q: mean_se(v[q]) for q in v}
