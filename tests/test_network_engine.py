@@ -246,12 +246,12 @@ def test_a_crossing_network_is_refused():
         jf.simulate(np.ones(len(springs)), net, vs=VS)
 
 
-def test_the_c_engine_and_host_methods_refuse_a_network(t90):
+def test_the_c_engine_and_the_diffrax_methods_refuse_a_network(t90):
     k = _k(t90)
     with pytest.raises(jf.InputError, match="backend='xla'"):
         jf.simulate(k, t90, vs=VS, backend="ffi")
     with pytest.raises(jf.InputError, match="paper's lattice only"):
-        jf.simulate(k, t90, vs=VS, solver="quasistatic")
+        jf.simulate(k, t90, vs=VS, solver="tsit5")
 
 
 def test_the_spectral_bound_holds_on_a_network(random_from_file):

@@ -229,3 +229,67 @@ def test_quasistatic_returns_the_engines_result(small):
         np.testing.assert_array_equal(np.asarray(getattr(res, name)), np.asarray(getattr(m, name))[:length],
                                       err_msg=name)
     assert jf.quasistatic(k, small, max_cuts=2).status_names() == ["break_buffer_full"]
+
+
+# ----------------------------------------------------------------------------- spring networks
+@pytest.fixture(scope="module")
+def random_net():
+    from jaxfrac.physics import network as nw
+
+    return nw.random(10, 8, seed=5)
+
+
+def _k_of(net, r, seed):
+    return np.where(np.random.default_rng(seed).random(len(net.springs)) < r, 1.0, 10.0)
+
+
+def test_the_paper_lattice_as_a_network_runs_as_the_lattice():
+    """The quasi-static model on nw.triangular(15, 14) (its network form: rest lengths, wall
+    weights, planar faces from the tables) against the Lattice: the same cuts in the same order,
+    the same sigma_max, E_s and E_r to rounding (the wall stress is read by another formula)."""
+    from jaxfrac.physics import network as nw
+
+    L = jf.Lattice(15, 14)
+    k = disorder(L, 0.1, seed=1)
+    a = jf.quasistatic(k, L)
+    b = jf.quasistatic(k, nw.triangular(15, 14))
+    np.testing.assert_array_equal(b.break_spring, a.break_spring)
+    for q in ("sigma_max", "E_s", "E_r", "eps_max"):
+        assert abs(float(getattr(b, q)) / float(getattr(a, q)) - 1) < 1e-9, q
+
+
+def test_on_a_network_the_slope_is_the_static_modulus_and_the_engine_converges(random_net):
+    """A random network: sigma / eps at eps = 1e-6 is the static Y of the network; the pure-JAX
+    engine at v_s = 1e-2, 3e-3, 1e-3 approaches the quasi-static sigma_max and first-cut strain
+    from above, the differences shrinking at least 2.5x a step, with the same first cut."""
+    k = _k_of(random_net, 0.2, 3)
+    lin = jf.quasistatic(k, random_net, walls="compressible", max_strain=1e-6)
+    Y = float(jf.static_response(k, random_net, walls="compressible").youngs_modulus)
+    assert abs(0.5 * (lin.curve_sigma_left[-1] + lin.curve_sigma_right[-1]) / 1e-6 / Y - 1) < 1e-4
+    q = jf.quasistatic(k, random_net)
+    d_sig, d_eps = [], []
+    for vs in (1e-2, 3e-3, 1e-3):
+        r = jf.simulate(k, random_net, vs=vs)
+        assert int(r.break_spring[0]) == int(q.break_spring[0])
+        d_sig.append(float(r.sigma_max) - q.sigma_max)
+        d_eps.append(float(r.break_eps[0]) - q.break_eps[0])
+    for d in (d_sig, d_eps):
+        assert d[0] > 0 and d[1] > 0 and d[2] > 0
+        assert d[1] < d[0] / 2.5 and d[2] < d[1] / 2.5
+
+
+def test_a_networks_own_thresholds_act_as_the_run_threshold(random_net):
+    """A network file's per-spring thresholds t_i (here every t_i = 2) with threshold 1 runs as
+    the plain network at threshold 2: the same cuts, sigma_max, E_s and E_r (every cut spring
+    released at its own threshold)."""
+    import equinox as eqx
+
+    k = _k_of(random_net, 0.2, 4)
+    with_t = eqx.tree_at(lambda q: q.threshold, random_net, np.full(len(random_net.springs), 2.0),
+                         is_leaf=lambda x: x is None)
+    a = jf.quasistatic(k, random_net, threshold=2.0)
+    b, info = jf.quasistatic(k, with_t, info=True)
+    np.testing.assert_array_equal(b.break_spring, a.break_spring)
+    for q in ("sigma_max", "E_s", "E_r"):
+        assert float(getattr(b, q)) == pytest.approx(float(getattr(a, q)), rel=1e-12), q
+    assert abs(info.break_s[0] - 2.0) < 1e-8

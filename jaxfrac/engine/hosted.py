@@ -35,6 +35,9 @@ class HostMethod(Method):
     """A method that runs its own host loop (see the module docstring)."""
 
     host: ClassVar[bool] = True
+    #: whether it runs a spring network (a geometry the C kernel does not run), not only the
+    #: paper's lattice
+    networks: ClassVar[bool] = False
 
     def run_sample(self, k_springs, lattice, opts, report: Callable | None = None,
                    stop: Callable[[], bool] | None = None):
@@ -89,6 +92,7 @@ class QuasiStatic(HostMethod):
 
     name: ClassVar[str] = "quasistatic"
     snapshots: ClassVar[bool] = False
+    networks: ClassVar[bool] = True
     cascade: str = eqx.field(static=True, default="relax")
     tol: float = eqx.field(static=True, default=1e-10)
     max_step: float = eqx.field(static=True, default=2e-3)
@@ -201,7 +205,7 @@ def quasistatic(k_springs, lattice: Lattice | None = None, *, threshold: float |
     if thresholds is not None:
         raise InputError("the quasi-static model does not take thresholds (per-spring threshold multipliers, "
                          "--threshold-disorder); they run on the engine methods (rk4, heun, euler, rkc)")
-    lattice = Lattice() if lattice is None else lattice
+    lattice = _quasistatic._geometry(lattice)
     r = _quasistatic.solve(k_springs, lattice, threshold=threshold, criterion=criterion,
                            energy_reading=energy_reading, walls=walls, cascade=cascade, max_strain=max_strain,
                            max_cuts=max_cuts, tol=tol, max_step=max_step, force_tol=force_tol,

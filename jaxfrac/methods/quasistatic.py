@@ -85,7 +85,9 @@ from ..physics import criteria as _criteria
 from ..physics import static as _static
 from .._errors import InputError, JaxfracError
 from ..physics.disorder import check_k
+from ..physics.geometry import NetworkGeometry, as_geometry
 from ..physics.lattice import Lattice
+from ..physics.network import Network
 
 CASCADE_RULES = ("one", "all", "relax")
 STATUS = ("disconnected", "max_strain", "max_cuts")
@@ -118,6 +120,8 @@ class _Mechanics:
         self.dof_map = st.dof_map
         self.i, self.j = ij[:, 0], ij[:, 1]
         self.d0 = lattice.xy[self.j] - lattice.xy[self.i]
+        self.l0 = lattice.rest  # the rest lengths: the lattice's 1.0, a network's (S,) array
+        self.network = not isinstance(lattice, Lattice)
         self.dc = self.u_c[self.j] - self.u_c[self.i]  # prescribed relative displacement per unit strain
         dofs = np.stack([2 * self.i, 2 * self.i + 1, 2 * self.j, 2 * self.j + 1], axis=1)
         self.red = st.dof_map[dofs]  # (n_s, 4) unknown of each spring dof, -1 if prescribed
@@ -134,7 +138,7 @@ class _Mechanics:
         self._h_indices = (key % self.n).astype(np.int32)
         self._h_indptr = np.concatenate([[0], np.cumsum(np.bincount(key // self.n, minlength=self.n))]).astype(np.int32)
         self._diag_pos = pos[s.size:]
-        self.wall_springs = lattice.wall_springs
+        self.wall_springs = None if self.network else lattice.wall_springs
 
     def displacements(self, q: np.ndarray, eps: float) -> np.ndarray:
         """(N, 2) particle displacements from the unknowns and the strain."""
@@ -150,16 +154,16 @@ class _Mechanics:
 
     def gradient(self, k, d, length) -> np.ndarray:
         """dU/dq: minus the net spring force on every unknown."""
-        f = (k * (1.0 - 1.0 / length))[:, None] * d  # tension times direction: force on the first end
+        f = (k * (1.0 - self.l0 / length))[:, None] * d  # tension times direction: force on the first end
         gs = np.concatenate([-f, f], axis=1)
         m = self.red >= 0
         return np.bincount(self.red[m], gs[m], minlength=self.n)
 
     def blocks(self, k, d, length) -> np.ndarray:
-        """(n_s, 2, 2) spring stiffness k e e^T + (T/l)(1 - e e^T), T = k (l - 1)."""
+        """(n_s, 2, 2) spring stiffness k e e^T + (T/l)(1 - e e^T), T = k (l - l0)."""
         e = d / length[:, None]
         ee = e[:, :, None] * e[:, None, :]
-        g = k * (1.0 - 1.0 / length)
+        g = k * (1.0 - self.l0 / length)
         return k[:, None, None] * ee + g[:, None, None] * (np.eye(2) - ee)
 
     def hessian(self, B: np.ndarray, mu: float):
@@ -179,7 +183,12 @@ class _Mechanics:
         return np.bincount(self.red[m], gs[m], minlength=self.n)
 
     def wall_stress(self, k, d, length) -> np.ndarray:
-        """(left, right) wall stress (MODEL.md): (1/H0) sum over wall springs of k (l - 1)|dx|/l."""
+        """(left, right) wall stress (MODEL.md): (1/H0) sum over wall springs of k (l - 1)|dx|/l;
+        on a network (docs/network.md) the x-force the springs joining each wall to the rest
+        exert on it, inwards, over H0 (the geometry's wall weights on each spring's x-force)."""
+        if self.network:
+            fx = k * (1.0 - self.l0 / length) * d[:, 0]  # the x-force on each spring's first end
+            return self.lattice.wall_weights @ fx / self.lattice.H0
         term = k * (length - 1.0) * np.abs(d[:, 0]) / length
         w = self.wall_springs
         return np.array([term[w == -1].sum(), term[w == 1].sum()]) / self.lattice.H0
@@ -220,7 +229,7 @@ class _Solver:
     def point(self, q: np.ndarray, eps: float) -> _Point:
         d, length = self.mech.springs(q, eps)
         g = self.mech.gradient(self.k, d, length)
-        U = float(np.sum(_criteria.released_energy(self.k, length)))
+        U = float(np.sum(_criteria.released_energy(self.k, length, self.mech.l0)))
         return _Point(q, eps, d, length, g, U)
 
     def factor(self, p: _Point, mu: float):
@@ -385,10 +394,10 @@ class Equilibrium:
 
 # ------------------------------------------------------------------------------------- input
 def _check(k_springs, lattice, walls, criterion, energy_reading, threshold, tol):
-    if isinstance(k_springs, Lattice):
+    if isinstance(k_springs, (Lattice, Network, NetworkGeometry)):
         raise InputError("quasistatic takes (k_springs, lattice): spring constants first")
-    if not isinstance(lattice, Lattice):
-        raise InputError(f"lattice must be a jaxfrac.Lattice, got {type(lattice).__name__}")
+    if not isinstance(lattice, (Lattice, NetworkGeometry)):
+        raise InputError(f"lattice must be a jaxfrac.Lattice or a spring network, got {type(lattice).__name__}")
     if walls not in _static.WALL_MODELS:
         raise InputError(f"unknown wall model {walls!r}; choose one of {', '.join(_static.WALL_MODELS)}")
     if criterion not in _criteria.CRITERIA:
@@ -410,6 +419,15 @@ def _check(k_springs, lattice, walls, criterion, energy_reading, threshold, tol)
     if tol >= 1e-2:
         raise InputError(f"tol is the relative precision of the cut strains and must be < 1e-2, got {tol}")
     return k, float(thr)
+
+
+def _geometry(lattice):
+    """The geometry a run steps: None -> the paper's 51 x 50 lattice, a Network -> its engine
+    geometry (checked), a Lattice or NetworkGeometry as it is; anything else stays as it is
+    for :func:`_check` to refuse."""
+    if lattice is None or isinstance(lattice, Network):
+        return as_geometry(lattice)
+    return lattice
 
 
 def _positive(name, x):
@@ -438,7 +456,7 @@ def equilibrium(k_springs, lattice: Lattice | None = None, *, strain: float, ali
     ``force_tol``: largest net force left on an unknown (k2 l0). Strains are reached by
     continuation in steps of at most 0.01, so the branch followed is the loading path's.
     """
-    lattice = Lattice() if lattice is None else lattice
+    lattice = _geometry(lattice)
     k, _ = _check(k_springs, lattice, walls, criterion, energy_reading, None, 1e-10)
     _positive("force_tol", force_tol)
     max_newton = _positive_int("max_newton", max_newton)
@@ -454,7 +472,7 @@ def equilibrium(k_springs, lattice: Lattice | None = None, *, strain: float, ali
     steps = max(1, int(math.ceil(abs(strain) / 0.01)))
     for eps in np.linspace(0.0, strain, steps + 1)[1:]:
         p = solver.equilibrate(p.q + (eps - p.eps) * solver.tangent(p), float(eps))
-    s = np.where(solver.k > 0, _criteria.quantity(criterion, solver.k, p.length, energy_reading), 0.0)
+    s = np.where(solver.k > 0, _criteria.quantity(criterion, solver.k, p.length, energy_reading, mech.l0), 0.0)
     return Equilibrium(_positions(mech, p), mech.wall_stress(solver.k, p.d, p.length), s, p.U)
 
 
@@ -477,7 +495,7 @@ def solve(k_springs, lattice: Lattice | None = None, *, threshold: float | None 
     NumPy/SciPy host code: not differentiable.
     """
     t_start = time.perf_counter()
-    lattice = Lattice() if lattice is None else lattice
+    lattice = _geometry(lattice)
     k, thr = _check(k_springs, lattice, walls, criterion, energy_reading, threshold, tol)
     if cascade not in CASCADE_RULES:
         raise InputError(f"unknown cascade rule {cascade!r}; choose one of {', '.join(CASCADE_RULES)}")
@@ -506,9 +524,12 @@ class _Fracture:
     def __init__(self, lattice: Lattice, walls: str, k, criterion: str, energy_reading: str, thr: float,
                  force_tol: float, max_newton: int):
         self.lattice, self.criterion, self.energy_reading, self.thr = lattice, criterion, energy_reading, thr
+        # every spring's threshold: thr, or thr x a network's own per-spring multipliers
+        t = getattr(lattice, "threshold", None)
+        self.thr_i = thr if t is None else thr * np.asarray(t, float)
         self.mech = _mechanics(lattice, walls)
         self.solver = _Solver(self.mech, k * lattice.initial_alive, force_tol, max_newton)
-        self.solver.thr_scale = thr
+        self.solver.thr_scale = float(np.max(self.thr_i))  # thr, or a network's largest own threshold
         self.parent, self.rank = _connectivity.initial_forest(lattice)
         self.curve: list[tuple[float, float, float]] = []
         self.breaks: list[tuple[int, float, float, float, float]] = []
@@ -519,8 +540,8 @@ class _Fracture:
 
     def crit(self, p: _Point) -> np.ndarray:
         """Criterion value minus threshold of every spring (-inf for cut ones)."""
-        s = _criteria.quantity(self.criterion, self.solver.k, p.length, self.energy_reading)
-        return np.where(self.solver.k > 0, s - self.thr, -np.inf)
+        s = _criteria.quantity(self.criterion, self.solver.k, p.length, self.energy_reading, self.mech.l0)
+        return np.where(self.solver.k > 0, s - self.thr_i, -np.inf)
 
     def observe(self, p: _Point) -> np.ndarray:
         """Add p's (eps, sigma_left, sigma_right) to the curve; returns the wall stresses."""
@@ -531,8 +552,10 @@ class _Fracture:
     def _rates(self, p: _Point, dq) -> np.ndarray:
         """d s / d eps of every alive spring along the tangent dq (central differences)."""
         solver, mech, h = self.solver, self.mech, 1e-6
-        s_up = _criteria.quantity(self.criterion, solver.k, mech.springs(p.q + h * dq, p.eps + h)[1], self.energy_reading)
-        s_dn = _criteria.quantity(self.criterion, solver.k, mech.springs(p.q - h * dq, p.eps - h)[1], self.energy_reading)
+        s_up = _criteria.quantity(self.criterion, solver.k, mech.springs(p.q + h * dq, p.eps + h)[1], self.energy_reading,
+                                  mech.l0)
+        s_dn = _criteria.quantity(self.criterion, solver.k, mech.springs(p.q - h * dq, p.eps - h)[1], self.energy_reading,
+                                  mech.l0)
         return np.where(solver.k > 0, (s_up - s_dn) / (2 * h), 0.0)
 
     def load(self, max_strain: float, max_step: float, tol: float) -> None:
@@ -595,7 +618,7 @@ class _Fracture:
         sig = self.observe(p)
         sigma_pre = float(sig.mean())
         for c in cut:
-            s_c = float(f[c] + self.thr)
+            s_c = float(f[c] + (self.thr_i if np.ndim(self.thr_i) == 0 else self.thr_i[c]))
             released = float(_criteria.released(self.criterion, s_c, self.solver.k[c]))
             self.E_r += released
             self.breaks.append((c, p.eps, sigma_pre, released, s_c))
