@@ -400,6 +400,11 @@ DEFECTS: list[Defect] = [
            '        text = f"{self.sweep}/{self.r:g}/{self.k:g}/{self.criterion}"',
            '        text = f"{self.sweep}/{self.r:g}/{self.k:g}/{self.criterion}/{self.threshold_disorder}"',
            ("tests/test_future_studies.py",)),
+    Defect("quasistatic-network-unit-rest", "The quasi-static model takes every rest length as 1 on a network "
+           "(the paper's lattice's l0), not each spring's own.", "jaxfrac/methods/quasistatic.py",
+           "        self.l0 = lattice.rest  # the rest lengths: the lattice's 1.0, a network's (S,) array",
+           "        self.l0 = 1.0",
+           ("tests/test_quasistatic.py",)),
 ]
 
 
