@@ -246,12 +246,24 @@ def test_a_crossing_network_is_refused():
         jf.simulate(np.ones(len(springs)), net, vs=VS)
 
 
-def test_the_c_engine_and_the_diffrax_methods_refuse_a_network(t90):
+def test_the_c_engine_refuses_a_network(t90, random_from_file):
     k = _k(t90)
     with pytest.raises(jf.InputError, match="backend='xla'"):
         jf.simulate(k, t90, vs=VS, backend="ffi")
-    with pytest.raises(jf.InputError, match="paper's lattice only"):
-        jf.simulate(k, t90, vs=VS, solver="tsit5")
+    with pytest.raises(jf.InputError, match="own per-spring thresholds"):  # diffrax: not a network's thresholds
+        jf.simulate(_k(random_from_file), random_from_file, vs=VS, solver="tsit5")
+
+
+def test_diffrax_between_break_events_agrees_with_the_engine_on_a_network(t90, t90_run):
+    """diffrax's Tsit5 (rtol 1e-10, break events by its root find: an independent integrator
+    and crossing rule) on the 90-degree lattice against the pure-JAX engine's RK4 (dt = 0.01,
+    the paper's linear crossing): the same cuts in the same order, sigma_max and eps_max to
+    1e-7, E_s and E_r to 2e-5 (the RK4 run's linear crossings)."""
+    k, ref = t90_run
+    r = jf.simulate(k, t90, vs=VS, solver=jf.Tsit5(rtol=1e-10))
+    np.testing.assert_array_equal(_cuts(r), _cuts(ref))
+    for q, tol in (("sigma_max", 1e-7), ("eps_max", 1e-7), ("E_s", 2e-5), ("E_r", 2e-5)):
+        _close(getattr(r, q), getattr(ref, q), tol)
 
 
 def test_the_spectral_bound_holds_on_a_network(random_from_file):

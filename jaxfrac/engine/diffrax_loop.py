@@ -1,7 +1,7 @@
 """diffrax solvers between break events: a third run loop, host-driven, for the same Result.
 
-The model is the engines' (the same pure-JAX forces, :func:`jaxfrac.physics.forces.grid_eval`); the
-numerics are not. Each interval between cuts is one ``diffrax.diffeqsolve`` of du/dt = v(u)
+The model is the engines' (the same pure-JAX forces, :func:`jaxfrac.physics.forces.evaluate`:
+the lattice's stencil or a network's edge list); the numerics are not. Each interval between cuts is one ``diffrax.diffeqsolve`` of du/dt = v(u)
 (with the walls' work dE_s/dt = 2 H0 v_s sigma(u) as a second component, so E_s is integrated
 by the solver, not by the trapezoid rule on steps) that stops at the event
 max_alive s(u) = threshold, located by bisection on the solver's dense output over the step
@@ -52,6 +52,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._errors import InputError
 from ..physics import connectivity as _connectivity
 from ..physics import criteria as _criteria
 from . import hosted as _hosted
@@ -74,6 +75,7 @@ class DiffraxMethod(_hosted.HostMethod):
     l0); max_steps: the most steps of one solve between two cuts."""
 
     name: ClassVar[str]
+    networks: ClassVar[bool] = True  # any geometry (forces.evaluate), but a network's own thresholds
     stages: ClassVar[int]  # force evaluations per step (for n_evals)
     adaptive: ClassVar[bool] = True
     rtol: float = eqx.field(static=True, default=1e-9)
@@ -140,8 +142,9 @@ class _Setup(eqx.Module):
     reading: str = eqx.field(static=True)
 
     def evaluate(self, u, k, vs):
-        return _kernels.grid_eval(u, k, vs, lattice=self.lattice, walls=self.walls, criterion=self.criterion,
-                                  energy_reading=self.reading)
+        # any geometry: the lattice's stencil or a network's edge list (forces.evaluate)
+        return _kernels.evaluate(self.lattice, u, k, vs, walls=self.walls, criterion=self.criterion,
+                                 energy_reading=self.reading)
 
 
 @functools.partial(jax.jit, static_argnums=0)
@@ -239,6 +242,9 @@ def run_sample(k_springs, lattice: Lattice, opts, method: DiffraxMethod, report:
     arrays, a reason string for a failed solve or None). ``opts``: a validated
     :class:`jaxfrac.Options`. ``report(eps, n_cut)`` is called after every solve; ``stop()``
     is polled there too, and when it holds the sample is abandoned: (None, None)."""
+    if getattr(lattice, "threshold", None) is not None:
+        raise InputError(f"solver {method.name!r} does not take a network's own per-spring thresholds; run it on "
+                         "an engine method (rk4, rkc) or solver='quasistatic'")
     run = _Sample(k_springs, lattice, opts, method)
     while run.status is None:
         if not run.advance():
@@ -268,7 +274,7 @@ class _Sample:
         self.re = float(opts.record_every)
         self.K = math.ceil(float(opts.max_strain) / self.re) + 1  # every mark a run can reach, in one buffer
 
-        self.u = jnp.zeros((2, lat.cols, lat.rows))
+        self.u = jnp.zeros((2,) + tuple(lat.particle_shape))
         sig0 = np.asarray(_evaluate(self.setup, self.u, self.kg(), self.vs).sigma)
         self.t, self.E_s, self.E_r = 0.0, 0.0, 0.0
         self.sigma_max, self.eps_max = float(sig0.mean()), 0.0
@@ -277,7 +283,7 @@ class _Sample:
         self.breaks: list[tuple] = []  # (time, eps, sigma before the cut, energy released, spring)
         snaps = snapshot_order(opts)
         S = self.S = len(snaps)
-        self.snap_u = np.zeros((S, 2, lat.cols, lat.rows))
+        self.snap_u = np.zeros((S, 2) + tuple(lat.particle_shape))
         self.snap_alive = np.zeros((S, lat.n_springs), bool)
         self.snap_at = np.full((2, S), np.nan)
         self.taken = np.zeros(S, bool)
