@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import json
 import sys
 import time
 from pathlib import Path
@@ -279,6 +280,30 @@ def run_sweep(points, out: Path, progress=True, finished_only=False):
 def mean_se(x):
     x = np.asarray(x, float)
     return x.mean(), (x.std(ddof=1) / np.sqrt(len(x)) if len(x) > 1 else 0.0)
+
+
+def collect(points, files, values_of, keys_of, row_of):
+    """A study's numbers from its points and their files: ``values[outer][inner]`` =
+    ``values_of(p, rf)`` ({quantity: per-sample array}) with (outer, inner) = ``keys_of(p)``;
+    one row per point (``row_of(p)``, its samples, seed, wall time, and every quantity's mean
+    and standard error); and the points' summed wall seconds. Returns (values, rows, wall)."""
+    values, rows, wall = {}, [], 0.0
+    for p, rf in zip(points, files):
+        v = values_of(p, rf)
+        outer, inner = keys_of(p)
+        values.setdefault(outer, {})[inner] = v
+        w = float(rf.attrs["wall_seconds"])
+        rows.append(dict(row_of(p), samples=rf.n_samples, seed=p.seed, wall_seconds=w,
+                         **{q: mean_se(x) for q, x in v.items()}))
+        wall += w
+    return values, rows, wall
+
+
+def write_summary(out: Path, scale: Scale, name: str, summary: dict) -> Path:
+    """DIR/<scale>/summary_<name>.json (numbers as JSON; dict keys such as r as strings)."""
+    path = data_dir(out, scale) / f"summary_{name}.json"
+    path.write_text(json.dumps(summary, indent=1, default=str))
+    return path
 
 
 def difference(a, b) -> tuple[float, float]:

@@ -15,11 +15,9 @@ docs/figures/energy_r.png.
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 
-from ._common import data_dir, difference, figure_path, judge, mean_se, mpl, run_sweep, save_figure
+from ._common import collect, difference, figure_path, judge, mean_se, mpl, run_sweep, save_figure, write_summary
 from .energy_criterion import E_STAR, READINGS, _point
 
 R_VALUES = (0.0, 0.1, 0.2, 0.4, 0.7, 1.0)
@@ -48,16 +46,11 @@ def verdicts(values: dict) -> dict:
 def run(scale, out, figdir=None, progress=True, **_):
     pts = points(scale)
     files = run_sweep(pts, out, progress)
-    values, rows, wall = {}, [], 0.0
-    for p, rf in zip(pts, files):
-        v = {q: np.asarray(rf[q], float) for q in QUANTITIES}
-        values.setdefault(p.energy_reading, {})[p.r] = v
-        rows.append(dict(reading=p.energy_reading, r=p.r, samples=rf.n_samples, seed=p.seed,
-                         wall_seconds=float(rf.attrs["wall_seconds"]), **{q: mean_se(x) for q, x in v.items()}))
-        wall += float(rf.attrs["wall_seconds"])
+    values, rows, wall = collect(pts, files, lambda p, rf: {q: np.asarray(rf[q], float) for q in QUANTITIES},
+                                 lambda p: (p.energy_reading, p.r), lambda p: dict(reading=p.energy_reading, r=p.r))
     summary = dict(e_star=E_STAR, k=10.0, rows=rows, verdicts=verdicts(values), wall_seconds=wall,
                    scale=[scale.cols, scale.rows, scale.samples, scale.vs])
-    (data_dir(out, scale) / "summary_energy_r.json").write_text(json.dumps(summary, indent=1, default=str))
+    write_summary(out, scale, "energy_r", summary)
     plt = mpl()
     panels = (("sigma_max", r"$\langle\sigma_{max}\rangle$"), ("E_s", r"$\langle E_s\rangle$"),
               ("n_cut", r"$\langle N_{cut}\rangle$"))

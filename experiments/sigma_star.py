@@ -26,11 +26,9 @@ DIR/<scale>/summary_sigma_star.json; figure docs/figures/sigma_star.png.
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 
-from ._common import Point, data_dir, difference, figure_path, judge, mean_se, mpl, run_sweep, save_figure
+from ._common import Point, collect, difference, figure_path, judge, mean_se, mpl, run_sweep, save_figure, write_summary
 
 SIGMA_STARS = (0.5, 1.0, 2.0, 5.0)
 R_VALUES = (0.0, 0.1, 0.4)
@@ -77,17 +75,11 @@ def verdicts(values: dict) -> dict:
 def run(scale, out, figdir=None, progress=True, **_):
     pts = points(scale)
     files = run_sweep(pts, out, progress)
-    values, rows, wall = {}, [], 0.0
-    for p, rf in zip(pts, files):
-        v = scaled(rf, p.threshold)
-        values.setdefault(p.r, {})[p.threshold] = v
-        rows.append(dict(r=p.r, sigma_star=p.threshold, vs=p.wall_speed, samples=rf.n_samples, seed=p.seed,
-                         wall_seconds=float(rf.attrs["wall_seconds"]), **{q: mean_se(x) for q, x in v.items()}))
-        wall += float(rf.attrs["wall_seconds"])
-    verdict = verdicts(values)
-    summary = dict(k=K, scaled_by=SCALED, rows=rows, verdicts=verdict, wall_seconds=wall,
+    values, rows, wall = collect(pts, files, lambda p, rf: scaled(rf, p.threshold), lambda p: (p.r, p.threshold),
+                                 lambda p: dict(r=p.r, sigma_star=p.threshold, vs=p.wall_speed))
+    summary = dict(k=K, scaled_by=SCALED, rows=rows, verdicts=verdicts(values), wall_seconds=wall,
                    scale=[scale.cols, scale.rows, scale.samples, scale.vs])
-    (data_dir(out, scale) / "summary_sigma_star.json").write_text(json.dumps(summary, indent=1, default=str))
+    write_summary(out, scale, "sigma_star", summary)
     plt = mpl()
     panels = (("sigma_max", r"$\langle\sigma_{max}\rangle / \sigma^*$"), ("E_s", r"$\langle E_s\rangle / \sigma^{*2}$"),
               ("E_r", r"$\langle E_r\rangle / \sigma^{*2}$"),

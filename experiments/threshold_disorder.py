@@ -20,12 +20,11 @@ docs/figures/threshold_disorder.png.
 
 from __future__ import annotations
 
-import json
 from math import gamma, sqrt
 
 import numpy as np
 
-from ._common import Point, data_dir, difference, figure_path, judge, mean_se, mpl, run_sweep, save_figure
+from ._common import Point, collect, difference, figure_path, judge, mean_se, mpl, run_sweep, save_figure, write_summary
 
 #: "" is the point without threshold disorder (every t_i = 1)
 LAWS = ("", "uniform:0.1", "uniform:0.2", "uniform:0.4", "uniform:0.6", "weibull:10", "weibull:3")
@@ -77,17 +76,13 @@ def verdicts(values: dict) -> dict:
 def run(scale, out, figdir=None, progress=True, **_):
     pts = points(scale)
     files = run_sweep(pts, out, progress)
-    values, rows, wall = {}, [], 0.0
-    for p, rf in zip(pts, files):
-        v = {q: np.asarray(rf[q], float) for q in QUANTITIES}
-        values.setdefault(p.r, {})[p.threshold_disorder] = v
-        rows.append(dict(r=p.r, law=p.threshold_disorder or "none", spread=spread(p.threshold_disorder),
-                         samples=rf.n_samples, seed=p.seed, wall_seconds=float(rf.attrs["wall_seconds"]),
-                         **{q: mean_se(x) for q, x in v.items()}))
-        wall += float(rf.attrs["wall_seconds"])
+    values, rows, wall = collect(pts, files, lambda p, rf: {q: np.asarray(rf[q], float) for q in QUANTITIES},
+                                 lambda p: (p.r, p.threshold_disorder),
+                                 lambda p: dict(r=p.r, law=p.threshold_disorder or "none",
+                                                spread=spread(p.threshold_disorder)))
     summary = dict(k=K, rows=rows, verdicts=verdicts(values), wall_seconds=wall,
                    scale=[scale.cols, scale.rows, scale.samples, scale.vs])
-    (data_dir(out, scale) / "summary_thresholds.json").write_text(json.dumps(summary, indent=1, default=str))
+    write_summary(out, scale, "thresholds", summary)
     plt = mpl()
     panels = (("sigma_max", r"$\langle\sigma_{max}\rangle$"), ("E_s", r"$\langle E_s\rangle$"),
               ("n_cut", r"$\langle N_{cut}\rangle$"))
