@@ -63,8 +63,7 @@ def test_sweep_with_a_worker_killed_mid_block_equals_a_local_run(tmp_path):
 def test_sweep_command_names_files_like_run_and_refuses_bad_lists(tmp_path):
     env = {**os.environ, "MPLBACKEND": "Agg", "PYTHONPATH": str(ROOT)}
     common = ["--samples", "2", "--cols", "8", "--rows", "6", "--vs", "2e-2", "--seed", "5",
-              "--threshold-disorder", "uniform:0.3",  # drawn per sample by both commands alike
-              "--network", "triangular90"]  # a spring network (the pure-JAX engine), built alike
+              "--threshold-disorder", "uniform:0.3"]  # drawn per sample by both commands alike
     bad = subprocess.run([sys.executable, "-m", "jaxfrac.cli", "sweep", "--r", "0,x", "--out", str(tmp_path)],
                          capture_output=True, text=True, timeout=120, env=env)
     assert bad.returncode == 1 and bad.stderr.strip().count("\n") == 0 and "--r" in bad.stderr, bad.stderr
@@ -81,9 +80,29 @@ def test_sweep_command_names_files_like_run_and_refuses_bad_lists(tmp_path):
     assert got.keys() == want.keys() and np.ptp(got["threshold_scale"]) > 0.3  # the thresholds were drawn and used
     for name, x in want.items():
         assert np.array_equal(got[name], x, equal_nan=x.dtype.kind == "f"), name
-    rf = io.read_results(tmp_path / "sw" / "run_r0.1_k10.h5")
-    assert rf.attrs["seed"] == 5 and rf.attrs["network"] == "triangular90"
-    assert rf["sigma_max"].shape == (2,) and len(rf["k_springs"][0]) == len(jf.physics.network.triangular(8, 6, 90).springs)
+    assert io.read_results(tmp_path / "sw" / "run_r0.1_k10.h5").attrs["seed"] == 5
+
+
+def test_a_network_point_runs_as_jaxfrac_run_runs_it():
+    """A sweep point on a spring network (``jaxfrac sweep --network triangular90``): its block
+    builds the network as ``jaxfrac run --network`` builds it (network_io.network_from_spec) and
+    draws the same spring constants and thresholds, so its result equals run_ensemble's on that
+    network to the bit (in-process: one compilation of the pure-JAX program for both)."""
+    from jaxfrac import cli, network_io
+    from jaxfrac.physics.geometry import as_geometry
+
+    a = cli._parser().parse_args(["sweep", "--network", "triangular90", "--threshold-disorder", "uniform:0.3"])
+    assert (a.network, a.threshold_disorder) == ("triangular90", "uniform:0.3")  # sweep takes run's flags
+    p = sweep.SweepPoint(0.2, 10.0, 2, seed=5, cols=8, rows=6, options=OPTS, threshold_disorder="uniform:0.3",
+                         network="triangular90")
+    start, stop, got = sweep.run_block(p, 0, 2)
+    net = as_geometry(network_io.network_from_spec("triangular90", 8, 6))
+    assert sweep._lattice(p) == net and net.n_springs != jf.Lattice(8, 6).n_springs
+    k = jf.ensemble_spring_constants(5, net, 0.2, 10.0, 2)
+    t = jf.ensemble_thresholds(5, net, "uniform:0.3", 2)
+    want = jf.run_ensemble(k, net, thresholds=t, **dict(OPTS))
+    for name in ("sigma_max", "E_s", "break_spring", "alive", "k_springs"):
+        np.testing.assert_array_equal(np.asarray(getattr(got, name)), np.asarray(getattr(want, name)), err_msg=name)
 
 
 def test_experiments_sweep_on_a_cluster_writes_what_a_local_run_writes(tmp_path, monkeypatch):
