@@ -404,7 +404,7 @@ DEFECTS: list[Defect] = [
            "(the paper's lattice's l0), not each spring's own.", "jaxfrac/methods/quasistatic.py",
            "        self.l0 = lattice.rest  # the rest lengths: the lattice's 1.0, a network's (S,) array",
            "        self.l0 = 1.0",
-           ("tests/test_quasistatic.py",)),
+           ("tests/test_quasistatic.py::test_on_a_network_the_small_strain_slope_is_the_static_modulus",)),
 ]
 
 

@@ -258,14 +258,22 @@ def test_the_paper_lattice_as_a_network_runs_as_the_lattice():
         assert abs(float(getattr(b, q)) / float(getattr(a, q)) - 1) < 1e-9, q
 
 
-def test_on_a_network_the_slope_is_the_static_modulus_and_the_engine_converges(random_net):
-    """A random network: sigma / eps at eps = 1e-6 is the static Y of the network; the pure-JAX
-    engine at v_s = 1e-2, 3e-3, 1e-3 approaches the quasi-static sigma_max and first-cut strain
-    from above, the differences shrinking at least 2.5x a step, with the same first cut."""
+def test_on_a_network_the_small_strain_slope_is_the_static_modulus(random_net):
+    """A random network (rest lengths its initial distances, not 1): sigma / eps at eps = 1e-6
+    is the network's static Young's modulus (the linear solve, its own code), both walls alike."""
     k = _k_of(random_net, 0.2, 3)
     lin = jf.quasistatic(k, random_net, walls="compressible", max_strain=1e-6)
     Y = float(jf.static_response(k, random_net, walls="compressible").youngs_modulus)
     assert abs(0.5 * (lin.curve_sigma_left[-1] + lin.curve_sigma_right[-1]) / 1e-6 / Y - 1) < 1e-4
+    assert abs(lin.curve_sigma_left[-1] / lin.curve_sigma_right[-1] - 1) < 1e-6
+
+
+@pytest.mark.slow  # compiles the pure-JAX engine for the network (~40 s on 2 cores)
+def test_on_a_network_the_dynamic_engine_converges_to_it(random_net):
+    """The pure-JAX engine at v_s = 1e-2, 3e-3, 1e-3 approaches the quasi-static sigma_max and
+    first-cut strain from above, the differences shrinking at least 2.5x a step, with the same
+    first cut."""
+    k = _k_of(random_net, 0.2, 3)
     q = jf.quasistatic(k, random_net)
     d_sig, d_eps = [], []
     for vs in (1e-2, 3e-3, 1e-3):
