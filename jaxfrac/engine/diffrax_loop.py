@@ -1,7 +1,8 @@
 """diffrax solvers between break events: a third run loop, host-driven, for the same Result.
 
 The model is the engines' (the same pure-JAX forces, :func:`jaxfrac.physics.forces.evaluate`:
-the lattice's stencil or a network's edge list); the numerics are not. Each interval between cuts is one ``diffrax.diffeqsolve`` of du/dt = v(u)
+the lattice's stencil or a network's edge list); the numerics are not. Each interval between
+cuts is one ``diffrax.diffeqsolve`` of du/dt = v(u)
 (with the walls' work dE_s/dt = 2 H0 v_s sigma(u) as a second component, so E_s is integrated
 by the solver, not by the trapezoid rule on steps) that stops at the event
 max_alive s(u) = threshold, located by bisection on the solver's dense output over the step

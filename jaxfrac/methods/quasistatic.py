@@ -552,10 +552,10 @@ class _Fracture:
     def _rates(self, p: _Point, dq) -> np.ndarray:
         """d s / d eps of every alive spring along the tangent dq (central differences)."""
         solver, mech, h = self.solver, self.mech, 1e-6
-        s_up = _criteria.quantity(self.criterion, solver.k, mech.springs(p.q + h * dq, p.eps + h)[1], self.energy_reading,
-                                  mech.l0)
-        s_dn = _criteria.quantity(self.criterion, solver.k, mech.springs(p.q - h * dq, p.eps - h)[1], self.energy_reading,
-                                  mech.l0)
+        def s_at(q, eps):
+            return _criteria.quantity(self.criterion, solver.k, mech.springs(q, eps)[1], self.energy_reading, mech.l0)
+
+        s_up, s_dn = s_at(p.q + h * dq, p.eps + h), s_at(p.q - h * dq, p.eps - h)
         return np.where(solver.k > 0, (s_up - s_dn) / (2 * h), 0.0)
 
     def load(self, max_strain: float, max_step: float, tol: float) -> None:
