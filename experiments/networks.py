@@ -97,7 +97,11 @@ def run_point(scale: Scale, out: Path, name: str, r: float, progress: bool):
     point = NETWORKS.index(name.replace("random_y", "random_x")) * 100 + int(round(r * 100))
     t0 = time.perf_counter()
     results, per_net = [], []
-    groups = [(nets[0], list(range(scale.samples)))] if nets[0] is nets[-1] else [(q, [i]) for i, q in enumerate(nets)]
+    shared = nets[0] is nets[-1]
+    # a shared network at r = 0 is one deterministic lattice: one sample stands for all (its
+    # mean, and a standard error of 0, are those of any number of copies)
+    groups = ([(nets[0], [0] if r == 0.0 else list(range(scale.samples)))] if shared
+              else [(q, [i]) for i, q in enumerate(nets)])
     for net, idx in groups:
         key = jax.random.PRNGKey(SEED + point)
         soft = np.stack([np.asarray(jf.draw_soft(jax.random.fold_in(key, i), net, r)) for i in idx])
@@ -107,7 +111,7 @@ def run_point(scale: Scale, out: Path, name: str, r: float, progress: bool):
     wall = time.perf_counter() - t0
     summary = {f: np.concatenate([np.atleast_1d(np.asarray(getattr(res, f))) for res in results]).tolist()
                for f in ("sigma_max", "E_s", "n_cut", "eps_max")}
-    attrs = dict(network=name, r=r, k=K, samples=scale.samples, vs=scale.vs, wall_seconds=wall,
+    attrs = dict(network=name, r=r, k=K, samples=len(summary["sigma_max"]), vs=scale.vs, wall_seconds=wall,
                  method_options=repr(METHODS[scale.method]), seed=SEED + point)
     # one file per point: the first sample's network and results (its crack pattern), with every
     # sample's scalars as attributes (each random sample has its own network)
