@@ -15,8 +15,10 @@ convention, :mod:`jaxfrac.physics.forces`), differentiable in ``u``, the spring 
 the network's float leaves. On the paper's lattice they equal the grid formulation's
 (:func:`jaxfrac.physics.forces.grid_eval`) to rounding.
 
-The builders and :func:`check` are NumPy (static structure, built once on the host). The engines
-do not run networks yet: a :class:`Network` is their future input, not today's.
+The builders and :func:`check` are NumPy (static structure, built once on the host). The
+pure-JAX engine, the quasi-static model, the diffrax methods, reverse mode and the static
+response run any network (:func:`jaxfrac.physics.geometry.as_geometry` makes its engine
+geometry); the C engine runs the paper's lattice only (docs/network.md).
 """
 
 from __future__ import annotations
