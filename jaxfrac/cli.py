@@ -69,6 +69,11 @@ def _run_flags(r) -> None:
                         "random with --network-seed); runs on the pure-JAX engine (backend auto or xla); spring "
                         "constants, --k-file and every result in the network's spring order")
     r.add_argument("--network-seed", type=int, default=None, help="--network random: the network's seed (default 0)")
+    r.add_argument("--network-per-sample", action="store_true",
+                   help="--network random: every sample its own random network, seeded from the sample's key "
+                        "(jaxfrac.physics.disorder.network_seed), each run and written on its own: OUT becomes "
+                        "OUT_s{i}.h5 per sample (a rerun skips the samples written)")
+    r.add_argument("--sample-start", type=int, default=0, help=argparse.SUPPRESS)  # the first sample's index
     r.add_argument("--threshold-disorder", type=str, default=None, metavar="LAW",
                    help="a threshold per spring: spring i breaks when its criterion quantity exceeds threshold x t_i, "
                         "t_i drawn per sample (from an independent fold of the sample's key, so the spring constants "
@@ -271,11 +276,13 @@ def _attrs(a, r, k, k1) -> dict:
 
 
 def _network_attrs(a) -> dict:
-    """--network's source (the network's tables are in the file itself), or nothing."""
+    """--network's source (the network's tables are in the file itself), or nothing; a
+    sample of --network-per-sample also records its index (``sample``)."""
     if a.network is None:
         return {}
     seed = dict(network_seed=0 if a.network_seed is None else a.network_seed) if a.network == "random" else {}
-    return dict(network=a.network, **seed)
+    per = dict(sample=a.sample_start) if getattr(a, "per_sample", False) else {}
+    return dict(network=a.network, **seed, **per)
 
 
 def _threshold_attrs(a) -> dict:
@@ -350,8 +357,42 @@ def _summary(res, lattice, sens=None, stream=sys.stdout):
     stream.write("  runs ended: " + ", ".join(f"{c} {n}" for n, c in zip(names, counts)) + "\n")
 
 
+def _run_per_sample(a) -> int:
+    """``jaxfrac run --network random --network-per-sample``: sample i runs on its own random
+    network (seed network_seed(--seed, i)) with the disorder of sample i, as ``jaxfrac run``
+    with one sample, into OUT_s{i}.h5; the samples already written are skipped."""
+    if a.network != "random" or a.k_file or a.network_seed is not None:
+        raise SystemExit("jaxfrac: error: --network-per-sample needs --network random, and neither --k-file nor "
+                         "--network-seed (each sample's network seed comes from its key)")
+    from jaxfrac import io
+    from jaxfrac.physics.disorder import network_seed
+
+    S = 30 if a.samples is None else a.samples
+    out = Path(a.out or f"results/run_r{a.r:g}_k{a.k:g}.h5")
+    paths = [out.with_name(f"{out.stem}_s{i}{out.suffix or '.h5'}") for i in range(S)]
+    for i, path in enumerate(paths):
+        if path.exists():
+            print(f"sample {i}: {path} exists, skipped")
+            continue
+        b = argparse.Namespace(**{**vars(a), "samples": 1, "sample_start": i, "network_seed": network_seed(a.seed, i),
+                                  "network_per_sample": False, "per_sample": True, "out": str(path)})
+        print(f"sample {i + 1}/{S}: its own random network (seed {b.network_seed})")
+        status = cmd_run(b)
+        if status:
+            return status
+    files = [io.read_results(p) for p in paths]
+    print(f"{S} samples, each on its own network: files {paths[0].name} .. {paths[-1].name}")
+    for name in ("sigma_max", "E_s", "n_cut"):
+        x = np.array([float(f[name][0]) for f in files])
+        se = x.std(ddof=1) / np.sqrt(len(x)) if len(x) > 1 else float("nan")
+        print(f"  {name:<10} mean {x.mean():.5g}  std.err. {se:.3g}")
+    return 0
+
+
 def cmd_run(a) -> int:
     _validate_run(a)
+    if a.network_per_sample:
+        return _run_per_sample(a)
     import jaxfrac as jf
     from jaxfrac import io, plot
     from jaxfrac.run.ensemble import EnsembleInterrupted, Progress, run_ensemble
@@ -383,14 +424,14 @@ def cmd_run(a) -> int:
         S = 30 if a.samples is None else a.samples
         from jaxfrac.physics.disorder import ensemble_soft
 
-        soft = ensemble_soft(a.seed, lattice, a.r, S, exact=a.exact_count)
+        soft = ensemble_soft(a.seed, lattice, a.r, S, exact=a.exact_count, start=a.sample_start)
         k = np.where(soft, 1.0, float(a.k))
         source = f"r = {a.r}, k = {a.k}, seed {a.seed}"
     thresholds = None
     if a.threshold_disorder:
         from jaxfrac.physics.disorder import ensemble_thresholds
 
-        thresholds = ensemble_thresholds(a.seed, lattice, a.threshold_disorder, len(k))
+        thresholds = ensemble_thresholds(a.seed, lattice, a.threshold_disorder, len(k), start=a.sample_start)
         source += f", threshold disorder {a.threshold_disorder}"
     tangents = None
     if a.sensitivity:
@@ -466,6 +507,8 @@ def cmd_sweep(a) -> int:
     except ImportError as e:
         raise SystemExit(f"jaxfrac: error: jaxfrac sweep needs dask.distributed ({e}); "
                          "pip install 'jaxfrac[cluster]'") from None
+    if a.network_per_sample:
+        raise SystemExit("jaxfrac: error: --network-per-sample is an option of jaxfrac run, not of sweep")
     try:
         rs, ks = sweep.parse_list(a.r, "--r"), sweep.parse_list(a.k, "--k")
     except jf.InputError as e:

@@ -369,3 +369,42 @@ def test_forward_tangents_on_a_network(t90, t90_run):
     _close(d, (float(hi.sigma_max) - float(lo.sigma_max)) / (2 * h), 1e-4)
     _, sens = jf.run_ensemble(k[None], t90, vs=VS, solver="rk4", tangents={"vs": jf.Tangent(vs=1.0)})
     _close(sens["vs"]["sigma_max"][0], d, 1e-10)
+
+
+def test_each_samples_network_seed_comes_from_its_key():
+    """--network-per-sample's seeds: reproducible, distinct per sample, a function of (seed,
+    sample) only, and drawn from a stream of their own (a change of NETWORK_STREAM moves them)."""
+    from jaxfrac.physics import disorder
+
+    seeds = [disorder.network_seed(7, i) for i in range(12)]
+    assert seeds == [disorder.network_seed(7, i) for i in range(12)] and len(set(seeds)) == 12
+    assert seeds != [disorder.network_seed(8, i) for i in range(12)]
+    assert all(0 <= s < 2**31 for s in seeds)
+    key = jax.random.fold_in(jax.random.PRNGKey(7), 3)
+    assert int(jax.random.randint(jax.random.fold_in(key, disorder.THRESHOLD_STREAM), (), 0, 2**31 - 1)) != seeds[3]
+
+
+@pytest.mark.slow  # two networks, two compilations, and a third run to compare with
+def test_jaxfrac_run_network_per_sample_runs_each_sample_on_its_own_network(tmp_path):
+    """``jaxfrac run --network random --network-per-sample``: sample i's file holds the random
+    network of seed network_seed(seed, i) and sample i's disorder, and equals run_ensemble of
+    that sample on that network to the bit; the networks differ; a rerun skips both files."""
+    from jaxfrac import cli, io
+    from jaxfrac.physics import disorder
+
+    out = tmp_path / "run.h5"
+    flags = ["run", "--network", "random", "--network-per-sample", "--cols", "8", "--rows", "7", "--samples", "2",
+             "--seed", "3", "--r", "0.2", "--vs", str(VS), "--solver", "rk4", "--out", str(out), "--quiet", "--no-plot"]
+    assert cli.main(flags) == 0
+    files = [io.read_results(tmp_path / f"run_s{i}.h5") for i in range(2)]
+    nets = [G.as_geometry(N.random(8, 7, seed=disorder.network_seed(3, i))) for i in range(2)]
+    assert nets[0] != nets[1] and [f.attrs["network_seed"] for f in files] == [disorder.network_seed(3, i) for i in range(2)]
+    k1 = jf.ensemble_spring_constants(3, nets[1], 0.2, 10.0, 1, start=1)
+    np.testing.assert_array_equal(files[1]["k_springs"], k1)
+    want = jf.run_ensemble(k1, nets[1], vs=VS, solver="rk4", progress=False)
+    for name in ("sigma_max", "E_s"):
+        np.testing.assert_array_equal(files[1][name], np.asarray(getattr(want, name)), err_msg=name)
+    got_cuts, want_cuts = np.asarray(files[1]["break_spring"][0]), np.asarray(want.break_spring[0])
+    np.testing.assert_array_equal(got_cuts[got_cuts >= 0], want_cuts[want_cuts >= 0])
+    assert len(files[1]["alive"][0]) == nets[1].n_springs
+    assert cli.main(flags) == 0  # both files exist: nothing runs

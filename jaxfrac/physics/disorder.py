@@ -125,6 +125,10 @@ THRESHOLD_LAWS = ("uniform", "weibull")
 #: ``fold_in(fold_in(PRNGKey(seed), i), THRESHOLD_STREAM)``: an independent stream, so adding
 #: threshold disorder leaves every spring-constant draw as it was.
 THRESHOLD_STREAM = 1
+#: The fold of a sample's key that seeds its own random network (``jaxfrac run --network random
+#: --network-per-sample``): ``fold_in(fold_in(PRNGKey(seed), i), NETWORK_STREAM)``, independent
+#: of the sample's spring constants and thresholds.
+NETWORK_STREAM = 2
 
 
 def parse_threshold_disorder(spec: str) -> tuple[str, float]:
@@ -156,6 +160,13 @@ def draw_thresholds(key, lattice: Lattice, spec: str) -> np.ndarray:
     from math import gamma
 
     return (-np.log1p(-u)) ** (1.0 / x) / gamma(1.0 + 1.0 / x)
+
+
+def network_seed(seed: int, sample: int) -> int:
+    """The seed (0 <= seed < 2^31) of sample ``sample``'s own random network, drawn from the
+    sample's key folded with :data:`NETWORK_STREAM`."""
+    key = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(seed), sample), NETWORK_STREAM)
+    return int(jax.random.randint(key, (), 0, 2**31 - 1))
 
 
 def threshold_key(seed: int, sample: int):
