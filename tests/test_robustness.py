@@ -91,7 +91,7 @@ def test_progress_off_a_terminal_is_plain_lines_with_a_time_left(small):
 
 
 def test_work_fraction_from_the_strain_reached():
-    from jaxfrac.run.ensemble import END_OVER_PEAK, work_fraction
+    from jaxfrac.run.ensemble import END_OVER_PEAK, TAIL_DONE, work_fraction
 
     # nothing finished, nobody past the peak: bounded by max_strain
     f, bound = work_fraction(4, [], [0.1, 0.1], [0.1, 0.1], [1.0, 1.0], [1.0, 1.0], 2.0)
@@ -99,9 +99,13 @@ def test_work_fraction_from_the_strain_reached():
     # one lane past its peak (stress at half its maximum)
     f, bound = work_fraction(2, [], [0.1, 0.1], [0.08, 0.05], [0.5, 1.0], [1.0, 1.0], 2.0)
     assert not bound and np.isclose(f, 2 * 0.1 / (END_OVER_PEAK * 0.08) / 2)
-    # finished samples fix the final strain; a running lane never counts as done
+    # finished samples fix the final strain: a running lane's is the mean of those that ended
+    # beyond its strain (0.5 for a lane at 0.3 among ends 0.1 and 0.5; the mean of all, 0.3,
+    # would call it done); past every finished one it counts TAIL_DONE, never 1
+    f, bound = work_fraction(4, [0.1, 0.5], [0.3, 0.05], [0.1, 0.04], [0.5, 1.0], [1.0, 1.0], 2.0)
+    assert not bound and np.isclose(f, (2 + 0.3 / 0.5 + 0.05 / 0.3) / 4)
     f, bound = work_fraction(3, [0.2, 0.2], [0.3], [0.1], [0.5], [1.0], 2.0)
-    assert not bound and np.isclose(f, (2 + 0.95) / 3)
+    assert not bound and np.isclose(f, (2 + TAIL_DONE) / 3)
 
 
 def _equal_results(a, b):

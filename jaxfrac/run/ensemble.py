@@ -110,29 +110,38 @@ class Progress:
 #: Final strain over the strain of the stress peak, for the time left before any sample
 #: finishes (measured 2.2-3.6 at r = 0.1, k = 10 on 31 x 30; a rough guide only).
 END_OVER_PEAK = 2.5
+#: The fraction of its run a sample counts as done once it has passed the final strain of
+#: every finished sample (its end is then unknown, and it is not nearly done).
+TAIL_DONE = 0.8
 
 
 def work_fraction(n_samples: int, eps_finished, eps_running, eps_peak, sigma_now, sigma_peak, max_strain):
     """Estimated fraction of an ensemble's work done, from the strain reached.
 
     A finished sample counts 1, a pending one 0, a running one ``min(eps / eps_f, 0.95)``,
-    with ``eps_f`` the expected final strain: the mean final strain of the finished samples;
-    before any finishes, ``END_OVER_PEAK`` times the mean peak strain of the running samples
-    past their stress peak (stress below 90% of its maximum); before that, ``max_strain``
+    with ``eps_f`` its expected final strain: once samples have finished, the mean final
+    strain of those that ended beyond the strain it has reached (the samples still running are
+    those with the longest tails: the mean of all the finished ones would call them done), or,
+    past every finished one, ``eps / TAIL_DONE``; before any finishes, ``END_OVER_PEAK`` times
+    the mean peak strain of the running samples past their stress peak (stress below 90% of
+    its maximum); before that, ``max_strain``
     (then the time left is an upper bound). Returns (fraction, is_upper_bound), or
     (None, False) when nothing can be said.
     """
     eps_running = np.asarray(eps_running, float)
     past = (np.asarray(sigma_now) < 0.9 * np.asarray(sigma_peak)) & (np.asarray(sigma_peak) > 0)
     if len(eps_finished):
-        eps_f, bound = float(np.mean(eps_finished)), False
-    elif past.any():
+        fin = np.asarray(eps_finished, float)
+        eps_f = np.array([fin[fin > e].mean() if np.any(fin > e) else e / TAIL_DONE for e in eps_running])
+        done = len(fin) + float(np.minimum(eps_running / np.maximum(eps_f, 1e-300), 0.95).sum())
+        return done / n_samples, False
+    if past.any():
         eps_f, bound = END_OVER_PEAK * float(np.asarray(eps_peak)[past].mean()), False
     else:
         eps_f, bound = float(max_strain), True
     if not eps_f > 0:
         return None, False
-    done = len(eps_finished) + float(np.minimum(eps_running / eps_f, 0.95).sum())
+    done = float(np.minimum(eps_running / eps_f, 0.95).sum())
     return done / n_samples, bound
 
 
