@@ -190,12 +190,17 @@ def run(scale, out, figdir=None, progress=True, networks=NETWORKS, size=None, r_
         ax.set_xlabel("fraction of soft springs r")
         ax.set_ylabel(f"{lab} (k = {K:g})")
     axes[0].legend(fontsize=7)
-    fig.suptitle(f"networks {scale.cols} x {scale.rows}, {scale.samples} samples, v_s = {scale.vs:g} "
-                 f"(isotropic: {verdict['isotropic']})", fontsize=9)
+    iso = "" if verdict["isotropic"] is None else f" (isotropic: {verdict['isotropic']})"
+    fig.suptitle(f"networks {scale.cols} x {scale.rows}, {scale.samples} samples, v_s = {scale.vs:g}{iso}", fontsize=9)
     fig.tight_layout()
-    path = figure_path("networks", scale, figdir)
+    path = figure_path("networks" + _suffix(scale), scale, figdir)
     save_figure(fig, path, dpi=120)
     return {"networks": path, "network_cracks": _crack_figure(scale, out, rs, figdir, names)}, summary
+
+
+def _suffix(scale: Scale) -> str:
+    """The figures' name suffix: "" at the full and quick scales, "_<C>x<n>" at a --size."""
+    return "" if scale.name in ("full", "quick") else f"_{scale.name}"
 
 
 def _crack_figure(scale: Scale, out: Path, rs, figdir, names=NETWORKS) -> Path:
@@ -212,6 +217,6 @@ def _crack_figure(scale: Scale, out: Path, rs, figdir, names=NETWORKS) -> Path:
         plot_lattice(ax, rf.lattice, rf["xy_end"][0], rf["alive"][0], rf["k_springs"][0])
         ax.set_title(f"{name}, r = {r:g}: {int(rf['n_cut'][0])} cut", fontsize=9)
     fig.tight_layout()
-    path = figure_path("network_cracks", scale, figdir)
+    path = figure_path("network_cracks" + _suffix(scale), scale, figdir)
     save_figure(fig, path, dpi=110)
     return path
