@@ -46,6 +46,15 @@ def points(scale):
     return [point(scale, r, s) for r in R_VALUES for s in SIGMA_STARS]
 
 
+def rate_check_points(scale):
+    """sigma* = 5 at the unscaled wall speed (v_s = scale.vs, 1/5 of the main points'): whether
+    the main points' verdicts at sigma* = 5 come from the large deformation or from loading
+    5x faster than at sigma* = 1 in absolute terms (the same disorder, paired)."""
+    s = SIGMA_STARS[-1]
+    return [Point("sigma_star", r, K, scale, threshold=s, vs=scale.vs,
+                  max_strain=max(2.0, 2.0 * s)) for r in R_VALUES if r > 0]
+
+
 def scaled(rf, sigma_star: float) -> dict:
     """The per-sample quantities of a point's file divided by sigma*^power (:data:`SCALED`)."""
     return {q: np.asarray(rf[q], float) / sigma_star ** m for q, m in SCALED.items()}
@@ -73,11 +82,19 @@ def verdicts(values: dict) -> dict:
 
 
 def run(scale, out, figdir=None, progress=True, **_):
-    pts = points(scale)
-    files = run_sweep(pts, out, progress)
+    pts, checks = points(scale), rate_check_points(scale)
+    files = run_sweep(pts + checks, out, progress)
+    files, check_files = files[:len(pts)], files[len(pts):]
     values, rows, wall = collect(pts, files, lambda p, rf: scaled(rf, p.threshold), lambda p: (p.r, p.threshold),
                                  lambda p: dict(r=p.r, sigma_star=p.threshold, vs=p.wall_speed))
-    summary = dict(k=K, scaled_by=SCALED, rows=rows, verdicts=verdicts(values), wall_seconds=wall,
+    rate = {}
+    for p, rf in zip(checks, check_files):  # sigma* = 5 at v_s = scale.vs against the scaled v_s
+        v, main = scaled(rf, p.threshold), values[p.r][p.threshold]
+        rate[p.r] = {q: dict(zip(("unscaled_vs", "scaled_vs", "difference", "se"),
+                                 (*(float(np.mean(x)) for x in (v[q], main[q])), *difference(v[q], main[q]))))
+                     for q in ("sigma_max", "E_s", "E_r", "n_cut")}
+        wall += float(rf.attrs["wall_seconds"])
+    summary = dict(k=K, scaled_by=SCALED, rows=rows, verdicts=verdicts(values), rate_check=rate, wall_seconds=wall,
                    scale=[scale.cols, scale.rows, scale.samples, scale.vs])
     write_summary(out, scale, "sigma_star", summary)
     plt = mpl()
