@@ -344,6 +344,30 @@ def mpl():
     return plt
 
 
+def curves_figure(name: str, scale: Scale, figdir, panels, curves, xlabel: str, title: str, *,
+                  ylabel_suffix: str = "", log_xticks=None, width: float = 4.0, legend_size: int = 8) -> Path:
+    """A study's figure: one row of ``panels`` ((quantity, y label), ...), each drawing every
+    curve of ``curves`` ((label, fmt, colour, x values, one {quantity: per-sample array} per x
+    value), ...) as means with standard-error bars; ``log_xticks``: a log x axis with these
+    ticks. Saved as figure ``name`` (:func:`figure_path`); returns its path."""
+    plt = mpl()
+    fig, axes = plt.subplots(1, len(panels), figsize=(width * len(panels), 3.6))
+    for ax, (q, label) in zip(axes, panels):
+        for curve_label, fmt, color, x, per_x in curves:
+            m = np.array([mean_se(v[q]) for v in per_x])
+            ax.errorbar(x, m[:, 0], m[:, 1], fmt=fmt, color=color, capsize=3, label=curve_label)
+        if log_xticks is not None:
+            ax.set_xscale("log")
+            ax.minorticks_off()
+            ax.set_xticks(log_xticks, [f"{x:g}" for x in log_xticks])
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(label + ylabel_suffix)
+    axes[0].legend(fontsize=legend_size)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    return save_figure(fig, figure_path(name, scale, figdir))
+
+
 def save_figure(fig, path: Path, dpi: int = 120) -> Path:
     """Save a figure as a small PNG (quantised to a 256-colour palette) and close it."""
     import io as _io

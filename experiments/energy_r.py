@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._common import collect, difference, figure_path, judge, mean_se, mpl, run_sweep, save_figure, write_summary
+from ._common import collect, curves_figure, difference, judge, run_sweep, write_summary
 from .energy_criterion import E_STAR, READINGS, _point
 
 R_VALUES = (0.0, 0.1, 0.2, 0.4, 0.7, 1.0)
@@ -51,19 +51,11 @@ def run(scale, out, figdir=None, progress=True, **_):
     summary = dict(e_star=E_STAR, k=10.0, rows=rows, verdicts=verdicts(values), wall_seconds=wall,
                    scale=[scale.cols, scale.rows, scale.samples, scale.vs])
     write_summary(out, scale, "energy_r", summary)
-    plt = mpl()
     panels = (("sigma_max", r"$\langle\sigma_{max}\rangle$"), ("E_s", r"$\langle E_s\rangle$"),
               ("n_cut", r"$\langle N_{cut}\rangle$"))
-    fig, axes = plt.subplots(1, len(panels), figsize=(12, 3.6))
-    for ax, (q, label) in zip(axes, panels):
-        for i, reading in enumerate(READINGS):
-            m = np.array([mean_se(values[reading][r][q]) for r in R_VALUES])
-            ax.errorbar(R_VALUES, m[:, 0], m[:, 1], fmt="o-", color=f"C{i}", capsize=3, label=f'"{reading}" reading')
-        ax.set_xlabel("fraction of soft springs r")
-        ax.set_ylabel(f"{label} (e* = {E_STAR:g}, k = 10)")
-    axes[0].legend(fontsize=8)
-    fig.suptitle(f"energy criterion against r: {scale.cols} x {scale.rows}, {scale.samples} samples", fontsize=9)
-    fig.tight_layout()
-    path = figure_path("energy_r", scale, figdir)
-    save_figure(fig, path)
+    curves = [(f'"{reading}" reading', "o-", f"C{i}", R_VALUES, [values[reading][r] for r in R_VALUES])
+              for i, reading in enumerate(READINGS)]
+    path = curves_figure("energy_r", scale, figdir, panels, curves, "fraction of soft springs r",
+                         f"energy criterion against r: {scale.cols} x {scale.rows}, {scale.samples} samples",
+                         ylabel_suffix=f" (e* = {E_STAR:g}, k = 10)")
     return {"energy_r": path}, summary

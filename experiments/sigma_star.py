@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._common import Point, collect, difference, figure_path, judge, mean_se, mpl, run_sweep, save_figure, write_summary
+from ._common import Point, collect, curves_figure, difference, judge, run_sweep, write_summary
 
 SIGMA_STARS = (0.5, 1.0, 2.0, 5.0)
 R_VALUES = (0.0, 0.1, 0.4)
@@ -97,25 +97,13 @@ def run(scale, out, figdir=None, progress=True, **_):
     summary = dict(k=K, scaled_by=SCALED, rows=rows, verdicts=verdicts(values), rate_check=rate, wall_seconds=wall,
                    scale=[scale.cols, scale.rows, scale.samples, scale.vs])
     write_summary(out, scale, "sigma_star", summary)
-    plt = mpl()
     panels = (("sigma_max", r"$\langle\sigma_{max}\rangle / \sigma^*$"), ("E_s", r"$\langle E_s\rangle / \sigma^{*2}$"),
               ("E_r", r"$\langle E_r\rangle / \sigma^{*2}$"),
               ("eps_end", r"strain at fracture $\langle\varepsilon_{end}\rangle / \sigma^*$"),
               ("n_cut", r"$\langle N_{cut}\rangle$"))
-    fig, axes = plt.subplots(1, len(panels), figsize=(18, 3.6))
-    for ax, (q, label) in zip(axes, panels):
-        for i, r in enumerate(R_VALUES):
-            m = np.array([mean_se(values[r][s][q]) for s in SIGMA_STARS])
-            ax.errorbar(SIGMA_STARS, m[:, 0], m[:, 1], fmt="o-", color=f"C{i}", capsize=3, label=f"r = {r:g}")
-        ax.set_xscale("log")
-        ax.minorticks_off()
-        ax.set_xticks(SIGMA_STARS, [f"{s:g}" for s in SIGMA_STARS])
-        ax.set_xlabel(r"threshold $\sigma^*$ ($v_s \propto \sigma^*$)")
-        ax.set_ylabel(label)
-    axes[0].legend(fontsize=8)
-    fig.suptitle(f"sigma* and large deformation: {scale.cols} x {scale.rows}, k = {K:g}, {scale.samples} samples "
-                 "(flat = linear elasticity)", fontsize=9)
-    fig.tight_layout()
-    path = figure_path("sigma_star", scale, figdir)
-    save_figure(fig, path)
+    curves = [(f"r = {r:g}", "o-", f"C{i}", SIGMA_STARS, [values[r][s] for s in SIGMA_STARS])
+              for i, r in enumerate(R_VALUES)]
+    path = curves_figure("sigma_star", scale, figdir, panels, curves, r"threshold $\sigma^*$ ($v_s \propto \sigma^*$)",
+                         f"sigma* and large deformation: {scale.cols} x {scale.rows}, k = {K:g}, {scale.samples} "
+                         "samples (flat = linear elasticity)", log_xticks=SIGMA_STARS, width=3.6)
     return {"sigma_star": path}, summary

@@ -24,7 +24,7 @@ from math import gamma, sqrt
 
 import numpy as np
 
-from ._common import Point, collect, difference, figure_path, judge, mean_se, mpl, run_sweep, save_figure, write_summary
+from ._common import Point, collect, curves_figure, difference, judge, run_sweep, write_summary
 
 #: "" is the point without threshold disorder (every t_i = 1)
 LAWS = ("", "uniform:0.1", "uniform:0.2", "uniform:0.4", "uniform:0.6", "weibull:10", "weibull:3")
@@ -83,23 +83,16 @@ def run(scale, out, figdir=None, progress=True, **_):
     summary = dict(k=K, rows=rows, verdicts=verdicts(values), wall_seconds=wall,
                    scale=[scale.cols, scale.rows, scale.samples, scale.vs])
     write_summary(out, scale, "thresholds", summary)
-    plt = mpl()
     panels = (("sigma_max", r"$\langle\sigma_{max}\rangle$"), ("E_s", r"$\langle E_s\rangle$"),
               ("n_cut", r"$\langle N_{cut}\rangle$"))
-    fig, axes = plt.subplots(1, len(panels), figsize=(12, 3.6))
-    for ax, (q, label) in zip(axes, panels):
-        for i, r in enumerate(R_VALUES):
-            for family, fmt in (("uniform", "o-"), ("weibull", "s--")):
-                laws = [law for law in LAWS if not law or law.startswith(family)]
-                laws = sorted(laws, key=spread)
-                m = np.array([mean_se(values[r][law][q]) for law in laws])
-                ax.errorbar([spread(law) for law in laws], m[:, 0], m[:, 1], fmt=fmt, color=f"C{i}", capsize=3,
-                            label=f"r = {r:g}, {family}")
-        ax.set_xlabel("threshold spread (coefficient of variation of t)")
-        ax.set_ylabel(f"{label} (k = {K:g})")
-    axes[0].legend(fontsize=7)
-    fig.suptitle(f"threshold disorder: {scale.cols} x {scale.rows}, {scale.samples} samples per point", fontsize=9)
-    fig.tight_layout()
-    path = figure_path("threshold_disorder", scale, figdir)
-    save_figure(fig, path)
+    curves = []
+    for i, r in enumerate(R_VALUES):
+        for family, fmt in (("uniform", "o-"), ("weibull", "s--")):
+            laws = sorted([law for law in LAWS if not law or law.startswith(family)], key=spread)
+            curves.append((f"r = {r:g}, {family}", fmt, f"C{i}", [spread(law) for law in laws],
+                           [values[r][law] for law in laws]))
+    path = curves_figure("threshold_disorder", scale, figdir, panels, curves,
+                         "threshold spread (coefficient of variation of t)",
+                         f"threshold disorder: {scale.cols} x {scale.rows}, {scale.samples} samples per point",
+                         ylabel_suffix=f" (k = {K:g})", legend_size=7)
     return {"threshold_disorder": path}, summary
