@@ -26,6 +26,7 @@ from .._errors import InputError, StabilityError
 from ..methods.base import Method, names, register
 from ..methods import quasistatic as _quasistatic
 from ..methods.quasistatic import ConvergenceError
+from ..physics.geometry import as_geometry
 from ..physics import observables
 from ..physics.lattice import Lattice
 from .results import Result, empty_fields, empty_sample
@@ -205,11 +206,11 @@ def quasistatic(k_springs, lattice: Lattice | None = None, *, threshold: float |
     if thresholds is not None:
         raise InputError("the quasi-static model does not take thresholds (per-spring threshold multipliers, "
                          "--threshold-disorder); they run on the engine methods (rk4, heun, euler, rkc)")
-    lattice = _quasistatic._geometry(lattice)
     r = _quasistatic.solve(k_springs, lattice, threshold=threshold, criterion=criterion,
                            energy_reading=energy_reading, walls=walls, cascade=cascade, max_strain=max_strain,
                            max_cuts=max_cuts, tol=tol, max_step=max_step, force_tol=force_tol,
                            max_newton=max_newton, relax_tol=relax_tol)
+    lattice = as_geometry(lattice)  # (checked by solve)
     P, M = len(r.curve_eps), int(r.n_cut)
     fields = empty_fields(lattice, np.asarray(k_springs, float), P, M, snapshots=0, dt=np.nan, vs=0.0,
                           threshold=r.threshold)

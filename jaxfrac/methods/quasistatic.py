@@ -394,10 +394,11 @@ class Equilibrium:
 
 # ------------------------------------------------------------------------------------- input
 def _check(k_springs, lattice, walls, criterion, energy_reading, threshold, tol):
+    """(k, the threshold, the geometry the run steps: None -> the paper's 51 x 50 lattice, a
+    Network -> its engine geometry), every argument checked."""
     if isinstance(k_springs, (Lattice, Network, NetworkGeometry)):
         raise InputError("quasistatic takes (k_springs, lattice): spring constants first")
-    if not isinstance(lattice, (Lattice, NetworkGeometry)):
-        raise InputError(f"lattice must be a jaxfrac.Lattice or a spring network, got {type(lattice).__name__}")
+    lattice = as_geometry(lattice)
     if walls not in _static.WALL_MODELS:
         raise InputError(f"unknown wall model {walls!r}; choose one of {', '.join(_static.WALL_MODELS)}")
     if criterion not in _criteria.CRITERIA:
@@ -418,16 +419,7 @@ def _check(k_springs, lattice, walls, criterion, energy_reading, threshold, tol)
     _positive("tol", tol)
     if tol >= 1e-2:
         raise InputError(f"tol is the relative precision of the cut strains and must be < 1e-2, got {tol}")
-    return k, float(thr)
-
-
-def _geometry(lattice):
-    """The geometry a run steps: None -> the paper's 51 x 50 lattice, a Network -> its engine
-    geometry (checked), a Lattice or NetworkGeometry as it is; anything else stays as it is
-    for :func:`_check` to refuse."""
-    if lattice is None or isinstance(lattice, Network):
-        return as_geometry(lattice)
-    return lattice
+    return k, float(thr), lattice
 
 
 def _positive(name, x):
@@ -456,8 +448,7 @@ def equilibrium(k_springs, lattice: Lattice | None = None, *, strain: float, ali
     ``force_tol``: largest net force left on an unknown (k2 l0). Strains are reached by
     continuation in steps of at most 0.01, so the branch followed is the loading path's.
     """
-    lattice = _geometry(lattice)
-    k, _ = _check(k_springs, lattice, walls, criterion, energy_reading, None, 1e-10)
+    k, _, lattice = _check(k_springs, lattice, walls, criterion, energy_reading, None, 1e-10)
     _positive("force_tol", force_tol)
     max_newton = _positive_int("max_newton", max_newton)
     strain = float(strain)
@@ -495,8 +486,7 @@ def solve(k_springs, lattice: Lattice | None = None, *, threshold: float | None 
     NumPy/SciPy host code: not differentiable.
     """
     t_start = time.perf_counter()
-    lattice = _geometry(lattice)
-    k, thr = _check(k_springs, lattice, walls, criterion, energy_reading, threshold, tol)
+    k, thr, lattice = _check(k_springs, lattice, walls, criterion, energy_reading, threshold, tol)
     if cascade not in CASCADE_RULES:
         raise InputError(f"unknown cascade rule {cascade!r}; choose one of {', '.join(CASCADE_RULES)}")
     max_strain = _positive("max_strain", max_strain)
@@ -525,8 +515,8 @@ class _Fracture:
                  force_tol: float, max_newton: int):
         self.lattice, self.criterion, self.energy_reading, self.thr = lattice, criterion, energy_reading, thr
         # every spring's threshold: thr, or thr x a network's own per-spring multipliers
-        t = getattr(lattice, "threshold", None)
-        self.thr_i = thr if t is None else thr * np.asarray(t, float)
+        t = lattice.threshold
+        self.thr_i = thr * (np.ones(lattice.n_springs) if t is None else np.asarray(t, float))
         self.mech = _mechanics(lattice, walls)
         self.solver = _Solver(self.mech, k * lattice.initial_alive, force_tol, max_newton)
         self.solver.thr_scale = float(np.max(self.thr_i))  # thr, or a network's largest own threshold
@@ -618,7 +608,7 @@ class _Fracture:
         sig = self.observe(p)
         sigma_pre = float(sig.mean())
         for c in cut:
-            s_c = float(f[c] + (self.thr_i if np.ndim(self.thr_i) == 0 else self.thr_i[c]))
+            s_c = float(f[c] + self.thr_i[c])
             released = float(_criteria.released(self.criterion, s_c, self.solver.k[c]))
             self.E_r += released
             self.breaks.append((c, p.eps, sigma_pre, released, s_c))

@@ -249,9 +249,7 @@ def _check(k_springs, lattice, walls):
     """The geometry (a Lattice, or a network's engine geometry), checked with the rest."""
     if isinstance(k_springs, (Lattice, Network, NetworkGeometry)):
         raise InputError("static_response takes (k_springs, lattice): spring constants first")
-    if not isinstance(lattice, (Lattice, Network, NetworkGeometry)):
-        raise InputError(f"lattice must be a jaxfrac.Lattice or a spring network, got {type(lattice).__name__}")
-    lattice = as_geometry(lattice)
+    lattice = as_geometry(lattice)  # (refuses what is neither a lattice nor a network)
     if not isinstance(lattice, Lattice):
         ij = lattice.spring_ij
         length = np.linalg.norm(lattice.xy[ij[:, 1]] - lattice.xy[ij[:, 0]], axis=1)
