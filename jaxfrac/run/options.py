@@ -145,7 +145,7 @@ def validate(opts: Options, geometry=None) -> tuple[Solver, str]:
     if geometry is None or geometry.c_engine:
         return solver, backend
     if backend == "host":
-        if getattr(solver, "networks", False):  # a host method that runs any network (quasistatic)
+        if solver.networks:  # a host method that runs any network (quasistatic, diffrax)
             return solver, backend
         raise InputError(f"solver {solver.name!r} (a host method) runs the paper's lattice only; run a spring network "
                          "on the pure-JAX engine (backend='xla') with rk4, heun, euler or rkc, or solver='quasistatic'")
