@@ -337,7 +337,9 @@ def _check_early(a, options: dict, out: Path, lattice=None) -> str:
     return backend
 
 
-def _summary(res, lattice, sens=None, stream=sys.stdout):
+def _summary(res, lattice, sens=None, stream=None):
+    stream = stream or sys.stdout  # looked up at the call (a redirected sys.stdout is honoured)
+
     def row(name, x):
         x = np.asarray(x, float)
         se = x.std(ddof=1) / np.sqrt(len(x)) if len(x) > 1 else float("nan")
