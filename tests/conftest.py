@@ -64,16 +64,54 @@ BACKENDS_XLA_SLOW = [pytest.param(b, marks=pytest.mark.slow) if b == "xla" and l
                      for b in BACKENDS]
 
 
+def in_process(main, *args):
+    """Run a command line's ``main(argv)`` (``jaxfrac.cli.main``, ``experiments.__main__.main``) in
+    this process, as its console script would run it, and return a ``subprocess.CompletedProcess``
+    (``returncode``, ``stdout``, ``stderr``): an error raised as ``SystemExit("message")`` is the
+    message on stderr and status 1, as Python prints it at exit. The tests of what a command
+    computes and refuses call this, not a new process: a Python process that imports jaxfrac and
+    compiles its programs costs several CPU-seconds before it runs anything (docs/tests.md). A
+    test of what only a real process shows (signals, exit codes of a killed run, the import's own
+    side effects) still starts one."""
+    import contextlib
+    import io
+    import subprocess
+    import sys
+
+    argv = [str(a) for a in args]
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main(argv) or 0  # None, as sys.exit(None): status 0
+        except SystemExit as e:
+            if e.code is None or isinstance(e.code, int):
+                code = e.code or 0
+            else:
+                print(e.code, file=sys.stderr)
+                code = 1
+    return subprocess.CompletedProcess(argv, code, out.getvalue(), err.getvalue())
+
+
+def jaxfrac_cli(*args):
+    """``jaxfrac ARGS`` in this process (see :func:`in_process`)."""
+    from jaxfrac import cli
+
+    return in_process(cli.main, *args)
+
+
 # The test files in order of their CPU time in the default suite (dearest first; measured with
 # JAXFRAC_TEST_TIMES and tests/times.py on a 2-core AVX2 machine, docs/tests.md), the others after
-# them in their own order. Under xdist's --dist loadfile (pyproject's addopts) the files are handed
-# out in collection order to whichever worker asks next, so the long files start first and the
-# short ones fill in at the end, instead of one long file starting last and running alone while
-# the other worker idles.
-DEAREST_FIRST = ["test_sensitivities.py", "test_methods.py", "test_reverse.py", "test_network_engine.py",
-                 "test_experiments.py", "test_rules.py", "test_thresholds.py", "test_fracture.py", "test_sweep.py",
-                 "test_robustness.py", "test_quasistatic.py", "test_stability_and_inputs.py", "test_derivatives.py",
-                 "test_kernels.py", "test_gradient_studies.py", "test_network.py", "test_phases.py"]
+# them in their own order. Under xdist's --dist loadfile --no-loadscope-reorder (pyproject's
+# addopts) the files are handed out in collection order to whichever worker asks next, so the long
+# files start first and the short ones fill in at the end, instead of one long file starting last
+# and running alone while the other worker idles. (Without --no-loadscope-reorder, xdist >= 3.8
+# hands out the files with the most tests first, whatever their time: it did so until 2026-12-22,
+# and test_experiments.py, two tests and a minute, ran last.)
+DEAREST_FIRST = ["test_sensitivities.py", "test_methods.py", "test_experiments.py", "test_network_engine.py",
+                 "test_reverse.py", "test_quasistatic.py", "test_thresholds.py", "test_sweep.py", "test_rules.py",
+                 "test_fracture.py", "test_derivatives.py", "test_gradient_studies.py", "test_kernels.py",
+                 "test_robustness.py", "test_network.py", "test_phases.py", "test_static.py", "test_emt_fit.py",
+                 "test_elastic.py", "test_energy_reading.py", "test_io.py"]
 
 
 def pytest_collection_modifyitems(config, items):
@@ -117,5 +155,6 @@ if _TIMES_DIR:
     def pytest_sessionfinish(session):
         if _times:
             name = os.environ.get("PYTEST_XDIST_WORKER", "main")
+            os.makedirs(_TIMES_DIR, exist_ok=True)
             with open(os.path.join(_TIMES_DIR, f"{name}-{os.getpid()}.json"), "w") as f:
                 json.dump(_times, f)

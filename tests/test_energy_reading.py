@@ -2,9 +2,6 @@
 "full": k (l - l0)^2 > e*): the quantity, the units of E_r, and small-lattice runs checked
 against computations that do not go through the energy rule's coefficient."""
 
-import os
-import subprocess
-import sys
 
 import jax.numpy as jnp
 import numpy as np
@@ -14,7 +11,7 @@ import jaxfrac as jf
 from jaxfrac import io
 from jaxfrac.physics import criteria as _criteria
 
-from conftest import BACKENDS, BACKENDS_XLA_SLOW, disorder
+from conftest import BACKENDS, BACKENDS_XLA_SLOW, disorder, jaxfrac_cli
 
 
 def test_quantity_and_released_energy_under_both_readings():
@@ -104,14 +101,11 @@ def test_cli_energy_reading_writes_attribute_and_units(tmp_path):
     L = jf.Lattice(8, 6)
     kfile = tmp_path / "k.npy"
     np.save(kfile, disorder(L, 0.2, seed=1)[None])
-    env = {**os.environ, "MPLBACKEND": "Agg"}
     files = {}
     for reading, thr in (("full", "0.1"), ("half", "0.05")):
         out = tmp_path / f"{reading}.h5"
-        cmd = [sys.executable, "-m", "jaxfrac.cli", "run", "--cols", "8", "--rows", "6", "--vs", "0.02", "--k-file",
-               str(kfile), "--criterion", "energy", "--energy-reading", reading, "--threshold", thr, "--out", str(out),
-               "--quiet", "--no-plot"]
-        p = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+        p = jaxfrac_cli("run", "--cols", "8", "--rows", "6", "--vs", "0.02", "--k-file", kfile, "--criterion", "energy",
+                        "--energy-reading", reading, "--threshold", thr, "--out", out, "--quiet", "--no-plot")
         assert p.returncode == 0, p.stderr
         assert f"({reading} reading)" in p.stdout
         files[reading] = io.read_results(out)

@@ -2,23 +2,30 @@
 points, and a few physical checks on what they produce."""
 
 import json
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from conftest import in_process
+
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+from experiments import __main__ as experiments_main  # noqa: E402
+from experiments import tables  # noqa: E402
+
+
+def _experiments(*args):
+    """``python -m experiments ARGS`` in this process (conftest.in_process)."""
+    return in_process(experiments_main.main, *args)
 FIGURES = ["ss_curves", "sigma_max_vs_r", "energies_vs_r", "ncut_vs_r", "es_over_er_vs_r", "force_vs_distance",
            "force_distribution", "youngs_modulus_vs_r", "emt_fit", "emt_gradients", "sigma_max_vs_k", "energy_criterion", "size_check", "setup"]
 
 
 def _run(tmp_path):
-    cmd = [sys.executable, "-m", "experiments", "all", "--quick", "--quiet", "--data", str(tmp_path / "data"),
-           "--figures", str(tmp_path / "fig")]
     t = time.perf_counter()
-    p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=900)
+    p = _experiments("all", "--quick", "--quiet", "--data", tmp_path / "data", "--figures", tmp_path / "fig")
     assert p.returncode == 0, p.stderr[-3000:]
     return time.perf_counter() - t
 
@@ -41,8 +48,7 @@ def test_quick_reproduction(tmp_path):
     victim = sorted((data / "sigma_r").glob("*.h5"))[0]
     with h5py.File(victim, "r+") as f:
         f.attrs["method_options"] = "{'solver': 'rkc', 'rtol': 1e-09}"
-    p = subprocess.run([sys.executable, "-m", "experiments", "sigma_r", "--quick", "--quiet", "--data", str(tmp_path / "data"),
-                        "--figures", str(tmp_path / "fig")], capture_output=True, text=True, cwd=ROOT, timeout=300)
+    p = _experiments("sigma_r", "--quick", "--quiet", "--data", tmp_path / "data", "--figures", tmp_path / "fig")
     assert p.returncode == 1 and "written with the method" in p.stderr and "Traceback" not in p.stderr, p.stderr[-2000:]
     victim.unlink()  # rerun below makes it again with this method
     youngs = json.loads((data / "summary_youngs.json").read_text())
@@ -57,16 +63,14 @@ def test_quick_reproduction(tmp_path):
     assert len(check) == 2  # halving dt changes nothing but rounding-level time-step error
     assert all(x["sigma_max_rel_change_vs_dt"]["max_abs"] < 1e-5 and x["E_s_rel_change_vs_dt"]["max_abs"] < 1e-4
                and x["same_break_order"] == x["samples"] for x in check)
-    tables = subprocess.run([sys.executable, "-m", "experiments.tables", "--quick", "--data", str(tmp_path / "data")],
-                            capture_output=True, text=True, cwd=ROOT, timeout=300)
-    assert tables.returncode == 0 and tables.stdout.count("### ") == 8, tables.stderr
+    md = in_process(tables.main, "--quick", "--data", tmp_path / "data")
+    assert md.returncode == 0 and md.stdout.count("### ") == 8, md.stderr
     # --finished-only summarises the points on disk and runs none
     big = sorted((data / "size").glob("r0.5_*"))
     assert len(big) == 1
     big[0].unlink()
-    p = subprocess.run([sys.executable, "-m", "experiments", "size", "--quick", "--quiet", "--finished-only",
-                        "--data", str(tmp_path / "data"), "--figures", str(tmp_path / "fig")],
-                       capture_output=True, text=True, cwd=ROOT, timeout=300)
+    p = _experiments("size", "--quick", "--quiet", "--finished-only", "--data", tmp_path / "data",
+                     "--figures", tmp_path / "fig")
     assert p.returncode == 0, p.stderr[-2000:]
     assert not big[0].exists()
     assert [x["r"] for x in json.loads((data / "summary_size.json").read_text())] == [0.0]
@@ -82,9 +86,8 @@ def test_quick_size_study(tmp_path):
     from experiments._common import QUICK
     from jaxfrac import io
 
-    cmd = [sys.executable, "-m", "experiments", "size", "--sizes", "11,21,41", "--quick", "--quiet",
-           "--data", str(tmp_path / "data"), "--figures", str(tmp_path / "fig")]
-    p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=600)
+    p = _experiments("size", "--sizes", "11,21,41", "--quick", "--quiet", "--data", tmp_path / "data",
+                     "--figures", tmp_path / "fig")
     assert p.returncode == 0, p.stderr[-3000:]
     for name in ("size_study", "size_study_ratios"):
         f = tmp_path / "fig" / f"{name}.png"

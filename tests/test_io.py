@@ -1,16 +1,12 @@
 """HDF5 round trip, atomic writes, the documented dataset names, and the command line."""
 
-import os
-import subprocess
-import sys
-
 import h5py
 import numpy as np
 
 import jaxfrac as jf
 from jaxfrac import io
 
-from conftest import disorder
+from conftest import disorder, jaxfrac_cli
 
 DOCUMENTED = ["sigma_max", "eps_max", "n_cut", "E_s", "E_r", "n_steps", "eps", "sigma", "break_spring",
               "spring_xy", "k_springs", "alive", "break_time", "break_eps", "break_sigma", "break_energy"]
@@ -60,10 +56,7 @@ def test_cli_run_and_plot(tmp_path):
     kfile = tmp_path / "k.npy"
     L = jf.Lattice(8, 6)
     np.save(kfile, np.stack([disorder(L, 0.2, seed=s) for s in range(2)]))
-    env = {**os.environ, "MPLBACKEND": "Agg"}
-    cmd = [sys.executable, "-m", "jaxfrac.cli", "run", "--cols", "8", "--rows", "6", "--vs", "0.02", "--k-file", str(kfile),
-           "--out", str(out), "--quiet"]
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+    p = jaxfrac_cli("run", "--cols", "8", "--rows", "6", "--vs", "0.02", "--k-file", kfile, "--out", out, "--quiet")
     assert p.returncode == 0, p.stderr
     assert "sigma_max" in p.stdout and out.exists() and out.with_suffix(".png").exists()
     rf = io.read_results(out)
@@ -73,8 +66,7 @@ def test_cli_run_and_plot(tmp_path):
     plain = jf.simulate(np.load(kfile)[1], L, vs=0.02, solver="rkc", crossing="located")
     assert np.isclose(rf["sigma_max"][1], res.sigma_max, rtol=1e-12)
     assert rf["n_evals"][1] == res.n_evals != plain.n_evals  # the hybrid, not plain RKC
-    p = subprocess.run([sys.executable, "-m", "jaxfrac.cli", "plot", str(out), "--sample", "1", "--out", str(tmp_path / "p.png")],
-                       capture_output=True, text=True, timeout=300, env=env)
+    p = jaxfrac_cli("plot", out, "--sample", "1", "--out", tmp_path / "p.png")
     assert p.returncode == 0 and (tmp_path / "p.png").stat().st_size > 10_000
 
 

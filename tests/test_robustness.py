@@ -14,15 +14,9 @@ import pytest
 import jaxfrac as jf
 from jaxfrac import io
 
-from conftest import BACKENDS_XLA_SLOW, disorder
+from conftest import BACKENDS_XLA_SLOW, disorder, jaxfrac_cli
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def _cli(*args, **kw):
-    env = {**os.environ, "MPLBACKEND": "Agg", "PYTHONPATH": str(ROOT)}
-    return subprocess.run([sys.executable, "-m", "jaxfrac.cli", *args], capture_output=True, text=True,
-                          timeout=kw.pop("timeout", 300), env=env, **kw)
 
 
 @pytest.mark.parametrize("umask,mode", [(0o022, 0o644), (0o077, 0o600)])
@@ -58,7 +52,7 @@ def test_unwritable_output_is_refused_before_the_run(tmp_path):
         cases.append((tmp_path / "ro" / "x.h5", "no write permission"))
     for out, word in cases:
         t = time.perf_counter()
-        p = _cli("run", "--cols", "8", "--rows", "6", "--samples", "1", "--out", str(out))
+        p = jaxfrac_cli("run", "--cols", "8", "--rows", "6", "--samples", "1", "--out", out)
         lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
         assert p.returncode == 1 and len(lines) == 1 and word in lines[0], p.stderr
         assert "samples on a" not in p.stdout  # refused before the run started
@@ -67,7 +61,7 @@ def test_unwritable_output_is_refused_before_the_run(tmp_path):
 
 
 def test_stability_bound_is_refused_before_the_run(tmp_path):
-    p = _cli("run", "--solver", "rk4", "--dt", "0.1", "--out", str(tmp_path / "x.h5"))
+    p = jaxfrac_cli("run", "--solver", "rk4", "--dt", "0.1", "--out", tmp_path / "x.h5")
     assert p.returncode == 1 and "stability bound" in p.stderr and "samples on a" not in p.stdout
 
 
@@ -211,7 +205,7 @@ def _wait_for(p, n_done, timeout=120):
 @pytest.fixture(scope="module")
 def reference_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("ref") / "ref.h5"
-    p = _cli(*RUN, "--out", str(out))
+    p = jaxfrac_cli(*RUN, "--out", out)  # in this process; the interrupted run below is a process of its own
     assert p.returncode == 0, p.stderr
     return _datasets(out)
 
@@ -233,11 +227,11 @@ def test_cli_signal_checkpoints_and_the_rerun_equals_an_uninterrupted_run(tmp_pa
     assert 2 <= len(part["sigma_max"]) < 16
     if sig == "SIGTERM":  # another run's command is refused, the checkpoint kept as it is
         before = ckpt.read_bytes()
-        other = _cli(*RUN, "--out", str(out), "--seed", "1")
+        other = jaxfrac_cli(*RUN, "--out", out, "--seed", "1")
         lines = [ln for ln in other.stderr.splitlines() if ln.strip()]
         assert other.returncode == 1 and len(lines) == 1 and "spring constants" in lines[0], other.stderr
         assert ckpt.read_bytes() == before
-    q = _cli(*RUN, "--out", str(out))  # the same command resumes
+    q = jaxfrac_cli(*RUN, "--out", out)  # the same command resumes
     assert q.returncode == 0 and "resuming from the checkpoint" in q.stdout, q.stderr
     assert not ckpt.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["run.h5"]
     final = _datasets(out)

@@ -9,7 +9,7 @@ import pytest
 
 import jaxfrac as jf
 
-from conftest import BACKENDS
+from conftest import BACKENDS, jaxfrac_cli
 
 pytestmark = pytest.mark.skipif("ffi" not in BACKENDS, reason="C kernel unavailable")
 
@@ -206,6 +206,7 @@ def test_ensemble_sensitivities_on_the_jax_loop(small):
         assert np.allclose(dx[p]["sigma_max"], d[p]["sigma_max"], rtol=1e-8)
 
 
+@pytest.mark.slow  # by default: a checkpointed ensemble resumes to the bit (test_robustness)
 def test_ensemble_sensitivities_survive_an_interruption(small, tmp_path):
     """Stopped with some samples done and others in flight, resumed from the checkpoint: the
     sensitivities are those of an uninterrupted run, to the bit."""
@@ -229,19 +230,12 @@ def test_ensemble_sensitivities_survive_an_interruption(small, tmp_path):
 def test_cli_sensitivities_are_written_and_summarised(tmp_path):
     """jaxfrac run --sensitivity writes d/PARAM/NAME per sample, equal to the derivative of
     the same samples by jax.jvp, and prints their ensemble means."""
-    import os
-    import subprocess
-    import sys
-    from pathlib import Path
-
     from jaxfrac import io
     from jaxfrac.physics.disorder import ensemble_soft
 
     out = tmp_path / "s.h5"
-    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
-    p = subprocess.run([sys.executable, "-m", "jaxfrac.cli", "run", "--cols", "11", "--rows", "10", "--samples", "3",
-                        "--vs", "2e-2", "--solver", "rk4", "--sensitivity", "k1", "--sensitivity", "threshold",
-                        "--out", str(out), "--no-plot", "--quiet"], capture_output=True, text=True, timeout=600, env=env)
+    p = jaxfrac_cli("run", "--cols", "11", "--rows", "10", "--samples", "3", "--vs", "2e-2", "--solver", "rk4",
+                    "--sensitivity", "k1", "--sensitivity", "threshold", "--out", out, "--no-plot", "--quiet")
     assert p.returncode == 0, p.stderr
     assert "dsigma_max/dk1" in p.stdout and "dE_r/dthreshold" in p.stdout
     f = io.read_results(out)

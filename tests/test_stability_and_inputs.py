@@ -9,6 +9,8 @@ import pytest
 
 import jaxfrac as jf
 
+from conftest import jaxfrac_cli
+
 
 def test_dt_past_the_stability_bound_is_refused(small):
     k = np.full(small.n_springs, 10.0)
@@ -129,8 +131,7 @@ def test_float64_default_needs_x64_enabled_explicitly():
     (["--solver", "rk4", "--hybrid"], "--hybrid"), (["--snapshot-strain", "-0.01"], "--snapshot-strain"),
 ])
 def test_cli_bad_input_one_line_no_traceback(args, word, tmp_path):
-    out = subprocess.run([sys.executable, "-m", "jaxfrac.cli", "run", "--out", str(tmp_path / "x.h5"), *args],
-                         capture_output=True, text=True, timeout=120)
+    out = jaxfrac_cli("run", "--out", tmp_path / "x.h5", *args)  # in this process: an exception would escape
     assert out.returncode != 0
     lines = [ln for ln in out.stderr.strip().splitlines() if ln.strip()]
     assert len(lines) == 1 and word in lines[0] and "Traceback" not in out.stderr, out.stderr

@@ -3,7 +3,6 @@ point's file equals a local run of the same seeds."""
 
 import os
 import signal
-import subprocess
 import sys
 from pathlib import Path
 
@@ -13,6 +12,8 @@ import pytest
 
 import jaxfrac as jf
 from jaxfrac import io
+
+from conftest import jaxfrac_cli
 
 distributed = pytest.importorskip("distributed")
 from jaxfrac import sweep  # noqa: E402
@@ -61,20 +62,15 @@ def test_sweep_with_a_worker_killed_mid_block_equals_a_local_run(tmp_path):
 
 
 def test_sweep_command_names_files_like_run_and_refuses_bad_lists(tmp_path):
-    env = {**os.environ, "MPLBACKEND": "Agg", "PYTHONPATH": str(ROOT)}
     common = ["--samples", "2", "--cols", "8", "--rows", "6", "--vs", "2e-2", "--seed", "5",
               "--threshold-disorder", "uniform:0.3"]  # drawn per sample by both commands alike
-    bad = subprocess.run([sys.executable, "-m", "jaxfrac.cli", "sweep", "--r", "0,x", "--out", str(tmp_path)],
-                         capture_output=True, text=True, timeout=120, env=env)
+    bad = jaxfrac_cli("sweep", "--r", "0,x", "--out", tmp_path)  # in this process (the blocks: dask's workers)
     assert bad.returncode == 1 and bad.stderr.strip().count("\n") == 0 and "--r" in bad.stderr, bad.stderr
-    bad = subprocess.run([sys.executable, "-m", "jaxfrac.cli", "sweep", "--r", "0,1.5", "--out", str(tmp_path)],
-                         capture_output=True, text=True, timeout=120, env=env)
+    bad = jaxfrac_cli("sweep", "--r", "0,1.5", "--out", tmp_path)
     assert bad.returncode == 1 and "[0, 1]" in bad.stderr and "Traceback" not in bad.stderr
-    p = subprocess.run([sys.executable, "-m", "jaxfrac.cli", "sweep", "--r", "0.1,0.2", "--k", "10", "--workers", "1",
-                        "--out", str(tmp_path / "sw"), *common], capture_output=True, text=True, timeout=300, env=env)
+    p = jaxfrac_cli("sweep", "--r", "0.1,0.2", "--k", "10", "--workers", "1", "--out", tmp_path / "sw", *common)
     assert p.returncode == 0, p.stderr[-3000:]
-    q = subprocess.run([sys.executable, "-m", "jaxfrac.cli", "run", "--r", "0.2", "--k", "10", "--no-plot", "--quiet",
-                        "--out", str(tmp_path / "run.h5"), *common], capture_output=True, text=True, timeout=300, env=env)
+    q = jaxfrac_cli("run", "--r", "0.2", "--k", "10", "--no-plot", "--quiet", "--out", tmp_path / "run.h5", *common)
     assert q.returncode == 0, q.stderr
     got, want = _datasets(tmp_path / "sw" / "run_r0.2_k10.h5"), _datasets(tmp_path / "run.h5")
     assert got.keys() == want.keys() and np.ptp(got["threshold_scale"]) > 0.3  # the thresholds were drawn and used
@@ -83,6 +79,7 @@ def test_sweep_command_names_files_like_run_and_refuses_bad_lists(tmp_path):
     assert io.read_results(tmp_path / "sw" / "run_r0.1_k10.h5").attrs["seed"] == 5
 
 
+@pytest.mark.slow  # a pure-JAX compilation of its own; by default the sweep command's file equals run's (above)
 def test_a_network_point_runs_as_jaxfrac_run_runs_it():
     """A sweep point on a spring network (``jaxfrac sweep --network triangular90``): its block
     builds the network as ``jaxfrac run --network`` builds it (network_io.network_from_spec) and

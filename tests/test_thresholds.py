@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import BACKENDS, BACKENDS_XLA_SLOW
+from conftest import BACKENDS, BACKENDS_XLA_SLOW, jaxfrac_cli
 
 import jaxfrac as jf
 from jaxfrac.physics import disorder as D
@@ -109,7 +109,7 @@ def test_weak_and_strong_springs(small, backend):
 def test_unit_multipliers_reproduce_the_plain_run_to_the_bit(small):
     """uniform:0 (every multiplier 1, the field passed and read) gives the plain run's Result
     bit for bit, on both engines."""
-    k, t = _sample(small, law="uniform:0")
+    k, t = _sample(small, law="uniform:0", samples=2)  # two samples: the JAX program of the test above
     assert np.all(t == 1.0)
     for backend, kw in (("ffi", dict(solver="rk4")), ("ffi", dict(solver=jf.RKC(rtol=1e-9), crossing="located")),
                         ("xla", dict(solver="rk4"))):
@@ -211,19 +211,12 @@ def test_cli_threshold_disorder(tmp_path):
     (those jf.ensemble_thresholds redraws from the seed), the spring constants are those of the
     seed without threshold disorder, and each sample's result is simulate's with its multipliers;
     a bad law or a host method is refused in one line."""
-    import os
-    import subprocess
-    import sys
-    from pathlib import Path
-
     from jaxfrac import io
 
     out = tmp_path / "t.h5"
-    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
-    base = [sys.executable, "-m", "jaxfrac.cli", "run", "--cols", "11", "--rows", "10", "--samples", "2", "--seed", "4",
-            "--vs", "2e-2", "--solver", "rk4", "--no-plot", "--quiet"]
-    p = subprocess.run(base + ["--threshold-disorder", "weibull:4", "--out", str(out)], capture_output=True, text=True,
-                       timeout=600, env=env)
+    base = ["run", "--cols", "11", "--rows", "10", "--samples", "2", "--seed", "4", "--vs", "2e-2", "--solver", "rk4",
+            "--no-plot", "--quiet"]
+    p = jaxfrac_cli(*base, "--threshold-disorder", "weibull:4", "--out", out)
     assert p.returncode == 0, p.stderr
     f = io.read_results(out)
     assert f.attrs["threshold_disorder"] == "weibull:4" and int(f.attrs["threshold_stream"]) == D.THRESHOLD_STREAM
@@ -235,6 +228,5 @@ def test_cli_threshold_disorder(tmp_path):
     assert float(r.sigma_max) == float(f["sigma_max"][1])
     for bad, msg in ((["--threshold-disorder", "uniform:1.5"], "0 <= W < 1"),
                      (["--threshold-disorder", "uniform:0.1", "--solver", "quasistatic"], "engine method")):
-        p = subprocess.run(base[:-4] + ["--no-plot", "--quiet"] + bad + ["--out", str(tmp_path / "x.h5")],
-                           capture_output=True, text=True, timeout=600, env=env)
+        p = jaxfrac_cli(*base[:-4], "--no-plot", "--quiet", *bad, "--out", tmp_path / "x.h5")
         assert p.returncode == 1 and msg in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
