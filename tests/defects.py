@@ -125,7 +125,7 @@ DEFECTS: list[Defect] = [
     Defect("rule-e-s-rectangle", "The statement of the E_s rule (jaxfrac/physics/observables.py, which both engines "
            "follow) is the right rectangle rule instead of the trapezoid.", OBS,
            "return H0 * W0 * 0.5 * (mean_old + mean_new) * deps", "return H0 * W0 * mean_new * deps",
-           (RULES + "::test_E_s_is_the_work_of_the_walls",)),
+           (RULES + "::test_E_s_is_the_work_of_the_walls", C_VS_JAX, KBUILD)),  # its [xla] case is slow
     Defect("c-strain-one-wall", "The C engine's strain counts one moving wall (v_s t / W0): its load-time check "
            "against jaxfrac/physics/observables.py refuses the kernel.", K,
            "inline T strain(T t, T vs, T W0) { return T(2) * vs * t / W0; }",
@@ -220,7 +220,8 @@ DEFECTS: list[Defect] = [
            "end, (s1 - thr)/(s1 - s0), instead of its start.", STEP,
            "jnp.clip((thr - s0) / jnp.where(cross, s1 - s0, 1.0), 0.0, 1.0)",
            "jnp.clip((s1 - thr) / jnp.where(cross, s1 - s0, 1.0), 0.0, 1.0)",
-           (INDEPENDENT,)),
+           (NET + "::test_triangular90_matches_the_reference",)),  # the pure-JAX step's linear redo on a
+            # network against the reference model (the lattice's independent-model case of the JAX loop is slow)
     Defect("c-located-no-illinois", "The C engine's located crossing drops the Illinois halving of the "
            "retained end when the bracket's upper end moves twice (plain regula falsi).", K,
            "if (halve) glo *= T(0.5);", "",
@@ -347,7 +348,7 @@ DEFECTS: list[Defect] = [
     Defect("c-eps-max-at-step-start", "The C engine records eps_max at the start of the step that reaches "
            "sigma_max instead of its end.", K,
            "fs(F_SIGMA_MAX, s) = mean_pre[s], fs(F_EPS_MAX, s) = eps_new[s];",
-           "fs(F_SIGMA_MAX, s) = mean_pre[s], fs(F_EPS_MAX, s) = eps_old;",
+           "fs(F_SIGMA_MAX, s) = mean_pre[s], fs(F_EPS_MAX, s) = eps_old[s];",
            (INDEPENDENT,)),
     Defect("jax-eps-max-at-step-start", "The JAX loop records eps_max at the start of the step that reaches "
            "sigma_max instead of its end.", SIM,

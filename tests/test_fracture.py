@@ -99,11 +99,13 @@ def test_batch_equals_one_by_one(small, backend):
 
 
 @pytest.mark.skipif("ffi" not in BACKENDS, reason="C kernel unavailable")
-def test_refilled_lanes_and_backends_agree(small):
-    """More samples than lanes (refill, compaction); the two backends agree to rounding."""
+@pytest.mark.parametrize("reference", BACKENDS_XLA_SLOW)  # the JAX loop's case slow: it equals the C engine below
+def test_refilled_lanes_and_backends_agree(small, reference):
+    """More samples than lanes (refill, compaction) on the C engine: the same runs as one lane
+    per sample, on the C engine and on the JAX loop, to rounding."""
     ks = np.stack([disorder(small, 0.2, seed=10 + s) for s in range(11)])
     a = jf.run_ensemble(ks, small, vs=1e-2, lanes=8, backend="ffi")
-    b = jf.run_ensemble(ks, small, vs=1e-2, lanes=11, backend="xla")
+    b = jf.run_ensemble(ks, small, vs=1e-2, lanes=11, backend=reference)
     assert np.array_equal(a.n_cut, b.n_cut)
     assert np.allclose(a.sigma_max, b.sigma_max, rtol=1e-10)
     assert np.allclose(a.E_s, b.E_s, rtol=1e-8)

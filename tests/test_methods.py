@@ -140,7 +140,10 @@ def test_spectral_bound_holds_on_a_stretched_disordered_lattice(small):
 
 
 @pytest.mark.skipif("ffi" not in BACKENDS, reason="C kernel unavailable")
-@pytest.mark.parametrize("case", ["linear", "located", "hybrid"])
+# by default the hybrid (RKC and RK4(3) steps, located crossings, both controllers' rejections);
+# plain RKC with the linear redo and with located crossings: slow
+@pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow) if c != "hybrid" else c
+                                  for c in ("linear", "located", "hybrid")])
 def test_engines_agree_for_rkc(small, case):
     """The C engine and the JAX loop take the same adaptive steps (accepted, rejected, stages)
     and cut the same springs, with values equal to rounding: RKC with the paper's linear redo,
@@ -280,7 +283,8 @@ def test_diffrax_break_events_fire_in_tension_only():
     at_cuts = jf.simulate(k, L, dt=1e-3, crossing="located", crossing_tol=1e-10, backend=BACKENDS[-1],
                           snapshot_strains=at, **kw)
     assert float(np.min(np.asarray(at_cuts.snap_tension))) < -1.0  # compressed past the threshold
-    r = jf.simulate(k, L, solver=jf.Tsit5(rtol=1e-10), **kw)
+    # one strain and one stress snapshot (unused here): the program of the next test, compiled once
+    r = jf.simulate(k, L, solver=jf.Tsit5(rtol=1e-10), snapshot_strains=(at[0],), snapshot_stresses=(0.5,), **kw)
     assert int(r.n_cut) == n and np.array_equal(np.asarray(r.break_spring)[:n], np.asarray(ref.break_spring)[:n])
     np.testing.assert_allclose(np.asarray(r.break_time)[:n], np.asarray(ref.break_time)[:n], rtol=1e-6)
 
@@ -326,6 +330,7 @@ def test_diffrax_tsit5_between_break_events_agrees_with_the_engine(tmp_path):
         assert all(fa[n].shape[:1] == fb[n].shape[:1] and fa[n].dtype.kind == fb[n].dtype.kind for n in fa)
 
 
+@pytest.mark.slow  # by default the engine's guard stops an unstable run (test_stability_and_inputs)
 def test_diffrax_explicit_solver_past_its_stability_is_stopped_by_the_guard(small):
     """Explicit Tsit5 at a loose tolerance on a stiff lattice (k = 100): its error estimate
     stays small while the stiff modes grow, which without a guard cuts wrong springs (the

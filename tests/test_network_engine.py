@@ -254,6 +254,7 @@ def test_the_c_engine_refuses_a_network(t90, random_from_file):
         jf.simulate(_k(random_from_file), random_from_file, vs=VS, solver="tsit5")
 
 
+@pytest.mark.slow  # by default: the same check on the paper's lattice (test_methods), the network's run here
 def test_diffrax_between_break_events_agrees_with_the_engine_on_a_network(t90, t90_run):
     """diffrax's Tsit5 (rtol 1e-10, break events by its root find: an independent integrator
     and crossing rule) on the 90-degree lattice against the pure-JAX engine's RK4 (dt = 0.01,

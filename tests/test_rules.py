@@ -41,7 +41,7 @@ def _engine(k, lattice, criterion, backend, **kw):
                        backend=backend, **kw)
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", BACKENDS_XLA_SLOW)  # the JAX loop equals the C engine: test_fracture, test_phases
 @pytest.mark.parametrize("criterion", list(SCENES))
 def test_engines_agree_with_an_independent_model(small, references, criterion, backend):
     """Same cuts in the same order at the same times; observables to rounding; E_r is the sum
@@ -62,7 +62,7 @@ def test_engines_agree_with_an_independent_model(small, references, criterion, b
     assert np.allclose(energies, spring_energy, rtol=1e-9)
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", BACKENDS_XLA_SLOW)  # the JAX loop's E_s equals the C engine's: test_fracture
 def test_E_s_is_the_work_of_the_walls(small, references, backend):
     """Energy balance: the walls' work goes into elastic energy, into the springs cut and into
     viscous drag, E_s = U_end + E_r + D. U_end is computed here from the engine's final

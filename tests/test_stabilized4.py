@@ -91,6 +91,7 @@ def test_stability_interval_of_every_stored_degree():
     assert sol.stability_limit == lim[-1] and jf.Stabilized4(max_degree=3).stability_limit == lim[3]
 
 
+@pytest.mark.slow  # by default: its order on the lattice ODE, its table and its stability intervals (above)
 def test_ensemble_agrees_with_rk4_and_cuts_the_same_springs(small):
     """Three samples (11 x 10, v_s = 2e-2) run to fracture on the pure-JAX engine: the same
     cut sequence as RK4 at dt = 0.005 (located crossings, C engine where built), sigma_max and E_s within
