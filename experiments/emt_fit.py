@@ -97,17 +97,24 @@ def model_youngs(r: ArrayLike, k1: ArrayLike, k2: ArrayLike, a: ArrayLike = 2.0,
 def model_gradients(r: ArrayLike, k1: float, k2: float = K2, a: float = 2.0, t: float = 1.0,
                     f_L: float = 1.0) -> tuple[jax.Array, jax.Array, jax.Array]:
     """(Y, dY/dk1, dY/dk2) of the model, by jax.grad of the closed form; any shape of r."""
-    import jax
     import jax.numpy as jnp
 
-    r = jnp.asarray(r, jnp.float64)
+    f64 = jnp.float64
+    return _model_gradients_program()(jnp.asarray(r, f64).ravel(), f64(k1), f64(k2), f64(a), f64(t), f64(f_L))
 
-    def one(ri):
+
+@functools.cache
+def _model_gradients_program():
+    """model_gradients as one jitted program (compiled once per length of r; the figures and
+    tables call it for every fit and k, which op by op cost seconds of dispatch)."""
+    import jax
+
+    def one(ri, k1, k2, a, t, f_L):
         f = lambda q1, q2: model_youngs(ri, q1, q2, a, t, f_L)  # noqa: E731
-        y, (g1, g2) = jax.value_and_grad(f, argnums=(0, 1))(jnp.float64(k1), jnp.float64(k2))
+        y, (g1, g2) = jax.value_and_grad(f, argnums=(0, 1))(k1, k2)
         return y, g1, g2
 
-    return jax.vmap(one)(r.ravel())
+    return jax.jit(jax.vmap(one, in_axes=(0, None, None, None, None, None)))
 
 
 # ---------------------------------------------------------------------------------------------
