@@ -105,7 +105,7 @@ def test_adjoint_rkc_step_is_the_transpose_of_its_jvp():
     """One RKC step (variable stages per lane) of the pure-JAX engine: the VJP of AdjointRKC
     against the JVP of RKC, <w, J v> both ways, with respect to positions, velocities, spring
     constants and the step size."""
-    from jaxfrac.run.reverse import AdjointRKC
+    from jaxfrac.methods.integrators import AdjointRKC
     from jaxfrac.engine.step import StepSpec, evaluate, trial_step
 
     L = jf.Lattice(8, 6)

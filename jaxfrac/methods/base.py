@@ -11,7 +11,9 @@ settings (tolerances, stages, ...) and whose class says what it is:
   traced, differentiated or run on the C kernel;
 * ``kernel_code``: its code in the C kernel's ``Solver`` enum (``None``: the C kernel does not
   execute it; it runs on the pure-JAX engine or, if ``host``, on the host);
-* ``snapshots``: it takes snapshots.
+* ``snapshots``: it takes snapshots;
+* ``reversible()``: the method as reverse mode (:func:`jaxfrac.sensitivity_map`) steps it (the
+  same floats, a step ``jax.grad`` passes through), or None where it has none.
 
 An engine method (:class:`jaxfrac.methods.integrators.Solver`) adds its step, its order, its
 stability interval and (adaptive) its error estimate and step-size controller.
@@ -40,6 +42,11 @@ class Method(eqx.Module):
     host: ClassVar[bool] = False
     kernel_code: ClassVar[int | None] = None
     snapshots: ClassVar[bool] = True
+
+    def reversible(self) -> "Method | None":
+        """The method whose steps reverse mode differentiates: a fixed-step method itself (its
+        loops have fixed trip counts); an adaptive one has none unless it says so."""
+        return None if self.adaptive else self
 
 
 def register(cls):

@@ -22,6 +22,7 @@ a three-term recurrence instead; it runs in the pure-JAX engine only for now.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from fractions import Fraction
 from typing import Callable, ClassVar
@@ -453,6 +454,11 @@ class RKC(Solver):
         """("rk4", "rkc") for a hybrid (its RK4(3) steps are ``stages`` 0), else ("rkc",)."""
         return ("rk4", "rkc") if self.hybrid else ("rkc",)
 
+    def reversible(self) -> "AdjointRKC | None":
+        """RKC as :class:`AdjointRKC` (the same floats; its stage loop gets its own VJP); the
+        hybrid, whose lanes switch between variants, has no adjoint here."""
+        return None if len(self.trial_kinds) > 1 else AdjointRKC.of(self)
+
     def lane_kind(self, stages):
         """A hybrid's lane with ``stages`` 0 takes its RK4(3) step (variant 0), else RKC2."""
         return jnp.where(stages == 0, 0, len(self.trial_kinds) - 1)
@@ -500,6 +506,97 @@ class RKC(Solver):
             return y_prev, y_new
 
         return jax.lax.fori_loop(2, stages + 1, body, (y0, y1))[1]
+
+
+# RKC's step as reverse mode takes it: its stage loop has a trip count known at run time only,
+# which jax.grad cannot pass through, so the step gets its own VJP.
+
+
+class AdjointRKC(RKC):
+    """:class:`jaxfrac.RKC` whose step has a reverse-mode rule: the same stages, the same floats
+    (the forward pass is RKC's own recurrence), and a custom VJP that recomputes the step's
+    stages and runs the adjoint of the three-term recurrence back through them (RKC's stage loop
+    has a trip count known only at run time, which ``jax.grad`` cannot pass through).
+    Forward mode (``jax.jvp``) does not pass through it: use :class:`jaxfrac.RKC` there.
+    Every array the force function closes over must be traced (an argument of the enclosing
+    ``jax.jit``, as in :func:`sensitivity_map`): ``jax.closure_convert`` hoists traced values
+    only, and a concrete batched constant would stay closed over in the backward pass."""
+
+    @classmethod
+    def of(cls, solver: RKC) -> "AdjointRKC":
+        return cls(**{f.name: getattr(solver, f.name) for f in dataclasses.fields(solver)})
+
+    def reversible(self) -> "AdjointRKC":
+        return self
+
+    def step(self, f, y0, f0, h, stages):
+        tab = jnp.asarray(self.table(), dtype=jnp.result_type(y0))
+        f_conv, consts = jax.closure_convert(f, y0)
+        return _rkc_step(f_conv, tab, y0, f0, h, stages, *consts)
+
+
+def _rkc_stages(f, tab, y0, f0, h, stages, consts, keep: bool):
+    """RKC's recurrence (the operations of :meth:`RKC.step`); ``keep``: also return every stage
+    Y_0 .. Y_s in a (max_stages + 1, ...) buffer."""
+    row = tab[stages]
+    y1 = _combination((1.0, y0), (row[0, 0] * h, f0))
+    buf = jnp.zeros((tab.shape[0],) + y0.shape, y0.dtype).at[0].set(y0).at[1].set(y1) if keep else None
+
+    def body(j, carry):
+        y_prev2, y_prev, buf = carry
+        c0, mu, nu, mu_t, gamma_t = row[j]
+        y_new = _combination((c0, y0), (mu, y_prev), (nu, y_prev2), (mu_t * h, f(y_prev, *consts)),
+                             (gamma_t * h, f0))
+        return y_prev, y_new, None if buf is None else buf.at[j].set(y_new)
+
+    _, y, buf = jax.lax.fori_loop(2, stages + 1, body, (y0, y1, buf))
+    return y, buf
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _rkc_step(f, tab, y0, f0, h, stages, *consts):
+    return _rkc_stages(f, tab, y0, f0, h, stages, consts, keep=False)[0]
+
+
+def _rkc_step_fwd(f, tab, y0, f0, h, stages, *consts):
+    return _rkc_step(f, tab, y0, f0, h, stages, *consts), (tab, y0, f0, h, stages, consts)
+
+
+def _rkc_step_bwd(f, res, y_bar):
+    """Adjoint of Y_j = c0 y0 + mu Y_{j-1} + nu Y_{j-2} + mu~ h f(Y_{j-1}) + gamma~ h f0 for
+    j = s .. 2, then of Y_1 = y0 + mu~_1 h f0 (Y_0 = y0)."""
+    tab, y0, f0, h, stages, consts = res
+    _, buf = _rkc_stages(f, tab, y0, f0, h, stages, consts, keep=True)
+    row = tab[stages]
+    zeros = lambda x: jnp.zeros_like(x)  # noqa: E731
+    inexact = [jnp.issubdtype(jnp.result_type(c), jnp.inexact) for c in consts]
+    fc = [c for c, d in zip(consts, inexact) if d]  # the constants that get cotangents
+
+    def f_float(y, *cs):
+        it = iter(cs)
+        return f(y, *[next(it) if d else c for c, d in zip(consts, inexact)])
+
+    def body(i, c):
+        a_hi, a_lo, y0b, f0b, hb, cb = c  # a_hi: cotangent of Y_j (complete), a_lo: of Y_{j-1} (so far)
+        j = stages - i
+        c0, mu, nu, mu_t, gamma_t = row[j]
+        fy, vjp = jax.vjp(f_float, buf[j - 1], *fc)
+        dy, *dcs = vjp((mu_t * h) * a_hi)
+        hb = hb + jnp.sum(a_hi * (mu_t * fy + gamma_t * f0))
+        return (a_lo + mu * a_hi + dy, nu * a_hi, y0b + c0 * a_hi, f0b + (gamma_t * h) * a_hi, hb,
+                tuple(x + d for x, d in zip(cb, dcs)))
+
+    init = (y_bar, zeros(y_bar), zeros(y0), zeros(f0), zeros(h), tuple(zeros(c) for c in fc))
+    a1, a0, y0b, f0b, hb, cb = jax.lax.fori_loop(0, stages - 1, body, init)
+    mu_t1 = row[0, 0]
+    y0b = y0b + a0 + a1
+    f0b = f0b + (mu_t1 * h) * a1
+    hb = hb + mu_t1 * jnp.sum(a1 * f0)
+    it = iter(cb)
+    return (zeros(tab), y0b, f0b, hb, None, *[next(it) if d else None for d in inexact])
+
+
+_rkc_step.defvjp(_rkc_step_fwd, _rkc_step_bwd)
 
 
 @functools.lru_cache(maxsize=None)

@@ -36,8 +36,9 @@ over every step) and E_r (released energies over the cuts) are sums, differentia
 Two loops inside a step have run-time trip counts (``while_loop``), which reverse mode cannot
 pass through; the recomputation replaces them, with the same floats:
 
-* RKC's stage loop: the solver is swapped for :class:`AdjointRKC`, the same recurrence with a
-  custom VJP (the adjoint recurrence over the recomputed stages).
+* RKC's stage loop: the solver is swapped for the one its :meth:`reversible` gives
+  (:class:`jaxfrac.methods.integrators.AdjointRKC`, the same recurrence with a custom VJP: the
+  adjoint recurrence over the recomputed stages); a fixed-step method is its own.
 * The located crossing (``crossing="located"``, :func:`jaxfrac.engine.loop._locate`): it runs as
   it is, on values without derivatives, and the crossing time is differentiated by the implicit
   function theorem (:func:`_locate_implicit`), i.e. the derivative of the exact crossing. Forward
@@ -70,7 +71,6 @@ from ..physics.disorder import check_k
 from ..physics.geometry import as_geometry
 from ..physics.lattice import Lattice
 from ..engine import loop as _simulate
-from ..methods.integrators import RKC, _combination
 from ..engine.loop import init_lanes, run_lanes
 from ..engine.results import lanes_to_result
 from ..engine.state import RUNNING, STATUS_NAMES, LaneState, RunSpec
@@ -282,7 +282,7 @@ def _map_setup(k_springs, lattice: Lattice, block, options) -> _MapSetup:
     check_k(k, lattice, batched=False)
     lattice, opts, solver, backend, dtype, k_max, spec, rec = prepare(k[None], lattice, True,
                                                                       {**options, "backend": "xla"})
-    if solver.adaptive and not (isinstance(solver, RKC) and len(solver.trial_kinds) == 1):
+    if solver.reversible() is None:
         # the adjoint exists for the fixed-step methods and for one-variant RKC (AdjointRKC); a
         # method whose lanes switch variants (the hybrid RKC's RK4 steps, stabilized4) has none
         raise InputError(f"sensitivity_map does not run {solver.name!r} with variants {solver.trial_kinds} (no adjoint "
@@ -352,91 +352,8 @@ def _reverse(m: _MapSetup, names, final, checkpoints, remat: str):
 
 # ---------------------------------------------------------------------------------------------
 # The two loops inside a step that reverse mode cannot pass through (a while_loop with a run-time
-# trip count), and their replacements for the recomputation.
-
-
-class AdjointRKC(RKC):
-    """:class:`jaxfrac.RKC` whose step has a reverse-mode rule: the same stages, the same floats
-    (the forward pass is RKC's own recurrence), and a custom VJP that recomputes the step's
-    stages and runs the adjoint of the three-term recurrence back through them (RKC's stage loop
-    has a trip count known only at run time, which ``jax.grad`` cannot pass through).
-    Forward mode (``jax.jvp``) does not pass through it: use :class:`jaxfrac.RKC` there.
-    Every array the force function closes over must be traced (an argument of the enclosing
-    ``jax.jit``, as in :func:`sensitivity_map`): ``jax.closure_convert`` hoists traced values
-    only, and a concrete batched constant would stay closed over in the backward pass."""
-
-    @classmethod
-    def of(cls, solver: RKC) -> "AdjointRKC":
-        return cls(**{f.name: getattr(solver, f.name) for f in dataclasses.fields(solver)})
-
-    def step(self, f, y0, f0, h, stages):
-        tab = jnp.asarray(self.table(), dtype=jnp.result_type(y0))
-        f_conv, consts = jax.closure_convert(f, y0)
-        return _rkc_step(f_conv, tab, y0, f0, h, stages, *consts)
-
-
-def _rkc_stages(f, tab, y0, f0, h, stages, consts, keep: bool):
-    """RKC's recurrence (the operations of :meth:`RKC.step`); ``keep``: also return every stage
-    Y_0 .. Y_s in a (max_stages + 1, ...) buffer."""
-    row = tab[stages]
-    y1 = _combination((1.0, y0), (row[0, 0] * h, f0))
-    buf = jnp.zeros((tab.shape[0],) + y0.shape, y0.dtype).at[0].set(y0).at[1].set(y1) if keep else None
-
-    def body(j, carry):
-        y_prev2, y_prev, buf = carry
-        c0, mu, nu, mu_t, gamma_t = row[j]
-        y_new = _combination((c0, y0), (mu, y_prev), (nu, y_prev2), (mu_t * h, f(y_prev, *consts)),
-                             (gamma_t * h, f0))
-        return y_prev, y_new, None if buf is None else buf.at[j].set(y_new)
-
-    _, y, buf = jax.lax.fori_loop(2, stages + 1, body, (y0, y1, buf))
-    return y, buf
-
-
-@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
-def _rkc_step(f, tab, y0, f0, h, stages, *consts):
-    return _rkc_stages(f, tab, y0, f0, h, stages, consts, keep=False)[0]
-
-
-def _rkc_step_fwd(f, tab, y0, f0, h, stages, *consts):
-    return _rkc_step(f, tab, y0, f0, h, stages, *consts), (tab, y0, f0, h, stages, consts)
-
-
-def _rkc_step_bwd(f, res, y_bar):
-    """Adjoint of Y_j = c0 y0 + mu Y_{j-1} + nu Y_{j-2} + mu~ h f(Y_{j-1}) + gamma~ h f0 for
-    j = s .. 2, then of Y_1 = y0 + mu~_1 h f0 (Y_0 = y0)."""
-    tab, y0, f0, h, stages, consts = res
-    _, buf = _rkc_stages(f, tab, y0, f0, h, stages, consts, keep=True)
-    row = tab[stages]
-    zeros = lambda x: jnp.zeros_like(x)  # noqa: E731
-    inexact = [jnp.issubdtype(jnp.result_type(c), jnp.inexact) for c in consts]
-    fc = [c for c, d in zip(consts, inexact) if d]  # the constants that get cotangents
-
-    def f_float(y, *cs):
-        it = iter(cs)
-        return f(y, *[next(it) if d else c for c, d in zip(consts, inexact)])
-
-    def body(i, c):
-        a_hi, a_lo, y0b, f0b, hb, cb = c  # a_hi: cotangent of Y_j (complete), a_lo: of Y_{j-1} (so far)
-        j = stages - i
-        c0, mu, nu, mu_t, gamma_t = row[j]
-        fy, vjp = jax.vjp(f_float, buf[j - 1], *fc)
-        dy, *dcs = vjp((mu_t * h) * a_hi)
-        hb = hb + jnp.sum(a_hi * (mu_t * fy + gamma_t * f0))
-        return (a_lo + mu * a_hi + dy, nu * a_hi, y0b + c0 * a_hi, f0b + (gamma_t * h) * a_hi, hb,
-                tuple(x + d for x, d in zip(cb, dcs)))
-
-    init = (y_bar, zeros(y_bar), zeros(y0), zeros(f0), zeros(h), tuple(zeros(c) for c in fc))
-    a1, a0, y0b, f0b, hb, cb = jax.lax.fori_loop(0, stages - 1, body, init)
-    mu_t1 = row[0, 0]
-    y0b = y0b + a0 + a1
-    f0b = f0b + (mu_t1 * h) * a1
-    hb = hb + mu_t1 * jnp.sum(a1 * f0)
-    it = iter(cb)
-    return (zeros(tab), y0b, f0b, hb, None, *[next(it) if d else None for d in inexact])
-
-
-_rkc_step.defvjp(_rkc_step_fwd, _rkc_step_bwd)
+# trip count), and their replacements for the recomputation (RKC's stage loop: its
+# adjoint is the method's own, :meth:`jaxfrac.RKC.reversible`).
 
 
 def _locate_implicit(spec: RunSpec, st: LaneState, par, step, crossed, h_try, trial):
@@ -473,8 +390,6 @@ _step_lanes = functools.partial(_simulate.step_lanes, rule=_locate_implicit)
 
 
 def _reversible(spec: RunSpec) -> RunSpec:
-    """The spec with an adaptive RKC's step replaced by :class:`AdjointRKC` (same floats)."""
-    sol = spec.step.solver
-    if isinstance(sol, RKC) and not isinstance(sol, AdjointRKC):
-        spec = dataclasses.replace(spec, step=dataclasses.replace(spec.step, solver=AdjointRKC.of(sol)))
-    return spec
+    """The spec with the method as reverse mode steps it (:meth:`Method.reversible`: the same
+    floats; an adaptive RKC's step becomes :class:`AdjointRKC`'s)."""
+    return dataclasses.replace(spec, step=dataclasses.replace(spec.step, solver=spec.step.solver.reversible()))
