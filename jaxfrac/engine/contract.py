@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 
+from ..methods import base as _methods
 from ..methods import integrators as _integrators
 from ..physics import criteria as _criteria
 from ..physics import forces as _forces
@@ -103,6 +104,9 @@ def _solver_tables() -> list[str]:
         "// Fixed-step methods (jaxfrac/methods/integrators.py): Y_{j+1} = y0 + h a_j k_j, y1 = y0 + sum h b_j k_j,",
         "// each coefficient {numerator, denominator}, one row per Solver code.",
         f"constexpr int SOLVER_STAGES[] = {{{', '.join(str(m.stages) for m in methods)}}};",
+        "// Whether the method's step-size controller chooses its steps (Method.adaptive), per Solver code.",
+        "constexpr bool SOLVER_ADAPTIVE[] = {"
+        + ", ".join("true" if _methods.METHODS[name].adaptive else "false" for name in SOLVERS) + "};",
         "constexpr int SOLVER_A[][MAX_STAGES - 1][2] = {"
         + ", ".join(rows(m.a, MAX_STAGES - 1) for m in methods) + "};",
         "constexpr int SOLVER_B[][MAX_STAGES][2] = {" + ", ".join(rows(m.b, MAX_STAGES) for m in methods) + "};",

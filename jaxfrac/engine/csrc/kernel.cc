@@ -1473,7 +1473,7 @@ struct GroupRun {
 
   GroupRun(const Engine<T>& E_, int g_)
       : E(E_), g(g_), G(E_.G), C(G.C), n(G.n), ng(G.ng), Bs(E_.B), cn(int64_t(C) * n), plane(cn * L),
-        G3(3 * int64_t(C) * ng), adaptive(E_.solver == RKC), state_u{E.u + g * 2 * plane, L, plane, n},
+        G3(3 * int64_t(C) * ng), adaptive(SOLVER_ADAPTIVE[E_.solver]), state_u{E.u + g * 2 * plane, L, plane, n},
         state_v{E.v + g * 2 * plane, L, plane, n}, kf{E.k + g * 3 * plane, L, plane, n}, kc{kf.base, L, plane, n} {
     T* buf = scratch<T, 1>(size_t(4 + 2 + 3) * plane);
     T* buf2 = scratch<T, 2>(size_t(4) * plane);
