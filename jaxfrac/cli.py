@@ -391,6 +391,53 @@ def _run_per_sample(a) -> int:
     return 0
 
 
+def _run_spring_constants(a, lattice):
+    """(k (samples, n_springs), soft (the drawn soft-spring mask, or None for --k-file), the
+    line that says where k came from): --k-file's rows, checked, or the (r, k) disorder drawn
+    from --seed."""
+    if not a.k_file:
+        from jaxfrac.physics.disorder import ensemble_soft
+
+        soft = ensemble_soft(a.seed, lattice, a.r, 30 if a.samples is None else a.samples, exact=a.exact_count,
+                             start=a.sample_start)
+        return np.where(soft, 1.0, float(a.k)), soft, f"r = {a.r}, k = {a.k}, seed {a.seed}"
+    try:
+        k = np.load(a.k_file)
+    except (OSError, ValueError) as e:
+        raise SystemExit(f"jaxfrac: error: cannot read --k-file {a.k_file}: {e}") from None
+    from jaxfrac.physics.disorder import check_spring_constants
+
+    try:
+        k = check_spring_constants(k, lattice)
+    except ValueError as e:
+        raise SystemExit(f"jaxfrac: error: --k-file: {e}") from None
+    if a.samples is not None and a.samples != len(k):
+        raise SystemExit(f"jaxfrac: error: --samples {a.samples} but --k-file has {len(k)} rows")
+    return k, None, f"k-file {a.k_file}"
+
+
+def _run_tangents(a, soft, k):
+    """The tangents of --sensitivity (one per parameter, in the order given), or None."""
+    if not a.sensitivity:
+        return None
+    from jaxfrac.run import sensitivities as _sensitivity
+
+    params = list(dict.fromkeys(a.sensitivity))
+    if soft is None and {"k1", "k2"} & set(params):
+        raise SystemExit("jaxfrac: error: --sensitivity k1/k2 needs the (r, k) disorder, not --k-file")
+    return {p: _sensitivity.for_parameter(p, soft, k) for p in params}
+
+
+def _say_interrupted(why: str, e, out: Path) -> None:
+    """The lines an interrupted run leaves on stderr: what was written, where to resume."""
+    if e.done is not None:
+        print(f"\n{why}: {len(e.indices)} finished samples written to {out}", file=sys.stderr)
+    else:
+        print(f"\n{why}: no sample had finished; no results written", file=sys.stderr)
+    if e.checkpoint is not None:
+        print(f"checkpoint in {e.checkpoint}: rerun the same command to resume", file=sys.stderr)
+
+
 def cmd_run(a) -> int:
     _validate_run(a)
     if a.network_per_sample:
@@ -408,41 +455,14 @@ def cmd_run(a) -> int:
     options = _run_options(a)
     out = Path(a.out or f"results/run_r{a.r:g}_k{a.k:g}.h5")
     backend = _check_early(a, options, out, lattice)
-    if a.k_file:
-        try:
-            k = np.load(a.k_file)
-        except (OSError, ValueError) as e:
-            raise SystemExit(f"jaxfrac: error: cannot read --k-file {a.k_file}: {e}") from None
-        from jaxfrac.physics.disorder import check_spring_constants
-
-        try:
-            k = check_spring_constants(k, lattice)
-        except ValueError as e:
-            raise SystemExit(f"jaxfrac: error: --k-file: {e}") from None
-        if a.samples is not None and a.samples != len(k):
-            raise SystemExit(f"jaxfrac: error: --samples {a.samples} but --k-file has {len(k)} rows")
-        source = f"k-file {a.k_file}"
-    else:
-        S = 30 if a.samples is None else a.samples
-        from jaxfrac.physics.disorder import ensemble_soft
-
-        soft = ensemble_soft(a.seed, lattice, a.r, S, exact=a.exact_count, start=a.sample_start)
-        k = np.where(soft, 1.0, float(a.k))
-        source = f"r = {a.r}, k = {a.k}, seed {a.seed}"
+    k, soft, source = _run_spring_constants(a, lattice)
     thresholds = None
     if a.threshold_disorder:
         from jaxfrac.physics.disorder import ensemble_thresholds
 
         thresholds = ensemble_thresholds(a.seed, lattice, a.threshold_disorder, len(k), start=a.sample_start)
         source += f", threshold disorder {a.threshold_disorder}"
-    tangents = None
-    if a.sensitivity:
-        from jaxfrac.run import sensitivities as _sensitivity
-
-        params = list(dict.fromkeys(a.sensitivity))
-        if a.k_file and {"k1", "k2"} & set(params):
-            raise SystemExit("jaxfrac: error: --sensitivity k1/k2 needs the (r, k) disorder, not --k-file")
-        tangents = {p: _sensitivity.for_parameter(p, None if a.k_file else soft, k) for p in params}
+    tangents = _run_tangents(a, soft, k)
     attrs = _attrs(a, a.r if not a.k_file else "k-file", a.k if not a.k_file else "k-file", a.k)
     # the backend that runs (and the C kernel's lanes per group: its two builds agree to rounding)
     attrs["backend"] = backend
@@ -478,11 +498,7 @@ def cmd_run(a) -> int:
                 attrs.update(complete=False, samples_done=np.asarray(e.indices))
                 io.write_results(out, e.done, lattice, attrs, snap_target, snap_kind,
                                  thresholds=None if thresholds is None else thresholds[np.asarray(e.indices)])
-                print(f"\n{why}: {len(e.indices)} finished samples written to {out}", file=sys.stderr)
-            else:
-                print(f"\n{why}: no sample had finished; no results written", file=sys.stderr)
-            if e.checkpoint is not None:
-                print(f"checkpoint in {e.checkpoint}: rerun the same command to resume", file=sys.stderr)
+            _say_interrupted(why, e, out)
             return 130 if stop.signum is None else stop.exit_status
         except jf.JaxfracError as e:
             raise SystemExit(f"jaxfrac: error: {e}") from None

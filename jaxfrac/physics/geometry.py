@@ -272,6 +272,31 @@ def planar_faces(xy, ij, wall) -> tuple[int, np.ndarray]:
     boundary. Components that hold no wall particle get faces of their own (they cannot join the
     walls)."""
     xy, ij, wall = np.asarray(xy, float), np.asarray(ij, np.int64), np.asarray(wall)
+    org, dst, face, cycles = _half_edge_faces(xy, ij)
+    main_faces = _check_walls_component(xy, ij, wall, org, face)
+    area = np.array([0.5 * np.sum(xy[org[c], 0] * xy[dst[c], 1] - xy[dst[c], 0] * xy[org[c], 1]) for c in cycles])
+    outer = main_faces[np.argmin(area[main_faces])]
+    walk, arc, top_arc = _outer_arcs(xy, wall, org, dst, cycles[outer])
+    # number the faces: every face but the walls' outer one, in order; then TOP, BOTTOM
+    index = -np.ones(len(cycles), np.int64)
+    keep = np.flatnonzero(np.arange(len(cycles)) != outer)
+    index[keep] = np.arange(len(keep))
+    n_faces = len(keep)
+    TOP, BOTTOM = n_faces, n_faces + 1
+    hf = index[face]
+    hf[walk] = np.where(arc == top_arc, TOP, BOTTOM)
+    faces = np.stack([hf[0::2], hf[1::2]], axis=1)
+    same_wall = (wall[ij[:, 0]] == wall[ij[:, 1]]) & (wall[ij[:, 0]] != 0)
+    # a wall's own spring is a self-loop: both sides its side away from the walls' outer face
+    inner_side = np.where(faces[:, 0] >= n_faces, faces[:, 1], faces[:, 0])
+    faces[same_wall] = inner_side[same_wall, None]
+    return n_faces, faces
+
+
+def _half_edge_faces(xy, ij):
+    """The faces of the half-edge successor (planar_faces): half-edge 2 s is spring s from i to
+    j, 2 s + 1 from j to i; returns (origin, destination, the face of every half-edge, each
+    face's half-edges in order)."""
     P, S = len(xy), len(ij)
     org = np.empty(2 * S, np.int64)
     dst = np.empty(2 * S, np.int64)
@@ -299,10 +324,12 @@ def planar_faces(xy, ij, wall) -> tuple[int, np.ndarray]:
             cyc.append(h)
             h = nxt[h]
         cycles.append(np.array(cyc))
-    F = len(cycles)
-    area = np.array([0.5 * np.sum(xy[org[c], 0] * xy[dst[c], 1] - xy[dst[c], 0] * xy[org[c], 1]) for c in cycles])
-    # components (all springs): the walls' one is the left wall's
-    parent = np.arange(P)
+    return org, dst, face, cycles
+
+
+def _roots(n: int, pairs) -> np.ndarray:
+    """The component root of each of n items joined by ``pairs`` (union-find, path halving)."""
+    parent = np.arange(n)
 
     def find(a):
         while parent[a] != a:
@@ -310,14 +337,21 @@ def planar_faces(xy, ij, wall) -> tuple[int, np.ndarray]:
             a = parent[a]
         return a
 
-    for a, b in ij:
+    for a, b in pairs:
         ra, rb = find(a), find(b)
         if ra != rb:
             parent[ra] = rb
-    comp = np.array([find(a) for a in range(P)])
+    return np.array([find(a) for a in range(n)], np.int64)
+
+
+def _check_walls_component(xy, ij, wall, org, face) -> np.ndarray:
+    """The faces of the walls' component (the left wall's), after the checks planar_faces
+    refuses on: Euler's formula on that component, each wall one piece by its own springs."""
+    P = len(xy)
+    comp = _roots(P, ij)
     main = comp[np.flatnonzero(wall == -1)[0]]
-    in_main = comp[org] == main
-    main_faces = np.unique(face[in_main])
+    main_faces = np.unique(face[comp[org] == main])
+    deg = np.bincount(org, minlength=P)
     V = int(np.sum((comp == main) & (deg > 0)))
     E = int(np.sum(comp[ij[:, 0]] == main))
     if V - E + len(main_faces) != 2:
@@ -327,22 +361,17 @@ def planar_faces(xy, ij, wall) -> tuple[int, np.ndarray]:
     for side, word in ((-1, "left"), (1, "right")):
         members = np.flatnonzero(wall == side)
         inner = ij[(wall[ij[:, 0]] == side) & (wall[ij[:, 1]] == side)]
-        p = {int(m): int(m) for m in members}
-
-        def f2(a):
-            while p[a] != a:
-                a = p[a]
-            return a
-
-        for a, b in inner:
-            ra, rb = f2(int(a)), f2(int(b))
-            if ra != rb:
-                p[ra] = rb
-        if len({f2(int(m)) for m in members}) != 1:
+        if len(set(_roots(P, inner)[members].tolist())) != 1:
             raise InputError(f"the {word} wall's particles are not joined into one piece by springs of the wall: "
                              f"the engines' connectivity needs each wall to be one piece")
-    outer = main_faces[np.argmin(area[main_faces])]
-    walk = cycles[outer]  # half-edges, in order
+    return main_faces
+
+
+def _outer_arcs(xy, wall, org, dst, walk):
+    """The walls' outer face split between the walls: (its half-edges rotated to start just after
+    the left wall's stretch, each one's arc (0: left -> right, 1: right -> left, -1: inside a
+    wall), the arc with the larger mean y). Refused: a wall that is not one contiguous stretch
+    of that face."""
     lab = wall[org[walk]]
     m = len(walk)
     for side, word in ((-1, "left"), (1, "right")):
@@ -351,12 +380,11 @@ def planar_faces(xy, ij, wall) -> tuple[int, np.ndarray]:
         if runs != 1:
             raise InputError(f"the {word} wall is not one contiguous stretch of the network's outer boundary "
                              f"({runs} stretches): the engines' connectivity needs each wall on the boundary, in one piece")
-    # rotate the walk to start just after the left wall's stretch
     isl = lab == -1
     last_left = np.flatnonzero(isl & ~np.roll(isl, -1))[0]  # the stretch's last vertex
     walk = np.roll(walk, -last_left)
     lab = wall[org[walk]]
-    arc = np.zeros(m, np.int64)  # 0: arc A (left -> right), 1: arc B (right -> left), -1: inside a wall
+    arc = np.zeros(m, np.int64)
     seen_right = False
     for q in range(m):
         a, b = lab[q], wall[dst[walk[q]]]
@@ -369,18 +397,4 @@ def planar_faces(xy, ij, wall) -> tuple[int, np.ndarray]:
             seen_right = True
         arc[q] = 1 if seen_right else 0
     ys = [np.mean(xy[np.concatenate([org[walk[arc == g]], dst[walk[arc == g]]]), 1]) for g in (0, 1)]
-    top_arc = 0 if ys[0] > ys[1] else 1
-    # number the faces: every face but the walls' outer one, in order; then TOP, BOTTOM
-    index = -np.ones(F, np.int64)
-    keep = np.flatnonzero(np.arange(F) != outer)
-    index[keep] = np.arange(len(keep))
-    n_faces = len(keep)
-    TOP, BOTTOM = n_faces, n_faces + 1
-    hf = index[face]
-    hf[walk] = np.where(arc == top_arc, TOP, BOTTOM)
-    faces = np.stack([hf[0::2], hf[1::2]], axis=1)
-    same_wall = (wall[ij[:, 0]] == wall[ij[:, 1]]) & (wall[ij[:, 0]] != 0)
-    # a wall's own spring is a self-loop: both sides its side away from the walls' outer face
-    inner_side = np.where(faces[:, 0] >= n_faces, faces[:, 1], faces[:, 0])
-    faces[same_wall] = inner_side[same_wall, None]
-    return n_faces, faces
+    return walk, arc, 0 if ys[0] > ys[1] else 1
