@@ -305,7 +305,7 @@ DEFECTS: list[Defect] = [
            ("tests/test_methods.py::test_diffrax_break_events_fire_in_tension_only",)),
     # ---- reverse mode
     Defect("reverse-rkc-adjoint-drops-f-term", "The adjoint RKC step drops the VJP of f(Y_{j-1}) from the "
-           "cotangent of Y_{j-1}.", "jaxfrac/run/reverse.py",
+           "cotangent of Y_{j-1}.", "jaxfrac/methods/integrators.py",
            "return (a_lo + mu * a_hi + dy, nu * a_hi,", "return (a_lo + mu * a_hi, nu * a_hi,",
            ("tests/test_reverse.py::test_adjoint_rkc_step_is_the_transpose_of_its_jvp",)),
     # ---- the stop rule's order
