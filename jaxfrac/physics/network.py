@@ -167,6 +167,22 @@ def check(net: Network, name: str = "network") -> Network:
     def bad(msg):
         raise InputError(f"{name}: {msg}")
 
+    _check_arrays(net, bad)
+    _check_values(net, bad)
+    for side, word in ((-1, "left"), (1, "right")):
+        if not (np.asarray(net.wall) == side).any():
+            bad(f"no particle of the {word} wall (wall == {side:+d})")
+    for field in ("H0", "W0"):
+        if not float(getattr(net, field)) > 0:
+            bad(f"{field} must be positive, got {float(getattr(net, field)):g}")
+    if not walls_connected(net):
+        bad("the walls are not connected by springs at the start (outside the initial crack)")
+    return net
+
+
+def _check_arrays(net: Network, bad) -> None:
+    """check's shapes and dtypes: (P, 2) float xy, (S, 2) integer springs, (P,) integer wall
+    labels, and the optional per-spring fields' (S,) shapes and kinds."""
     xy, sp, wall = (np.asarray(a) for a in (net.xy, net.springs, net.wall))
     if xy.ndim != 2 or xy.shape[1] != 2 or xy.shape[0] < 2:
         bad(f"xy must have shape (P, 2) with P >= 2, got {xy.shape}")
@@ -193,6 +209,13 @@ def check(net: Network, name: str = "network") -> Network:
             bad(f"crack must be boolean, got {a.dtype}")
         if want is float and not np.issubdtype(a.dtype, np.floating):
             bad(f"{field} must be floating point, got {a.dtype}")
+
+
+def _check_values(net: Network, bad) -> None:
+    """check's values: wall labels in {-1, 0, 1}, indices in range, no self-joined or duplicate
+    spring, finite numbers, no zero-length spring, rest lengths and thresholds > 0."""
+    xy, sp, wall = (np.asarray(a) for a in (net.xy, net.springs, net.wall))
+    P = xy.shape[0]
     bad_label = np.flatnonzero(~np.isin(wall, (-1, 0, 1)))
     if bad_label.size:
         bad(f"wall label {int(wall[bad_label[0]])} of particle {int(bad_label[0])} is not -1, 0 or 1")
@@ -231,15 +254,6 @@ def check(net: Network, name: str = "network") -> Network:
         a, b = pair[first[count > 1][0]]
         dup = np.flatnonzero((pair == (a, b)).all(1))
         bad(f"springs {int(dup[0])} and {int(dup[1])} both join particles {int(a)} and {int(b)}")
-    for side, word in ((-1, "left"), (1, "right")):
-        if not (wall == side).any():
-            bad(f"no particle of the {word} wall (wall == {side:+d})")
-    for field in ("H0", "W0"):
-        if not float(getattr(net, field)) > 0:
-            bad(f"{field} must be positive, got {float(getattr(net, field)):g}")
-    if not walls_connected(net):
-        bad("the walls are not connected by springs at the start (outside the initial crack)")
-    return net
 
 
 def walls_connected(net: Network, alive=None) -> bool:
