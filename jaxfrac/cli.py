@@ -337,12 +337,23 @@ def _check_early(a, options: dict, out: Path, lattice=None) -> str:
     return backend
 
 
+def _standard_error(x) -> float:
+    """The standard error of the mean of the samples x (NaN for one sample)."""
+    x = np.asarray(x, float)
+    return float(x.std(ddof=1) / np.sqrt(len(x))) if len(x) > 1 else float("nan")
+
+
+def _out_path(a) -> Path:
+    """The results file of ``jaxfrac run``: --out, or results/run_r<r>_k<k>.h5."""
+    return Path(a.out or f"results/run_r{a.r:g}_k{a.k:g}.h5")
+
+
 def _summary(res, lattice, sens=None, stream=None):
     stream = stream or sys.stdout  # looked up at the call (a redirected sys.stdout is honoured)
 
     def row(name, x):
         x = np.asarray(x, float)
-        se = x.std(ddof=1) / np.sqrt(len(x)) if len(x) > 1 else float("nan")
+        se = _standard_error(x)
         stream.write(f"  {name:<21} {x.mean():>12.5g} {se:>12.3g} {x.min():>12.5g} {x.max():>12.5g}\n")
 
     stream.write(f"  {'':<21} {'mean':>12} {'std.err.':>12} {'min':>12} {'max':>12}\n")
@@ -370,7 +381,7 @@ def _run_per_sample(a) -> int:
     from jaxfrac.physics.disorder import network_seed
 
     S = 30 if a.samples is None else a.samples
-    out = Path(a.out or f"results/run_r{a.r:g}_k{a.k:g}.h5")
+    out = _out_path(a)
     paths = [out.with_name(f"{out.stem}_s{i}{out.suffix or '.h5'}") for i in range(S)]
     for i, path in enumerate(paths):
         if path.exists():
@@ -386,8 +397,7 @@ def _run_per_sample(a) -> int:
     print(f"{S} samples, each on its own network: files {paths[0].name} .. {paths[-1].name}")
     for name in ("sigma_max", "E_s", "n_cut"):
         x = np.array([float(f[name][0]) for f in files])
-        se = x.std(ddof=1) / np.sqrt(len(x)) if len(x) > 1 else float("nan")
-        print(f"  {name:<10} mean {x.mean():.5g}  std.err. {se:.3g}")
+        print(f"  {name:<10} mean {x.mean():.5g}  std.err. {_standard_error(x):.3g}")
     return 0
 
 
@@ -453,7 +463,7 @@ def cmd_run(a) -> int:
     except (ValueError, TypeError, jf.JaxfracError) as e:
         raise SystemExit(f"jaxfrac: error: {e}") from None
     options = _run_options(a)
-    out = Path(a.out or f"results/run_r{a.r:g}_k{a.k:g}.h5")
+    out = _out_path(a)
     backend = _check_early(a, options, out, lattice)
     k, soft, source = _run_spring_constants(a, lattice)
     thresholds = None

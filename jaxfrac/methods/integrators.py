@@ -496,16 +496,7 @@ class RKC(Solver):
     def step(self, f, y0, f0, h, stages):
         """One s-stage RKC2 step (``stages`` may be traced: a loop over the table's row)."""
         tab = jax.numpy.asarray(self.table(), dtype=jax.numpy.result_type(jax.tree.leaves(y0)[0]))
-        row = tab[stages]
-        y1 = _combination((1.0, y0), (row[0, 0] * h, f0))
-
-        def body(j, carry):
-            y_prev2, y_prev = carry
-            c0, mu, nu, mu_t, gamma_t = row[j]
-            y_new = _combination((c0, y0), (mu, y_prev), (nu, y_prev2), (mu_t * h, f(y_prev)), (gamma_t * h, f0))
-            return y_prev, y_new
-
-        return jax.lax.fori_loop(2, stages + 1, body, (y0, y1))[1]
+        return _rkc_stages(f, tab, y0, f0, h, stages, (), keep=False)[0]
 
 
 # RKC's step as reverse mode takes it: its stage loop has a trip count known at run time only,
@@ -536,8 +527,9 @@ class AdjointRKC(RKC):
 
 
 def _rkc_stages(f, tab, y0, f0, h, stages, consts, keep: bool):
-    """RKC's recurrence (the operations of :meth:`RKC.step`); ``keep``: also return every stage
-    Y_0 .. Y_s in a (max_stages + 1, ...) buffer."""
+    """RKC's recurrence, the one both :meth:`RKC.step` and :class:`AdjointRKC` run: Y_s of the
+    ``stages``-stage row of ``tab`` with f(y, *consts); ``keep``: also return every stage
+    Y_0 .. Y_s in a (max_stages + 1, ...) buffer (y0 an array then)."""
     row = tab[stages]
     y1 = _combination((1.0, y0), (row[0, 0] * h, f0))
     buf = jnp.zeros((tab.shape[0],) + y0.shape, y0.dtype).at[0].set(y0).at[1].set(y1) if keep else None

@@ -351,9 +351,9 @@ def _reverse(m: _MapSetup, names, final, checkpoints, remat: str):
 
 
 # ---------------------------------------------------------------------------------------------
-# The two loops inside a step that reverse mode cannot pass through (a while_loop with a run-time
-# trip count), and their replacements for the recomputation (RKC's stage loop: its
-# adjoint is the method's own, :meth:`jaxfrac.RKC.reversible`).
+# The located crossing, a loop inside a step that reverse mode cannot pass through (a while_loop
+# with a run-time trip count), and its replacement for the recomputation (the other one, RKC's
+# stage loop, has its adjoint with the method: :meth:`jaxfrac.RKC.reversible`).
 
 
 def _locate_implicit(spec: RunSpec, st: LaneState, par, step, crossed, h_try, trial):
