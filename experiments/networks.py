@@ -15,10 +15,10 @@ network, so ``jaxfrac plot`` draws its crack pattern) under DIR/<scale>/networks
 skips the points written. The summary (means, standard errors, verdicts) is
 DIR/<scale>/summary_networks.json; the figure docs/figures/networks.png (quick:
 docs/figures/quick/). Cost: the C engine runs the paper's lattice only, so every point here runs
-on the pure-JAX engine (about 5-10x the C engine's time per sample at equal size, NOTES), and
-each random network compiles its own program (~10 s): the full scale (51 x 50, 30 samples,
-r in {0, 0.1, 0.2, 0.4}) is hours on 2 cores; ``--quick`` (13 x 12, 4 samples, v_s = 1e-2,
-r in {0, 0.1, 0.4}) a few minutes.
+on the pure-JAX engine (about 5-10x the C engine's time per sample at equal size, NOTES); the
+random networks of a point are padded to one shape (``common_padding``) and share one compiled
+program. The full scale (51 x 50, 30 samples, r in {0, 0.1, 0.2, 0.4}) is hours on 2 cores;
+``--quick`` (13 x 12, 4 samples, v_s = 1e-2, r in {0, 0.1, 0.4}) a few minutes.
 """
 
 from __future__ import annotations
@@ -85,7 +85,7 @@ def run_point(scale: Scale, out: Path, name: str, r: float, progress: bool):
 
     import jaxfrac as jf
     from jaxfrac import io
-    from jaxfrac.physics.geometry import as_geometry
+    from jaxfrac.physics.geometry import NetworkGeometry, as_geometry, common_padding
 
     folder = data_dir(out, scale) / "networks"
     path = folder / f"{name}_r{r:g}.h5"
@@ -93,6 +93,9 @@ def run_point(scale: Scale, out: Path, name: str, r: float, progress: bool):
         return io.read_results(path)
     folder.mkdir(parents=True, exist_ok=True)
     nets = _networks(scale, name, scale.samples)
+    if nets[0] is not nets[-1]:  # one network per sample: all padded to one shape, so one compiled program
+        pad = common_padding(nets)
+        nets = [NetworkGeometry(q, pad=pad) for q in nets]
     opts = dict(METHODS[scale.method], vs=scale.vs, backend="auto")  # auto: the pure-JAX engine
     point = NETWORKS.index(name.replace("random_y", "random_x")) * 100 + int(round(r * 100))
     t0 = time.perf_counter()

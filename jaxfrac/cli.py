@@ -311,7 +311,8 @@ def _run_geometry(a):
         raise SystemExit(f"jaxfrac: error: --network-seed applies to --network random, not "
                          f"{a.network if a.network in network.BUILDERS else 'a file'}")
     net = network_io.network_from_spec(a.network, a.cols, a.rows, seed=a.network_seed, crack=not a.no_crack)
-    return geometry.as_geometry(net)
+    pad = getattr(a, "pad", None)  # --network-per-sample: every sample's network padded to one shape
+    return geometry.as_geometry(net) if pad is None else geometry.NetworkGeometry(net, pad=pad)
 
 
 def _check_early(a, options: dict, out: Path, lattice=None) -> str:
@@ -377,18 +378,23 @@ def _run_per_sample(a) -> int:
     if a.network != "random" or a.k_file or a.network_seed is not None:
         raise SystemExit("jaxfrac: error: --network-per-sample needs --network random, and neither --k-file nor "
                          "--network-seed (each sample's network seed comes from its key)")
-    from jaxfrac import io
+    from jaxfrac import io, network_io
     from jaxfrac.physics.disorder import network_seed
+    from jaxfrac.physics.geometry import common_padding
 
     S = 30 if a.samples is None else a.samples
     out = _out_path(a)
     paths = [out.with_name(f"{out.stem}_s{i}{out.suffix or '.h5'}") for i in range(S)]
+    todo = [i for i, path in enumerate(paths) if not path.exists()]
+    # the samples' networks padded to one shape: one compiled program for all of them
+    pad = common_padding([network_io.network_from_spec(a.network, a.cols, a.rows, seed=network_seed(a.seed, i),
+                                                       crack=not a.no_crack) for i in todo]) if todo else None
     for i, path in enumerate(paths):
         if path.exists():
             print(f"sample {i}: {path} exists, skipped")
             continue
         b = argparse.Namespace(**{**vars(a), "samples": 1, "sample_start": i, "network_seed": network_seed(a.seed, i),
-                                  "network_per_sample": False, "per_sample": True, "out": str(path)})
+                                  "network_per_sample": False, "per_sample": True, "out": str(path), "pad": pad})
         print(f"sample {i + 1}/{S}: its own random network (seed {b.network_seed})")
         status = cmd_run(b)
         if status:

@@ -3,9 +3,9 @@ NumPy reference on edge lists (tests/reference_model.py, with per-spring rest le
 thresholds), the paper's lattice run as a network, the invariances a network must respect, the
 planar face table against breadth-first connectivity, and the refusals.
 
-Networks of about 8 x 8 particles at v_s = 2e-2 (each run a few thousand RK4 steps); every
-network compiles its own loop (the geometry is part of the static spec), so each test here
-pays one compilation of a few seconds.
+Networks of about 8 x 8 particles at v_s = 2e-2 (each run a few thousand RK4 steps). A
+network's arrays are traced data of the compiled loop, so the networks of one padded shape (the
+90-degree lattice, mirrored, relabelled, translated) share one compilation.
 """
 
 import equinox as eqx
@@ -84,15 +84,35 @@ def test_triangular90_matches_the_reference(t90, t90_run):
     _against_reference(t90, k, res)
 
 
-def test_random_network_from_a_file_matches_the_reference(random_from_file):
+@pytest.fixture(scope="module")
+def random_run(random_from_file):
+    k = _k(random_from_file, seed=2)
+    return k, _run(k, random_from_file)
+
+
+def test_random_network_from_a_file_matches_the_reference(random_from_file, random_run):
     """A random (Delaunay) network read from a file, with rest lengths != 1 and its own
     per-spring thresholds: the reference's cuts, order and observables within 1e-8."""
     net = random_from_file
     assert net.threshold is not None and np.ptp(np.asarray(net.rest_length)) > 0.3
-    k = _k(net, seed=2)
-    res = _run(k, net)
+    k, res = random_run
     assert int(res.n_cut) > 10
     _against_reference(net, k, res)
+
+
+def test_the_padding_changes_nothing(random_from_file, random_run):
+    """The engines' padded layout (padding particles in no wall and moved by nothing, padding
+    springs with k = 0 and no faces): the network run at its own size (pad=False) cuts the same
+    springs in the same order, with sigma_max, E_s, E_r and the end positions equal to 1e-12
+    (the sums' order differs, nothing else)."""
+    k, res = random_run
+    g = G.as_geometry(random_from_file)
+    assert g.particle_shape[0] > g.n_particles and g.spring_shape[0] > g.n_springs  # padded, or this shows nothing
+    own = _run(k, G.NetworkGeometry(random_from_file, pad=False))
+    np.testing.assert_array_equal(_cuts(own), _cuts(res))
+    for name in ("sigma_max", "E_s", "E_r"):
+        _close(getattr(own, name), getattr(res, name), 1e-12)
+    np.testing.assert_allclose(np.asarray(own.xy_end), np.asarray(res.xy_end), rtol=0, atol=1e-12)
 
 
 @pytest.mark.slow
@@ -113,20 +133,27 @@ def test_the_edge_evaluation_equals_the_network_observables(random_from_file):
     particle moved on its own, against jaxfrac.physics.network's observables (an independent
     statement of the same definitions): the wall stress (a wall's own springs, stretched here,
     left out), the energy, the tensions, the forces on the free particles; and each wall
-    model's constraint (x at -/+ v_s; y free: the mean vertical force, clamped, compressible)."""
+    model's constraint (x at -/+ v_s; y free: the mean vertical force, clamped, compressible).
+    In the engines' padded layout: the padding particles stay put and the padding springs
+    carry nothing."""
     from jaxfrac.physics import forces
 
     net = random_from_file
     g = G.as_geometry(net)
+    assert g.spring_shape[0] > g.n_springs and g.particle_shape[0] > g.n_particles  # padded here
     k = _k(net, seed=2) * np.asarray(net.initial_alive)
     u = 0.05 * np.random.default_rng(3).standard_normal((net.n_particles, 2))
+    u_grid = g.particles_to_grid(u) - g.particles_to_grid(0 * u)  # (2, P_g), 0 on the padding
     for walls in ("free", "clamped", "compressible"):
-        ev = forces.edge_eval(jax.numpy.asarray(u.T), k, 0.01, network=g, walls=walls)
+        ev = forces.edge_eval(jax.numpy.asarray(u_grid), g.springs_to_grid(k), 0.01, network=g, walls=walls)
         np.testing.assert_allclose(np.asarray(ev.sigma), np.asarray(N.wall_stress(net, u, k)), rtol=1e-12, atol=1e-14)
         np.testing.assert_allclose(float(ev.energy), float(N.elastic_energy(net, u, k)), rtol=1e-12)
-        np.testing.assert_allclose(np.asarray(ev.s), np.asarray(N.tensions(net, u, k)), rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(np.asarray(g.grid_to_springs(ev.s)), np.asarray(N.tensions(net, u, k)),
+                                   rtol=1e-12, atol=1e-14)
+        np.testing.assert_array_equal(np.asarray(ev.s)[g.n_springs:], 0.0)
+        np.testing.assert_array_equal(np.asarray(ev.velocity)[:, g.n_particles:], 0.0)
         F = np.asarray(N.forces(net, u, k))
-        v = np.asarray(ev.velocity).T
+        v = np.asarray(g.grid_to_particles(ev.velocity))
         wall = np.asarray(net.wall)
         np.testing.assert_allclose(v[wall == 0], F[wall == 0], rtol=1e-12, atol=1e-14)
         for side in (-1, 1):
@@ -161,8 +188,13 @@ def _mirrored(net):
 def test_a_mirrored_network_runs_the_same(t90, t90_run):
     """Mirrored left-right (x -> x_max - x, the walls swapped): the same cuts in the same order
     (springs keep their numbers), the same sigma_max, E_s, E_r; the wall stresses swap."""
+    from jaxfrac.run.simulate import _run_lanes
+
     k, res = t90_run
+    programs = _run_lanes.jitted._cache_size()
     m = _run(k, _mirrored(t90))
+    # a network of the same padded shape runs the program compiled for the first (its arrays are traced)
+    assert _run_lanes.jitted._cache_size() == programs
     np.testing.assert_array_equal(_cuts(m), _cuts(res))
     for name in ("sigma_max", "E_s", "E_r"):
         _close(getattr(m, name), getattr(res, name), 1e-9)
@@ -389,7 +421,8 @@ def test_each_samples_network_seed_comes_from_its_key():
 def test_jaxfrac_run_network_per_sample_runs_each_sample_on_its_own_network(tmp_path):
     """``jaxfrac run --network random --network-per-sample``: sample i's file holds the random
     network of seed network_seed(seed, i) and sample i's disorder, and equals run_ensemble of
-    that sample on that network to the bit; the networks differ; a rerun skips both files."""
+    that sample on that network (padded, as the command pads every sample's, to the samples'
+    common shape) to the bit; the networks differ; a rerun skips both files."""
     from jaxfrac import cli, io
     from jaxfrac.physics import disorder
 
@@ -402,7 +435,8 @@ def test_jaxfrac_run_network_per_sample_runs_each_sample_on_its_own_network(tmp_
     assert nets[0] != nets[1] and [f.attrs["network_seed"] for f in files] == [disorder.network_seed(3, i) for i in range(2)]
     k1 = jf.ensemble_spring_constants(3, nets[1], 0.2, 10.0, 1, start=1)
     np.testing.assert_array_equal(files[1]["k_springs"], k1)
-    want = jf.run_ensemble(k1, nets[1], vs=VS, solver="rk4", progress=False)
+    padded = G.NetworkGeometry(nets[1].network, pad=G.common_padding(nets))
+    want = jf.run_ensemble(k1, padded, vs=VS, solver="rk4", progress=False)
     for name in ("sigma_max", "E_s"):
         np.testing.assert_array_equal(files[1][name], np.asarray(getattr(want, name)), err_msg=name)
     got_cuts, want_cuts = np.asarray(files[1]["break_spring"][0]), np.asarray(want.break_spring[0])

@@ -16,7 +16,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import contract as _contract
-from ..physics.forces import rest_lengths as _rest_lengths
 from ..physics.lattice import Lattice
 from .state import IDLE, RUNNING, STATUS_NAMES, LaneParams, LaneState, RunSpec, snapshot_order, strain
 
@@ -146,7 +145,7 @@ def lanes_to_result(spec: RunSpec, st: LaneState, par: LaneParams, k_grid, lanes
     k_springs = lat.grid_to_springs(take(k_grid))
     ij = lat.spring_ij
     d = snap_xy[..., ij[:, 1], :] - snap_xy[..., ij[:, 0], :]
-    rest = _rest_lengths(lat, st.u.dtype)
+    rest = lat.rest if isinstance(lat.rest, float) else jnp.asarray(lat.rest, st.u.dtype)  # canonical springs' l0
     snap_tension = jnp.where(snap_alive, k_springs[:, None] * (jnp.linalg.norm(d, axis=-1) - rest), 0.0)
     return Result(
         sigma_max=take(st.sigma_max), eps_max=take(st.eps_max), n_cut=take(st.n_cut),

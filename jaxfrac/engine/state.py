@@ -76,16 +76,87 @@ class RunSpec:
 
     @functools.cached_property
     def _tables(self):
+        """The loop's geometry tables (:func:`geometry_tables`; inside a program that runs a
+        traced network, its traced ones)."""
         lat = self.lattice
-        G = int(np.prod(lat.spring_shape))
-        g2c = -np.ones(G, np.int32)
-        g2c[lat.spring_grid_index] = np.arange(lat.n_springs, dtype=np.int32)
-        faces = np.zeros((G, 2), np.int32)
-        faces[lat.spring_grid_index] = lat.spring_faces
-        alive = lat.springs_to_grid(lat.initial_alive.astype(float))
-        parent, rank = _connectivity.initial_forest(lat)
-        return dict(grid_to_canon=g2c, grid_faces=faces, initial_alive_grid=alive, parent=parent,
-                    rank=rank, depth=_connectivity.forest_depth(lat))
+        traced = getattr(lat, "engine_tables", None)
+        return traced if traced is not None else geometry_tables(lat)
+
+
+def geometry_tables(lat) -> dict:
+    """The tables the loop reads of a geometry, in its spring layout: ``grid_to_canon`` (each
+    slot's canonical spring, -1 for none), ``grid_faces`` (the two dual faces each slot
+    separates; (0, 0) for none: a union that joins nothing), ``initial_alive_grid`` (0 for the
+    crack and for empty slots), the dual forest ``parent``, ``rank`` with the crack cut, and
+    ``depth`` (static: the forest's bound on tree height)."""
+    G = int(np.prod(lat.spring_shape))
+    g2c = -np.ones(G, np.int32)
+    g2c[lat.spring_grid_index] = np.arange(lat.n_springs, dtype=np.int32)
+    faces = np.zeros((G, 2), np.int32)
+    faces[lat.spring_grid_index] = lat.spring_faces
+    alive = lat.springs_to_grid(lat.initial_alive.astype(float))
+    parent, rank = _connectivity.initial_forest(lat)
+    return dict(grid_to_canon=g2c, grid_faces=faces, initial_alive_grid=alive, parent=parent,
+                rank=rank, depth=_connectivity.forest_depth(lat))
+
+
+def _with_lattice(spec, lattice):
+    """``spec`` (a RunSpec or a StepSpec) with its geometry replaced."""
+    if isinstance(spec, RunSpec):
+        return dataclasses.replace(spec, step=dataclasses.replace(spec.step, lattice=lattice))
+    return dataclasses.replace(spec, lattice=lattice)
+
+
+@functools.lru_cache(maxsize=32)
+def split_geometry(spec):
+    """(static spec, arrays): a spec whose geometry is a network, split so that the network is
+    traced data (:meth:`jaxfrac.physics.geometry.NetworkGeometry.split`, with the loop's
+    :func:`geometry_tables`), the spec hashable by the network's padded shapes only; any other
+    spec (the lattice) as it is, with None."""
+    lat = spec.lattice
+    if getattr(lat, "layout", "grid") != "edges" or not hasattr(lat, "split"):
+        return spec, None
+    template, arrays = lat.split()
+    tables = geometry_tables(lat)
+    arrays["tables"] = {name: value for name, value in tables.items() if name != "depth"}
+    return _with_lattice(spec, template), arrays
+
+
+def bind_geometry(spec, arrays):
+    """The inverse of :func:`split_geometry`, inside the program: the spec with its network's
+    traced arrays (a :class:`jaxfrac.physics.geometry.BoundNetwork`)."""
+    if arrays is None:
+        return spec
+    arrays = dict(arrays)
+    tables = dict(arrays.pop("tables"))
+    bound = spec.lattice.bind(arrays)
+    tables["depth"] = _connectivity.forest_depth(bound)
+    bound.engine_tables = tables
+    return _with_lattice(spec, bound)
+
+
+def jit_geometry(fun=None, *, static_argnums=(0,), donate_argnums=()):
+    """``jax.jit`` of ``fun(spec, *args)`` (``static_argnums`` and ``donate_argnums`` as for
+    jax.jit, spec first and static) with a network's arrays passed as traced data
+    (:func:`split_geometry`): every network of one padded size runs one compiled program. The
+    lattice's programs are those of plain jax.jit."""
+    if fun is None:
+        return functools.partial(jit_geometry, static_argnums=static_argnums, donate_argnums=donate_argnums)
+    if 0 not in static_argnums:
+        raise TypeError("jit_geometry: the spec (argument 0) must be static")
+    shift = lambda nums: tuple(i if i == 0 else i + 1 for i in nums)  # noqa: E731  (the arrays go in at 1)
+
+    @functools.partial(jax.jit, static_argnums=shift(static_argnums), donate_argnums=shift(donate_argnums))
+    def inner(spec, arrays, *args):
+        return fun(bind_geometry(spec, arrays), *args)
+
+    @functools.wraps(fun)
+    def call(spec, *args):
+        static, arrays = split_geometry(spec)
+        return inner(static, arrays, *args)
+
+    call.jitted = inner
+    return call
 
 
 class LaneParams(eqx.Module):

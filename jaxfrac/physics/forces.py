@@ -136,19 +136,19 @@ def lengths(geometry, u):
 
 
 def rest_lengths(geometry, dtype, *, lanes: bool = False):
-    """The geometry's rest lengths l0 as the evaluations use them: the lattice's 1.0 (a Python
-    float, so its programs stay what they were), a network's (S,) array of ``dtype``, with a
-    trailing axis for the lanes if ``lanes``."""
-    rest = geometry.rest
-    if isinstance(rest, float):
-        return rest
-    rest = jnp.asarray(rest, dtype)
+    """The geometry's rest lengths l0 as the evaluations use them (the engines' spring layout):
+    the lattice's 1.0 (a Python float, so its programs stay what they were), a network's (S_g,)
+    array of ``dtype`` (``edge_rest``: padding springs 1), with a trailing axis for the lanes if
+    ``lanes``."""
+    if geometry.layout == "grid":
+        return geometry.rest
+    rest = jnp.asarray(geometry.edge_rest, dtype)
     return rest[:, None] if lanes else rest
 
 
 def _edge_vectors(u: Float[Array, "2 P"], net) -> Float[Array, "2 S"]:
-    i, j = net.spring_ij[:, 0], net.spring_ij[:, 1]
-    return jnp.asarray(net.ref_vectors, u.dtype) + (u[:, j] - u[:, i])
+    i, j = net.edge_ij[:, 0], net.edge_ij[:, 1]
+    return jnp.asarray(net.edge_ref, u.dtype) + (u[:, j] - u[:, i])
 
 
 def edge_eval(
@@ -172,15 +172,15 @@ def edge_eval(
     rest = rest_lengths(net, u.dtype)
     tension = k * (length - rest)
     f = (tension / length)[None] * d  # force on each spring's first endpoint
-    P = net.n_particles
-    i, j = net.spring_ij[:, 0], net.spring_ij[:, 1]
+    P = net.particle_shape[0]
+    i, j = net.edge_ij[:, 0], net.edge_ij[:, 1]
     F = (jax.ops.segment_sum(f.T, i, P) - jax.ops.segment_sum(f.T, j, P)).T
-    sigma = jnp.sum(jnp.asarray(net.wall_weights, u.dtype) * f[0][None], axis=1) / net.H0
+    sigma = jnp.sum(jnp.asarray(net.edge_wall_weights, u.dtype) * f[0][None], axis=1) / net.H0
     v = F
-    for m, sign in zip(net.wall_masks, (-1.0, 1.0)):
-        mask = jnp.asarray(m)
+    for side, sign in enumerate((-1.0, 1.0)):
+        mask = jnp.asarray(net.grid_wall_masks[side])
         if walls == "free":
-            vy = jnp.sum(jnp.where(mask, F[1], 0.0)) / float(m.sum())
+            vy = jnp.sum(jnp.where(mask, F[1], 0.0)) / net.wall_counts[side]
         elif walls == "clamped":
             vy = 0.0
         else:

@@ -10,8 +10,19 @@ per-spring array ``spring_shape`` (then the lane axis):
 
 * the lattice (``layout == "grid"``): particles (2, C, n), springs (3, C, n), with unused grid
   entries; ``spring_grid_index`` / ``particle_grid_index`` map canonical order to the grid;
-* a network (``layout == "edges"``): particles (2, P), springs (S,) in the network's own order;
-  the grid maps are the identity.
+* a network (``layout == "edges"``): particles (2, P_g), springs (S_g,): the network's own
+  order, then padding up to a size bucket (:func:`padded_size`; P_g >= P, S_g >= S) so that
+  networks of about one size share one compiled program. A padding particle belongs to no wall
+  and no spring moves it; a padding spring has k = 0, rest length 1 and the reference vector
+  (1, 0) (no force, s = 0, never cut). The grid maps are the identity followed by the padding;
+  ``grid_to_springs`` / ``grid_to_particles`` drop it. The engine's copies of the edge list
+  (``edge_ij``, ``edge_ref``, ``edge_rest``, ``edge_wall_weights``, ``grid_wall_masks``) are in
+  this layout; the canonical ones (``spring_ij``, ``rest``, ``wall_weights``, ...) are not padded.
+
+A network's arrays reach the engines' compiled programs as traced data, not constants
+(:meth:`NetworkGeometry.split` gives a :class:`NetworkTemplate`, hashable by its padded shape
+only, and the arrays; :meth:`NetworkTemplate.bind` puts them back together as a
+:class:`BoundNetwork` inside the program), so two networks with one template run one program.
 
 Connectivity (:mod:`jaxfrac.physics.connectivity`) needs a planar face table: for a network it is
 computed here by a half-edge traversal of the embedding at the reference positions
@@ -41,7 +52,8 @@ SPECTRAL_MARGIN = 1.05
 class Geometry(Protocol):
     """What an engine needs of the structure it runs (attributes; all static, NumPy or float).
 
-    layout: "grid" (the lattice's stencil) or "edges" (an edge list);
+    layout: "grid" (the lattice's stencil) or "edges" (an edge list, in the engines' padded
+    layout: edge_ij, edge_ref, edge_rest, edge_wall_weights, grid_wall_masks, wall_counts);
     particle_shape, spring_shape: the trailing shapes of particle (after the leading 2) and spring
     arrays; n_particles, n_springs; H0, W0; xy (N, 2), spring_ij (N_s, 2), wall (N,);
     rest: the rest lengths (1.0 on the lattice, an (N_s,) array on a network);
@@ -108,15 +120,27 @@ def _cached_geometry(key: _NetworkKey) -> "NetworkGeometry":
     return NetworkGeometry(key.net)
 
 
+def padded_size(x: int) -> int:
+    """The size bucket of ``x`` particles, springs or faces: ``x`` rounded up to a multiple of
+    2^max(0, floor(log2 x) - 4), i.e. at most about 6% more (1409 -> 1472, 3151 -> 3200). Random
+    networks of one builder size fall into one or two buckets."""
+    x = int(x)
+    g = 1 << max(0, x.bit_length() - 1 - 4)
+    return -(-x // g) * g
+
+
 class NetworkGeometry:
     """A :class:`jaxfrac.physics.network.Network` ready for the engines: NumPy arrays, its planar
-    face table, its spectral bound. Hashable by content (it is part of a compiled program's
-    static spec). Build it with :func:`as_geometry` (or directly: it checks the network)."""
+    face table, its spectral bound, the engines' padded layout (module docstring). Hashable by
+    content. Build it with :func:`as_geometry` (or directly: it checks the network). ``pad``:
+    True (the size buckets of :func:`padded_size`), False (the network's own sizes), or
+    (particles, springs, faces) to pad to (:func:`common_padding`: one shape for a set of
+    networks, so that all of them run one compiled program)."""
 
     layout = "edges"
     c_engine = False
 
-    def __init__(self, network, *, name: str = "network"):
+    def __init__(self, network, *, name: str = "network", pad: bool | tuple = True):
         net = _network.check(network, name)
         self.network = net
         self.xy = np.asarray(net.xy, np.float64)
@@ -126,14 +150,10 @@ class NetworkGeometry:
         self.crack = np.asarray(net.crack, bool)
         self.threshold = None if net.threshold is None else np.asarray(net.threshold, np.float64)
         self.H0, self.W0 = float(net.H0), float(net.W0)
-        self.digest = _digest(self.xy, self.spring_ij, self.wall, self.rest, self.crack, self.threshold,
-                              np.float64(self.H0), np.float64(self.W0))
         P, S = len(self.xy), len(self.spring_ij)
         self.n_particles, self.n_springs = P, S
-        self.particle_shape, self.spring_shape = (P,), (S,)
         self.particle_grid_index = np.arange(P)
         self.spring_grid_index = np.arange(S)
-        self.grid_xy = np.ascontiguousarray(self.xy.T)
         i, j = self.spring_ij[:, 0], self.spring_ij[:, 1]
         self.ref_vectors = np.ascontiguousarray((self.xy[j] - self.xy[i]).T)  # (2, S)
         # wall stress weights on the x-force of each spring's first endpoint (docs/network.md):
@@ -148,6 +168,33 @@ class NetworkGeometry:
         self.wall_masks = np.stack([self.wall == -1, self.wall == 1])  # (2, P)
         self.initial_alive = ~self.crack
         self.crack_springs = np.flatnonzero(self.crack)
+        # the engines' layout: padded to the size buckets, or to the sizes asked for
+        if isinstance(pad, (tuple, list)):
+            Pg, Sg, _ = (int(x) for x in pad)
+            if Pg < P or Sg < S:
+                raise InputError(f"{name}: padding {tuple(pad)} is smaller than the network ({P} particles, {S} springs)")
+            self.pad = tuple(int(x) for x in pad)
+        else:
+            Pg, Sg = (padded_size(P), padded_size(S)) if pad else (P, S)
+            self.pad = bool(pad)
+        self.digest = _digest(self.xy, self.spring_ij, self.wall, self.rest, self.crack, self.threshold,
+                              np.float64(self.H0), np.float64(self.W0), np.asarray((Pg, Sg) + (
+                                  (self.pad[2],) if isinstance(self.pad, tuple) else (int(self.pad),))))
+        self.particle_shape, self.spring_shape = (Pg,), (Sg,)
+        self.grid_xy = np.zeros((2, Pg))
+        self.grid_xy[:, :P] = self.xy.T
+        self.edge_ij = np.zeros((Sg, 2), np.int64)
+        self.edge_ij[:S] = self.spring_ij
+        self.edge_ref = np.zeros((2, Sg))
+        self.edge_ref[0] = 1.0
+        self.edge_ref[:, :S] = self.ref_vectors
+        self.edge_rest = np.ones(Sg)
+        self.edge_rest[:S] = self.rest
+        self.edge_wall_weights = np.zeros((2, Sg))
+        self.edge_wall_weights[:, :S] = self.wall_weights
+        self.grid_wall_masks = np.zeros((2, Pg), bool)
+        self.grid_wall_masks[:, :P] = self.wall_masks
+        self.wall_counts = tuple(float(c) for c in self.wall_masks.sum(axis=1))  # particles per wall (Python floats)
 
     def __hash__(self):
         return hash(self.digest)
@@ -162,18 +209,28 @@ class NetworkGeometry:
     def describe(self) -> str:
         return f"network of {self.n_particles} particles, {self.n_springs} springs (sha1 {self.digest[:12]})"
 
-    # grid <-> canonical: the identity
+    # grid <-> canonical: the identity, then the padding
     def springs_to_grid(self, values, fill=0):
-        return np.asarray(values).copy()
+        """(..., S) canonical spring values -> (..., S_g) (the padding ``fill``)."""
+        values = np.asarray(values)
+        out = np.full(values.shape[:-1] + self.spring_shape, fill, values.dtype)
+        out[..., :self.n_springs] = values
+        return out
 
     def grid_to_springs(self, grid):
-        return grid
+        """(..., S_g) -> (..., S) canonical order (NumPy and JAX arrays)."""
+        return grid[..., :self.n_springs]
 
     def grid_to_particles(self, grid):
+        """(..., 2, P_g) -> (..., P, 2) canonical particle order (NumPy and JAX arrays)."""
+        grid = grid[..., :self.n_particles]
         return np.moveaxis(grid, -2, -1) if isinstance(grid, np.ndarray) else grid.swapaxes(-1, -2)
 
     def particles_to_grid(self, xy):
-        return np.asarray(xy).T.copy()
+        """(P, 2) canonical particle values -> (2, P_g) (padding particles at their reference)."""
+        g = self.grid_xy.copy()
+        g[:, :self.n_particles] = np.asarray(xy).T
+        return g
 
     @property
     def spring_xy(self) -> np.ndarray:
@@ -188,6 +245,24 @@ class NetworkGeometry:
     # ------------------------------------------------------------------ dual
     @functools.cached_property
     def _faces(self):
+        """(n_faces, spring_faces) with the face count padded to its bucket (the extra faces
+        belong to no spring; TOP and BOTTOM are renumbered to n_faces and n_faces + 1)."""
+        n, faces = self._planar
+        if isinstance(self.pad, tuple):
+            m = self.pad[2]
+            if m < n:
+                raise InputError(f"network: padding to {m} faces, fewer than its {n}")
+        else:
+            m = padded_size(n + 2) - 2 if self.pad else n
+        return m, np.where(faces >= n, faces - n + m, faces)
+
+    @property
+    def own_sizes(self) -> tuple[int, int, int]:
+        """(particles, springs, faces) of the network itself, without padding."""
+        return self.n_particles, self.n_springs, self._planar[0]
+
+    @functools.cached_property
+    def _planar(self):
         return planar_faces(self.xy, self.spring_ij, self.wall)
 
     @property
@@ -216,6 +291,76 @@ class NetworkGeometry:
         (a spring's Hessian is k e e^T + (T / l)(1 - e e^T), and l >= l0 in tension)."""
         lk, lg = self.spectral
         return lk * k_max + lg * (t_max / float(self.rest.min()))
+
+
+    def split(self) -> tuple["NetworkTemplate", dict]:
+        """The engines' view of the network as (static template, traced arrays): the template
+        says only the padded shapes, the arrays (NumPy, and Python scalars, which a compiled
+        program receives weakly typed, as it would a constant) the rest. A program compiled for
+        one template runs every network with that template (:meth:`NetworkTemplate.bind`)."""
+        lk, lg = self.spectral
+        arrays = dict(edge_ij=self.edge_ij.astype(np.int32), edge_ref=self.edge_ref, edge_rest=self.edge_rest,
+                      edge_wall_weights=self.edge_wall_weights, grid_wall_masks=self.grid_wall_masks,
+                      wall_counts=self.wall_counts, grid_xy=self.grid_xy, H0=self.H0, W0=self.W0,
+                      n_particles=self.n_particles, spectral=(lk, lg), rest_min=float(self.rest.min()))
+        return NetworkTemplate(self.particle_shape, self.spring_shape, self.n_faces), arrays
+
+
+def common_padding(networks) -> tuple[int, int, int]:
+    """The padding (particles, springs, faces) that fits every one of ``networks`` (Networks or
+    NetworkGeometries): the size buckets of the largest, so that ``NetworkGeometry(net,
+    pad=common_padding(nets))`` of each runs one compiled program."""
+    sizes = np.array([(g if isinstance(g, NetworkGeometry) else NetworkGeometry(g, pad=False)).own_sizes
+                      for g in networks])
+    P, S, F = (int(x) for x in sizes.max(axis=0))
+    return padded_size(P), padded_size(S), padded_size(F + 2) - 2
+
+
+class NetworkTemplate:
+    """The static part of a network inside a compiled program: its padded shapes and face count
+    (hashable by those only). :meth:`bind` joins it to the arrays of :meth:`NetworkGeometry.split`."""
+
+    layout = "edges"
+    c_engine = False
+
+    def __init__(self, particle_shape: tuple, spring_shape: tuple, n_faces: int):
+        self.particle_shape, self.spring_shape, self.n_faces = tuple(particle_shape), tuple(spring_shape), int(n_faces)
+
+    def _key(self):
+        return (self.particle_shape, self.spring_shape, self.n_faces)
+
+    def __hash__(self):
+        return hash(("NetworkTemplate",) + self._key())
+
+    def __eq__(self, other):
+        return isinstance(other, NetworkTemplate) and other._key() == self._key()
+
+    def __repr__(self):
+        return f"NetworkTemplate(particles {self.particle_shape[0]}, springs {self.spring_shape[0]}, faces {self.n_faces})"
+
+    def bind(self, arrays: dict) -> "BoundNetwork":
+        return BoundNetwork(self, arrays)
+
+
+class BoundNetwork:
+    """A network as a compiled program sees it: the template's shapes and face count (static),
+    everything else traced (:meth:`NetworkGeometry.split`); the attributes the engines' loop
+    reads of a :class:`NetworkGeometry`, with the same meaning. ``engine_tables``: the loop's
+    per-spring and forest tables (:attr:`jaxfrac.engine.state.RunSpec._tables`), if split with them."""
+
+    layout = "edges"
+    c_engine = False
+
+    def __init__(self, template: NetworkTemplate, arrays: dict):
+        self.template = template
+        self.particle_shape, self.spring_shape, self.n_faces = template.particle_shape, template.spring_shape, template.n_faces
+        for name, value in arrays.items():
+            setattr(self, name, value)
+
+    def spectral_bound(self, k_max, t_max):
+        """:meth:`NetworkGeometry.spectral_bound`, the same expression on the traced factors."""
+        lk, lg = self.spectral
+        return lk * k_max + lg * (t_max / self.rest_min)
 
 
 def spectral_factors(xy, ij) -> tuple[float, float]:

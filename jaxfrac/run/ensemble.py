@@ -38,16 +38,16 @@ from ..physics.lattice import LAMBDA_FACTOR, Lattice
 from ..engine.results import Result, lanes_to_result
 from .prepare import check_result, grid_lanes, threshold_lanes, thresholds_with_geometry
 from ..engine.loop import init_lanes, run_lanes
-from ..engine.state import RUNNING, LaneParams, LaneState, Recording, RunSpec, strain
+from ..engine.state import RUNNING, LaneParams, LaneState, Recording, RunSpec, jit_geometry, strain
 from . import checkpoint as _checkpoint
 
 
-@functools.partial(jax.jit, static_argnums=(0,))
+@jit_geometry(static_argnums=(0,))
 def _init(spec: RunSpec, rec: Recording, par: LaneParams, k_grid, active):
     return init_lanes(spec, rec, par, k_grid, active)
 
 
-@functools.partial(jax.jit, static_argnums=(0,), donate_argnums=(3,))
+@jit_geometry(static_argnums=(0,), donate_argnums=(3,))
 def _advance(spec: RunSpec, rec: Recording, par: LaneParams, st: LaneState, max_steps, stop_on_finish):
     return run_lanes(spec, rec, par, st, max_steps, stop_on_finish)
 

@@ -23,18 +23,29 @@ from ..physics.geometry import as_geometry
 from ..physics.lattice import Lattice
 from ..engine.results import Result, lanes_to_result
 from ..engine.loop import init_lanes, run_lanes
-from ..engine.state import LaneParams, Recording, RunSpec
+from ..engine.state import LaneParams, Recording, RunSpec, jit_geometry
 from ..engine.step import evaluate, trial_step
 from .ensemble import host_ensemble
 from .prepare import (check_result, default_max_steps, grid_lanes, is_traced, prepare, threshold_lanes,
                       thresholds_with_geometry)
 
 
-@functools.partial(jax.jit, static_argnums=(0, 6))
-def _run_batch(spec: RunSpec, rec: Recording, par: LaneParams, k_grid, active, max_steps, n_samples):
+@jit_geometry(static_argnums=(0,))
+def _run_lanes(spec: RunSpec, rec: Recording, par: LaneParams, k_grid, active, max_steps):
     st = init_lanes(spec, rec, par, k_grid, active)
     st, _ = run_lanes(spec, rec, par, st, max_steps)
+    return st
+
+
+@functools.partial(jax.jit, static_argnums=(0, 4))
+def _gather(spec: RunSpec, st, par: LaneParams, k_grid, n_samples):
     return lanes_to_result(spec, st, par, k_grid, np.arange(n_samples))
+
+
+def _run_batch(spec: RunSpec, rec: Recording, par: LaneParams, k_grid, active, max_steps, n_samples):
+    """The batch run to its end (one program per spec; a network's arrays traced, so every
+    network of one padded size shares it), then its first ``n_samples`` lanes as a Result."""
+    return _gather(spec, _run_lanes(spec, rec, par, k_grid, active, max_steps), par, k_grid, n_samples)
 
 
 def simulate_batch(k_springs, lattice: Lattice | None = None, *, max_steps: int | None = None,
