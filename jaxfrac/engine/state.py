@@ -155,8 +155,36 @@ def jit_geometry(fun=None, *, static_argnums=(0,), donate_argnums=()):
         static, arrays = split_geometry(spec)
         return inner(static, arrays, *args)
 
-    call.jitted = inner
+    def lower(spec, *args):
+        static, arrays = split_geometry(spec)
+        return _Lowered(inner.lower(static, arrays, *args), arrays)
+
+    call.jitted, call.lower = inner, lower
     return call
+
+
+class _Lowered:
+    """jax.stages.Lowered of a :func:`jit_geometry` function: its ``compile()`` gives a callable
+    of the dynamic arguments (the network's arrays put in front), as jax.jit's would."""
+
+    def __init__(self, lowered, arrays):
+        self.lowered, self.arrays = lowered, arrays
+
+    def compile(self) -> "_Compiled":
+        return _Compiled(self.lowered.compile(), self.arrays)
+
+
+class _Compiled:
+    """The compiled program of a :class:`_Lowered`, called with the dynamic arguments only."""
+
+    def __init__(self, compiled, arrays):
+        self.compiled, self.arrays = compiled, arrays
+
+    def __call__(self, *args):
+        return self.compiled(self.arrays, *args)
+
+    def memory_analysis(self):
+        return self.compiled.memory_analysis()
 
 
 class LaneParams(eqx.Module):

@@ -73,7 +73,7 @@ from ..physics.lattice import Lattice
 from ..engine import loop as _simulate
 from ..engine.loop import init_lanes, run_lanes
 from ..engine.results import lanes_to_result
-from ..engine.state import RUNNING, STATUS_NAMES, LaneState, RunSpec
+from ..engine.state import RUNNING, STATUS_NAMES, LaneState, RunSpec, jit_geometry
 from .prepare import check_result, default_max_steps, grid_lanes, prepare
 
 #: The observables whose gradient :func:`sensitivity_map` computes (fields of the lane state).
@@ -135,7 +135,7 @@ def _split(st: LaneState):
     return eqx.partition(st, eqx.is_inexact_array)
 
 
-@functools.partial(jax.jit, static_argnums=(0, 4))
+@jit_geometry(static_argnums=(0, 4))
 def _primal_block(spec: RunSpec, rec, par, st: LaneState, K: int):
     """(state, iterations): at most K iterations of the run's own loop."""
     return run_lanes(spec, rec, par, st, K)
@@ -149,7 +149,7 @@ def _scan_steps(spec: RunSpec, rec, par, st: LaneState, K: int, remat: str) -> L
     return jax.lax.scan(lambda s, _: (step(s), None), st, None, length=K)[0]
 
 
-@functools.partial(jax.jit, static_argnums=(0, 4, 5))
+@jit_geometry(static_argnums=(0, 4, 5))
 def _block_vjp(spec: RunSpec, rec, par, st: LaneState, K: int, remat: str, ct):
     """(the state after K steps from st, the cotangents ct (m, ...) of its float leaves pulled
     back to st's float leaves)."""

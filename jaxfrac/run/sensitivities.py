@@ -26,7 +26,7 @@ import numpy as np
 
 from ..engine.results import lanes_to_result
 from ..engine.loop import init_lanes, run_lanes
-from ..engine.state import LaneParams, LaneState
+from ..engine.state import LaneParams, LaneState, jit_geometry
 
 #: The per-sample observables whose sensitivities an ensemble returns (Result's names).
 FIELDS = ("sigma_max", "eps_max", "E_s", "E_r", "eps_end", "t_end")
@@ -70,7 +70,7 @@ def _full(st: LaneState, floats: dict) -> LaneState:
                         for f in dataclasses.fields(st)})
 
 
-@functools.partial(jax.jit, static_argnums=(0,))
+@jit_geometry(static_argnums=(0,))
 def init(spec, rec, par: LaneParams, k_grid, active, dpar: LaneParams, dk_grid):
     """(state, tangents): the fresh lanes and, per direction (leading axis of dpar and
     dk_grid), the tangent of their state (a dict of its float fields)."""
@@ -84,7 +84,7 @@ def init(spec, rec, par: LaneParams, k_grid, active, dpar: LaneParams, dk_grid):
     return st, jax.vmap(one)(dpar, dk_grid)
 
 
-@functools.partial(jax.jit, static_argnums=(0,))
+@jit_geometry(static_argnums=(0,))
 def advance(spec, rec, par: LaneParams, st: LaneState, dpar: LaneParams, dst: dict, max_steps, stop_on_finish):
     """run_lanes with the tangents of every direction: (state, iterations, tangents)."""
     def one(dp, ds):
