@@ -111,7 +111,8 @@ def _run_flags(r) -> None:
     r.add_argument("--max-breaks", type=int, default=o.max_breaks)
     r.add_argument("--float32", action="store_true", help="compute in float32 (default float64)")
     r.add_argument("--backend", choices=list(BACKENDS), default=o.backend)
-    r.add_argument("--lanes", type=int, default=32, help="samples computed side by side (default 32)")
+    r.add_argument("--lanes", type=int, default=None,
+                   help="samples computed side by side (default 32 on the C engine, 1 on the pure-JAX engine on a CPU)")
     r.add_argument("--no-plot", action="store_true", help="do not write the PNG figure of each results file")
 
 
@@ -188,7 +189,7 @@ def _validate_run(a):
         raise SystemExit(f"jaxfrac: error: the lattice needs --cols >= 6 and --rows >= 4, got {a.cols} x {a.rows}")
     if a.energy_reading != "half" and a.criterion != "energy":
         raise SystemExit("jaxfrac: error: --energy-reading applies to --criterion energy only")
-    if a.lanes < 1 or a.max_breaks < 1:
+    if (a.lanes is not None and a.lanes < 1) or a.max_breaks < 1:
         raise SystemExit("jaxfrac: error: --lanes and --max-breaks must be >= 1")
     if a.hybrid is not None and a.solver != "rkc":
         flag = "--hybrid" if a.hybrid else "--no-hybrid"

@@ -44,7 +44,7 @@ class SweepPoint:
     rows: int = 50
     crack: bool = True
     options: tuple = ()  # sorted (name, value) pairs
-    lanes: int = 32
+    lanes: int | None = None  # None: run_ensemble's default_lanes
     #: per-spring threshold multipliers ("uniform:W" or "weibull:M", drawn per sample as
     #: ``jaxfrac run --threshold-disorder`` draws them) or None
     threshold_disorder: str | None = None

@@ -481,12 +481,26 @@ def _run_chunks(pool: _LanePool, policy: CheckpointPolicy, head, stop, report, c
         raise EnsembleInterrupted(part, idx, policy.written()) from None
 
 
-def _lane_count(S: int, lanes: int, backend: str) -> int:
-    """The batch width: ``lanes`` (at most S), a multiple of the kernel's SIMD width on the C kernel."""
+def default_lanes(backend: str) -> int:
+    """The batch width of :func:`run_ensemble` when none is asked for: 32 on the C engine (each
+    sample its own group: a wider batch costs nothing); on the pure-JAX engine 1 on a CPU, 32 on
+    an accelerator. On a CPU the pure-JAX loop gains nothing from running lanes side by side
+    (its cost grows in proportion to the lanes) and loses by their lock step (every lane's
+    crossings, redo steps and, with the hybrid, both step variants are paid by all): one
+    sample at a time was 2x faster for 4 samples and about 4x for 30 (NOTES, entry 51)."""
+    if backend == "ffi" or jax.default_backend() != "cpu":
+        return 32
+    return 1
+
+
+def _lane_count(S: int, lanes: int | None, backend: str) -> int:
+    """The batch width: ``lanes`` (None: :func:`default_lanes`; at most S), a multiple of the
+    kernel's SIMD width on the C kernel."""
+    lanes = default_lanes(backend) if lanes is None else lanes
     return _options.lanes_for(min(S, lanes), backend) if backend == "ffi" else max(1, min(S, lanes))
 
 
-def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
+def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int | None = None,
                  dt=None, vs=None, threshold=None, progress: bool | Callable = False,
                  chunk_seconds: float = 1.0, check: bool = True, checkpoint=None,
                  checkpoint_every: float = 60.0, keep_checkpoint: bool = False,
@@ -504,7 +518,7 @@ def run_ensemble(k_springs, lattice: Lattice | None = None, *, lanes: int = 32,
 
     ``dt``, ``vs``, ``threshold`` may be per-sample arrays (else the options' scalars), so one
     call can mix (r, k) points with different time steps. ``lanes``: batch width (rounded to a
-    multiple of the kernel's 8 or 4 lanes on the C kernel). ``progress``: True for the
+    multiple of the kernel's 8 or 4 lanes on the C kernel; None: :func:`default_lanes`). ``progress``: True for the
     :class:`Progress` display on stderr, or a callable receiving a dict (done, running,
     eps_min, eps_max, n_cut, elapsed, fraction: the estimated fraction of the work done or
     None, bound: whether the time left it implies is an upper bound; see
