@@ -103,13 +103,13 @@ def test_random_network_from_a_file_matches_the_reference(random_from_file, rand
 def test_the_padding_changes_nothing(random_from_file, random_run):
     """The engines' padded layout (padding particles in no wall and moved by nothing, padding
     springs with k = 0 and no faces, the adaptive norm over the network's own particles): with
-    the recommended method, the network run at its own size (pad=False) cuts the same springs in
+    the adaptive RKC (rtol 1e-6, whose steps follow the norm), the network run at its own size (pad=False) cuts the same springs in
     the same order, with sigma_max, E_s, E_r and the end positions equal to 1e-12 (the sums'
     order differs, nothing else)."""
     k, _ = random_run
     g = G.as_geometry(random_from_file)
     assert g.particle_shape[0] > g.n_particles and g.spring_shape[0] > g.n_springs  # padded, or this shows nothing
-    run = lambda net: jf.simulate(k, net, vs=VS, backend="xla", **jf.RECOMMENDED)  # noqa: E731
+    run = lambda net: jf.simulate(k, net, vs=VS, backend="xla", solver="rkc", rtol=1e-6)  # noqa: E731  (adaptive)
     res, own = run(g), run(G.NetworkGeometry(random_from_file, pad=False))
     np.testing.assert_array_equal(_cuts(own), _cuts(res))
     for name in ("sigma_max", "E_s", "E_r"):
