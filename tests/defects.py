@@ -343,8 +343,8 @@ DEFECTS: list[Defect] = [
     Defect("net-norm-counts-padding", "A traced network's adaptive error norm divides by its padded particle "
            "count (the padding's zero components counted): the controller's steps change with the padding.",
            "jaxfrac/physics/geometry.py",
-           "                      n_particles=self.n_particles, spectral=(lk, lg)",
-           "                      n_particles=self.particle_shape[0], spectral=(lk, lg)",
+           "                      n_particles=self.n_particles, spectral=tuple(self.spectral)",
+           "                      n_particles=self.particle_shape[0], spectral=tuple(self.spectral)",
            (NET + "::test_the_padding_changes_nothing",)),
     Defect("net-faces-outer-unsplit", "The network face table puts the whole outer boundary into TOP (not split "
            "into TOP and BOTTOM between the walls): the walls never count as disconnected.", "jaxfrac/physics/geometry.py",

@@ -145,7 +145,8 @@ def test_the_edge_evaluation_equals_the_network_observables(random_from_file):
     assert g.spring_shape[0] > g.n_springs and g.particle_shape[0] > g.n_particles  # padded here
     k = _k(net, seed=2) * np.asarray(net.initial_alive)
     u = 0.05 * np.random.default_rng(3).standard_normal((net.n_particles, 2))
-    u_grid = g.particles_to_grid(u) - g.particles_to_grid(0 * u)  # (2, P_g), 0 on the padding
+    u_grid = np.zeros((2,) + g.particle_shape)  # (2, P_g), 0 on the padding
+    u_grid[:, :net.n_particles] = u.T
     for walls in ("free", "clamped", "compressible"):
         ev = forces.edge_eval(jax.numpy.asarray(u_grid), g.springs_to_grid(k), 0.01, network=g, walls=walls)
         np.testing.assert_allclose(np.asarray(ev.sigma), np.asarray(N.wall_stress(net, u, k)), rtol=1e-12, atol=1e-14)

@@ -117,22 +117,14 @@ def split_geometry(spec):
     if getattr(lat, "layout", "grid") != "edges" or not hasattr(lat, "split"):
         return spec, None
     template, arrays = lat.split()
-    tables = geometry_tables(lat)
-    arrays["tables"] = {name: value for name, value in tables.items() if name != "depth"}
+    arrays["engine_tables"] = {name: value for name, value in geometry_tables(lat).items() if name != "depth"}
     return _with_lattice(spec, template), arrays
 
 
 def bind_geometry(spec, arrays):
     """The inverse of :func:`split_geometry`, inside the program: the spec with its network's
     traced arrays (a :class:`jaxfrac.physics.geometry.BoundNetwork`)."""
-    if arrays is None:
-        return spec
-    arrays = dict(arrays)
-    tables = dict(arrays.pop("tables"))
-    bound = spec.lattice.bind(arrays)
-    tables["depth"] = _connectivity.forest_depth(bound)
-    bound.engine_tables = tables
-    return _with_lattice(spec, bound)
+    return spec if arrays is None else _with_lattice(spec, spec.lattice.bind(arrays))
 
 
 def jit_geometry(fun=None, *, static_argnums=(0,), donate_argnums=()):

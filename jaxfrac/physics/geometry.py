@@ -40,6 +40,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from .._errors import InputError
+from . import connectivity as _connectivity
 from .lattice import Lattice
 from . import network as _network
 
@@ -120,6 +121,20 @@ def _cached_geometry(key: _NetworkKey) -> "NetworkGeometry":
     return NetworkGeometry(key.net)
 
 
+def _pad_last(values, size: int, fill) -> np.ndarray:
+    """``values`` (..., n) extended to (..., size) with ``fill`` (a copy)."""
+    values = np.asarray(values)
+    out = np.full(values.shape[:-1] + (size,), fill, values.dtype)
+    out[..., :values.shape[-1]] = values
+    return out
+
+
+def _spectral_bound(factors, rest_min, k_max, t_max):
+    """rho = Lambda_k k_max + Lambda_g T_max / l0_min (:meth:`NetworkGeometry.spectral_bound`)."""
+    lk, lg = factors
+    return lk * k_max + lg * (t_max / rest_min)
+
+
 def padded_size(x: int) -> int:
     """The size bucket of ``x`` particles, springs or faces: ``x`` rounded up to a multiple of
     2^max(0, floor(log2 x) - 4), i.e. at most about 6% more (1409 -> 1472, 3151 -> 3200). Random
@@ -177,23 +192,17 @@ class NetworkGeometry:
         else:
             Pg, Sg = (padded_size(P), padded_size(S)) if pad else (P, S)
             self.pad = bool(pad)
+        # the content and the layout (the face padding: its count, or -1 for buckets, -2 for none)
+        faces = self.pad[2] if isinstance(self.pad, tuple) else -1 if self.pad else -2
         self.digest = _digest(self.xy, self.spring_ij, self.wall, self.rest, self.crack, self.threshold,
-                              np.float64(self.H0), np.float64(self.W0), np.asarray((Pg, Sg) + (
-                                  (self.pad[2],) if isinstance(self.pad, tuple) else (int(self.pad),))))
+                              np.float64(self.H0), np.float64(self.W0), np.asarray((Pg, Sg, faces)))
         self.particle_shape, self.spring_shape = (Pg,), (Sg,)
-        self.grid_xy = np.zeros((2, Pg))
-        self.grid_xy[:, :P] = self.xy.T
-        self.edge_ij = np.zeros((Sg, 2), np.int64)
-        self.edge_ij[:S] = self.spring_ij
-        self.edge_ref = np.zeros((2, Sg))
-        self.edge_ref[0] = 1.0
-        self.edge_ref[:, :S] = self.ref_vectors
-        self.edge_rest = np.ones(Sg)
-        self.edge_rest[:S] = self.rest
-        self.edge_wall_weights = np.zeros((2, Sg))
-        self.edge_wall_weights[:, :S] = self.wall_weights
-        self.grid_wall_masks = np.zeros((2, Pg), bool)
-        self.grid_wall_masks[:, :P] = self.wall_masks
+        self.grid_xy = _pad_last(self.xy.T, Pg, 0.0)
+        self.edge_ij = self.springs_to_grid(self.spring_ij.T).T  # padding springs (0, 0)
+        self.edge_ref = np.stack([self.springs_to_grid(self.ref_vectors[0], 1.0), self.springs_to_grid(self.ref_vectors[1])])
+        self.edge_rest = self.springs_to_grid(self.rest, 1.0)
+        self.edge_wall_weights = self.springs_to_grid(self.wall_weights)
+        self.grid_wall_masks = _pad_last(self.wall_masks, Pg, False)
         self.wall_counts = tuple(float(c) for c in self.wall_masks.sum(axis=1))  # particles per wall (Python floats)
 
     def __hash__(self):
@@ -212,10 +221,7 @@ class NetworkGeometry:
     # grid <-> canonical: the identity, then the padding
     def springs_to_grid(self, values, fill=0):
         """(..., S) canonical spring values -> (..., S_g) (the padding ``fill``)."""
-        values = np.asarray(values)
-        out = np.full(values.shape[:-1] + self.spring_shape, fill, values.dtype)
-        out[..., :self.n_springs] = values
-        return out
+        return _pad_last(values, self.spring_shape[0], fill)
 
     def grid_to_springs(self, grid):
         """(..., S_g) -> (..., S) canonical order (NumPy and JAX arrays)."""
@@ -289,20 +295,17 @@ class NetworkGeometry:
     def spectral_bound(self, k_max, t_max):
         """rho >= |lambda_max| of the linearised dynamics: Lambda_k k_max + Lambda_g T_max / l0_min
         (a spring's Hessian is k e e^T + (T / l)(1 - e e^T), and l >= l0 in tension)."""
-        lk, lg = self.spectral
-        return lk * k_max + lg * (t_max / float(self.rest.min()))
-
+        return _spectral_bound(self.spectral, float(self.rest.min()), k_max, t_max)
 
     def split(self) -> tuple["NetworkTemplate", dict]:
         """The engines' view of the network as (static template, traced arrays): the template
         says only the padded shapes, the arrays (NumPy, and Python scalars, which a compiled
         program receives weakly typed, as it would a constant) the rest. A program compiled for
         one template runs every network with that template (:meth:`NetworkTemplate.bind`)."""
-        lk, lg = self.spectral
         arrays = dict(edge_ij=self.edge_ij.astype(np.int32), edge_ref=self.edge_ref, edge_rest=self.edge_rest,
                       edge_wall_weights=self.edge_wall_weights, grid_wall_masks=self.grid_wall_masks,
-                      wall_counts=self.wall_counts, grid_xy=self.grid_xy, H0=self.H0, W0=self.W0,
-                      n_particles=self.n_particles, spectral=(lk, lg), rest_min=float(self.rest.min()))
+                      wall_counts=self.wall_counts, H0=self.H0, W0=self.W0,
+                      n_particles=self.n_particles, spectral=tuple(self.spectral), rest_min=float(self.rest.min()))
         return NetworkTemplate(self.particle_shape, self.spring_shape, self.n_faces), arrays
 
 
@@ -346,7 +349,8 @@ class BoundNetwork:
     """A network as a compiled program sees it: the template's shapes and face count (static),
     everything else traced (:meth:`NetworkGeometry.split`); the attributes the engines' loop
     reads of a :class:`NetworkGeometry`, with the same meaning. ``engine_tables``: the loop's
-    per-spring and forest tables (:attr:`jaxfrac.engine.state.RunSpec._tables`), if split with them."""
+    per-spring and forest tables (:attr:`jaxfrac.engine.state.RunSpec._tables`), if the arrays
+    hold them (their static forest ``depth`` is added here, from the face count)."""
 
     layout = "edges"
     c_engine = False
@@ -356,11 +360,12 @@ class BoundNetwork:
         self.particle_shape, self.spring_shape, self.n_faces = template.particle_shape, template.spring_shape, template.n_faces
         for name, value in arrays.items():
             setattr(self, name, value)
+        if "engine_tables" in arrays:
+            self.engine_tables = dict(arrays["engine_tables"], depth=_connectivity.forest_depth(self))
 
     def spectral_bound(self, k_max, t_max):
         """:meth:`NetworkGeometry.spectral_bound`, the same expression on the traced factors."""
-        lk, lg = self.spectral
-        return lk * k_max + lg * (t_max / self.rest_min)
+        return _spectral_bound(self.spectral, self.rest_min, k_max, t_max)
 
 
 def spectral_factors(xy, ij) -> tuple[float, float]:
